@@ -1,0 +1,1 @@
+"""Pure numerics of hapticsub_ros. Nothing under this package imports rclpy."""

@@ -1,0 +1,1 @@
+"""Stylus backends behind one protocol. Nothing here imports rclpy."""

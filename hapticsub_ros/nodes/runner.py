@@ -1,0 +1,59 @@
+"""The main-function pattern shared by the package's nodes (ros2/examples style)."""
+import sys
+
+USAGE = """usage: ros2 run hapticsub_ros {name} [--ros-args -p NAME:=VALUE ...]
+
+{doc}
+Parameters (all declared with descriptions; `ros2 param describe` lists them):
+{params}
+"""
+
+
+def wants_help(argv):
+    """Return True when --help/-h comes before any --ros-args block."""
+    user = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
+    return '--help' in user or '-h' in user
+
+
+def run(node_factory, *, name, doc, params, args=None):
+    """Initialise rclpy, spin the node built by `node_factory(context)` and shut down cleanly.
+
+    Parameters
+    ----------
+    node_factory : callable
+        Builds the node; it may raise SystemExit with a message for a configuration error,
+        which is printed and turns into a non-zero exit before anything is advertised.
+    name, doc, params : str
+        Executable name, one-paragraph description and the parameter lines for --help.
+    """
+    argv = sys.argv if args is None else args
+    if wants_help(argv):
+        print(USAGE.format(name=name, doc=doc, params=params))
+        return 0
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=argv)
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, 'finished', False):
+            executor.spin_once(timeout_sec=0.1)
+        code = getattr(node, 'exit_code', 0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SystemExit as exc:
+        if isinstance(exc.code, str):
+            print(f'{name}: {exc.code}', file=sys.stderr)
+            code = 1
+        else:
+            code = exc.code or 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

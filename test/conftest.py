@@ -1,0 +1,40 @@
+"""Test harness: DDS isolation per test session, a fresh rclpy context, match waiting.
+
+Every pytest session gets its own ROS_DOMAIN_ID (0-101), derived from the process id and the
+start time so that parallel runs on one machine differ, and discovery stays on localhost.
+Child processes started by tests inherit both through os.environ.
+"""
+import os
+import sys
+import time
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, 'test'))
+
+
+def session_domain_id(pid, now_ns):
+    """Return a ROS domain id in 1-101 derived from a process id and a start time."""
+    return 1 + (pid * 7919 + now_ns // 1_000_000) % 101
+
+
+if 'HAPTICSUB_TEST_DOMAIN' not in os.environ:
+    os.environ['HAPTICSUB_TEST_DOMAIN'] = str(session_domain_id(os.getpid(), time.time_ns()))
+os.environ['ROS_DOMAIN_ID'] = os.environ['HAPTICSUB_TEST_DOMAIN']
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.pop('ROS_STATIC_PEERS', None)
+
+
+@pytest.fixture
+def ros_context():
+    """A fresh, initialised rclpy Context, shut down after the test."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
