@@ -1,0 +1,216 @@
+"""The haptic simulator: mesh, constants, integrator and subdivision state in one object.
+
+`Simulator.step(tip)` advances one haptic step for a stylus tip position and returns the
+reaction force on the stylus. Contact is a point contact on a node (the paper's model): the
+node under the tip is held at the tip while the tip is below the rest surface; its k-ring is
+subdivided on contact, re-subdivided when the contact moves to another node, and coarsened
+on release. Configurations are built once and cached, so an event costs a state transfer.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.springs import mesh_energy
+from hapticsub_ros.core.subdivision import Topology, coarse_refinement, refine, \
+    transfer_state
+
+
+def unchanged_scales(_rings, _x_over_l):
+    """K'h/Kh and K'm/Km when no calibration is loaded: the constants stay as they are."""
+    return 1.0, 1.0
+
+
+@dataclass
+class StepInfo:
+    """What one haptic step did (for diagnostics and recording)."""
+
+    contact: int = -1
+    depth: float = 0.0
+    rings: int = 0
+    kh_scale: float = 1.0
+    km_scale: float = 1.0
+    event: str = ''
+    cg_iterations: int = 0
+
+
+@dataclass
+class Counters:
+    """Running counts of inputs dropped and events, for diagnostics."""
+
+    steps: int = 0
+    dropped_inputs: int = 0
+    subdivisions: int = 0
+    coarsenings: int = 0
+    resets: int = 0
+    events: list = field(default_factory=list)
+
+
+class _Config:
+    """A cached configuration: its refinement, its own mesh state and stepper."""
+
+    def __init__(self, refinement, h, method, scale_bound):
+        self.refinement = refinement
+        self.mesh = refinement.mesh
+        if len(refinement.area_nodes):
+            # Pick sub-steps for the stiffest constants the table can ask for.
+            refinement.scale_area(*scale_bound)
+        self.stepper = Stepper(self.mesh, h, method=method)
+        refinement.scale_area(1.0, 1.0)
+
+
+class Simulator:
+    """Owns the coarse mesh, the current configuration and the integrator.
+
+    Parameters
+    ----------
+    coarse : Mesh
+        The coarse tissue mesh at rest (constants included).
+    h : float
+        Haptic step [s].
+    rings : int
+        Rings subdivided around the contact node; 0 switches subdivision off.
+    method : str
+        Integrator: 'symplectic', 'implicit' or 'auto'.
+    scales : callable
+        (rings, x / L) -> (K'h / Kh, K'm / Km); the calibrated look-up table at run time.
+    scale_bound : (float, float)
+        Largest scales the table returns (used to choose stable sub-steps).
+    switch_margin : float
+        Hysteresis of a moving contact, as a fraction of L: the contact moves to another
+        node once the tip is this much closer to it than to the current node.
+    """
+
+    def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
+                 scale_bound=(1.0, 1.0), switch_margin=0.1):
+        self.coarse = coarse
+        self.h = float(h)
+        self.rings = int(rings)
+        self.method = method
+        self.scales = scales
+        self.scale_bound = scale_bound
+        self.switch_margin = float(switch_margin)
+        self.element_size = coarse.element_size()
+        self.topology = Topology(coarse.node_rest, coarse.tri_nodes)
+        self.coarse_normals = coarse.vertex_normals()
+        self._cache = {}
+        self.counters = Counters()
+        self.contact = -1
+        self.info = StepInfo()
+        self.config = self._config(-1)
+
+    # -- configurations -------------------------------------------------------------------
+    def _config(self, node):
+        """The cached configuration for a contact at `node` (-1: coarse)."""
+        cfg = self._cache.get(node)
+        if cfg is None:
+            if node < 0 or self.rings == 0:
+                ref = coarse_refinement(self.coarse, self.topology)
+            else:
+                ref = refine(self.coarse, self.topology,
+                             self.topology.ring_triangles(node, self.rings))
+            cfg = _Config(ref, self.h, self.method, self.scale_bound)
+            self._cache[node] = cfg
+        return cfg
+
+    def precompute(self, nodes=None):
+        """Build the configurations of `nodes` (default all) ahead of contact."""
+        for node in range(self.coarse.n_nodes) if nodes is None else nodes:
+            self._config(int(node))
+
+    def _switch(self, node):
+        new = self._config(node if self.rings else -1)
+        if new is not self.config:
+            transfer_state(self.config.refinement, self.config.mesh, new.refinement, new.mesh)
+            self.config = new
+        return new
+
+    @property
+    def mesh(self):
+        """The current (possibly subdivided) mesh state."""
+        return self.config.mesh
+
+    # -- contact --------------------------------------------------------------------------
+    def nearest_node(self, tip):
+        """Coarse node whose rest position is nearest to `tip`, and its distance [m]."""
+        d = np.einsum('ij,ij->i', self.coarse.node_rest - tip, self.coarse.node_rest - tip)
+        i = int(np.argmin(d))
+        return i, float(np.sqrt(d[i]))
+
+    def depth_at(self, node, tip):
+        """Penetration of `tip` below the rest surface at `node` (inward normal) [m]."""
+        rest = self.config.mesh.node_rest[node]
+        return float((rest - tip) @ self.coarse_normals[node])
+
+    def _update_contact(self, tip):
+        event = ''
+        if self.contact < 0:
+            node, _dist = self.nearest_node(tip)
+            if self.depth_at(node, tip) > 0.0:
+                self.contact = node
+                self._switch(node)
+                event = 'subdivide' if self.rings else 'contact'
+        else:
+            node, dist = self.nearest_node(tip)
+            if node != self.contact:
+                d_cur = float(np.linalg.norm(self.coarse.node_rest[self.contact] - tip))
+                if d_cur - dist > self.switch_margin * self.element_size:
+                    self.contact = node
+                    self._switch(node)
+                    event = 'resubdivide' if self.rings else 'move'
+            if self.depth_at(self.contact, tip) <= 0.0:
+                self.contact = -1
+                self._switch(-1)
+                event = 'coarsen' if self.rings else 'release'
+        if event in ('subdivide', 'resubdivide'):
+            self.counters.subdivisions += 1
+        elif event == 'coarsen':
+            self.counters.coarsenings += 1
+        return event
+
+    # -- stepping -------------------------------------------------------------------------
+    def step(self, tip):
+        """Advance one haptic step for stylus tip position `tip` (3,) [m].
+
+        Returns the reaction force on the stylus (3,) [N]. A non-finite tip is dropped and
+        counted (the state does not move, the force of the last step is not repeated: zero).
+        """
+        tip = np.asarray(tip, dtype=np.float64)
+        if tip.shape != (3,) or not np.isfinite(tip).all():
+            self.counters.dropped_inputs += 1
+            return np.zeros(3)
+        event = self._update_contact(tip)
+        cfg = self.config
+        info = StepInfo(contact=self.contact, event=event,
+                        rings=self.rings if self.contact >= 0 else 0)
+        if self.contact >= 0:
+            info.depth = self.depth_at(self.contact, tip)
+            if self.rings:
+                info.kh_scale, info.km_scale = self.scales(self.rings,
+                                                           info.depth / self.element_size)
+                cfg.refinement.scale_area(info.kh_scale, info.km_scale)
+            force = cfg.stepper.step(self.contact, tip)
+        else:
+            force = cfg.stepper.step(-1)
+        info.cg_iterations = cfg.stepper.last_cg_iterations
+        self.counters.steps += 1
+        if event:
+            self.counters.events.append((self.counters.steps, event, self.contact))
+        if not (np.isfinite(force).all() and np.isfinite(cfg.mesh.node_pos).all()):
+            self.reset()
+            self.counters.resets += 1
+            force = np.zeros(3)
+        self.info = info
+        return force
+
+    def reset(self):
+        """Back to the coarse mesh at rest, no contact."""
+        self.contact = -1
+        self.config = self._config(-1)
+        for cfg in self._cache.values():
+            cfg.mesh.node_pos[:] = cfg.mesh.node_rest
+            cfg.mesh.node_vel[:] = 0.0
+
+    def energy(self):
+        """(potential, kinetic) energy of the current state [J]."""
+        return mesh_energy(self.config.mesh)
