@@ -1,0 +1,95 @@
+"""The simulator: contact, subdivision events, moving contact, bad input, purity of core."""
+import ast
+import os
+
+import numpy as np
+import pytest
+
+from hapticsub_ros.core.simulator import Simulator
+from hapticsub_ros.core.statics import press_force
+from hapticsub_ros.core.subdivision import Topology, refine
+
+from meshes import L, dome, patch
+
+CORE = os.path.join(os.path.dirname(__file__), '..', 'hapticsub_ros', 'core')
+
+
+def press(sim, depth, steps=400, ramp=100):
+    force = None
+    for k in range(steps):
+        force = sim.step(np.array([0.0, 0.0, 1e-4 - (depth + 1e-4) * min(1.0, k / ramp)]))
+    return force
+
+
+def test_press_subdivides_and_release_coarsens():
+    sim = Simulator(patch(5), rings=2)
+    force = press(sim, 0.4 * L)
+    assert sim.contact == 0
+    assert sim.mesh.n_nodes > sim.coarse.n_nodes
+    assert force[2] > 0 and abs(force[0]) < 1e-9 * force[2]
+    for _ in range(5):
+        sim.step(np.array([0.0, 0.0, 0.01]))
+    assert sim.contact == -1 and sim.mesh.n_nodes == sim.coarse.n_nodes
+    assert [e for _s, e, _c in sim.counters.events] == ['subdivide', 'coarsen']
+    assert sim.counters.subdivisions == 1 and sim.counters.coarsenings == 1
+
+
+def test_settled_force_equals_static_force_on_the_subdivided_mesh():
+    coarse = patch(5, damping=0.2)
+    sim = Simulator(coarse, rings=2)
+    force = press(sim, 0.5 * L, steps=3000, ramp=200)
+    topo = Topology(coarse.node_rest, coarse.tri_nodes)
+    fine = refine(coarse, topo, topo.ring_triangles(0, 2)).mesh
+    static, _ = press_force(fine, 0, 0.5 * L)
+    np.testing.assert_allclose(force, static, rtol=1e-6, atol=1e-6 * np.linalg.norm(static))
+
+
+def test_without_rings_nothing_is_subdivided():
+    sim = Simulator(patch(4), rings=0)
+    press(sim, 0.3 * L)
+    assert sim.mesh.n_nodes == sim.coarse.n_nodes
+    assert sim.counters.subdivisions == 0
+
+
+def test_sweep_moves_the_contact_and_keeps_mass():
+    coarse = dome(3)
+    sim = Simulator(coarse, rings=1)
+    total = coarse.node_mass.sum()
+    contacts = set()
+    for k in range(1500):
+        s = k / 1500
+        x = -0.03 + 0.06 * s
+        z = np.sqrt(0.1 ** 2 - x ** 2) - 0.1 - 0.004
+        force = sim.step(np.array([x, 0.0, z]))
+        assert np.isfinite(force).all()
+        contacts.add(sim.contact)
+        assert sim.mesh.node_mass.sum() == pytest.approx(total, rel=1e-12)
+    assert len(contacts) >= 4
+    assert sim.counters.subdivisions >= 3
+    assert any(e == 'resubdivide' for _s, e, _c in sim.counters.events)
+
+
+def test_non_finite_tip_is_dropped_and_counted():
+    sim = Simulator(patch(3), rings=1)
+    press(sim, 0.2 * L, steps=50, ramp=10)
+    before = sim.mesh.node_pos.copy()
+    for bad in ([np.nan, 0, 0], [0, np.inf, 0], [1.0, 2.0]):
+        assert np.all(sim.step(np.array(bad, dtype=float)) == 0.0)
+    assert sim.counters.dropped_inputs == 3
+    np.testing.assert_array_equal(sim.mesh.node_pos, before)
+
+
+def test_core_never_imports_rclpy():
+    for root, _dirs, files in os.walk(CORE):
+        for name in files:
+            if not name.endswith('.py'):
+                continue
+            tree = ast.parse(open(os.path.join(root, name)).read())
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Import):
+                    mods = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom):
+                    mods = [node.module or '']
+                else:
+                    continue
+                assert not any(m.split('.')[0] in ('rclpy', 'rosbags') for m in mods), name
