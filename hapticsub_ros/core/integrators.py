@@ -16,8 +16,7 @@ import math
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core.springs import JIT, edge_stiffness, incidence_csr, node_spring_force, \
-    stiffness_matvec
+from hapticsub_ros.core.springs import JIT, incidence_csr, node_spring_force
 
 METHODS = ('symplectic', 'implicit', 'auto')
 
@@ -83,9 +82,124 @@ def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, 
                 pos[contact, d] = goal
 
 
-@nb.njit(**JIT)
+FAST = dict(JIT, fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
+
+
+@nb.njit(**FAST)
+def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
+              force, coef_a, coef_g, edge_vec, kv, kdv, diag):
+    """One pass over nodes and edges: forces f, stiffness coefficients, K v, K dv, diag(A).
+
+    Per edge with d = x_j - x_i, l = |d|: the force coefficient Km (1 - r/l), and the
+    stiffness block K_e = a I + g d d^T with a = max(0, Km (1 - r/l)) (clamped, Baraff-Witkin)
+    and g = Km r / l^3, so that K_e y = a y + g (d . y) d needs no second square root.
+    """
+    n = pos.shape[0]
+    h2 = h * h
+    for i in range(n):
+        for c in range(3):
+            force[i, c] = -kh[i] * (pos[i, c] - rest[i, c]) - damping[i] * vel[i, c]
+            kv[i, c] = kh[i] * vel[i, c]
+            kdv[i, c] = kh[i] * dv[i, c]
+            diag[i, c] = mass[i] + h * damping[i] + h2 * kh[i]
+    for e in range(edges.shape[0]):
+        i, j = edges[e, 0], edges[e, 1]
+        dx = pos[j, 0] - pos[i, 0]
+        dy = pos[j, 1] - pos[i, 1]
+        dz = pos[j, 2] - pos[i, 2]
+        l2 = dx * dx + dy * dy + dz * dz
+        if l2 <= 0.0:
+            coef_a[e] = 0.0
+            coef_g[e] = 0.0
+            continue
+        inv_l = 1.0 / np.sqrt(l2)
+        ratio = rest_len[e] * inv_l
+        c = km[e] * (1.0 - ratio)
+        a = c if c > 0.0 else 0.0
+        g = km[e] * ratio * inv_l * inv_l
+        coef_a[e] = a
+        coef_g[e] = g
+        edge_vec[e, 0] = dx
+        edge_vec[e, 1] = dy
+        edge_vec[e, 2] = dz
+        force[i, 0] += c * dx
+        force[i, 1] += c * dy
+        force[i, 2] += c * dz
+        force[j, 0] -= c * dx
+        force[j, 1] -= c * dy
+        force[j, 2] -= c * dz
+        # K_e applied to (y_i - y_j) for y = v and y = dv.
+        vx = vel[i, 0] - vel[j, 0]
+        vy = vel[i, 1] - vel[j, 1]
+        vz = vel[i, 2] - vel[j, 2]
+        s = g * (dx * vx + dy * vy + dz * vz)
+        kx, ky, kz = a * vx + s * dx, a * vy + s * dy, a * vz + s * dz
+        kv[i, 0] += kx
+        kv[i, 1] += ky
+        kv[i, 2] += kz
+        kv[j, 0] -= kx
+        kv[j, 1] -= ky
+        kv[j, 2] -= kz
+        vx = dv[i, 0] - dv[j, 0]
+        vy = dv[i, 1] - dv[j, 1]
+        vz = dv[i, 2] - dv[j, 2]
+        s = g * (dx * vx + dy * vy + dz * vz)
+        kx, ky, kz = a * vx + s * dx, a * vy + s * dy, a * vz + s * dz
+        kdv[i, 0] += kx
+        kdv[i, 1] += ky
+        kdv[i, 2] += kz
+        kdv[j, 0] -= kx
+        kdv[j, 1] -= ky
+        kdv[j, 2] -= kz
+        w = h2 * (a + g * dx * dx)
+        diag[i, 0] += w
+        diag[j, 0] += w
+        w = h2 * (a + g * dy * dy)
+        diag[i, 1] += w
+        diag[j, 1] += w
+        w = h2 * (a + g * dz * dz)
+        diag[i, 2] += w
+        diag[j, 2] += w
+
+
+@nb.njit(**FAST)
+def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, out):
+    """out = A p with A = M + h D + h^2 K (contact row zeroed); returns p . out."""
+    n = p.shape[0]
+    h2 = h * h
+    for i in range(n):
+        diag = mass[i] + h * damping[i] + h2 * kh[i]
+        for c in range(3):
+            out[i, c] = diag * p[i, c]
+    for e in range(edges.shape[0]):
+        i, j = edges[e, 0], edges[e, 1]
+        rx = p[i, 0] - p[j, 0]
+        ry = p[i, 1] - p[j, 1]
+        rz = p[i, 2] - p[j, 2]
+        a = h2 * coef_a[e]
+        dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
+        s = h2 * coef_g[e] * (dx * rx + dy * ry + dz * rz)
+        gx, gy, gz = a * rx + s * dx, a * ry + s * dy, a * rz + s * dz
+        out[i, 0] += gx
+        out[i, 1] += gy
+        out[i, 2] += gz
+        out[j, 0] -= gx
+        out[j, 1] -= gy
+        out[j, 2] -= gz
+    if contact >= 0:
+        for c in range(3):
+            out[contact, c] = 0.0
+    dot = 0.0
+    for i in range(n):
+        for c in range(3):
+            dot += p[i, c] * out[i, c]
+    return dot
+
+
+@nb.njit(**FAST)
 def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, contact, target,
-                  tol, force_tol, max_iter, force, coef_a, coef_b, dv, rhs, res, zvec, pvec, qvec, diag):
+                  tol, force_tol, max_iter, force, coef_a, coef_g, edge_vec, dv, res, zvec,
+                  pvec, qvec, diag):
     """One linearised backward-Euler step of h [s], in place; returns CG iterations used.
 
     Solves (M + h D + h^2 K) dv = h (f - h K v) for dv (Baraff-Witkin eq. 6 with the
@@ -96,103 +210,60 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, con
     """
     n = pos.shape[0]
     h2 = h * h
-    # f = home + mesh + damping at the current state.
-    for i in range(n):
-        for d in range(3):
-            force[i, d] = -kh[i] * (pos[i, d] - rest[i, d]) - damping[i] * vel[i, d]
-    for e in range(edges.shape[0]):
-        i, j = edges[e, 0], edges[e, 1]
-        dx = pos[j, 0] - pos[i, 0]
-        dy = pos[j, 1] - pos[i, 1]
-        dz = pos[j, 2] - pos[i, 2]
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
-        if length > 0.0:
-            c = km[e] * (length - rest_len[e]) / length
-            force[i, 0] += c * dx
-            force[i, 1] += c * dy
-            force[i, 2] += c * dz
-            force[j, 0] -= c * dx
-            force[j, 1] -= c * dy
-            force[j, 2] -= c * dz
-    edge_stiffness(pos, edges, rest_len, km, True, coef_a, coef_b)
-    # Jacobi preconditioner: the diagonal of A = M + h D + h^2 K.
-    for i in range(n):
-        for d in range(3):
-            diag[i, d] = mass[i] + h * damping[i] + h2 * kh[i]
-    for e in range(edges.shape[0]):
-        i, j = edges[e, 0], edges[e, 1]
-        for d in range(3):
-            w = h2 * (coef_a[e] + coef_b[e, d] * coef_b[e, d])
-            diag[i, d] += w
-            diag[j, d] += w
-    stiffness_matvec(vel, kh, edges, coef_a, coef_b, qvec)
-    for i in range(n):
-        for d in range(3):
-            rhs[i, d] = h * (force[i, d] - h * qvec[i, d])
     if contact >= 0:
-        for d in range(3):
-            dv[contact, d] = (target[d] - pos[contact, d]) / h - vel[contact, d]
-    # res = rhs - A dv, with the contact row filtered out.
-    stiffness_matvec(dv, kh, edges, coef_a, coef_b, qvec)
+        for c in range(3):
+            dv[contact, c] = (target[c] - pos[contact, c]) / h - vel[contact, c]
+    # force <- f, qvec <- K v, zvec <- K dv, in one pass.
+    _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv, force, coef_a,
+              coef_g, edge_vec, qvec, zvec, diag)
     bnorm = 0.0
-    for i in range(n):
-        for d in range(3):
-            res[i, d] = rhs[i, d] - (mass[i] + h * damping[i]) * dv[i, d] - h2 * qvec[i, d]
-    if contact >= 0:
-        for d in range(3):
-            res[contact, d] = 0.0
-            rhs[contact, d] = 0.0
-    for i in range(n):
-        for d in range(3):
-            bnorm += rhs[i, d] * rhs[i, d]
-    bnorm = np.sqrt(bnorm)
     rz = 0.0
     rr = 0.0
     for i in range(n):
-        for d in range(3):
-            zvec[i, d] = res[i, d] / diag[i, d]
-            pvec[i, d] = zvec[i, d]
-            rz += res[i, d] * zvec[i, d]
-            rr += res[i, d] * res[i, d]
+        for c in range(3):
+            b = h * (force[i, c] - h * qvec[i, c])
+            r = b - (mass[i] + h * damping[i]) * dv[i, c] - h2 * zvec[i, c]
+            if i == contact:
+                b = 0.0
+                r = 0.0
+            bnorm += b * b
+            res[i, c] = r
+            z = r / diag[i, c]
+            zvec[i, c] = z
+            pvec[i, c] = z
+            rz += r * z
+            rr += r * r
+    threshold = max(tol * np.sqrt(bnorm), h * force_tol)
     it = 0
-    threshold = max(tol * bnorm, h * force_tol)
     while it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
-        stiffness_matvec(pvec, kh, edges, coef_a, coef_b, qvec)
-        pq = 0.0
-        for i in range(n):
-            for d in range(3):
-                qvec[i, d] = (mass[i] + h * damping[i]) * pvec[i, d] + h2 * qvec[i, d]
-        if contact >= 0:
-            for d in range(3):
-                qvec[contact, d] = 0.0
-        for i in range(n):
-            for d in range(3):
-                pq += pvec[i, d] * qvec[i, d]
+        pq = _apply(pvec, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, qvec)
         if pq <= 0.0:
             break
         alpha = rz / pq
         rz_new = 0.0
         rr = 0.0
         for i in range(n):
-            for d in range(3):
-                dv[i, d] += alpha * pvec[i, d]
-                res[i, d] -= alpha * qvec[i, d]
-                zvec[i, d] = res[i, d] / diag[i, d]
-                rz_new += res[i, d] * zvec[i, d]
-                rr += res[i, d] * res[i, d]
+            for c in range(3):
+                dv[i, c] += alpha * pvec[i, c]
+                r = res[i, c] - alpha * qvec[i, c]
+                res[i, c] = r
+                z = r / diag[i, c]
+                zvec[i, c] = z
+                rz_new += r * z
+                rr += r * r
         beta = rz_new / rz
         rz = rz_new
         for i in range(n):
-            for d in range(3):
-                pvec[i, d] = zvec[i, d] + beta * pvec[i, d]
+            for c in range(3):
+                pvec[i, c] = zvec[i, c] + beta * pvec[i, c]
         it += 1
     for i in range(n):
-        for d in range(3):
-            vel[i, d] += dv[i, d]
-            pos[i, d] += h * vel[i, d]
+        for c in range(3):
+            vel[i, c] += dv[i, c]
+            pos[i, c] += h * vel[i, c]
     if contact >= 0:
-        for d in range(3):
-            pos[contact, d] = target[d]
+        for c in range(3):
+            pos[contact, c] = target[c]
     return it
 
 
@@ -252,8 +323,9 @@ class Stepper:
         self.last_cg_iterations = 0
         if self.method == 'implicit':
             self._a = np.zeros(e)
-            self._b = np.zeros((e, 3))
-            self._vecs = [np.zeros((n, 3)) for _ in range(7)]
+            self._g = np.zeros(e)
+            self._d = np.zeros((e, 3))
+            self._vecs = [np.zeros((n, 3)) for _ in range(6)]
 
     def step(self, contact=-1, target=None):
         """Advance one haptic step; return the (3,) reaction force on `contact` [N].
@@ -271,12 +343,12 @@ class Stepper:
                              m.node_damping, m.edge_nodes, m.edge_rest_length, m.edge_km,
                              self.h, self.substeps, contact, start, target, self._force)
         else:
-            dv, rhs, res, z, p, q, diag = self._vecs
+            dv, res, z, p, q, diag = self._vecs
             self.last_cg_iterations = implicit_step(
                 m.node_pos, m.node_vel, m.node_rest, m.node_mass, m.node_kh, m.node_damping,
                 m.edge_nodes, m.edge_rest_length, m.edge_km, self.h, contact, target,
-                self.cg_tol, self.cg_force_tol, self.cg_max_iter, self._force, self._a, self._b, dv, rhs, res,
-                z, p, q, diag)
+                self.cg_tol, self.cg_force_tol, self.cg_max_iter, self._force, self._a,
+                self._g, self._d, dv, res, z, p, q, diag)
         if contact < 0:
             return np.zeros(3)
         return self.reaction(contact)

@@ -8,12 +8,26 @@ on release. Configurations are built once and cached, so an event costs a state 
 """
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
 from hapticsub_ros.core.integrators import Stepper
-from hapticsub_ros.core.springs import mesh_energy
+from hapticsub_ros.core.springs import JIT, mesh_energy
 from hapticsub_ros.core.subdivision import Topology, coarse_refinement, refine, \
     transfer_state
+
+
+@nb.njit(**JIT)
+def nearest_rest_node(rest, tip, current):
+    """(nearest node, its distance, distance of node `current`) from `tip` to rest nodes."""
+    best, best_d2, cur_d2 = -1, np.inf, np.inf
+    for i in range(rest.shape[0]):
+        d2 = (rest[i, 0] - tip[0]) ** 2 + (rest[i, 1] - tip[1]) ** 2 + (rest[i, 2] - tip[2]) ** 2
+        if d2 < best_d2:
+            best, best_d2 = i, d2
+        if i == current:
+            cur_d2 = d2
+    return best, np.sqrt(best_d2), np.sqrt(cur_d2)
 
 
 def unchanged_scales(_rings, _x_over_l):
@@ -57,6 +71,7 @@ class _Config:
             refinement.scale_area(*scale_bound)
         self.stepper = Stepper(self.mesh, h, method=method)
         refinement.scale_area(1.0, 1.0)
+        self.applied_scales = (1.0, 1.0)
 
 
 class Simulator:
@@ -133,31 +148,28 @@ class Simulator:
     # -- contact --------------------------------------------------------------------------
     def nearest_node(self, tip):
         """Coarse node whose rest position is nearest to `tip`, and its distance [m]."""
-        d = np.einsum('ij,ij->i', self.coarse.node_rest - tip, self.coarse.node_rest - tip)
-        i = int(np.argmin(d))
-        return i, float(np.sqrt(d[i]))
+        node, dist, _ = nearest_rest_node(self.coarse.node_rest, tip, -1)
+        return node, dist
 
     def depth_at(self, node, tip):
         """Penetration of `tip` below the rest surface at `node` (inward normal) [m]."""
         rest = self.config.mesh.node_rest[node]
-        return float((rest - tip) @ self.coarse_normals[node])
+        n = self.coarse_normals[node]
+        return (rest[0] - tip[0]) * n[0] + (rest[1] - tip[1]) * n[1] + (rest[2] - tip[2]) * n[2]
 
     def _update_contact(self, tip):
         event = ''
+        node, dist, d_cur = nearest_rest_node(self.coarse.node_rest, tip, self.contact)
         if self.contact < 0:
-            node, _dist = self.nearest_node(tip)
             if self.depth_at(node, tip) > 0.0:
                 self.contact = node
                 self._switch(node)
                 event = 'subdivide' if self.rings else 'contact'
         else:
-            node, dist = self.nearest_node(tip)
-            if node != self.contact:
-                d_cur = float(np.linalg.norm(self.coarse.node_rest[self.contact] - tip))
-                if d_cur - dist > self.switch_margin * self.element_size:
-                    self.contact = node
-                    self._switch(node)
-                    event = 'resubdivide' if self.rings else 'move'
+            if node != self.contact and d_cur - dist > self.switch_margin * self.element_size:
+                self.contact = node
+                self._switch(node)
+                event = 'resubdivide' if self.rings else 'move'
             if self.depth_at(self.contact, tip) <= 0.0:
                 self.contact = -1
                 self._switch(-1)
@@ -186,9 +198,11 @@ class Simulator:
         if self.contact >= 0:
             info.depth = self.depth_at(self.contact, tip)
             if self.rings:
-                info.kh_scale, info.km_scale = self.scales(self.rings,
-                                                           info.depth / self.element_size)
-                cfg.refinement.scale_area(info.kh_scale, info.km_scale)
+                scales = self.scales(self.rings, info.depth / self.element_size)
+                info.kh_scale, info.km_scale = scales
+                if scales != cfg.applied_scales:
+                    cfg.refinement.scale_area(*scales)
+                    cfg.applied_scales = scales
             force = cfg.stepper.step(self.contact, tip)
         else:
             force = cfg.stepper.step(-1)
