@@ -86,3 +86,36 @@ def test_automatic_choice_is_stable_where_one_explicit_step_blows_up():
 def test_unknown_integrator_is_rejected_by_name():
     with pytest.raises(ValueError, match="'rk4'"):
         Stepper(patch(1), method='rk4')
+
+
+@pytest.mark.parametrize('method', ['symplectic', 'implicit'])
+def test_sleeping_nodes_change_the_force_by_less_than_a_millionth(method):
+    """Leaving out nodes at rest (to 1e-7 L) against stepping every node, during a press."""
+    base = dome(3)
+    tol = 1e-7 * base.element_size()
+    full, sleepy = base.copy(), base.copy()
+    # A tight CG so that the solver's own tolerance does not hide or fake the difference.
+    ref = Stepper(full, 1e-3, method=method, cg_tol=1e-12, cg_force_tol=1e-12)
+    fast = Stepper(sleepy, 1e-3, method=method, active_tol=tol, cg_tol=1e-12,
+                   cg_force_tol=1e-12)
+    start = base.node_rest[0]
+    worst, smallest_set = 0.0, base.n_nodes
+    for k in range(1, 300):
+        target = start + np.array([0.0, 0.0, -0.004]) * min(1.0, k / 100)
+        f_ref, f_fast = ref.step(0, target), fast.step(0, target)
+        worst = max(worst, np.linalg.norm(f_fast - f_ref) / np.linalg.norm(f_ref))
+        smallest_set = min(smallest_set, fast.n_active)
+    assert worst < 1e-6
+    assert smallest_set < base.n_nodes  # nodes really were left out
+    assert np.abs(sleepy.node_pos - full.node_pos).max() < 10 * tol
+
+
+@pytest.mark.parametrize('method, rings', [('symplectic', 1), ('implicit', 3)])
+def test_a_mesh_at_rest_wakes_only_the_contact_and_its_rings(method, rings):
+    m = patch(5)
+    stepper = Stepper(m, 1e-3, method=method, active_tol=1e-9)
+    assert stepper.substeps == 1
+    stepper.step()
+    assert stepper.n_active == 0
+    stepper.step(0, m.node_rest[0])
+    assert stepper.n_active == 1 + 3 * rings * (rings + 1)  # hexagon of `rings` rings

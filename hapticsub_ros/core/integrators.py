@@ -40,34 +40,105 @@ def omega_max_bound(mass, kh, edges, km):
     return np.sqrt(worst)
 
 
+FAST = dict(JIT, fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
+
+
 @nb.njit(**JIT)
+def update_active(pos, rest, vel, h, tol, contact, rings, offsets, adjacent, inc_offsets,
+                  inc_edges, edges, mark, gen, nodes, n_nodes, elist):
+    """Refresh the active set: the nodes that move, and `rings` rings around them.
+
+    A node moves when a displacement or a one-step travel h |v| component exceeds `tol` [m];
+    the contact node always moves. A node outside the set has (up to `tol`) no displacement
+    and no neighbour that moves, so its spring forces are zero: leaving it out of the step is
+    what a sleeping body is in a rigid-body engine. Nodes leaving the set are frozen where
+    they are (velocity, warm start and search direction zeroed). `mark[i] == gen` flags
+    membership; returns (generation, node count, edge count); nodes[:n] and elist[:m] hold
+    the set and the edges touching it.
+    """
+    new_gen = gen + 1
+    count = 0
+    for ii in range(n_nodes):
+        i = nodes[ii]
+        moving = i == contact
+        for c in range(3):
+            if abs(pos[i, c] - rest[i, c]) > tol or h * abs(vel[i, c]) > tol:
+                moving = True
+        if moving and mark[i] != new_gen:
+            mark[i] = new_gen
+            nodes[count] = i
+            count += 1
+    if contact >= 0 and mark[contact] != new_gen:
+        mark[contact] = new_gen
+        nodes[count] = contact
+        count += 1
+    lo = 0
+    for _ in range(rings):
+        hi = count
+        for ii in range(lo, hi):
+            i = nodes[ii]
+            for k in range(offsets[i], offsets[i + 1]):
+                j = adjacent[k]
+                if mark[j] != new_gen:
+                    mark[j] = new_gen
+                    nodes[count] = j
+                    count += 1
+        lo = hi
+    n_edges = 0
+    for ii in range(count):
+        i = nodes[ii]
+        for k in range(inc_offsets[i], inc_offsets[i + 1]):
+            e = inc_edges[k]
+            other = edges[e, 1] if edges[e, 0] == i else edges[e, 0]
+            if mark[other] != new_gen or i < other:
+                elist[n_edges] = e
+                n_edges += 1
+    return new_gen, count, n_edges
+
+
+@nb.njit(**JIT)
+def freeze_inactive(mark, gen, old_nodes, n_old, vel, dv, pvec):
+    """Zero velocity, warm start and search direction of nodes that left the set."""
+    for ii in range(n_old):
+        i = old_nodes[ii]
+        if mark[i] != gen:
+            for c in range(3):
+                vel[i, c] = 0.0
+                dv[i, c] = 0.0
+                pvec[i, c] = 0.0
+
+
+@nb.njit(**FAST)
 def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, n_sub,
-                     contact, start, target, force):
+                     contact, start, target, force, nodes, n_nodes, elist, n_edges):
     """Advance `n_sub` semi-implicit Euler sub-steps of h / n_sub [s], in place.
 
-    The contact node (index `contact`, -1 for none) moves linearly from `start` to `target`.
+    Only the active nodes nodes[:n_nodes] move, under the edges elist[:n_edges]. The contact
+    node (index `contact`, -1 for none) moves linearly from `start` to `target`.
     """
     hs = h / n_sub
-    n = pos.shape[0]
     for s in range(n_sub):
-        for i in range(n):
+        for ii in range(n_nodes):
+            i = nodes[ii]
             for d in range(3):
                 force[i, d] = -kh[i] * (pos[i, d] - rest[i, d])
-        for e in range(edges.shape[0]):
+        for ee in range(n_edges):
+            e = elist[ee]
             i, j = edges[e, 0], edges[e, 1]
             dx = pos[j, 0] - pos[i, 0]
             dy = pos[j, 1] - pos[i, 1]
             dz = pos[j, 2] - pos[i, 2]
-            length = np.sqrt(dx * dx + dy * dy + dz * dz)
-            if length > 0.0:
-                c = km[e] * (length - rest_len[e]) / length
+            l2 = dx * dx + dy * dy + dz * dz
+            if l2 > 0.0:
+                c = km[e] * (1.0 - rest_len[e] / np.sqrt(l2))
                 force[i, 0] += c * dx
                 force[i, 1] += c * dy
                 force[i, 2] += c * dz
                 force[j, 0] -= c * dx
                 force[j, 1] -= c * dy
                 force[j, 2] -= c * dz
-        for i in range(n):
+        for ii in range(n_nodes):
+            i = nodes[ii]
             inv_m = 1.0 / mass[i]
             shrink = 1.0 / (1.0 + hs * damping[i] * inv_m)
             for d in range(3):
@@ -82,27 +153,25 @@ def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, 
                 pos[contact, d] = goal
 
 
-FAST = dict(JIT, fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
-
-
 @nb.njit(**FAST)
 def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
-              force, coef_a, coef_g, edge_vec, kv, kdv, diag):
-    """One pass over nodes and edges: forces f, stiffness coefficients, K v, K dv, diag(A).
+              force, coef_a, coef_g, edge_vec, kv, kdv, diag, nodes, n_nodes, elist, n_edges):
+    """One pass over the active set: forces f, stiffness terms, K v, K dv, diag(A).
 
     Per edge with d = x_j - x_i, l = |d|: the force coefficient Km (1 - r/l), and the
     stiffness block K_e = a I + g d d^T with a = max(0, Km (1 - r/l)) (clamped, Baraff-Witkin)
     and g = Km r / l^3, so that K_e y = a y + g (d . y) d needs no second square root.
     """
-    n = pos.shape[0]
     h2 = h * h
-    for i in range(n):
+    for ii in range(n_nodes):
+        i = nodes[ii]
         for c in range(3):
             force[i, c] = -kh[i] * (pos[i, c] - rest[i, c]) - damping[i] * vel[i, c]
             kv[i, c] = kh[i] * vel[i, c]
             kdv[i, c] = kh[i] * dv[i, c]
             diag[i, c] = mass[i] + h * damping[i] + h2 * kh[i]
-    for e in range(edges.shape[0]):
+    for ee in range(n_edges):
+        e = elist[ee]
         i, j = edges[e, 0], edges[e, 1]
         dx = pos[j, 0] - pos[i, 0]
         dy = pos[j, 1] - pos[i, 1]
@@ -163,15 +232,17 @@ def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
 
 
 @nb.njit(**FAST)
-def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, out):
-    """out = A p with A = M + h D + h^2 K (contact row zeroed); returns p . out."""
-    n = p.shape[0]
+def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, out,
+           nodes, n_nodes, elist, n_edges):
+    """out = A p with A = M + h D + h^2 K on the active set (contact row zeroed); p . out."""
     h2 = h * h
-    for i in range(n):
+    for ii in range(n_nodes):
+        i = nodes[ii]
         diag = mass[i] + h * damping[i] + h2 * kh[i]
         for c in range(3):
             out[i, c] = diag * p[i, c]
-    for e in range(edges.shape[0]):
+    for ee in range(n_edges):
+        e = elist[ee]
         i, j = edges[e, 0], edges[e, 1]
         rx = p[i, 0] - p[j, 0]
         ry = p[i, 1] - p[j, 1]
@@ -190,7 +261,8 @@ def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, ou
         for c in range(3):
             out[contact, c] = 0.0
     dot = 0.0
-    for i in range(n):
+    for ii in range(n_nodes):
+        i = nodes[ii]
         for c in range(3):
             dot += p[i, c] * out[i, c]
     return dot
@@ -199,27 +271,27 @@ def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, ou
 @nb.njit(**FAST)
 def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, contact, target,
                   tol, force_tol, max_iter, force, coef_a, coef_g, edge_vec, dv, res, zvec,
-                  pvec, qvec, diag):
-    """One linearised backward-Euler step of h [s], in place; returns CG iterations used.
+                  pvec, qvec, diag, nodes, n_nodes, elist, n_edges):
+    """One linearised backward-Euler step of h [s] on the active set; returns CG iterations.
 
     Solves (M + h D + h^2 K) dv = h (f - h K v) for dv (Baraff-Witkin eq. 6 with the
-    damping Jacobian -D), the contact node's dv fixed so that it lands on `target`; then
-    v += dv, x += h v. `dv` holds the previous solution on entry (warm start). CG stops when
-    the residual (an impulse) is below tol |rhs| or below h * force_tol [N s], whichever is
-    larger, so a mesh at rest costs no iteration.
+    damping Jacobian -D), the contact node's dv fixed so that it lands on `target`, nodes
+    outside the set held (dv = 0); then v += dv, x += h v. `dv` holds the previous solution
+    on entry (warm start). Jacobi-preconditioned CG stops when the residual, an impulse, is
+    below tol |rhs| or h * force_tol [N s], whichever is larger, so rest costs nothing.
     """
-    n = pos.shape[0]
     h2 = h * h
     if contact >= 0:
         for c in range(3):
             dv[contact, c] = (target[c] - pos[contact, c]) / h - vel[contact, c]
     # force <- f, qvec <- K v, zvec <- K dv, in one pass.
     _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv, force, coef_a,
-              coef_g, edge_vec, qvec, zvec, diag)
+              coef_g, edge_vec, qvec, zvec, diag, nodes, n_nodes, elist, n_edges)
     bnorm = 0.0
     rz = 0.0
     rr = 0.0
-    for i in range(n):
+    for ii in range(n_nodes):
+        i = nodes[ii]
         for c in range(3):
             b = h * (force[i, c] - h * qvec[i, c])
             r = b - (mass[i] + h * damping[i]) * dv[i, c] - h2 * zvec[i, c]
@@ -236,13 +308,15 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, con
     threshold = max(tol * np.sqrt(bnorm), h * force_tol)
     it = 0
     while it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
-        pq = _apply(pvec, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, qvec)
+        pq = _apply(pvec, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, qvec,
+                    nodes, n_nodes, elist, n_edges)
         if pq <= 0.0:
             break
         alpha = rz / pq
         rz_new = 0.0
         rr = 0.0
-        for i in range(n):
+        for ii in range(n_nodes):
+            i = nodes[ii]
             for c in range(3):
                 dv[i, c] += alpha * pvec[i, c]
                 r = res[i, c] - alpha * qvec[i, c]
@@ -253,11 +327,13 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, con
                 rr += r * r
         beta = rz_new / rz
         rz = rz_new
-        for i in range(n):
+        for ii in range(n_nodes):
+            i = nodes[ii]
             for c in range(3):
                 pvec[i, c] = zvec[i, c] + beta * pvec[i, c]
         it += 1
-    for i in range(n):
+    for ii in range(n_nodes):
+        i = nodes[ii]
         for c in range(3):
             vel[i, c] += dv[i, c]
             pos[i, c] += h * vel[i, c]
@@ -297,10 +373,14 @@ class Stepper:
     cg_tol, cg_force_tol, cg_max_iter : float, float, int
         Relative residual, absolute residual as a force [N] and iteration cap of the
         implicit step's CG.
+    active_tol : float or None
+        Sleeping threshold [m]: nodes whose displacement and one-step travel stay below it,
+        and whose neighbours do too, are left out of the step (see `update_active`). None
+        steps every node every time (the reference); 0 leaves out only nodes exactly at rest.
     """
 
     def __init__(self, mesh, h=1e-3, *, method='auto', substeps=None, cg_tol=1e-6,
-                 cg_force_tol=1e-7, cg_max_iter=100):
+                 cg_force_tol=1e-7, cg_max_iter=100, active_tol=None):
         if method not in METHODS:
             raise ValueError(f"integrator must be one of {METHODS}, got {method!r}")
         self.mesh = mesh
@@ -321,11 +401,45 @@ class Stepper:
         self._force = np.zeros((n, 3))
         self.inc_offsets, self.inc_edges = incidence_csr(n, mesh.edge_nodes)
         self.last_cg_iterations = 0
+        self.active_tol = active_tol
+        self._nodes = np.arange(n, dtype=np.int32)
+        self._elist = np.arange(e, dtype=np.int32)
+        self.n_active, self.n_active_edges = n, e
+        if active_tol is not None:
+            self._offsets, self._adjacent = mesh.neighbours()
+            self._mark = np.zeros(n, dtype=np.int64)
+            self._gen = 0
+            self._old = np.zeros(n, dtype=np.int32)
         if self.method == 'implicit':
             self._a = np.zeros(e)
             self._g = np.zeros(e)
             self._d = np.zeros((e, 3))
             self._vecs = [np.zeros((n, 3)) for _ in range(6)]
+
+    def wake_all(self):
+        """Put every node back in the active set (after the state was changed outside)."""
+        n = self.mesh.n_nodes
+        self._nodes[:] = np.arange(n, dtype=np.int32)
+        self.n_active = n
+        if self.active_tol is not None:
+            self._refresh(-1)
+
+    def _refresh(self, contact):
+        m = self.mesh
+        n_old = self.n_active
+        self._old[:n_old] = self._nodes[:n_old]
+        # A symplectic sub-step moves a disturbance one ring; the implicit solve couples all
+        # nodes but its reach decays geometrically per ring: three rings keep the step within
+        # ~1e-9 of the full solve at contact onset (test_integrators).
+        rings = self.substeps if self.method == 'symplectic' else 3
+        self._gen, self.n_active, self.n_active_edges = update_active(
+            m.node_pos, m.node_rest, m.node_vel, self.h, self.active_tol, contact, rings,
+            self._offsets, self._adjacent, self.inc_offsets, self.inc_edges, m.edge_nodes,
+            self._mark, self._gen, self._nodes, n_old, self._elist)
+        # The symplectic path keeps no warm start: its force buffer stands in (harmless).
+        dv = self._vecs[0] if self.method == 'implicit' else self._force
+        p = self._vecs[3] if self.method == 'implicit' else self._force
+        freeze_inactive(self._mark, self._gen, self._old, n_old, m.node_vel, dv, p)
 
     def step(self, contact=-1, target=None):
         """Advance one haptic step; return the (3,) reaction force on `contact` [N].
@@ -338,17 +452,21 @@ class Stepper:
             start = m.node_pos[contact].copy()
         else:
             target = start = np.zeros(3)
+        if self.active_tol is not None:
+            self._refresh(contact)
         if self.method == 'symplectic':
             symplectic_steps(m.node_pos, m.node_vel, m.node_rest, m.node_mass, m.node_kh,
                              m.node_damping, m.edge_nodes, m.edge_rest_length, m.edge_km,
-                             self.h, self.substeps, contact, start, target, self._force)
+                             self.h, self.substeps, contact, start, target, self._force,
+                             self._nodes, self.n_active, self._elist, self.n_active_edges)
         else:
             dv, res, z, p, q, diag = self._vecs
             self.last_cg_iterations = implicit_step(
                 m.node_pos, m.node_vel, m.node_rest, m.node_mass, m.node_kh, m.node_damping,
                 m.edge_nodes, m.edge_rest_length, m.edge_km, self.h, contact, target,
                 self.cg_tol, self.cg_force_tol, self.cg_max_iter, self._force, self._a,
-                self._g, self._d, dv, res, z, p, q, diag)
+                self._g, self._d, dv, res, z, p, q, diag, self._nodes, self.n_active,
+                self._elist, self.n_active_edges)
         if contact < 0:
             return np.zeros(3)
         return self.reaction(contact)

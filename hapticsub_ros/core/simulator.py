@@ -63,13 +63,13 @@ class Counters:
 class _Config:
     """A cached configuration: its refinement, its own mesh state and stepper."""
 
-    def __init__(self, refinement, h, method, scale_bound):
+    def __init__(self, refinement, h, method, scale_bound, active_tol):
         self.refinement = refinement
         self.mesh = refinement.mesh
         if len(refinement.area_nodes):
             # Pick sub-steps for the stiffest constants the table can ask for.
             refinement.scale_area(*scale_bound)
-        self.stepper = Stepper(self.mesh, h, method=method)
+        self.stepper = Stepper(self.mesh, h, method=method, active_tol=active_tol)
         refinement.scale_area(1.0, 1.0)
         self.applied_scales = (1.0, 1.0)
 
@@ -94,10 +94,18 @@ class Simulator:
     switch_margin : float
         Hysteresis of a moving contact, as a fraction of L: the contact moves to another
         node once the tip is this much closer to it than to the current node.
+    sleep_tol : float or None
+        Sleeping threshold as a fraction of L (nodes that stay within it of rest, with all
+        their neighbours, are left out of the step; `integrators.update_active`). None
+        steps every node.
+    sleep_min_nodes : int
+        Sleeping is used from this many coarse nodes up; below, its bookkeeping costs more
+        than it saves (about 7 us a step against a 5 us step on the 127-node patch).
     """
 
     def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
-                 scale_bound=(1.0, 1.0), switch_margin=0.1):
+                 scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
+                 sleep_min_nodes=1000):
         self.coarse = coarse
         self.h = float(h)
         self.rings = int(rings)
@@ -106,6 +114,8 @@ class Simulator:
         self.scale_bound = scale_bound
         self.switch_margin = float(switch_margin)
         self.element_size = coarse.element_size()
+        self.active_tol = None if sleep_tol is None or coarse.n_nodes < sleep_min_nodes \
+            else float(sleep_tol) * self.element_size
         self.topology = Topology(coarse.node_rest, coarse.tri_nodes)
         self.coarse_normals = coarse.vertex_normals()
         self._cache = {}
@@ -124,7 +134,7 @@ class Simulator:
             else:
                 ref = refine(self.coarse, self.topology,
                              self.topology.ring_triangles(node, self.rings))
-            cfg = _Config(ref, self.h, self.method, self.scale_bound)
+            cfg = _Config(ref, self.h, self.method, self.scale_bound, self.active_tol)
             self._cache[node] = cfg
         return cfg
 
@@ -137,6 +147,7 @@ class Simulator:
         new = self._config(node if self.rings else -1)
         if new is not self.config:
             transfer_state(self.config.refinement, self.config.mesh, new.refinement, new.mesh)
+            new.stepper.wake_all()
             self.config = new
         return new
 
@@ -224,6 +235,7 @@ class Simulator:
         for cfg in self._cache.values():
             cfg.mesh.node_pos[:] = cfg.mesh.node_rest
             cfg.mesh.node_vel[:] = 0.0
+            cfg.stepper.wake_all()
 
     def energy(self):
         """(potential, kinetic) energy of the current state [J]."""

@@ -1,0 +1,161 @@
+"""Core timings: haptic step per integrator and mesh size, numpy baseline, subdivision events.
+
+Run:  .venv/bin/python benchmarks/bench_core.py [--quick] [--out docs/benchmarks/core.md]
+Prints a markdown table and writes it to --out. Timings are medians over repeated steps of
+a press held at 2% of the radius on an icosphere (Kh = Km = 60 N/m, total mass 0.1 kg,
+D = 0.5 N s/m in total, as in shared/MEASURED.md), single thread.
+"""
+import argparse
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from numpy_baseline import implicit_step as np_implicit, symplectic_step as np_symplectic  # noqa
+
+from hapticsub_ros.core.integrators import Stepper, choose_method  # noqa: E402
+from hapticsub_ros.core.mesh import flat_patch, icosphere, make_mesh  # noqa: E402
+from hapticsub_ros.core.simulator import Simulator  # noqa: E402
+from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
+
+
+def machine():
+    cpu = platform.processor() or 'unknown CPU'
+    try:
+        with open('/proc/cpuinfo') as fh:
+            cpu = next(line.split(':', 1)[1].strip() for line in fh if 'model name' in line)
+    except (OSError, StopIteration):
+        pass
+    return f'{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}'
+
+
+def timed(fn, repeats):
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        fn()
+        samples.append(time.perf_counter_ns() - t0)
+    s = np.array(samples) / 1e3
+    return float(np.median(s)), float(np.percentile(s, 99))
+
+
+def sphere(sub):
+    v, f = icosphere(sub, 0.1)
+    n = len(v)
+    return make_mesh(v, f, kh=60.0, km=60.0, mass=0.1 / n, damping=0.5 / n, source='icosphere')
+
+
+def bench_integrators(quick):
+    rows = []
+    for sub in ((3, 4, 5) if quick else (3, 4, 5, 6)):
+        base = sphere(sub)
+        n = base.n_nodes
+        target = base.node_rest[0] * 0.98
+        reps = max(20, int(20000 / n)) if not quick else max(10, int(4000 / n))
+        auto, n_sub = choose_method(base, 1e-3)
+        results = {}
+        for method in ('symplectic', 'implicit', 'auto'):
+            m = base.copy()
+            st = Stepper(m, 1e-3, method=method)
+            for _ in range(30):
+                st.step(0, target)
+            results[method] = timed(lambda: st.step(0, target), reps)
+            results[method + '_sub'] = st.substeps
+            results[method + '_cg'] = st.last_cg_iterations
+        m = base.copy()
+        for _ in range(5):
+            np_symplectic(m, 1e-3, n_sub, 0, target)
+        np_sym = timed(lambda: np_symplectic(m, 1e-3, n_sub, 0, target), max(5, reps // 4))
+        m = base.copy()
+        dv = np.zeros_like(m.node_pos)
+        for _ in range(5):
+            np_implicit(m, 1e-3, 0, target, dv)
+        np_imp = timed(lambda: np_implicit(m, 1e-3, 0, target, dv), max(5, reps // 4))
+        rows.append((n, base.n_edges, results, np_sym, np_imp, auto, n_sub))
+    return rows
+
+
+def bench_haptic_step(quick):
+    v, f = flat_patch(6, 0.03)
+    coarse = make_mesh(v, f, kh=60.0, km=60.0, mass=1e-3, damping=0.2, source='flat_patch')
+    out = {}
+    for rings in (0, 1, 2, 3):
+        sim = Simulator(coarse, rings=rings)
+        sim.precompute([0])
+        tip = np.array([0.0, 0.0, -0.015])
+        for _ in range(200):
+            sim.step(tip)
+        out[rings] = timed(lambda: sim.step(tip), 2000 if quick else 20000), sim.mesh.n_nodes
+    return out
+
+
+def bench_events(quick):
+    v, f = flat_patch(6, 0.03)
+    coarse = make_mesh(v, f, kh=60.0, km=60.0, mass=1e-3, damping=0.2, source='flat_patch')
+    topo = Topology(coarse.node_rest, coarse.tri_nodes)
+    rows = {}
+    for rings in (1, 2, 3):
+        build = timed(lambda: refine(coarse, topo, topo.ring_triangles(0, rings)),
+                      20 if quick else 100)
+        sim = Simulator(coarse, rings=rings)
+        sim.precompute([-1, 0])
+        down, up = np.array([0.0, 0.0, -0.01]), np.array([0.0, 0.0, 0.01])
+        sub, coarsen = [], []
+        for _ in range(50 if quick else 300):
+            t0 = time.perf_counter_ns()
+            sim.step(down)
+            sub.append(time.perf_counter_ns() - t0)
+            t0 = time.perf_counter_ns()
+            sim.step(up)
+            coarsen.append(time.perf_counter_ns() - t0)
+        rows[rings] = (build, float(np.median(sub)) / 1e3, float(np.percentile(sub, 99)) / 1e3,
+                       float(np.median(coarsen)) / 1e3, float(np.percentile(coarsen, 99)) / 1e3)
+    return rows
+
+
+def report(quick):
+    lines = [f'# Core benchmarks', '',
+             f'Command: `.venv/bin/python benchmarks/bench_core.py{" --quick" if quick else ""}`',
+             f'Machine: {machine()}. Single thread; median (p99) microseconds.', '']
+    lines += ['## Haptic step on the default scene (flat patch, 6 rings, 127 nodes; press at '
+              'x/L = 0.5, 1 ms step, whole `Simulator.step`)', '',
+              '| rings | fine nodes | median us | p99 us |', '| --- | --- | --- | --- |']
+    for rings, ((med, p99), n) in bench_haptic_step(quick).items():
+        lines.append(f'| {rings} | {n} | {med:.1f} | {p99:.1f} |')
+    lines += ['', '## Integrators against plain numpy (icosphere press, one 1 ms step)', '',
+              '| nodes | edges | symplectic us (sub-steps) | implicit us (CG its) | auto picks | '
+              'auto us | numpy symplectic us | numpy implicit us | speed-up sympl. | '
+              'speed-up impl. |', '| --- ' * 10 + '|']
+    for n, e, r, nps, npi, auto, n_sub in bench_integrators(quick):
+        lines.append(
+            f"| {n} | {e} | {r['symplectic'][0]:.0f} ({r['symplectic_sub']}) | "
+            f"{r['implicit'][0]:.0f} ({r['implicit_cg']}) | {auto} ({n_sub}) | "
+            f"{r['auto'][0]:.0f} | {nps[0]:.0f} | {npi[0]:.0f} | "
+            f"{nps[0] / r['symplectic'][0]:.1f}x | {npi[0] / r['implicit'][0]:.1f}x |")
+    lines += ['', '## Subdivision events (flat patch; build = constructing a configuration, '
+              'event = the haptic step that switches to a cached one)', '',
+              '| rings | build median us | subdivide step median (p99) us | '
+              'coarsen step median (p99) us |', '| --- | --- | --- | --- |']
+    for rings, (build, sm, sp, cm, cp) in bench_events(quick).items():
+        lines.append(f'| {rings} | {build[0]:.0f} | {sm:.0f} ({sp:.0f}) | {cm:.0f} ({cp:.0f}) |')
+    return '\n'.join(lines) + '\n'
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--quick', action='store_true', help='fewer sizes and repetitions')
+    parser.add_argument('--out', default=None, help='markdown file to write')
+    args = parser.parse_args()
+    text = report(args.quick)
+    print(text)
+    if args.out:
+        os.makedirs(os.path.dirname(args.out) or '.', exist_ok=True)
+        with open(args.out, 'w') as fh:
+            fh.write(text)
+
+
+if __name__ == '__main__':
+    main()
