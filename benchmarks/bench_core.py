@@ -16,7 +16,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from numpy_baseline import implicit_step as np_implicit, symplectic_step as np_symplectic  # noqa
 
-from hapticsub_ros.core.integrators import Stepper, choose_method  # noqa: E402
+from hapticsub_ros.core.integrators import Stepper, choose_method, stable_substeps  # noqa: E402
 from hapticsub_ros.core.mesh import flat_patch, icosphere, make_mesh  # noqa: E402
 from hapticsub_ros.core.simulator import Simulator  # noqa: E402
 from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
@@ -56,15 +56,22 @@ def bench_integrators(quick):
         target = base.node_rest[0] * 0.98
         reps = max(20, int(20000 / n)) if not quick else max(10, int(4000 / n))
         auto, n_sub = choose_method(base, 1e-3)
+        n_sub = stable_substeps(base, 1e-3)
         results = {}
-        for method in ('symplectic', 'implicit', 'auto'):
+        tol = 1e-7 * base.element_size()
+        for method, sleep in (('symplectic', None), ('implicit', None), ('auto', None),
+                              ('symplectic', tol), ('implicit', tol)):
+            key = method + ('_sleep' if sleep else '')
             m = base.copy()
-            st = Stepper(m, 1e-3, method=method)
-            for _ in range(30):
-                st.step(0, target)
-            results[method] = timed(lambda: st.step(0, target), reps)
-            results[method + '_sub'] = st.substeps
-            results[method + '_cg'] = st.last_cg_iterations
+            st = Stepper(m, 1e-3, method=method, active_tol=sleep)
+            start = m.node_rest[0].copy()
+            for k in range(300):  # a 0.3 s press ramp, then hold
+                st.step(0, start + (target - start) * min(1.0, k / 150))
+            results[key] = timed(lambda: st.step(0, target), reps)
+            results[key + '_sub'] = st.substeps
+            results[key + '_cg'] = st.last_cg_iterations
+            results[key + '_force'] = st.reaction(0)
+            results[key + '_active'] = st.n_active
         m = base.copy()
         for _ in range(5):
             np_symplectic(m, 1e-3, n_sub, 0, target)
@@ -126,15 +133,23 @@ def report(quick):
     for rings, ((med, p99), n) in bench_haptic_step(quick).items():
         lines.append(f'| {rings} | {n} | {med:.1f} | {p99:.1f} |')
     lines += ['', '## Integrators against plain numpy (icosphere press, one 1 ms step)', '',
-              '| nodes | edges | symplectic us (sub-steps) | implicit us (CG its) | auto picks | '
-              'auto us | numpy symplectic us | numpy implicit us | speed-up sympl. | '
-              'speed-up impl. |', '| --- ' * 10 + '|']
+              'Every node stepped (the reference), then with sleeping (`active_tol` = 1e-7 L: '
+              'nodes at rest with their rings left out); force difference relative to the '
+              'reference after the same press.', '',
+              '| nodes | edges | numpy sympl. us | symplectic us (sub-steps) | numpy impl. us | '
+              'implicit us (CG its) | auto picks | auto us | sympl. sleeping us (awake) | '
+              'impl. sleeping us (awake) | force diff. sleeping |',
+              '| --- ' * 11 + '|']
     for n, e, r, nps, npi, auto, n_sub in bench_integrators(quick):
+        diff = np.linalg.norm(r['implicit_sleep_force'] - r['implicit_force']) / \
+            np.linalg.norm(r['implicit_force'])
         lines.append(
-            f"| {n} | {e} | {r['symplectic'][0]:.0f} ({r['symplectic_sub']}) | "
-            f"{r['implicit'][0]:.0f} ({r['implicit_cg']}) | {auto} ({n_sub}) | "
-            f"{r['auto'][0]:.0f} | {nps[0]:.0f} | {npi[0]:.0f} | "
-            f"{nps[0] / r['symplectic'][0]:.1f}x | {npi[0] / r['implicit'][0]:.1f}x |")
+            f"| {n} | {e} | {nps[0]:.0f} | {r['symplectic'][0]:.0f} ({r['symplectic_sub']}, "
+            f"{nps[0] / r['symplectic'][0]:.1f}x) | {npi[0]:.0f} | "
+            f"{r['implicit'][0]:.0f} ({r['implicit_cg']}, {npi[0] / r['implicit'][0]:.1f}x) | "
+            f"{auto} | {r['auto'][0]:.0f} | "
+            f"{r['symplectic_sleep'][0]:.0f} ({r['symplectic_sleep_active']}) | "
+            f"{r['implicit_sleep'][0]:.0f} ({r['implicit_sleep_active']}) | {diff:.1e} |")
     lines += ['', '## Subdivision events (flat patch; build = constructing a configuration, '
               'event = the haptic step that switches to a cached one)', '',
               '| rings | build median us | subdivide step median (p99) us | '

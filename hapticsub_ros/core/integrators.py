@@ -343,15 +343,24 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, con
     return it
 
 
-def choose_method(mesh, h, *, safety=0.8, max_substeps=6):
-    """Pick ('symplectic', n_sub) or ('implicit', 1) so that a step of h [s] is stable.
+def stable_substeps(mesh, h, *, safety=0.8):
+    """Semi-implicit Euler sub-steps for a stable step of h [s].
 
-    Semi-implicit Euler is stable for h_sub * omega_max < 2; with `safety` it takes
-    n_sub = ceil(h omega_max / (2 safety)) sub-steps. Past `max_substeps` (about the cost of
-    one implicit step with a few CG iterations) the implicit step is cheaper.
+    Stable for h_sub * omega_max < 2; with `safety` that is n_sub = ceil(h omega_max /
+    (2 safety)) (damping is integrated implicitly and sets no limit).
     """
     omega = omega_max_bound(mesh.node_mass, mesh.node_kh, mesh.edge_nodes, mesh.edge_km)
-    n_sub = max(1, math.ceil(h * omega / (2.0 * safety)))
+    return max(1, math.ceil(h * omega / (2.0 * safety)))
+
+
+def choose_method(mesh, h, *, safety=0.8, max_substeps=4):
+    """Pick ('symplectic', n_sub) or ('implicit', 1) so that a step of h [s] is stable.
+
+    Sub-steps as `stable_substeps`; past `max_substeps` the implicit step is cheaper (one
+    implicit step with two CG iterations cost about four sub-steps in
+    benchmarks/bench_core.py).
+    """
+    n_sub = stable_substeps(mesh, h, safety=safety)
     if n_sub <= max_substeps:
         return 'symplectic', n_sub
     return 'implicit', 1
@@ -389,12 +398,12 @@ class Stepper:
         self.cg_force_tol = float(cg_force_tol)
         self.cg_max_iter = int(cg_max_iter)
         self.requested = method
-        auto_method, auto_sub = choose_method(mesh, self.h)
         if method == 'auto':
-            self.method, self.substeps = auto_method, auto_sub
+            self.method, self.substeps = choose_method(mesh, self.h)
         elif method == 'symplectic':
             self.method = 'symplectic'
-            self.substeps = auto_sub if substeps is None else int(substeps)
+            self.substeps = stable_substeps(mesh, self.h) if substeps is None \
+                else int(substeps)
         else:
             self.method, self.substeps = 'implicit', 1
         n, e = mesh.n_nodes, mesh.n_edges
