@@ -29,9 +29,17 @@ def build_parser():
     cal = sub.add_parser('calibrate', help='calibrate a tissue on a scene, write its table')
     cal.add_argument('--tissue', default='paper_default', help='tissue name or file')
     cal.add_argument('--scene', default='flat_patch', help='scene name or file')
-    cal.add_argument('--output', help='parameter file to write')
-    cal.add_argument('--report', metavar='DIR', help='also write CSV tables and figures')
-    cal.set_defaults(func=_not_yet('calibrate', 4))
+    cal.add_argument('--output', default='',
+                     help='parameter file to write (default: the tissue file itself)')
+    cal.add_argument('--report', metavar='DIR', default='',
+                     help='also write CSV tables, figures 5-11 and shape errors to DIR')
+    cal.add_argument('--rings', type=int, nargs='+', default=[1, 2, 3],
+                     help='ring counts to tabulate (default 1 2 3)')
+    cal.add_argument('--points', type=int, default=50, help='x/L grid points (>= 40)')
+    cal.add_argument('--ratio', default='paper',
+                     help="K'm/K'h: 'paper' (= Km/Kh), 'shape' (chosen to keep the "
+                          'deformation shape) or a number')
+    cal.set_defaults(func=_calibrate)
 
     rep = sub.add_parser('replay', help='replay a bag through the core and compare wrenches')
     rep.add_argument('bag', help='rosbag2 folder')
@@ -46,6 +54,19 @@ def build_parser():
     report.add_argument('bag', help='rosbag2 folder')
     report.set_defaults(func=_not_yet('report', 7))
     return parser
+
+
+def _calibrate(args):
+    from hapticsub_ros.calibration_job import CalibrationError, calibrate_tissue
+    from hapticsub_ros.core.config import ConfigError
+    from hapticsub_ros.core.mesh import MeshError
+    try:
+        calibrate_tissue(args.tissue, args.scene, output=args.output, report_dir=args.report,
+                         rings=tuple(args.rings), points=args.points, ratio=args.ratio)
+    except (ConfigError, MeshError, CalibrationError) as exc:
+        print(f'hapticsub calibrate: {exc}', file=sys.stderr)
+        return 2
+    return 0
 
 
 def _demo(args):

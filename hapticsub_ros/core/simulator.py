@@ -240,3 +240,26 @@ class Simulator:
     def energy(self):
         """(potential, kinetic) energy of the current state [J]."""
         return mesh_energy(self.config.mesh)
+
+
+def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
+    """A Simulator for a loaded Scene and Tissue, with the tissue's table for the scene.
+
+    Raises config.ConfigError (naming the tissue file and key) when subdivision is on and
+    the tissue has no table for this scene or ring count.
+    """
+    from hapticsub_ros.core.config import ConfigError
+    from hapticsub_ros.core.lut import LookupTable
+
+    coarse = scene.build_mesh(tissue)
+    rings = scene.rings if rings is None else int(rings)
+    scales, bound = unchanged_scales, (1.0, 1.0)
+    if rings:
+        lut = LookupTable.for_scene(tissue, scene.name)
+        if rings not in lut.rings:
+            raise ConfigError(f"{tissue.path}: key 'lut.{scene.name}.ring{rings}_kh_scale' is "
+                              f'missing (the scene asks for {rings} rings)')
+        scales, bound = lut, lut.bound(rings)
+    return Simulator(coarse, h=scene.time_step, rings=rings,
+                     method=scene.integrator if method is None else method, scales=scales,
+                     scale_bound=bound, **kwargs)

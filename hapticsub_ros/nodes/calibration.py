@@ -1,31 +1,54 @@
 """calibration: writes the look-up table of a tissue as a ROS 2 parameter file."""
 from hapticsub_ros.nodes.runner import run
 
-DOC = ('Calibrates K\'h(x), K\'m(x) of the subdivided area for a tissue on a scene and writes\n'
-       'the tissue parameter file; exits 0 when the file is written.')
-PARAMS = """  scene            scene name or path (default flat_patch)
-  tissue           tissue name or path (default paper_default)
-  output           path of the parameter file to write
-  run_duration_s   stop after this long [s]; 0 = until shut down"""
+DOC = ("Calibrates K'h(x), K'm(x) of the subdivided area for a tissue on a scene and writes\n"
+       'the tissue parameter file; exits 0 when the file is written, 1 with a message if not.')
+PARAMS = """  tissue           tissue name or path (default paper_default)
+  scene            scene name or path (default flat_patch)
+  output           parameter file to write (default: the tissue file itself)
+  report_dir       also write CSV tables and figures there (default: none)
+  rings            ring counts to tabulate (default [1, 2, 3])
+  points           x/L grid points, >= 40 (default 50)
+  ratio            K'm/K'h: paper | shape | a number (default paper)"""
 
 
 def make_node():
     from rclpy.node import Node
 
-    from hapticsub_ros.nodes.params import add_run_duration, declare
+    from hapticsub_ros.nodes.params import declare
 
     class Calibration(Node):
-        """The calibration node (full behaviour: issue 4)."""
+        """Runs one calibration (the same job as `hapticsub calibrate`), then finishes."""
 
         def __init__(self):
             super().__init__('calibration')
-            self.scene = declare(self, 'scene', 'flat_patch', 'scene name or file',
-                                 read_only=True)
-            self.tissue = declare(self, 'tissue', 'paper_default', 'tissue name or file',
-                                  read_only=True)
-            self.output = declare(self, 'output', '', 'parameter file to write',
-                                  read_only=True)
-            add_run_duration(self)
+            ro = dict(read_only=True)
+            self.tissue = declare(self, 'tissue', 'paper_default', 'tissue name or file', **ro)
+            self.scene = declare(self, 'scene', 'flat_patch', 'scene name or file', **ro)
+            self.output = declare(self, 'output', '', 'parameter file to write', **ro)
+            self.report_dir = declare(self, 'report_dir', '', 'report folder', **ro)
+            self.rings = declare(self, 'rings', [1, 2, 3], 'ring counts to tabulate', **ro)
+            self.points = declare(self, 'points', 50, 'x/L grid points (>= 40)', **ro)
+            self.ratio = declare(self, 'ratio', 'paper', "K'm/K'h: paper, shape or a number",
+                                 **ro)
+            self.finished = False
+            self.exit_code = 0
+            self._timer = self.create_timer(0.0, self._run_once)
+
+        def _run_once(self):
+            self._timer.cancel()
+            from hapticsub_ros.calibration_job import CalibrationError, calibrate_tissue
+            from hapticsub_ros.core.config import ConfigError
+            from hapticsub_ros.core.mesh import MeshError
+            try:
+                calibrate_tissue(self.tissue, self.scene, output=self.output,
+                                 report_dir=self.report_dir, rings=tuple(self.rings),
+                                 points=int(self.points), ratio=self.ratio,
+                                 log=self.get_logger().info)
+            except (ConfigError, MeshError, CalibrationError) as exc:
+                self.get_logger().error(str(exc))
+                self.exit_code = 1
+            self.finished = True
 
     return Calibration()
 

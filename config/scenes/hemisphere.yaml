@@ -1,0 +1,15 @@
+# The paper's Figure 12: a triangulated hemisphere pressed at its pole.
+scene:
+  name: hemisphere
+  geometry: {type: hemisphere, subdivisions: 3, radius: 0.15}   # L about 20 mm
+  origin: [0.0, 0.0, 0.0]          # [m] pole at the origin, centre at (0, 0, -radius)
+  tissue: paper_default
+  contact_node: 0                  # the pole
+  rings: 2
+  integrator: auto
+  time_step: 0.001
+  outputs: {haptic: true, mesh: true, record: false}
+  device:
+    backend: scripted
+    trajectory: sweep              # across the pole: the contact moves
+    depth: 0.006

@@ -1,0 +1,110 @@
+"""The calibration job shared by `hapticsub calibrate` and the `calibration` node.
+
+Both call `calibrate_tissue` with the same options, so they write identical files.
+"""
+import os
+
+import numpy as np
+
+from hapticsub_ros.core.calibration import Calibrator, NoSolution, ShapeReference, \
+    check_force, choose_ratio_for_shape, default_grid, lut_entry
+from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue, lut_to_document, \
+    write_tissue
+
+SHAPE_CANDIDATES = (0.25, 0.5, 1.0, 2.0, 4.0)
+PAPER_RATIOS = (4.0, 1.0, 0.25)
+
+
+class CalibrationError(RuntimeError):
+    """The calibration could not produce a complete table."""
+
+
+def parse_ratio(text):
+    """'paper' (q = Km / Kh), 'shape' (chosen for shape), or a positive number."""
+    if text in ('paper', 'shape'):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(f"ratio must be 'paper', 'shape' or a number > 0, got {text!r}") \
+            from None
+    if not value > 0:
+        raise ConfigError(f'ratio must be > 0, got {value:g}')
+    return value
+
+
+def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings=(1, 2, 3),
+                     points=50, ratio='paper', log=print):
+    """Calibrate `tissue_name` on `scene_name`, write the tissue file; return its path.
+
+    The file keeps the tissue's tables for other scenes and replaces this scene's.
+    """
+    if points < 40:
+        raise ConfigError(f'points must be >= 40 (the table grid), got {points}')
+    tissue = load_tissue(tissue_name)
+    scene = load_scene(scene_name)
+    coarse = scene.build_mesh(tissue)
+    cal = Calibrator(coarse, scene.contact_node)
+    grid = default_grid(points)
+    q = _ratio(cal, ratio, max(rings), log)
+    log(f'calibrating {tissue.name} on {scene.name}: {coarse.n_nodes} nodes, '
+        f'L = {cal.element_size * 1e3:.2f} mm, rings {list(rings)}, q = {q:g}, '
+        f'{points} points')
+    result = cal.run(grid, rings=rings, ratios=[q])
+    try:
+        table = lut_entry(result, rings, q)
+    except NoSolution as exc:
+        raise CalibrationError(f'{tissue.path} on {scene.path}: {exc}') from None
+    table['provenance'].update(scene=scene.name, scene_file=os.path.basename(scene.path),
+                               geometry={k: v for k, v in scene.geometry.items()},
+                               ratio_mode=str(ratio))
+    luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
+    luts[scene.name] = table
+    luts = dict(sorted(luts.items()))
+    path = write_tissue(output or tissue.path, tissue, luts)
+    log(f'wrote {path}')
+    if report_dir:
+        from hapticsub_ros.calibration_report import write_report
+        write_report(report_dir, cal, scene, tissue, grid, log=log)
+    return path
+
+
+def _ratio(cal, ratio, rings, log):
+    mode = parse_ratio(ratio) if isinstance(ratio, str) else float(ratio)
+    if mode == 'paper':
+        return cal.km / cal.kh
+    if mode == 'shape':
+        best, results = choose_ratio_for_shape(cal, rings, default_grid(10), SHAPE_CANDIDATES)
+        log('shape error (mean RMS displacement difference / depth) by q: ' + ', '.join(
+            f'{q:g}: {np.nanmean(r[2]):.2e}' for q, r in results.items()))
+        return best
+    return float(mode)
+
+
+def flat_table_error(cal, tissue, grid, rings=(1, 2)):
+    """Force error of the tissue's flat-patch table used on `cal`'s (curved) scene.
+
+    Returns {rings: relative error array} or {} when the tissue has no flat-patch table.
+    """
+    table = tissue.lut.get('flat_patch')
+    if table is None:
+        return {}
+    fc = cal.coarse_force(grid)
+    out = {}
+    for k in rings:
+        if k not in table.kh_scale:
+            continue
+        errors = []
+        for x, f in zip(grid, fc):
+            kh = float(np.interp(x, table.x_over_l, table.kh_scale[k]))
+            km = float(np.interp(x, table.x_over_l, table.km_scale[k]))
+            errors.append(check_force(cal, k, x, kh, km) / f - 1.0)
+        out[k] = np.array(errors)
+    return out
+
+
+def shape_table(cal, grid, rings, ratios):
+    """Shape error of each fixed ratio's calibration: {q: errors over grid}."""
+    reference = ShapeReference(cal)
+    _best, results = choose_ratio_for_shape(cal, rings, grid, ratios, reference=reference)
+    return {q: r[2] for q, r in results.items()}

@@ -1,0 +1,317 @@
+"""Calibration of the subdivided area's spring constants (paper sections 3.2-3.4).
+
+For a contact node C pushed to depth x along the inward normal, the coarse mesh needs force
+Fc(x) (static equilibrium). After k-ring subdivision the area's home constant K'h and mesh
+constant K'm are chosen so that the subdivided mesh needs the same force (paper eq. 4):
+
+- `fixed_ratio` (the paper's recommendation, section 3.2.4): K'm = q K'h with q fixed
+  (default q = Km / Kh); solve for K'h.
+- `eq5`: K'h = Kh N / N' (paper eq. 5); solve for K'm.
+- `kh_unchanged`: K'h = Kh; solve for K'm.
+
+Each unknown is found with Brent's bracketing method on the force residual, which is
+monotone in the unknown; where no bracket exists within the search range the point is
+reported as having no solution (NaN in the table) instead of a wrong value.
+"""
+from dataclasses import dataclass, field
+import datetime
+
+import numpy as np
+from scipy.optimize import brentq
+
+from hapticsub_ros import __version__
+from hapticsub_ros.core.statics import node_force, solve_static
+from hapticsub_ros.core.subdivision import Topology, refine
+
+
+class NoSolution(ValueError):
+    """No constant in the search range reproduces the coarse force."""
+
+
+def default_grid(points=50, low=0.02, high=1.0):
+    """The x / L grid of the tables: `points` evenly spaced values in [low, high]."""
+    return np.round(np.linspace(low, high, points), 12)
+
+
+class PressProblem:
+    """Static press of one node of one mesh, with warm-started equilibrium solves.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The mesh at rest (its constants are changed by `set_constants`).
+    node : int
+        The contact node.
+    direction : (3,) array
+        Unit push direction (the inward normal of the coarse mesh at the node).
+    """
+
+    def __init__(self, mesh, node, direction):
+        self.mesh = mesh
+        self.node = int(node)
+        self.direction = np.asarray(direction, dtype=np.float64)
+        self._guess = {}
+        self.solves = 0
+
+    def solve(self, depth):
+        """Equilibrium positions at `depth` [m] with the current constants."""
+        target = self.mesh.node_rest[self.node] + depth * self.direction
+        key = round(depth, 15)
+        x0 = self._guess.get(key)
+        if x0 is None and self._guess:
+            x0 = self._guess[min(self._guess, key=lambda d: abs(d - key))]
+        result = solve_static(self.mesh, [self.node], target[None, :], x0=x0)
+        self._guess[key] = result.pos
+        self.solves += 1
+        return result.pos
+
+    def force(self, depth):
+        """Reaction force magnitude [N] at `depth` [m] with the current constants."""
+        return float(np.linalg.norm(node_force(self.mesh, self.solve(depth), self.node)))
+
+
+class AreaProblem(PressProblem):
+    """The press on the locally subdivided mesh, with the area's constants as unknowns."""
+
+    def __init__(self, refinement, node, direction, kh, km):
+        super().__init__(refinement.mesh, node, direction)
+        self.refinement = refinement
+        self.kh = kh
+        self.km = km
+
+    def set_constants(self, kh_area, km_area):
+        """K'h on the area's nodes and K'm on its edges [N/m]."""
+        self.refinement.scale_area(kh_area / self.kh, km_area / self.km)
+
+    def force_with(self, depth, kh_area, km_area):
+        """Force magnitude [N] at `depth` with K'h = kh_area, K'm = km_area."""
+        self.set_constants(kh_area, km_area)
+        return self.force(depth)
+
+
+def _solve_monotone(fn, target, guess, *, low=1e-4, high=1e4, rtol=1e-9):
+    """Root of fn(s) = target for fn increasing in s > 0, bracketed around `guess`."""
+    lo, hi = guess / 1.5, guess * 1.5
+    f_lo, f_hi = fn(lo) - target, fn(hi) - target
+    while f_lo > 0.0 and lo > low:
+        lo, f_lo = lo / 3.0, fn(lo / 3.0) - target
+    while f_hi < 0.0 and hi < high:
+        hi, f_hi = hi * 3.0, fn(hi * 3.0) - target
+    if f_lo > 0.0 or f_hi < 0.0:
+        raise NoSolution(f'no value in [{low:g}, {high:g}] gives the target force '
+                         f'{target:.6g} N (range {f_lo + target:.6g}..{f_hi + target:.6g} N)')
+    return brentq(lambda s: fn(s) - target, lo, hi, xtol=1e-14, rtol=rtol, maxiter=200)
+
+
+@dataclass
+class Calibration:
+    """Outcome of calibrating one scene's contact node for one tissue."""
+
+    x_over_l: np.ndarray
+    element_size: float
+    coarse_force: np.ndarray
+    n_area: dict = field(default_factory=dict)         # rings -> (N, N')
+    fixed_ratio: dict = field(default_factory=dict)    # (rings, q) -> (kh_scale, km_scale)
+    eq5: dict = field(default_factory=dict)            # rings -> (kh_scale, km_scale)
+    kh_unchanged: dict = field(default_factory=dict)   # rings -> (kh_scale, km_scale)
+    unchanged_force: dict = field(default_factory=dict)  # rings -> force [N]
+    provenance: dict = field(default_factory=dict)
+
+
+class Calibrator:
+    """Calibrates the area constants around one node of a coarse mesh.
+
+    Parameters
+    ----------
+    coarse : Mesh
+        Coarse mesh at rest with the tissue's constants (uniform Kh, Km).
+    node : int
+        Contact node (the flat patch's centre, the hemisphere's pole, a sampled node).
+    """
+
+    def __init__(self, coarse, node=0):
+        self.coarse = coarse
+        self.node = int(node)
+        self.kh = float(coarse.node_kh[node])
+        self.km = float(np.mean(coarse.edge_km))
+        self.element_size = coarse.element_size()
+        self.direction = -coarse.vertex_normals()[node]
+        self.topology = Topology(coarse.node_rest, coarse.tri_nodes)
+        self._coarse_problem = PressProblem(coarse.copy(), node, self.direction)
+        self._areas = {}
+
+    def area(self, rings):
+        """The AreaProblem of `rings`-ring subdivision (built once)."""
+        if rings not in self._areas:
+            ref = refine(self.coarse, self.topology,
+                         self.topology.ring_triangles(self.node, rings))
+            self._areas[rings] = AreaProblem(ref, self.node, self.direction, self.kh, self.km)
+        return self._areas[rings]
+
+    def coarse_force(self, x_over_l):
+        """Fc at each x / L [N] (paper Figure 5)."""
+        return np.array([self._coarse_problem.force(x * self.element_size) for x in x_over_l])
+
+    def solve_fixed_ratio(self, rings, depth, target, q, guess=1.0):
+        """K'h / Kh with K'm = q K'h that reproduces `target` [N] at `depth` [m]."""
+        area = self.area(rings)
+        return _solve_monotone(lambda s: area.force_with(depth, s * self.kh, q * s * self.kh),
+                               target, guess)
+
+    def solve_km(self, rings, depth, target, kh_area, guess=1.0):
+        """K'm / Km with K'h = kh_area that reproduces `target` [N] at `depth` [m]."""
+        area = self.area(rings)
+        return _solve_monotone(lambda s: area.force_with(depth, kh_area, s * self.km),
+                               target, guess, low=1e-6, high=1e4)
+
+    def run(self, x_over_l, *, rings=(1, 2), ratios=None, methods=('fixed_ratio',),
+            unchanged=False):
+        """Calibrate on the grid `x_over_l`.
+
+        Parameters
+        ----------
+        rings : sequence of int
+        ratios : sequence of float or None
+            Values of q = K'm / K'h for `fixed_ratio` (default just Km / Kh).
+        methods : sequence of str
+            Any of 'fixed_ratio', 'eq5', 'kh_unchanged'.
+        unchanged : bool
+            Also record the subdivided mesh's force with unchanged constants.
+        """
+        grid = np.asarray(x_over_l, dtype=np.float64)
+        ratios = [self.km / self.kh] if ratios is None else list(ratios)
+        fc = self.coarse_force(grid)
+        out = Calibration(x_over_l=grid, element_size=self.element_size, coarse_force=fc)
+        for k in rings:
+            area = self.area(k)
+            n, n_prime = area.refinement.n_area_coarse, area.refinement.n_area_fine
+            out.n_area[k] = (n, n_prime)
+            if unchanged:
+                out.unchanged_force[k] = np.array([
+                    area.force_with(x * self.element_size, self.kh, self.km) for x in grid])
+            if 'fixed_ratio' in methods:
+                for q in ratios:
+                    out.fixed_ratio[(k, q)] = self._sweep(
+                        grid, fc, lambda d, f, g, q=q, k=k: self.solve_fixed_ratio(
+                            k, d, f, q, g), lambda s, q=q: (s, q * s * self.kh / self.km))
+            if 'eq5' in methods:
+                kh5 = self.kh * n / n_prime
+                out.eq5[k] = self._sweep(
+                    grid, fc, lambda d, f, g, k=k: self.solve_km(k, d, f, kh5, g),
+                    lambda s: (n / n_prime, s))
+            if 'kh_unchanged' in methods:
+                out.kh_unchanged[k] = self._sweep(
+                    grid, fc, lambda d, f, g, k=k: self.solve_km(k, d, f, self.kh, g),
+                    lambda s: (1.0, s))
+        out.provenance = {
+            'contact_node': self.node, 'element_size': self.element_size,
+            'coarse_nodes': int(self.coarse.n_nodes), 'rings': list(rings),
+            'ratio_km_over_kh': [float(q) for q in ratios],
+            'force_tolerance': 'brentq rtol 1e-9 on K, statics residual 1e-12 (Kh+Km) L',
+            'date': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d'),
+            'package_version': __version__}
+        return out
+
+    def _sweep(self, grid, fc, solve, to_scales):
+        """Solve each grid point, continuing from the previous root; NaN where none."""
+        kh_s, km_s = np.full(len(grid), np.nan), np.full(len(grid), np.nan)
+        guess = 1.0
+        for i, x in enumerate(grid):
+            try:
+                s = solve(x * self.element_size, fc[i], guess)
+            except NoSolution:
+                continue
+            guess = s
+            kh_s[i], km_s[i] = to_scales(s)
+        return kh_s, km_s
+
+
+def check_force(calibrator, rings, x_over_l, kh_scale, km_scale):
+    """Force of the subdivided mesh with the given scales, solved afresh [N] (for tests)."""
+    area = calibrator.area(rings)
+    fresh = PressProblem(area.refinement.mesh.copy(), calibrator.node, calibrator.direction)
+    area.refinement.scale_area(kh_scale, km_scale, mesh=fresh.mesh)
+    return fresh.force(x_over_l * calibrator.element_size)
+
+
+def lut_entry(calibration, rings_list, q):
+    """The tissue-file table of one scene: grid, scales per ring count, provenance."""
+    table = {'x_over_l': [float(x) for x in calibration.x_over_l]}
+    for k in rings_list:
+        kh, km = calibration.fixed_ratio[(k, q)]
+        if not np.isfinite(kh).all():
+            bad = float(calibration.x_over_l[np.argmax(~np.isfinite(kh))])
+            raise NoSolution(f'{k}-ring calibration has no solution at x/L = {bad:g}')
+        table[f'ring{k}_kh_scale'] = [float(v) for v in kh]
+        table[f'ring{k}_km_scale'] = [float(v) for v in km]
+    table['provenance'] = dict(calibration.provenance, method='fixed_ratio',
+                               ratio_km_over_kh=float(q))
+    return table
+
+
+
+class ShapeReference:
+    """The globally subdivided mesh, calibrated for force with q = Km / Kh: the reference
+    deformation against which a local subdivision's shape is measured (beyond the paper)."""
+
+    def __init__(self, calibrator):
+        self.cal = calibrator
+        topo = calibrator.topology
+        ref = refine(calibrator.coarse, topo, np.ones(len(topo.faces), dtype=bool))
+        self.area = AreaProblem(ref, calibrator.node, calibrator.direction, calibrator.kh,
+                                calibrator.km)
+        self._cache = {}
+
+    def displacement(self, x_over_l, target_force):
+        """Displacement field (N_global, 3) [m] of the calibrated global mesh at x / L."""
+        key = round(float(x_over_l), 12)
+        if key not in self._cache:
+            cal = self.cal
+            depth = x_over_l * cal.element_size
+            q = cal.km / cal.kh
+            s = _solve_monotone(lambda v: self.area.force_with(depth, v * cal.kh,
+                                                               q * v * cal.kh),
+                                target_force, 1.0)
+            self.area.set_constants(s * cal.kh, q * s * cal.kh)
+            pos = self.area.solve(depth)
+            self._cache[key] = pos - self.area.mesh.node_rest
+        return self._cache[key]
+
+
+def shape_error(calibrator, reference, rings, x_over_l, target_force, kh_scale, km_scale):
+    """RMS difference of the area's displacement from the global reference, over x [-].
+
+    Compared on the fine nodes of the local area (they exist in both meshes, same keys).
+    """
+    area = calibrator.area(rings)
+    depth = x_over_l * calibrator.element_size
+    area.set_constants(kh_scale * calibrator.kh, km_scale * calibrator.km)
+    u_local = area.solve(depth) - area.mesh.node_rest
+    u_ref = reference.displacement(x_over_l, target_force)
+    nodes = area.refinement.area_nodes
+    keys = area.refinement.keys[nodes]
+    ref_index = np.searchsorted(reference.area.refinement.keys, keys)
+    diff = u_local[nodes] - u_ref[ref_index]
+    return float(np.sqrt(np.mean(np.sum(diff ** 2, axis=1))) / depth)
+
+
+def choose_ratio_for_shape(calibrator, rings, x_over_l, candidates, *, reference=None):
+    """q = K'm / K'h among `candidates` whose force-calibrated table best keeps the shape.
+
+    Each candidate is calibrated for force (fixed_ratio); its shape error is the mean of
+    `shape_error` over the grid. Returns (best q, {q: (kh_scale, km_scale, shape errors)}).
+    """
+    reference = reference or ShapeReference(calibrator)
+    grid = np.asarray(x_over_l, dtype=np.float64)
+    fc = calibrator.coarse_force(grid)
+    results = {}
+    for q in candidates:
+        kh_s, km_s = calibrator._sweep(
+            grid, fc, lambda d, f, g, q=q: calibrator.solve_fixed_ratio(rings, d, f, q, g),
+            lambda s, q=q: (s, q * s * calibrator.kh / calibrator.km))
+        errors = np.array([shape_error(calibrator, reference, rings, x, f, a, b)
+                           if np.isfinite(a) else np.nan
+                           for x, f, a, b in zip(grid, fc, kh_s, km_s)])
+        results[q] = (kh_s, km_s, errors)
+    best = min(results, key=lambda q: np.nanmean(results[q][2]))
+    return best, results

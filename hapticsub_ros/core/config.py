@@ -1,0 +1,346 @@
+"""Tissue and scene files: loading, validation, and building the mesh they describe.
+
+Tissue file: a ROS 2 parameter file (`/**: {ros__parameters: {...}}`), SI units, loadable
+with `--ros-args --params-file`:
+
+    /**:
+      ros__parameters:
+        tissue:
+          name: paper_default
+          home_stiffness: 60.0      # Kh [N/m]
+          mesh_stiffness: 60.0      # Km [N/m]
+          node_mass: 0.001          # m [kg]
+          damping: 0.2              # D [N s/m] per node
+        lut:                        # one table per scene it was calibrated on
+          flat_patch:
+            x_over_l: [...]         # strictly increasing, > 0
+            ring1_kh_scale: [...]   # K'h / Kh
+            ring1_km_scale: [...]   # K'm / Km
+            ...
+            provenance: {...}
+
+Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, outputs).
+Every error names the file and the key.
+"""
+from dataclasses import dataclass, field
+import math
+import os
+
+import numpy as np
+import yaml
+
+from hapticsub_ros.core.mesh import flat_patch, hemisphere, load_mesh, make_mesh
+
+
+class ConfigError(ValueError):
+    """A tissue or scene file that cannot be used; the message names the file and key."""
+
+
+def package_root():
+    """Folder holding `config/` (the source tree, or the installed share folder)."""
+    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    if os.path.isdir(os.path.join(here, 'config')):
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return get_package_share_directory('hapticsub_ros')
+    except (ImportError, LookupError):
+        return here
+
+
+def resolve(kind, name):
+    """Path of a tissue or scene given by name (config/<kind>s/NAME.yaml) or by path."""
+    if os.sep in name or name.endswith(('.yaml', '.yml')):
+        return os.path.abspath(name)
+    return os.path.join(package_root(), 'config', f'{kind}s', f'{name}.yaml')
+
+
+def _read_yaml(path, kind):
+    if not os.path.isfile(path):
+        raise ConfigError(f'{path}: no such {kind} file')
+    try:
+        with open(path, encoding='utf-8') as fh:
+            data = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping at the top level')
+    return data
+
+
+def _get(path, mapping, key, kind, *, default=None, required=True, where=''):
+    full = f'{where}{key}'
+    if key not in mapping:
+        if required:
+            raise ConfigError(f"{path}: key '{full}' is missing")
+        return default
+    value = mapping[key]
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{path}: key '{full}' must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{path}: key '{full}' must be finite, got {value!r}")
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: key '{full}' must be an integer, got {value!r}")
+    elif kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: key '{full}' must be a string, got {value!r}")
+    elif kind is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path}: key '{full}' must be a mapping, got {value!r}")
+    elif kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: key '{full}' must be true or false, got {value!r}")
+    elif kind is list:
+        if not isinstance(value, list) or not value:
+            raise ConfigError(f"{path}: key '{full}' must be a non-empty list, got {value!r}")
+        try:
+            value = np.array([float(v) for v in value if not isinstance(v, bool)])
+        except (TypeError, ValueError):
+            raise ConfigError(f"{path}: key '{full}' must be a list of numbers") from None
+        if len(value) != len(mapping[key]) or not np.isfinite(value).all():
+            raise ConfigError(f"{path}: key '{full}' must be a list of finite numbers")
+    return value
+
+
+def _in_range(path, key, value, low, high, unit):
+    if not low <= value <= high:
+        raise ConfigError(f"{path}: key '{key}' must be in [{low:g}, {high:g}] {unit}, "
+                          f"got {value:g} (SI units: {unit})")
+    return value
+
+
+@dataclass
+class LutTable:
+    """One calibrated table: K'h / Kh and K'm / Km against x / L for each ring count."""
+
+    x_over_l: np.ndarray
+    kh_scale: dict
+    km_scale: dict
+    provenance: dict = field(default_factory=dict)
+
+
+@dataclass
+class Tissue:
+    """Tissue constants (SI) and its calibrated look-up tables per scene."""
+
+    name: str
+    home_stiffness: float   # Kh [N/m]
+    mesh_stiffness: float   # Km [N/m]
+    node_mass: float        # m [kg]
+    damping: float          # D [N s/m]
+    description: str = ''
+    source: str = ''
+    lut: dict = field(default_factory=dict)
+    path: str = ''
+
+
+def load_tissue(name_or_path):
+    """Read and validate a tissue parameter file (see the module docstring)."""
+    path = resolve('tissue', name_or_path)
+    data = _read_yaml(path, 'tissue')
+    if len(data) != 1:
+        raise ConfigError(f"{path}: expected one node key (such as '/**') at the top level")
+    node_key = next(iter(data))
+    params = data[node_key]
+    if not isinstance(params, dict) or 'ros__parameters' not in params:
+        raise ConfigError(f"{path}: key '{node_key}.ros__parameters' is missing")
+    params = _get(path, params, 'ros__parameters', dict, where=f'{node_key}.')
+    t = _get(path, params, 'tissue', dict)
+    w = 'tissue.'
+    tissue = Tissue(
+        name=_get(path, t, 'name', str, where=w),
+        home_stiffness=_in_range(path, w + 'home_stiffness',
+                                 _get(path, t, 'home_stiffness', float, where=w),
+                                 1e-6, 1e7, 'N/m'),
+        mesh_stiffness=_in_range(path, w + 'mesh_stiffness',
+                                 _get(path, t, 'mesh_stiffness', float, where=w),
+                                 0.0, 1e7, 'N/m'),
+        node_mass=_in_range(path, w + 'node_mass', _get(path, t, 'node_mass', float, where=w),
+                            1e-9, 10.0, 'kg'),
+        damping=_in_range(path, w + 'damping', _get(path, t, 'damping', float, where=w),
+                          0.0, 1e4, 'N s/m'),
+        description=_get(path, t, 'description', str, required=False, default='', where=w),
+        source=_get(path, t, 'source', str, required=False, default='', where=w),
+        path=path)
+    luts = _get(path, params, 'lut', dict, required=False, default={})
+    for scene, table in luts.items():
+        tissue.lut[scene] = _parse_lut(path, f'lut.{scene}.', table)
+    return tissue
+
+
+def _parse_lut(path, where, table):
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: key '{where[:-1]}' must be a mapping")
+    grid = _get(path, table, 'x_over_l', list, where=where)
+    if (grid <= 0).any() or (np.diff(grid) <= 0).any():
+        bad = int(np.argmax(np.concatenate([[grid[0] <= 0], np.diff(grid) <= 0])))
+        raise ConfigError(f"{path}: key '{where}x_over_l' must be positive and strictly "
+                          f"increasing (entry {bad} = {grid[bad]:g} breaks it)")
+    kh, km = {}, {}
+    for key in table:
+        if key.startswith('ring') and key.endswith('_kh_scale'):
+            rings = key[4:-9]
+            if not rings.isdigit() or int(rings) < 1:
+                raise ConfigError(f"{path}: key '{where}{key}' names no ring count")
+            k = int(rings)
+            kh[k] = _get(path, table, key, list, where=where)
+            km[k] = _get(path, table, f'ring{k}_km_scale', list, where=where)
+            for name, arr in ((key, kh[k]), (f'ring{k}_km_scale', km[k])):
+                if len(arr) != len(grid):
+                    raise ConfigError(f"{path}: key '{where}{name}' has {len(arr)} entries, "
+                                      f"'{where}x_over_l' has {len(grid)}")
+                if (arr <= 0).any():
+                    raise ConfigError(f"{path}: key '{where}{name}' must be > 0 everywhere, "
+                                      f"got {arr.min():g}")
+    if not kh:
+        raise ConfigError(f"{path}: key '{where}ring1_kh_scale' (or another ring count) "
+                          'is missing')
+    prov = table.get('provenance', {})
+    return LutTable(grid, kh, km, prov if isinstance(prov, dict) else {})
+
+
+@dataclass
+class Scene:
+    """A scene: geometry, tissue, subdivision and what it runs and publishes."""
+
+    name: str
+    geometry: dict
+    tissue: str
+    rings: int = 2
+    integrator: str = 'auto'
+    time_step: float = 1e-3
+    origin: tuple = (0.0, 0.0, 0.0)
+    contact_node: int = 0
+    outputs: dict = field(default_factory=dict)
+    device: dict = field(default_factory=dict)
+    path: str = ''
+
+    def build_vertices_faces(self):
+        """(vertices, faces) of the scene geometry, in stylus_base (origin applied)."""
+        g = self.geometry
+        kind = g['type']
+        if kind == 'flat_patch':
+            v, f = flat_patch(int(g.get('rings', 6)), float(g.get('element_size', 0.03)))
+        elif kind == 'hemisphere':
+            v, f = hemisphere(int(g.get('subdivisions', 2)), float(g.get('radius', 0.1)))
+        else:
+            mesh_path = g['file']
+            if not os.path.isabs(mesh_path):
+                mesh_path = os.path.join(os.path.dirname(self.path), mesh_path)
+            v, f = load_mesh(mesh_path, scale=float(g.get('scale', 1.0)))
+        return v + np.asarray(self.origin, dtype=np.float64), f
+
+    def build_mesh(self, tissue):
+        """The coarse Mesh at rest with the tissue's constants."""
+        v, f = self.build_vertices_faces()
+        return make_mesh(v, f, kh=tissue.home_stiffness, km=tissue.mesh_stiffness,
+                         mass=tissue.node_mass, damping=tissue.damping, source=self.path)
+
+
+GEOMETRIES = {'flat_patch': {'rings': int, 'element_size': float},
+              'hemisphere': {'subdivisions': int, 'radius': float},
+              'mesh_file': {'file': str, 'scale': float}}
+INTEGRATORS = ('auto', 'symplectic', 'implicit')
+
+
+def load_scene(name_or_path):
+    """Read and validate a scene file."""
+    path = resolve('scene', name_or_path)
+    data = _read_yaml(path, 'scene')
+    s = _get(path, data, 'scene', dict)
+    w = 'scene.'
+    geometry = _get(path, s, 'geometry', dict, where=w)
+    kind = _get(path, geometry, 'type', str, where=w + 'geometry.')
+    if kind not in GEOMETRIES:
+        raise ConfigError(f"{path}: key 'scene.geometry.type' must be one of "
+                          f"{sorted(GEOMETRIES)}, got {kind!r}")
+    for key, typ in GEOMETRIES[kind].items():
+        required = kind == 'mesh_file' and key == 'file'
+        value = _get(path, geometry, key, typ, required=required, where=w + 'geometry.')
+        if typ in (int, float) and value is not None and value <= 0:
+            raise ConfigError(f"{path}: key 'scene.geometry.{key}' must be > 0, got {value}")
+    rings = _get(path, s, 'rings', int, required=False, default=2, where=w)
+    if not 0 <= rings <= 4:
+        raise ConfigError(f"{path}: key 'scene.rings' must be in 0..4, got {rings}")
+    integrator = _get(path, s, 'integrator', str, required=False, default='auto', where=w)
+    if integrator not in INTEGRATORS:
+        raise ConfigError(f"{path}: key 'scene.integrator' must be one of {INTEGRATORS}, "
+                          f"got {integrator!r}")
+    dt = _in_range(path, w + 'time_step', _get(path, s, 'time_step', float, required=False,
+                                                default=1e-3, where=w), 1e-5, 0.01, 's')
+    origin = s.get('origin', [0.0, 0.0, 0.0])
+    if not (isinstance(origin, list) and len(origin) == 3
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in origin)):
+        raise ConfigError(f"{path}: key 'scene.origin' must be a list of three numbers [m]")
+    outputs = _get(path, s, 'outputs', dict, required=False, default={}, where=w)
+    for key in outputs:
+        if key not in ('haptic', 'mesh', 'record'):
+            raise ConfigError(f"{path}: key 'scene.outputs.{key}' is unknown "
+                              "(haptic, mesh, record)")
+        _get(path, outputs, key, bool, where=w + 'outputs.')
+    return Scene(name=_get(path, s, 'name', str, required=False,
+                           default=os.path.splitext(os.path.basename(path))[0], where=w),
+                 geometry=geometry, tissue=_get(path, s, 'tissue', str, where=w),
+                 rings=rings, integrator=integrator, time_step=dt,
+                 origin=tuple(float(v) for v in origin),
+                 contact_node=_get(path, s, 'contact_node', int, required=False, default=0,
+                                   where=w),
+                 outputs={'haptic': True, 'mesh': True, 'record': False, **outputs},
+                 device=_get(path, s, 'device', dict, required=False, default={}, where=w),
+                 path=path)
+
+
+def tissue_document(tissue, luts):
+    """The parameter-file mapping of a tissue with its tables (`luts`: scene -> table)."""
+    t = {'name': tissue.name}
+    if tissue.description:
+        t['description'] = tissue.description
+    if tissue.source:
+        t['source'] = tissue.source
+    t.update(home_stiffness=tissue.home_stiffness, mesh_stiffness=tissue.mesh_stiffness,
+             node_mass=tissue.node_mass, damping=tissue.damping)
+    return {'/**': {'ros__parameters': {'tissue': t, 'lut': luts}}}
+
+
+HEADER = """# hapticsub_ros tissue parameter file (ROS 2 --params-file format), SI units:
+#   home_stiffness Kh [N/m], mesh_stiffness Km [N/m], node_mass m [kg], damping D [N s/m].
+# lut.<scene>: calibrated K'h/Kh and K'm/Km of the subdivided area against x/L
+# (x: contact depth [m], L: the scene's coarse element size [m]), written by
+# `hapticsub calibrate` / `ros2 run hapticsub_ros calibration`; see docs/calibration.md.
+"""
+
+
+class _Dumper(yaml.SafeDumper):
+    """Block-style mappings, flow-style lists: tables stay readable."""
+
+
+_Dumper.add_representer(list, lambda d, v: d.represent_sequence(
+    'tag:yaml.org,2002:seq', v, flow_style=True))
+_Dumper.add_representer(dict, lambda d, v: d.represent_mapping(
+    'tag:yaml.org,2002:map', v.items(), flow_style=False))
+
+
+def write_tissue(path, tissue, luts):
+    """Write a tissue parameter file atomically (a crash never leaves half a file)."""
+    text = HEADER + yaml.dump(tissue_document(tissue, luts), Dumper=_Dumper, sort_keys=False,
+                              width=96)
+    tmp = f'{path}.tmp'
+    with open(tmp, 'w', encoding='utf-8') as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+    load_tissue(path)  # what was written must read back
+    return path
+
+
+def lut_to_document(table):
+    """A LutTable back to its file mapping."""
+    doc = {'x_over_l': [float(x) for x in table.x_over_l]}
+    for k in sorted(table.kh_scale):
+        doc[f'ring{k}_kh_scale'] = [float(v) for v in table.kh_scale[k]]
+        doc[f'ring{k}_km_scale'] = [float(v) for v in table.km_scale[k]]
+    if table.provenance:
+        doc['provenance'] = table.provenance
+    return doc

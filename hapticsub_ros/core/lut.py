@@ -1,0 +1,65 @@
+"""The calibrated look-up table at run time: K'h / Kh and K'm / Km at the contact depth.
+
+Interpolation is piecewise linear in x / L between grid points. Its error is second order:
+|e| <= (dx^2 / 8) max |s''| for a scale curve s(x/L) on a grid of spacing dx; on the shipped
+tables (dx = 0.02) the force error between grid points is measured by
+`test_calibration.py::test_force_between_grid_points_within_one_percent`. Outside the grid
+the first or last entry is used (clamped) and the clamp is counted.
+"""
+import numpy as np
+
+from hapticsub_ros.core.config import ConfigError
+
+
+class LookupTable:
+    """Run-time look-up of the subdivided area's spring constants.
+
+    Parameters
+    ----------
+    table : config.LutTable
+        Grid and scales per ring count.
+    source : str
+        Where the table came from (for error messages).
+    """
+
+    def __init__(self, table, *, source='table'):
+        self.table = table
+        self.source = source
+        self.grid = np.asarray(table.x_over_l, dtype=np.float64)
+        self.kh = {k: np.asarray(v, dtype=np.float64) for k, v in table.kh_scale.items()}
+        self.km = {k: np.asarray(v, dtype=np.float64) for k, v in table.km_scale.items()}
+        self.clamped_low = 0
+        self.clamped_high = 0
+        self.lookups = 0
+
+    @property
+    def rings(self):
+        """Ring counts the table holds."""
+        return sorted(self.kh)
+
+    def bound(self, rings):
+        """Largest (K'h / Kh, K'm / Km) the table can return for `rings`."""
+        return float(self.kh[rings].max()), float(self.km[rings].max())
+
+    def __call__(self, rings, x_over_l):
+        """(K'h / Kh, K'm / Km) at depth x / L, interpolated linearly, clamped to the grid."""
+        if rings not in self.kh:
+            raise ConfigError(f'{self.source}: no table for {rings} rings '
+                              f'(has {self.rings})')
+        self.lookups += 1
+        if x_over_l < self.grid[0]:
+            self.clamped_low += 1
+        elif x_over_l > self.grid[-1]:
+            self.clamped_high += 1
+        return (float(np.interp(x_over_l, self.grid, self.kh[rings])),
+                float(np.interp(x_over_l, self.grid, self.km[rings])))
+
+    @classmethod
+    def for_scene(cls, tissue, scene_name):
+        """The table a tissue holds for a scene, or a ConfigError naming file and key."""
+        if scene_name not in tissue.lut:
+            raise ConfigError(f"{tissue.path}: key 'lut.{scene_name}' is missing: the tissue "
+                              f"'{tissue.name}' is not calibrated for scene '{scene_name}' "
+                              f"(run: hapticsub calibrate --tissue {tissue.name} "
+                              f"--scene {scene_name})")
+        return cls(tissue.lut[scene_name], source=f'{tissue.path}: lut.{scene_name}')

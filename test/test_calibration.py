@@ -1,0 +1,201 @@
+"""Calibration: shipped tables reproduce the coarse force (checked with fresh statics solves),
+the paper's limits, the look-up table, and tissue files that name their errors."""
+import os
+import subprocess
+
+import numpy as np
+import pytest
+import yaml
+
+from hapticsub_ros.core.calibration import Calibrator, NoSolution, check_force, default_grid, \
+    _solve_monotone
+from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.lut import LookupTable
+
+from meshes import patch
+from ros_helpers import executable
+
+SCENES = ['flat_patch', 'hemisphere']
+TISSUES = ['paper_default', 'soft_fat', 'stiff_muscle']
+
+
+@pytest.fixture(scope='module')
+def calibrators():
+    tissue = load_tissue('paper_default')
+    out = {}
+    for name in SCENES:
+        scene = load_scene(name)
+        out[name] = (Calibrator(scene.build_mesh(tissue), scene.contact_node),
+                     LookupTable.for_scene(tissue, name))
+    return out
+
+
+@pytest.mark.parametrize('scene', SCENES)
+@pytest.mark.parametrize('rings', [1, 2])
+def test_shipped_table_reproduces_coarse_force_within_half_percent(calibrators, scene, rings):
+    cal, lut = calibrators[scene]
+    grid = lut.grid
+    fc = cal.coarse_force(grid)
+    errors = [check_force(cal, rings, x, lut.kh[rings][i], lut.km[rings][i]) / fc[i] - 1
+              for i, x in enumerate(grid)]
+    assert len(grid) >= 40
+    assert np.max(np.abs(errors)) < 0.005, f'worst {np.max(np.abs(errors)):.2e}'
+
+
+@pytest.mark.parametrize('scene', SCENES)
+@pytest.mark.parametrize('rings', [1, 2])
+def test_force_between_grid_points_within_one_percent(calibrators, scene, rings):
+    cal, lut = calibrators[scene]
+    mids = 0.5 * (lut.grid[1:] + lut.grid[:-1])
+    fc = cal.coarse_force(mids)
+    errors = []
+    for x, f in zip(mids, fc):
+        kh, km = lut(rings, x)
+        errors.append(check_force(cal, rings, x, kh, km) / f - 1)
+    assert np.max(np.abs(errors)) < 0.01, f'worst {np.max(np.abs(errors)):.2e}'
+
+
+@pytest.mark.parametrize('tissue', TISSUES)
+def test_every_shipped_tissue_has_tables_for_every_shipped_scene(tissue):
+    t = load_tissue(tissue)
+    for scene in SCENES:
+        lut = LookupTable.for_scene(t, scene)
+        assert {1, 2} <= set(lut.rings)
+        assert len(lut.grid) >= 40
+        assert lut.table.provenance.get('scene') == scene
+
+
+def test_fixed_ratio_tends_to_one_and_eq5_blows_up_as_depth_vanishes():
+    cal = Calibrator(patch(4), 0)
+    res = cal.run([0.01, 0.5], rings=(1,), methods=('fixed_ratio', 'eq5'))
+    kh, _ = res.fixed_ratio[(1, 1.0)]
+    assert kh[0] == pytest.approx(1.0, abs=0.01)
+    assert kh[1] < 0.9
+    _, km5 = res.eq5[1]
+    assert km5[0] > 50 * km5[1]
+
+
+def test_a_target_no_constant_reaches_is_reported_not_invented():
+    with pytest.raises(NoSolution, match='no value'):
+        _solve_monotone(lambda s: min(s, 2.0), 5.0, 1.0)
+    cal = Calibrator(patch(3), 0)
+    area = cal.area(1)
+    # More force than any K'h up to 1e4 Kh can give at this depth: NaN, not a number.
+    kh, km = cal._sweep(np.array([0.5]), np.array([1e9]),
+                        lambda d, f, g: cal.solve_fixed_ratio(1, d, f, 1.0, g),
+                        lambda s: (s, s))
+    assert np.isnan(kh[0]) and np.isnan(km[0])
+    assert area.refinement.n_area_fine == 19
+
+
+def test_lookup_table_interpolates_linearly_and_counts_clamps():
+    lut = LookupTable.for_scene(load_tissue('paper_default'), 'flat_patch')
+    g, kh = lut.grid, lut.kh[2]
+    mid = 0.5 * (g[3] + g[4])
+    assert lut(2, mid)[0] == pytest.approx(0.5 * (kh[3] + kh[4]))
+    assert lut(2, 0.0)[0] == kh[0] and lut(2, 5.0)[0] == kh[-1]
+    assert (lut.clamped_low, lut.clamped_high, lut.lookups) == (1, 1, 3)
+    with pytest.raises(ConfigError, match='no table for 7 rings'):
+        lut(7, 0.5)
+
+
+def _tissue_text(**tissue):
+    body = {'name': 'bad', 'home_stiffness': 60.0, 'mesh_stiffness': 60.0,
+            'node_mass': 0.001, 'damping': 0.2}
+    body.update(tissue)
+    body = {k: v for k, v in body.items() if v is not None}
+    return {'/**': {'ros__parameters': {'tissue': body}}}
+
+
+MALFORMED = {
+    'missing key': (_tissue_text(mesh_stiffness=None), "'tissue.mesh_stiffness' is missing"),
+    'wrong type': (_tissue_text(home_stiffness='stiff'), "'tissue.home_stiffness' must be a number"),
+    'negative': (_tissue_text(home_stiffness=-3.0), "'tissue.home_stiffness' must be in"),
+    'negative mass': (_tissue_text(node_mass=-1.0), "'tissue.node_mass' must be in"),
+}
+
+
+@pytest.mark.parametrize('case', sorted(MALFORMED))
+def test_malformed_tissue_file_names_file_and_key(tmp_path, case):
+    doc, message = MALFORMED[case]
+    path = tmp_path / 'bad.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ConfigError) as err:
+        load_tissue(str(path))
+    assert str(path) in str(err.value) and message in str(err.value)
+
+
+def test_non_monotone_grid_names_file_and_key(tmp_path):
+    doc = _tissue_text()
+    doc['/**']['ros__parameters']['lut'] = {'flat_patch': {
+        'x_over_l': [0.1, 0.3, 0.2], 'ring1_kh_scale': [1, 1, 1], 'ring1_km_scale': [1, 1, 1]}}
+    path = tmp_path / 'grid.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ConfigError) as err:
+        load_tissue(str(path))
+    assert str(path) in str(err.value)
+    assert "'lut.flat_patch.x_over_l' must be positive and strictly increasing" in str(err.value)
+
+
+def test_table_length_mismatch_names_the_key(tmp_path):
+    doc = _tissue_text()
+    doc['/**']['ros__parameters']['lut'] = {'flat_patch': {
+        'x_over_l': [0.1, 0.2], 'ring1_kh_scale': [1, 1, 1], 'ring1_km_scale': [1, 1]}}
+    path = tmp_path / 'len.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ConfigError, match="'lut.flat_patch.ring1_kh_scale' has 3 entries"):
+        load_tissue(str(path))
+
+
+SMALL_SCENE = """scene:
+  name: small_patch
+  geometry: {type: flat_patch, rings: 3, element_size: 0.03}
+  tissue: paper_default
+  rings: 1
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.dds
+def test_node_and_offline_tool_write_identical_files(tmp_path):
+    scene = tmp_path / 'small_patch.yaml'
+    scene.write_text(SMALL_SCENE)
+    tissue = os.path.join(os.path.dirname(__file__), '..', 'config', 'tissues', 'soft_fat.yaml')
+    offline, node = tmp_path / 'offline.yaml', tmp_path / 'node.yaml'
+    result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', tissue,
+                             '--scene', str(scene), '--output', str(offline), '--rings', '1',
+                             '--points', '40'], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    result = subprocess.run([executable('calibration'), '--ros-args', '-p', f'tissue:={tissue}',
+                             '-p', f'scene:={scene}', '-p', f'output:={node}',
+                             '-p', 'rings:=[1]', '-p', 'points:=40'],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert offline.read_bytes() == node.read_bytes()
+    assert 'small_patch' in load_tissue(str(node)).lut
+
+
+@pytest.mark.dds
+def test_calibration_node_exits_non_zero_naming_a_bad_file(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(yaml.safe_dump(_tissue_text(damping='lots')))
+    result = subprocess.run([executable('calibration'), '--ros-args', '-p', f'tissue:={bad}',
+                             '-p', f'output:={tmp_path / "out.yaml"}'],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+    assert str(bad) in result.stderr and "'tissue.damping'" in result.stderr
+    assert not (tmp_path / 'out.yaml').exists()
+
+
+def test_offline_tool_exits_non_zero_naming_a_bad_file(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(yaml.safe_dump(_tissue_text(home_stiffness=None)))
+    result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', str(bad)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert str(bad) in result.stderr and "'tissue.home_stiffness' is missing" in result.stderr
+
+
+def test_default_grid_has_fifty_points_from_two_percent_to_one():
+    g = default_grid()
+    assert len(g) == 50 and g[0] == 0.02 and g[-1] == 1.0
