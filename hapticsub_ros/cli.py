@@ -23,7 +23,7 @@ def build_parser():
     demo = sub.add_parser('demo', help='run the main job on the embedded default scene')
     demo.add_argument('--out', default='out/demo', help='folder for the summary and figures')
     demo.add_argument('--scene', default='flat_patch', help='scene name or file')
-    demo.add_argument('--tissue', default='paper_default', help='tissue name or file')
+    demo.add_argument('--tissue', default='', help="tissue name or file ('' = the scene's)")
     demo.set_defaults(func=_demo)
 
     cal = sub.add_parser('calibrate', help='calibrate a tissue on a scene, write its table')

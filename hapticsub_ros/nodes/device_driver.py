@@ -1,28 +1,214 @@
 """device_driver: publishes stylus poses (and buttons) and commands the device force."""
+import json
+import time
+
 from hapticsub_ros.nodes.runner import run
 
-DOC = ('Publishes stylus/pose at rate_hz from the chosen backend and commands the device force\n'
-       'from tissue/wrench (ramped to zero when the simulation stalls).')
-PARAMS = """  backend          scripted | bag | openhaptics (default scripted)
-  rate_hz          pose rate [Hz] (default 1000)
-  run_duration_s   stop after this long [s]; 0 = until shut down"""
+DOC = ('Publishes stylus/pose at rate_hz from the chosen backend (scripted, bag, openhaptics)\n'
+       'and commands the device force from tissue/wrench: clamped to max_force_n, rate-limited,\n'
+       'and ramped to zero when no wrench arrives within wrench_timeout_s.')
+PARAMS = """  backend            scripted | bag | openhaptics (default scripted)
+  rate_hz            pose rate [Hz] (default 1000)
+  scene              scene whose device section and contact node set the script ('' = none)
+  trajectory         press | sweep | poke | random_walk (scripted; default from the scene)
+  depth              scripted depth below the surface [m]
+  ramp_s, hold_s     scripted ramp and hold durations [s]
+  seed               random-walk seed
+  bag_path, bag_rate bag backend: rosbag2 folder and replay speed factor
+  max_force_n        force clamp [N] (default 8)
+  wrench_timeout_s   stale-wrench timeout [s] (default 0.05)
+  ramp_down_s        ramp of the force to zero once stale [s] (default 0.1)
+  wait_subscribers   hold a finite script (scripted, bag) until this many subscribers
+                     of stylus/pose and a tissue/wrench publisher are matched (default 1)
+  wait_timeout_s     give up waiting after this long and start anyway [s] (default 20)
+  stats_file         write round-trip latencies and counts there at exit ('' = no)
+  run_duration_s     stop after this long [s]; 0 = until shut down or the script ends"""
+
+
+def make_backend(node, declare):
+    """Build the backend chosen by the `backend` parameter (raises SystemExit on failure)."""
+    import numpy as np
+
+    backend = declare(node, 'backend', 'scripted', 'stylus backend', read_only=True)
+    if backend == 'scripted':
+        from hapticsub_ros.devices.scripted import ScriptedStylus
+        scene_name = declare(node, 'scene', 'flat_patch', 'scene for the script',
+                             read_only=True)
+        kw, point, normal, radius = {}, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.0
+        if scene_name:
+            from hapticsub_ros.core.config import ConfigError, load_scene
+            from hapticsub_ros.core.mesh import MeshError, vertex_normals
+            try:
+                scene = load_scene(scene_name)
+                v, f = scene.build_vertices_faces()
+            except (ConfigError, MeshError) as exc:
+                raise SystemExit(str(exc)) from None
+            point = v[scene.contact_node]
+            normal = vertex_normals(v, f)[scene.contact_node]
+            if scene.geometry['type'] == 'hemisphere':
+                radius = float(scene.geometry.get('radius', 0.1))
+            kw = {k: scene.device[k] for k in ('trajectory', 'depth', 'ramp_s', 'hold_s')
+                  if k in scene.device}
+        trajectory = declare(node, 'trajectory', str(kw.get('trajectory', 'press')),
+                             'scripted trajectory', read_only=True)
+        depth = declare(node, 'depth', float(kw.get('depth', 0.015)), 'depth [m]',
+                        low=0.0, high=1.0, read_only=True)
+        ramp = declare(node, 'ramp_s', float(kw.get('ramp_s', 1.0)), 'ramp [s]',
+                       low=1e-3, high=1e4, read_only=True)
+        hold = declare(node, 'hold_s', float(kw.get('hold_s', 1.0)), 'hold [s]',
+                       low=0.0, high=1e5, read_only=True)
+        seed = declare(node, 'seed', 0, 'random-walk seed', read_only=True)
+        try:
+            return ScriptedStylus(trajectory, point=point, normal=normal, depth=depth,
+                                  ramp_s=ramp, hold_s=hold, seed=seed, surface_radius=radius,
+                                  sweep_length=float(np.clip(4 * depth + 0.04, 0.0, 0.1)))
+        except ValueError as exc:
+            raise SystemExit(str(exc)) from None
+    if backend == 'bag':
+        from hapticsub_ros.bags import BagError
+        from hapticsub_ros.devices.bag import BagStylus
+        path = declare(node, 'bag_path', '', 'rosbag2 folder to replay', read_only=True)
+        rate = declare(node, 'bag_rate', 1.0, 'replay speed factor', low=1e-3, high=1e3,
+                       read_only=True)
+        try:
+            return BagStylus(path, rate=rate)
+        except (BagError, ValueError) as exc:
+            raise SystemExit(str(exc)) from None
+    if backend == 'openhaptics':
+        from hapticsub_ros.devices.openhaptics import OpenHapticsMissing, OpenHapticsStylus
+        try:
+            return OpenHapticsStylus()
+        except OpenHapticsMissing as exc:
+            raise SystemExit(str(exc)) from None
+    raise SystemExit(f"parameter 'backend' must be scripted, bag or openhaptics, got "
+                     f'{backend!r}')
 
 
 def make_node():
+    import numpy as np
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import WrenchStamped
     from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import Joy
+    from geometry_msgs.msg import PoseStamped
 
+    from hapticsub_ros.devices.base import ForceCommand
+    from hapticsub_ros.devices.openhaptics import OpenHapticsStylus as OpenHapticsStylusType
+    from hapticsub_ros.nodes import convert
     from hapticsub_ros.nodes.params import add_run_duration, declare
+    from hapticsub_ros.stats import RateMeter, Window
 
     class DeviceDriver(Node):
-        """The stylus driver node (full behaviour: issue 5)."""
+        """Stylus poses out at rate_hz, wrenches in, a safe force to the device."""
 
         def __init__(self):
             super().__init__('device_driver')
-            self.backend = declare(self, 'backend', 'scripted', 'stylus backend',
-                                   read_only=True)
-            self.rate_hz = declare(self, 'rate_hz', 1000.0, 'pose rate [Hz]',
-                                   low=1.0, high=10000.0, read_only=True)
+            self.backend = make_backend(self, declare)
+            self.rate_hz = declare(self, 'rate_hz', 1000.0, 'pose rate [Hz]', low=1.0,
+                                   high=10000.0, read_only=True)
+            self.command = ForceCommand(
+                max_force=declare(self, 'max_force_n', 8.0, 'force clamp [N]', low=0.0,
+                                  high=100.0),
+                timeout_s=declare(self, 'wrench_timeout_s', 0.05, 'stale wrench [s]',
+                                  low=1e-3, high=10.0),
+                ramp_s=declare(self, 'ramp_down_s', 0.1, 'ramp to zero [s]', low=1e-3,
+                               high=10.0))
+            self.stats_file = declare(self, 'stats_file', '', 'latency stats output',
+                                      read_only=True)
+            self.wait_subscribers = declare(self, 'wait_subscribers', 1,
+                                            'subscribers to wait for', read_only=True)
+            self.wait_timeout_s = declare(self, 'wait_timeout_s', 20.0, 'wait limit [s]',
+                                          low=0.0, high=3600.0, read_only=True)
+            self.started_ns = time.monotonic_ns()
+            self.waiting = not isinstance(self.backend, OpenHapticsStylusType)
             add_run_duration(self)
+            best_effort = qos_profile_sensor_data
+            self.pose_pub = self.create_publisher(PoseStamped, 'stylus/pose', best_effort)
+            reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+            self.joy_pub = self.create_publisher(Joy, 'stylus/buttons', reliable)
+            self.force_pub = self.create_publisher(WrenchStamped, 'stylus/force_command',
+                                                   best_effort)
+            self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+            self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
+                                     best_effort)
+            self.latency = Window()
+            self.poses, self.wrenches = RateMeter(), RateMeter()
+            self.sent = {}
+            self.buttons = None
+            self.create_timer(1.0 / self.rate_hz, self.tick)
+            self.create_timer(1.0, self.publish_diagnostics)
+
+        def ready(self):
+            """A finite script starts once the simulation (and recorders) are matched, so
+            that discovery delays (up to seconds, MEASURED.md) do not eat its beginning."""
+            if self.waiting:
+                matched = (self.pose_pub.get_subscription_count() >= self.wait_subscribers
+                           and self.count_publishers('tissue/wrench') > 0)
+                late = time.monotonic_ns() - self.started_ns > self.wait_timeout_s * 1e9
+                if matched or late:
+                    self.waiting = False
+                    if late and not matched:
+                        self.get_logger().warning('no simulation matched: starting anyway')
+            return not self.waiting
+
+        def tick(self):
+            now = self.get_clock().now()
+            now_ns = now.nanoseconds
+            sample = self.backend.read(time.monotonic_ns()) if self.ready() else None
+            if sample is None and self.backend.finished():
+                self.finished = True
+            if sample is not None and np.isfinite(sample.position).all():
+                stamp = now.to_msg()
+                self.pose_pub.publish(convert.make_pose(sample.position, sample.orientation,
+                                                        stamp))
+                self.sent[now_ns] = time.monotonic_ns()
+                if len(self.sent) > 2000:
+                    self.sent.pop(next(iter(self.sent)))
+                self.poses.tick()
+                if sample.buttons != self.buttons:
+                    self.buttons = sample.buttons
+                    joy = Joy()
+                    joy.header.stamp = stamp
+                    joy.header.frame_id = convert.FRAME
+                    joy.buttons = [int(b) for b in sample.buttons]
+                    self.joy_pub.publish(joy)
+            force = self.command.update(now_ns)
+            self.backend.command_force(force)
+            self.force_pub.publish(convert.make_wrench(force, now.to_msg()))
+
+        def on_wrench(self, msg):
+            sent = self.sent.pop(convert.stamp_ns(msg.header.stamp), None)
+            if sent is not None:
+                self.latency.add((time.monotonic_ns() - sent) * 1e-3)
+            self.wrenches.tick()
+            self.command.set_wrench(convert.wrench_to_force(msg),
+                                    self.get_clock().now().nanoseconds)
+
+        def publish_diagnostics(self):
+            now_ns = self.get_clock().now().nanoseconds
+            values = {'pose_rate_hz': self.poses.rate(now_ns),
+                      'wrench_rate_hz': self.wrenches.rate(now_ns),
+                      'round_trip_p50_us': self.latency.percentile(50),
+                      'round_trip_p99_us': self.latency.percentile(99),
+                      'commanded_force_n': float(np.linalg.norm(self.command.output)),
+                      'clamped_wrenches': self.command.clamped,
+                      'dropped_wrenches': self.command.dropped}
+            msg = DiagnosticArray()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.status = [convert.status('hapticsub: device_driver', 'stylus', values)]
+            self.diag_pub.publish(msg)
+
+        def destroy_node(self):
+            self.backend.command_force(np.zeros(3))
+            self.backend.close()
+            if self.stats_file:
+                with open(self.stats_file, 'w') as fh:
+                    json.dump({'round_trip_us': list(self.latency.values),
+                               'poses': self.poses.count, 'wrenches': self.wrenches.count,
+                               'clamped': self.command.clamped,
+                               'dropped': self.command.dropped}, fh)
+            return super().destroy_node()
 
     return DeviceDriver()
 

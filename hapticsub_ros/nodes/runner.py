@@ -1,4 +1,5 @@
 """The main-function pattern shared by the package's nodes (ros2/examples style)."""
+import signal
 import sys
 
 USAGE = """usage: ros2 run hapticsub_ros {name} [--ros-args -p NAME:=VALUE ...]
@@ -53,6 +54,9 @@ def run(node_factory, *, name, doc, params, args=None):
         else:
             code = exc.code or 0
     finally:
+        # A second Ctrl-C (or a relayed SIGINT) must not cut the clean-up short: the device
+        # driver zeroes the force and files are closed here.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -1,28 +1,147 @@
 """simulation: runs the subdivided mass-spring model and answers poses with wrenches."""
+import json
+import time
+
 from hapticsub_ros.nodes.runner import run
 
 DOC = ('Loads a scene and a tissue file, runs one haptic step per stylus/pose and publishes\n'
-       'tissue/wrench, tissue/mesh and diagnostics.')
+       'tissue/wrench (stamped with the pose it answers), tissue/mesh (only while someone\n'
+       'subscribes) and diagnostics. A bad scene or tissue file ends it with a message naming\n'
+       'the file and key, before any topic is advertised.')
 PARAMS = """  scene            scene name or path (default flat_patch)
-  tissue           tissue name or path (default paper_default)
+  tissue           tissue name or path ('' = the scene's tissue)
+  rings            rings to subdivide (-1 = the scene's)
+  integrator       auto | symplectic | implicit ('' = the scene's)
+  mesh_rate_hz     tissue/mesh rate while subscribed [Hz] (default 30)
+  stats_file       write step times, events and counters there at exit ('' = no)
   run_duration_s   stop after this long [s]; 0 = until shut down"""
 
 
-def make_node():
-    from rclpy.node import Node
+def load_simulator(node, declare):
+    """Parameters -> a ready Simulator (kernels compiled), or SystemExit with the reason."""
+    from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
+    from hapticsub_ros.core.mesh import MeshError
+    from hapticsub_ros.core.simulator import build_simulator
 
+    ro = dict(read_only=True)
+    scene_name = declare(node, 'scene', 'flat_patch', 'scene name or file', **ro)
+    tissue_name = declare(node, 'tissue', '', "tissue name or file ('' = scene's)", **ro)
+    rings = declare(node, 'rings', -1, 'rings to subdivide (-1 = scene)', **ro)
+    integrator = declare(node, 'integrator', '', "integrator ('' = scene)", **ro)
+    try:
+        scene = load_scene(scene_name)
+        tissue = load_tissue(tissue_name or scene.tissue)
+        sim = build_simulator(scene, tissue, rings=None if rings < 0 else rings,
+                              method=integrator or None)
+    except (ConfigError, MeshError, ValueError) as exc:
+        raise SystemExit(str(exc)) from None
+    warm_up(sim)
+    return scene, tissue, sim
+
+
+def warm_up(sim):
+    """Compile (or load from cache) every kernel and build the contact configurations, so
+    that the first contact never stalls the haptic loop."""
+    import numpy as np
+    if sim.coarse.n_nodes <= 2000:
+        sim.precompute()
+    node = int(np.argmax(sim.coarse.node_rest[:, 2]))
+    tip = sim.coarse.node_rest[node] - 1e-4 * sim.coarse_normals[node]
+    for target in (tip, tip + 1e-3 * sim.coarse_normals[node]):
+        for _ in range(3):
+            sim.step(target)
+    sim.reset()
+    sim.counters = type(sim.counters)()
+
+
+def make_node():
+    import numpy as np
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from visualization_msgs.msg import Marker
+
+    from hapticsub_ros.nodes import convert
     from hapticsub_ros.nodes.params import add_run_duration, declare
+    from hapticsub_ros.stats import RateMeter, Window
 
     class Simulation(Node):
-        """The simulation node (full behaviour: issue 5)."""
+        """One haptic step per pose; wrench out with the pose's stamp."""
 
         def __init__(self):
             super().__init__('simulation')
-            self.scene = declare(self, 'scene', 'flat_patch', 'scene name or file',
-                                 read_only=True)
-            self.tissue = declare(self, 'tissue', 'paper_default', 'tissue name or file',
-                                  read_only=True)
+            self.scene, self.tissue, self.sim = load_simulator(self, declare)
+            self.mesh_rate = declare(self, 'mesh_rate_hz', 30.0, 'mesh rate [Hz]', low=0.1,
+                                     high=240.0, read_only=True)
+            self.stats_file = declare(self, 'stats_file', '', 'stats output', read_only=True)
             add_run_duration(self)
+            best_effort = qos_profile_sensor_data
+            self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench',
+                                                    best_effort)
+            self.create_subscription(PoseStamped, 'stylus/pose', self.on_pose, best_effort)
+            self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+            self.create_timer(1.0, self.publish_diagnostics)
+            self.mesh_pub = None
+            self.marker_templates = {}
+            if self.scene.outputs.get('mesh', True):
+                latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+                self.mesh_pub = self.create_publisher(Marker, 'tissue/mesh', latched)
+                self.create_timer(1.0 / self.mesh_rate, self.publish_mesh)
+            self.step_us = Window()
+            self.poses = RateMeter()
+            self.missed = 0
+            self.meshes_sent = 0
+            self.get_logger().info(
+                f'ready: scene {self.scene.name}, tissue {self.tissue.name}, '
+                f'{self.sim.coarse.n_nodes} nodes, rings {self.sim.rings}, '
+                f'integrator {self.sim.config.stepper.method}')
+
+        def on_pose(self, msg):
+            t0 = time.perf_counter_ns()
+            force = self.sim.step(convert.pose_to_position(msg))
+            self.wrench_pub.publish(convert.make_wrench(force, msg.header.stamp))
+            dt_us = (time.perf_counter_ns() - t0) * 1e-3
+            self.step_us.add(dt_us)
+            self.missed += dt_us > 1e6 * self.sim.h
+            self.poses.tick()
+
+        def publish_mesh(self):
+            if self.mesh_pub.get_subscription_count() == 0:
+                return
+            mesh = self.sim.mesh
+            template = self.marker_templates.get(id(mesh))
+            if template is None:
+                template = convert.MarkerBytes(mesh.tri_nodes, mesh.node_level)
+                self.marker_templates[id(mesh)] = template
+            self.mesh_pub.publish(template.render(mesh.node_pos,
+                                                  self.get_clock().now().to_msg()))
+            self.meshes_sent += 1
+
+        def stats(self):
+            c = self.sim.counters
+            return {'pose_rate_hz': self.poses.rate(self.get_clock().now().nanoseconds),
+                    'step_p50_us': self.step_us.percentile(50),
+                    'step_p99_us': self.step_us.percentile(99),
+                    'missed_deadlines': self.missed, 'dropped_inputs': c.dropped_inputs,
+                    'subdivisions': c.subdivisions, 'coarsenings': c.coarsenings,
+                    'resets': c.resets, 'steps': c.steps, 'meshes_sent': self.meshes_sent}
+
+        def publish_diagnostics(self):
+            msg = DiagnosticArray()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.status = [convert.status('hapticsub: simulation', self.scene.name,
+                                         self.stats())]
+            self.diag_pub.publish(msg)
+
+        def destroy_node(self):
+            if self.stats_file:
+                data = self.stats()
+                data['events'] = self.sim.counters.events
+                data['step_us'] = list(self.step_us.values)
+                with open(self.stats_file, 'w') as fh:
+                    json.dump(data, fh, default=float)
+            return super().destroy_node()
 
     return Simulation()
 

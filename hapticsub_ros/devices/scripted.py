@@ -1,0 +1,140 @@
+"""Scripted stylus: deterministic trajectories as functions of time (no hardware).
+
+All positions are in stylus_base [m]; the surface point is `point` with outward normal
+`normal`. Time t counts from the first read [s].
+- press: hover `approach` above the surface, move down to `depth` below it in `ramp_s`,
+  hold `hold_s`, come back up in `ramp_s`, hover `idle_s`; then finished.
+- sweep: start above the surface, go down to `depth`, slide `sweep_length` along
+  `direction` (over a sphere of `surface_radius` when given, so the depth stays constant),
+  come back up.
+- poke: the depth swings between -approach and `depth` as a raised cosine of frequency
+  `frequency_hz` for `cycles` cycles, then hovers `idle_s`.
+- random_walk: the press profile lasting `duration_s`; while down, a seeded random walk of
+  the tangential position within `walk_radius`, `walk_step` per millisecond.
+"""
+import numpy as np
+
+from hapticsub_ros.devices.base import StylusSample
+
+TRAJECTORIES = ('press', 'sweep', 'poke', 'random_walk')
+
+
+def _unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+class ScriptedStylus:
+    """A StylusBackend that plays a trajectory; commanded forces are recorded, not rendered."""
+
+    def __init__(self, trajectory='press', *, point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0),
+                 depth=0.015, approach=0.005, ramp_s=1.0, hold_s=1.0, idle_s=0.3,
+                 direction=(1.0, 0.0, 0.0), sweep_length=0.06, surface_radius=0.0,
+                 frequency_hz=1.0, cycles=3, walk_radius=0.01, walk_step=2e-5, seed=0,
+                 duration_s=3.0):
+        if trajectory not in TRAJECTORIES:
+            raise ValueError(f'trajectory must be one of {TRAJECTORIES}, got {trajectory!r}')
+        self.trajectory = trajectory
+        self.point = np.asarray(point, dtype=np.float64)
+        self.normal = _unit(normal)
+        d = np.asarray(direction, dtype=np.float64)
+        self.direction = _unit(d - (d @ self.normal) * self.normal)
+        self.depth, self.approach = float(depth), float(approach)
+        self.ramp_s, self.hold_s, self.idle_s = float(ramp_s), float(hold_s), float(idle_s)
+        self.sweep_length = float(sweep_length)
+        self.surface_radius = float(surface_radius)
+        self.frequency_hz, self.cycles = float(frequency_hz), int(cycles)
+        self.walk_radius, self.walk_step = float(walk_radius), float(walk_step)
+        self.seed = int(seed)
+        self.duration_s = self._duration(float(duration_s))
+        self._t0 = None
+        self._done = False
+        self._walk = None
+        self.forces = []
+
+    def _duration(self, duration_s):
+        if self.trajectory == 'poke':
+            return self.cycles / self.frequency_hz + self.idle_s
+        if self.trajectory == 'random_walk':
+            self.hold_s = max(0.0, duration_s - 2 * self.ramp_s - self.idle_s)
+        return 2 * self.ramp_s + self.hold_s + self.idle_s
+
+    def depth_at(self, t):
+        """Signed depth of the tip below the surface at time t [m] (negative: above)."""
+        up = -self.approach
+        if self.trajectory != 'poke':
+            r, h = self.ramp_s, self.hold_s
+            if t < r:
+                return up + (self.depth - up) * t / r
+            if t < r + h:
+                return self.depth
+            if t < 2 * r + h:
+                return self.depth + (up - self.depth) * (t - r - h) / r
+            return up
+        if self.trajectory == 'poke':
+            if t * self.frequency_hz >= self.cycles:
+                return up
+        return up + (self.depth - up) * 0.5 * (1 - np.cos(2 * np.pi * self.frequency_hz * t))
+
+    def tangential_at(self, t):
+        """Tangential travel along the surface at time t [m]."""
+        if self.trajectory == 'sweep':
+            r, h = self.ramp_s, self.hold_s
+            s = min(max((t - r) / h, 0.0), 1.0)
+            return (s - 0.5) * self.sweep_length * self.direction
+        if self.trajectory == 'random_walk':
+            return self._walk_at(min(max(t - self.ramp_s, 0.0), self.hold_s))
+        return np.zeros(3)
+
+    def _walk_at(self, t):
+        k = int(t * 1000)
+        if self._walk is None or k >= len(self._walk):
+            n = max(k + 1, 2 * (0 if self._walk is None else len(self._walk)), 1000)
+            rng = np.random.default_rng(self.seed)
+            side = np.cross(self.normal, self.direction)
+            steps = rng.standard_normal((n, 2)) * self.walk_step
+            pos = np.zeros(3)
+            walk = np.zeros((n, 3))
+            for i in range(n):
+                pos = pos + steps[i, 0] * self.direction + steps[i, 1] * side
+                norm = np.linalg.norm(pos)
+                if norm > self.walk_radius:
+                    pos = pos * (self.walk_radius / norm)
+                walk[i] = pos
+            self._walk = walk
+        return self._walk[k]
+
+    def position_at(self, t):
+        """Tip position at time t [s] in stylus_base [m]."""
+        depth = self.depth_at(t)
+        tangent = self.tangential_at(t)
+        if self.surface_radius > 0.0 and np.any(tangent):
+            # Follow a sphere of that radius whose top is `point`: keep the depth constant.
+            centre = self.point - self.surface_radius * self.normal
+            angle = np.linalg.norm(tangent) / self.surface_radius
+            axis_dir = tangent / np.linalg.norm(tangent)
+            radial = np.cos(angle) * self.normal + np.sin(angle) * axis_dir
+            return centre + (self.surface_radius - depth) * radial
+        return self.point + tangent - depth * self.normal
+
+    def read(self, now_ns):
+        """The scripted sample at `now_ns`; None after the trajectory has finished."""
+        if self._t0 is None:
+            self._t0 = now_ns
+        t = (now_ns - self._t0) * 1e-9
+        if t > self.duration_s:
+            self._done = True
+            return None
+        return StylusSample(now_ns, self.position_at(t))
+
+    def command_force(self, force):
+        """Remember the commanded force (tests and the demo read it)."""
+        self.forces.append(np.array(force, dtype=np.float64))
+        del self.forces[:-1000]
+
+    def finished(self):
+        """True once the trajectory has been played out."""
+        return self._done
+
+    def close(self):
+        """Nothing to release."""
