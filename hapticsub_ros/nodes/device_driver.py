@@ -136,6 +136,7 @@ def make_node():
             self.poses, self.wrenches = RateMeter(), RateMeter()
             self.sent = {}
             self.buttons = None
+            self.peak_wrench = 0.0
             self.create_timer(1.0 / self.rate_hz, self.tick)
             self.create_timer(1.0, self.publish_diagnostics)
 
@@ -182,8 +183,9 @@ def make_node():
             if sent is not None:
                 self.latency.add((time.monotonic_ns() - sent) * 1e-3)
             self.wrenches.tick()
-            self.command.set_wrench(convert.wrench_to_force(msg),
-                                    self.get_clock().now().nanoseconds)
+            force = convert.wrench_to_force(msg)
+            self.peak_wrench = max(self.peak_wrench, float(np.linalg.norm(force)))
+            self.command.set_wrench(force, self.get_clock().now().nanoseconds)
 
         def publish_diagnostics(self):
             now_ns = self.get_clock().now().nanoseconds
@@ -207,6 +209,7 @@ def make_node():
                     json.dump({'round_trip_us': list(self.latency.values),
                                'poses': self.poses.count, 'wrenches': self.wrenches.count,
                                'clamped': self.command.clamped,
+                               'peak_wrench_n': self.peak_wrench,
                                'dropped': self.command.dropped}, fh)
             return super().destroy_node()
 

@@ -1,0 +1,321 @@
+"""The real nodes as processes over DDS (domain-isolated by conftest.py)."""
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from ros_helpers import executable, start, stop, wait_for
+
+pytestmark = [pytest.mark.dds, pytest.mark.slow]
+
+
+def node(name, **params):
+    argv = [executable(name), '--ros-args']
+    for key, value in params.items():
+        argv += ['-p', f'{key}:={value}']
+    return argv
+
+
+class Listener:
+    """A test node recording the package's topics (best effort where the publishers are)."""
+
+    def __init__(self, context, namespace=None):
+        import rclpy
+        from geometry_msgs.msg import PoseStamped, WrenchStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        self.node = rclpy.create_node('listener', context=context, namespace=namespace)
+        self.poses, self.wrenches, self.commands = [], [], []
+        # Best effort (to match the publishers) with a deep queue, so that the listener loses
+        # nothing while the test does other work.
+        qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                         history=HistoryPolicy.KEEP_LAST, depth=5000)
+        self.node.create_subscription(PoseStamped, 'stylus/pose', self._pose, qos)
+        self.node.create_subscription(WrenchStamped, 'tissue/wrench', self._wrench, qos)
+        self.node.create_subscription(WrenchStamped, 'stylus/force_command', self._command, qos)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def _pose(self, m):
+        p = m.pose.position
+        self.poses.append((m.header.stamp.sec, m.header.stamp.nanosec,
+                           np.array([p.x, p.y, p.z])))
+
+    def _wrench(self, m):
+        f = m.wrench.force
+        self.wrenches.append((m.header.stamp.sec, m.header.stamp.nanosec,
+                              np.array([f.x, f.y, f.z])))
+
+    def _command(self, m):
+        f = m.wrench.force
+        self.commands.append((time.monotonic(), np.linalg.norm([f.x, f.y, f.z])))
+
+    def spin(self, seconds=0.0):
+        deadline = time.monotonic() + seconds
+        while True:
+            self.executor.spin_once(timeout_sec=0.005)
+            for _ in range(500):  # drain what is queued
+                self.executor.spin_once(timeout_sec=0.0)
+            if time.monotonic() >= deadline:
+                return
+
+    def spin_until(self, predicate, timeout_s):
+        return wait_for(predicate, timeout_s=timeout_s, spin=lambda: self.spin())
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def wait_ready(proc, timeout_s=90.0):
+    """Wait until the simulation logged 'ready' (its stdout is a pipe we read line by line)."""
+    deadline = time.monotonic() + timeout_s
+    lines = []
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline() if proc.poll() is None else ''
+        if not line and proc.poll() is not None:
+            break
+        lines.append(line)
+        if 'ready:' in line:
+            return lines
+    raise AssertionError(f'simulation not ready: {"".join(lines)}')
+
+
+@pytest.fixture(scope='module')
+def press_session():
+    """One scripted press on the default scene, sim and driver as processes."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    listener = Listener(context)
+    sim = start(node('simulation'))
+    wait_ready(sim)
+    drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.6, hold_s=0.4))
+    graph = {}
+
+    def running():
+        if listener.poses:  # the graph while both nodes are up
+            graph.update(dict(listener.node.get_topic_names_and_types()))
+        return drv.poll() is not None
+    try:
+        assert listener.spin_until(running, 60.0), 'driver did not end'
+        listener.spin(0.3)
+    finally:
+        codes = {'device_driver': stop(drv), 'simulation': stop(sim)}
+        listener.close()
+        rclpy.try_shutdown(context=context)
+    return listener, graph, codes
+
+
+def test_topics_appear_with_the_contract_types(press_session):
+    _listener, graph, _codes = press_session
+    expected = {'/stylus/pose': 'geometry_msgs/msg/PoseStamped',
+                '/stylus/buttons': 'sensor_msgs/msg/Joy',
+                '/tissue/wrench': 'geometry_msgs/msg/WrenchStamped',
+                '/tissue/mesh': 'visualization_msgs/msg/Marker',
+                '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+    for topic, msgtype in expected.items():
+        assert graph.get(topic) == [msgtype], (topic, graph.get(topic))
+
+
+def test_every_node_exits_zero(press_session):
+    _listener, _graph, codes = press_session
+    for name, (code, _out, err) in codes.items():
+        assert code == 0, f'{name}: {err[-2000:]}'
+
+
+def test_each_wrench_carries_the_stamp_of_a_pose(press_session):
+    listener, _graph, _codes = press_session
+    pose_stamps = {(s, n) for s, n, _ in listener.poses}
+    assert len(listener.wrenches) > 1000
+    assert all((s, n) in pose_stamps for s, n, _ in listener.wrenches)
+
+
+def test_press_wrenches_match_the_offline_core_within_one_percent(press_session):
+    """Replay the poses the simulation answered through the offline core, in order."""
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.simulator import build_simulator
+
+    listener, _graph, _codes = press_session
+    poses = {(s, n): p for s, n, p in listener.poses}
+    sim = build_simulator(load_scene('flat_patch'), load_tissue('paper_default'))
+    errors, peak = [], 0.0
+    for s, n, force in listener.wrenches:
+        offline = sim.step(poses[(s, n)])
+        peak = max(peak, np.linalg.norm(offline))
+        if np.linalg.norm(offline) > 0.05:
+            errors.append(np.linalg.norm(force - offline) / np.linalg.norm(offline))
+    assert peak > 1.0 and len(errors) > 500
+    assert np.max(errors) < 0.01, f'worst {np.max(errors):.3%}'
+    assert sim.counters.subdivisions == 1 and sim.counters.coarsenings == 1
+
+
+def test_killing_the_simulation_ramps_the_commanded_force_to_zero(ros_context):
+    timeout_s, ramp_s = 0.05, 0.1
+    listener = Listener(ros_context)
+    sim = start(node('simulation'))
+    wait_ready(sim)
+    drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.3, hold_s=30.0,
+                     wrench_timeout_s=timeout_s, ramp_down_s=ramp_s))
+    try:
+        assert listener.spin_until(
+            lambda: listener.commands and listener.commands[-1][1] > 0.5, 30.0)
+        sim.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        sim.wait(10)
+        assert listener.spin_until(
+            lambda: listener.commands and listener.commands[-1][1] == 0.0
+            and listener.commands[-1][0] > killed, 5.0)
+        zero_at = next(t for t, f in listener.commands if t > killed and f == 0.0)
+        # Timeout + ramp, with 50 ms for the last wrench in flight and the topic hop.
+        assert zero_at - killed < timeout_s + ramp_s + 0.05
+        assert drv.poll() is None  # the driver itself keeps running, force zero
+    finally:
+        code, _out, err = stop(drv)
+        stop(sim)
+        listener.close()
+    assert code == 0, err
+
+
+def test_bad_tissue_file_ends_the_simulation_before_any_topic(tmp_path, ros_context):
+    import rclpy
+    bad = tmp_path / 'bad_tissue.yaml'
+    bad.write_text(yaml.safe_dump({'/**': {'ros__parameters': {'tissue': {
+        'name': 'bad', 'home_stiffness': -1.0, 'mesh_stiffness': 1.0, 'node_mass': 1e-3,
+        'damping': 0.1}}}}))
+    watcher = rclpy.create_node('watcher', context=ros_context)
+    proc = start(node('simulation', tissue=str(bad)))
+    seen = []
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        seen += [t for t, _ in watcher.get_topic_names_and_types() if t.startswith('/tissue')]
+        time.sleep(0.02)
+    code, _out, err = stop(proc)
+    watcher.destroy_node()
+    assert code != 0
+    assert str(bad) in err and "'tissue.home_stiffness'" in err
+    assert not seen
+
+
+def test_bad_scene_file_names_file_and_key(tmp_path):
+    bad = tmp_path / 'bad_scene.yaml'
+    bad.write_text('scene:\n  geometry: {type: flat_patch}\n  tissue: paper_default\n'
+                   '  rings: 12\n')
+    result = subprocess.run(node('simulation', scene=str(bad)), capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode != 0
+    assert str(bad) in result.stderr and "'scene.rings'" in result.stderr
+
+
+def test_two_pairs_in_different_namespaces_do_not_see_each_other(ros_context):
+    """Two device/tissue pairs on one domain, namespaced /left and /right."""
+    left = Listener(ros_context, namespace='left')
+    right = Listener(ros_context, namespace='right')
+    procs = []
+    for ns, tissue in (('left', 'paper_default'), ('right', 'stiff_muscle')):
+        sim = start(node('simulation', tissue=tissue) + ['-r', f'__ns:=/{ns}'])
+        procs.append(sim)
+    for sim in procs:
+        wait_ready(sim)
+    drivers = [start(node('device_driver', wait_subscribers=2, ramp_s=0.4, hold_s=0.2)
+                     + ['-r', f'__ns:=/{ns}']) for ns in ('left', 'right')]
+    try:
+        def both_done():
+            left.spin()
+            right.spin()
+            return all(d.poll() is not None for d in drivers)
+        assert wait_for(both_done, timeout_s=60)
+        left.spin(0.2)
+        right.spin(0.2)
+    finally:
+        codes = [stop(p)[0] for p in drivers + procs]
+        left.close()
+        right.close()
+    assert codes == [0, 0, 0, 0]
+    peak_left = max(np.linalg.norm(f) for *_s, f in left.wrenches)
+    peak_right = max(np.linalg.norm(f) for *_s, f in right.wrenches)
+    # stiff_muscle is far stiffer: a cross-talk would mix the two force levels.
+    assert peak_right > 4 * peak_left > 0
+    left_stamps = {(s, n) for s, n, _ in left.poses}
+    right_stamps = {(s, n) for s, n, _ in right.poses}
+    # The listeners may drop samples (best effort), but never see the other pair's stamps.
+    for wrenches, own, other in ((left.wrenches, left_stamps, right_stamps),
+                                 (right.wrenches, right_stamps, left_stamps)):
+        stamps = [(s, n) for s, n, _ in wrenches]
+        assert not any(st in other for st in stamps)
+        assert sum(st in own for st in stamps) > 0.8 * len(stamps)
+
+
+def _netns_available():
+    if os.geteuid() != 0:
+        return 'network namespaces need root'
+    probe = f'hs_probe_{os.getpid()}'
+    try:
+        subprocess.run(['ip', 'netns', 'add', probe], check=True, capture_output=True)
+        subprocess.run(['ip', 'netns', 'del', probe], check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        return f'cannot make network namespaces here: {exc}'
+    return ''
+
+
+@pytest.fixture
+def lab_network():
+    """Two namespaces joined by a veth pair: 10.203.x.1 (simulation) and .2 (driver)."""
+    reason = _netns_available()
+    if reason:
+        pytest.skip(reason)
+    tag = f'{os.getpid() % 10000}'
+    a, b = f'hs_sim_{tag}', f'hs_dev_{tag}'
+    net = f'10.203.{os.getpid() % 250}'
+    cmds = [['ip', 'netns', 'add', a], ['ip', 'netns', 'add', b],
+            ['ip', 'link', 'add', f'hsa{tag}', 'type', 'veth', 'peer', 'name', f'hsb{tag}'],
+            ['ip', 'link', 'set', f'hsa{tag}', 'netns', a],
+            ['ip', 'link', 'set', f'hsb{tag}', 'netns', b]]
+    for ns, dev, ip in ((a, f'hsa{tag}', f'{net}.1'), (b, f'hsb{tag}', f'{net}.2')):
+        cmds += [['ip', '-n', ns, 'addr', 'add', f'{ip}/24', 'dev', dev],
+                 ['ip', '-n', ns, 'link', 'set', dev, 'up', 'multicast', 'on'],
+                 ['ip', '-n', ns, 'link', 'set', 'lo', 'up'],
+                 ['ip', '-n', ns, 'route', 'add', '224.0.0.0/4', 'dev', dev]]
+    try:
+        for cmd in cmds:
+            subprocess.run(cmd, check=True, capture_output=True)
+        yield (a, f'{net}.1'), (b, f'{net}.2')
+    finally:
+        for ns in (a, b):
+            subprocess.run(['ip', 'netns', 'del', ns], capture_output=True)
+
+
+def test_press_across_a_lab_network_of_two_hosts(lab_network, tmp_path):
+    (ns_sim, ip_sim), (ns_dev, ip_dev) = lab_network
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET',
+               FASTDDS_BUILTIN_TRANSPORTS='UDPv4')  # no shared memory: traffic uses the veth
+    stats = tmp_path / 'driver.json'
+
+    def in_ns(ns, peer, argv):
+        return subprocess.Popen(['ip', 'netns', 'exec', ns] + argv,
+                                env=dict(env, ROS_STATIC_PEERS=peer), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+
+    sim = in_ns(ns_sim, ip_dev, node('simulation', stats_file=str(tmp_path / 'sim.json')))
+    wait_ready(sim)
+    drv = in_ns(ns_dev, ip_sim, node('device_driver', ramp_s=0.5, hold_s=0.3,
+                                     wait_timeout_s=30.0, stats_file=str(stats)))
+    try:
+        drv.wait(90)
+    finally:
+        code_drv = stop(drv)[0]
+        code_sim, _out, err_sim = stop(sim)
+    assert code_drv == 0 and code_sim == 0, err_sim[-2000:]
+    import json
+    data = json.loads(stats.read_text())
+    assert data['wrenches'] > 0.9 * data['poses'] > 900
+    assert len(data['round_trip_us']) > 900
+    # The default press holds x/L = 0.5: the coarse static force there is 1.279 N.
+    assert data['peak_wrench_n'] == pytest.approx(1.279, rel=0.02)
