@@ -1,5 +1,6 @@
 """The stylus backend protocol: the hardware side knows nothing of ROS."""
 from dataclasses import dataclass, field
+import math
 from typing import Protocol
 
 import numpy as np
@@ -68,49 +69,54 @@ class ForceCommand:
         self.last_wrench_ns = None
         self.last_update_ns = None
         self.stale_since_ns = None
-        self.stale_from = np.zeros(3)
+        self._target = (0.0, 0.0, 0.0)
+        self._out = (0.0, 0.0, 0.0)
+        self._stale_from = (0.0, 0.0, 0.0)
         self.clamped = 0
         self.dropped = 0
 
     def set_wrench(self, force, now_ns):
         """A new wrench from the simulation; non-finite ones are dropped and counted."""
-        force = np.asarray(force, dtype=np.float64)
-        if force.shape != (3,) or not np.isfinite(force).all():
+        fx, fy, fz = (float(v) for v in force)
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
             self.dropped += 1
             return
-        norm = float(np.linalg.norm(force))
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if norm > self.max_force:
-            force = force * (self.max_force / norm)
+            k = self.max_force / norm
+            fx, fy, fz = fx * k, fy * k, fz * k
             self.clamped += 1
-        self.target = force
+        self.target = np.array([fx, fy, fz])
+        self._target = (fx, fy, fz)
         self.last_wrench_ns = now_ns
         self.stale_since_ns = None
 
     def update(self, now_ns):
-        """The force to command at `now_ns` [N]."""
+        """The force to command at `now_ns` [N] (plain floats: this runs at 1 kHz)."""
         fresh = self.last_wrench_ns is not None and now_ns - self.last_wrench_ns <= \
             self.timeout_ns
+        out = self._out
         if fresh:
-            goal = self.target
+            goal = self._target
         else:
             if self.stale_since_ns is None:
                 self.stale_since_ns = now_ns
-                self.stale_from = self.output.copy()
+                self._stale_from = out
             frac = max(0.0, 1.0 - (now_ns - self.stale_since_ns) / self.ramp_ns)
-            goal = self.stale_from * frac
-        if self.last_update_ns is not None:
-            dt = max(0.0, (now_ns - self.last_update_ns) * 1e-9)
-            step = goal - self.output
-            limit = self.max_rate * dt
-            norm = float(np.linalg.norm(step))
-            if norm > limit > 0.0:
-                step = step * (limit / norm)
-            elif limit == 0.0:
-                step = np.zeros(3)
-            self.output = self.output + step
+            goal = tuple(v * frac for v in self._stale_from)
+            if frac == 0.0:
+                out = goal = (0.0, 0.0, 0.0)
+        if self.last_update_ns is None:
+            out = (0.0, 0.0, 0.0)
         else:
-            self.output = np.zeros(3)
-        if not fresh and frac == 0.0:
-            self.output = np.zeros(3)
+            limit = self.max_rate * max(0.0, (now_ns - self.last_update_ns) * 1e-9)
+            sx, sy, sz = goal[0] - out[0], goal[1] - out[1], goal[2] - out[2]
+            norm = math.sqrt(sx * sx + sy * sy + sz * sz)
+            if norm > limit:
+                k = limit / norm
+                sx, sy, sz = sx * k, sy * k, sz * k
+            out = (out[0] + sx, out[1] + sy, out[2] + sz)
+        self._out = out
         self.last_update_ns = now_ns
+        self.output = np.array(out)
         return self.output

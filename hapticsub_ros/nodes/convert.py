@@ -41,6 +41,41 @@ def make_wrench(force, stamp, frame=FRAME):
     return msg
 
 
+class PoseOut:
+    """One reusable PoseStamped (a publish serialises it, so refilling is safe): building a
+    new message per sample cost about 10 us of the 1 ms budget."""
+
+    def __init__(self, frame=FRAME):
+        self.msg = PoseStamped()
+        self.msg.header.frame_id = frame
+        self.msg.pose.orientation.w = 1.0
+
+    def fill(self, position, orientation, stamp):
+        m = self.msg
+        m.header.stamp = stamp
+        p = m.pose.position
+        p.x, p.y, p.z = float(position[0]), float(position[1]), float(position[2])
+        q = m.pose.orientation
+        q.x, q.y, q.z, q.w = (float(orientation[0]), float(orientation[1]),
+                              float(orientation[2]), float(orientation[3]))
+        return m
+
+
+class WrenchOut:
+    """One reusable WrenchStamped (torque stays zero: 3-DOF output)."""
+
+    def __init__(self, frame=FRAME):
+        self.msg = WrenchStamped()
+        self.msg.header.frame_id = frame
+
+    def fill(self, force, stamp):
+        m = self.msg
+        m.header.stamp = stamp
+        f = m.wrench.force
+        f.x, f.y, f.z = float(force[0]), float(force[1]), float(force[2])
+        return m
+
+
 def wrench_to_force(msg):
     """WrenchStamped -> (3,) force [N]."""
     f = msg.wrench.force

@@ -96,7 +96,7 @@ def make_node():
     from hapticsub_ros.devices.base import ForceCommand
     from hapticsub_ros.devices.openhaptics import OpenHapticsStylus as OpenHapticsStylusType
     from hapticsub_ros.nodes import convert
-    from hapticsub_ros.nodes.params import add_run_duration, declare
+    from hapticsub_ros.nodes.params import declare_common, declare
     from hapticsub_ros.stats import RateMeter, Window
 
     class DeviceDriver(Node):
@@ -122,7 +122,7 @@ def make_node():
                                           low=0.0, high=3600.0, read_only=True)
             self.started_ns = time.monotonic_ns()
             self.waiting = not isinstance(self.backend, OpenHapticsStylusType)
-            add_run_duration(self)
+            declare_common(self)
             best_effort = qos_profile_sensor_data
             self.pose_pub = self.create_publisher(PoseStamped, 'stylus/pose', best_effort)
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -132,7 +132,12 @@ def make_node():
             self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
             self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
                                      best_effort)
-            self.latency = Window()
+            self.pose_out, self.force_out = convert.PoseOut(), convert.WrenchOut()
+            # The commanded force is echoed at 100 Hz for monitoring (not part of the loop).
+            self.force_every = max(1, int(round(self.rate_hz / 100.0)))
+            self.ticks = 0
+            # With a stats file every round trip is kept (an hour at 1 kHz is 29 MB).
+            self.latency = Window(size=4_000_000 if self.stats_file else 5000)
             self.poses, self.wrenches = RateMeter(), RateMeter()
             self.sent = {}
             self.buttons = None
@@ -161,8 +166,8 @@ def make_node():
                 self.finished = True
             if sample is not None and np.isfinite(sample.position).all():
                 stamp = now.to_msg()
-                self.pose_pub.publish(convert.make_pose(sample.position, sample.orientation,
-                                                        stamp))
+                self.pose_pub.publish(self.pose_out.fill(sample.position, sample.orientation,
+                                                         stamp))
                 self.sent[now_ns] = time.monotonic_ns()
                 if len(self.sent) > 2000:
                     self.sent.pop(next(iter(self.sent)))
@@ -176,7 +181,9 @@ def make_node():
                     self.joy_pub.publish(joy)
             force = self.command.update(now_ns)
             self.backend.command_force(force)
-            self.force_pub.publish(convert.make_wrench(force, now.to_msg()))
+            self.ticks += 1
+            if self.ticks % self.force_every == 0:
+                self.force_pub.publish(self.force_out.fill(force, now.to_msg()))
 
         def on_wrench(self, msg):
             sent = self.sent.pop(convert.stamp_ns(msg.header.stamp), None)
@@ -207,6 +214,7 @@ def make_node():
             if self.stats_file:
                 with open(self.stats_file, 'w') as fh:
                     json.dump({'round_trip_us': list(self.latency.values),
+                               'answered': self.latency.count,
                                'poses': self.poses.count, 'wrenches': self.wrenches.count,
                                'clamped': self.command.clamped,
                                'peak_wrench_n': self.peak_wrench,

@@ -10,13 +10,19 @@ def declare(node, name, default, description, *, low=None, high=None, read_only=
     return node.declare_parameter(name, default, desc).value
 
 
-def add_run_duration(node):
-    """Declare `run_duration_s` and, when > 0, end the node's spin after that long."""
+def declare_common(node):
+    """Declare `run_duration_s` (when > 0, the spin ends after that long) and `executor`."""
     duration = declare(node, 'run_duration_s', 0.0,
                        'stop after this many seconds [s]; 0 runs until shut down',
                        low=0.0, high=1e9, read_only=True)
     node.finished = False
     node.exit_code = 0
+    node.executor_kind = declare(node, 'executor', 'events',
+                                 'events (EventsExecutor) or single (SingleThreadedExecutor)',
+                                 read_only=True)
+    if node.executor_kind not in ('events', 'single'):
+        raise SystemExit(f"parameter 'executor' must be events or single, got "
+                         f'{node.executor_kind!r}')
     if duration > 0.0:
         def _stop():
             node.finished = True

@@ -32,7 +32,7 @@ def run(node_factory, *, name, doc, params, args=None):
         print(USAGE.format(name=name, doc=doc, params=params))
         return 0
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.experimental import EventsExecutor
 
     rclpy.init(args=argv)
@@ -40,7 +40,11 @@ def run(node_factory, *, name, doc, params, args=None):
     code = 0
     try:
         node = node_factory()
-        executor = EventsExecutor()
+        # EventsExecutor by default: it cut the pose-to-wrench round trip against
+        # SingleThreadedExecutor here (docs/benchmarks/latency.md); `executor:=single` keeps
+        # the other for comparison.
+        kind = getattr(node, 'executor_kind', 'events')
+        executor = SingleThreadedExecutor() if kind == 'single' else EventsExecutor()
         executor.add_node(node)
         while rclpy.ok() and not getattr(node, 'finished', False):
             executor.spin_once(timeout_sec=0.1)

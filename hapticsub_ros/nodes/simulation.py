@@ -63,7 +63,7 @@ def make_node():
     from visualization_msgs.msg import Marker
 
     from hapticsub_ros.nodes import convert
-    from hapticsub_ros.nodes.params import add_run_duration, declare
+    from hapticsub_ros.nodes.params import declare_common, declare
     from hapticsub_ros.stats import RateMeter, Window
 
     class Simulation(Node):
@@ -75,7 +75,7 @@ def make_node():
             self.mesh_rate = declare(self, 'mesh_rate_hz', 30.0, 'mesh rate [Hz]', low=0.1,
                                      high=240.0, read_only=True)
             self.stats_file = declare(self, 'stats_file', '', 'stats output', read_only=True)
-            add_run_duration(self)
+            declare_common(self)
             best_effort = qos_profile_sensor_data
             self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench',
                                                     best_effort)
@@ -88,6 +88,7 @@ def make_node():
                 latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
                 self.mesh_pub = self.create_publisher(Marker, 'tissue/mesh', latched)
                 self.create_timer(1.0 / self.mesh_rate, self.publish_mesh)
+            self.wrench_out = convert.WrenchOut()
             self.step_us = Window()
             self.poses = RateMeter()
             self.missed = 0
@@ -100,7 +101,7 @@ def make_node():
         def on_pose(self, msg):
             t0 = time.perf_counter_ns()
             force = self.sim.step(convert.pose_to_position(msg))
-            self.wrench_pub.publish(convert.make_wrench(force, msg.header.stamp))
+            self.wrench_pub.publish(self.wrench_out.fill(force, msg.header.stamp))
             dt_us = (time.perf_counter_ns() - t0) * 1e-3
             self.step_us.add(dt_us)
             self.missed += dt_us > 1e6 * self.sim.h
