@@ -1,28 +1,64 @@
 """rosbag2 recording and replay through rosbags (no rosbag2 wheel exists).
 
-Bags are written as mcap (default) or sqlite3. Messages arrive already CDR-serialised (from
-rclpy's raw subscriptions, or serialised here with rosbags' typestore, byte-identical to
-rclpy's), so recording never deserialises on the hot path.
+Bags are mcap (default) or sqlite3 rosbag2 folders that any rosbag2 reader opens. The
+package's own recorded types (`msg/HapticFrame.msg`, `msg/SubdivisionEvent.msg`) are
+registered with rosbags' typestore; mcap bags carry their schema text.
+
+Flush policy: a recording is written in segments of `segment_s` seconds (default 1 s). Each
+segment is a finished storage file, moved into the bag folder and listed in metadata.yaml
+(rewritten atomically) when it closes; so a crash (even SIGKILL) loses at most the segment
+being written, that is at most the last second. SIGINT and SIGTERM close the last segment.
 """
 import os
+import shutil
+import struct
+import tempfile
+import time
 
 import numpy as np
+import yaml
 
 STORAGES = ('mcap', 'sqlite3')
+PACKAGE_TYPES = ('HapticFrame', 'SubdivisionEvent')
 
 
 class BagError(RuntimeError):
     """A bag that cannot be read or written; the message names the bag."""
 
 
+def _msg_folder():
+    from hapticsub_ros.core.config import package_root
+    return os.path.join(package_root(), 'msg')
+
+
 def typestore():
-    """The Jazzy typestore of rosbags."""
-    from rosbags.typesys import Stores, get_typestore
-    return get_typestore(Stores.ROS2_JAZZY)
+    """The Jazzy typestore of rosbags with the package's own types registered."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for name in PACKAGE_TYPES:
+        with open(os.path.join(_msg_folder(), f'{name}.msg'), encoding='utf-8') as fh:
+            types.update(get_types_from_msg(fh.read(), f'hapticsub_ros/msg/{name}'))
+    store.register(types)
+    return store
+
+
+# CDR (little endian) of HapticFrame, packed by hand: it is written every haptic step, and
+# rosbags' generic serialiser costs tens of microseconds. test_bags.py checks the bytes
+# against rosbags' own serialisation.
+_FRAME = struct.Struct('<4s iI 3d 3d i 4x d i 4x d d d d')
+_CDR_LE = b'\x00\x01\x00\x00'
+
+
+def pack_haptic_frame(sec, nanosec, stylus, force, contact, depth, rings, kh, km, step_us,
+                      energy):
+    """CDR bytes of one hapticsub_ros/msg/HapticFrame."""
+    return _FRAME.pack(_CDR_LE, sec, nanosec, stylus[0], stylus[1], stylus[2], force[0],
+                       force[1], force[2], contact, depth, rings, kh, km, step_us, energy)
 
 
 class BagRecorder:
-    """Writes CDR messages of a few topics into a new rosbag2 folder.
+    """Writes CDR messages of a few topics into a new rosbag2 folder, segment by segment.
 
     Parameters
     ----------
@@ -30,64 +66,164 @@ class BagRecorder:
         Bag folder to create (must not exist).
     storage : str
         'mcap' or 'sqlite3'.
+    segment_s : float
+        Segment length [s]: at most this much is lost in a crash.
+    custom_data : dict of str -> str
+        Stored in metadata.yaml (scene and tissue of a session, for its replay).
     """
 
-    def __init__(self, path, *, storage='mcap'):
-        from rosbags.rosbag2 import StoragePlugin, Writer
+    def __init__(self, path, *, storage='mcap', segment_s=1.0, custom_data=None):
         if storage not in STORAGES:
             raise BagError(f'{path}: storage must be one of {STORAGES}, got {storage!r}')
         if os.path.exists(path):
             raise BagError(f'{path}: already exists (a bag is never overwritten)')
-        plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+        os.makedirs(path)
         self.path = path
+        self.storage = storage
+        self.segment_ns = int(segment_s * 1e9)
+        self.custom_data = {k: str(v) for k, v in (custom_data or {}).items()}
         self._ts = typestore()
-        self._writer = Writer(path, version=9, storage_plugin=plugin)
-        self._writer.open()
+        self._topics = {}
+        self._writer = None
         self._connections = {}
+        self._segments = []
+        self._segment_started = None
         self.counts = {}
 
     def add_topic(self, topic, msgtype):
         """Declare `topic` with ROS type `msgtype` ('geometry_msgs/msg/PoseStamped')."""
-        if topic not in self._connections:
-            self._connections[topic] = self._writer.add_connection(topic, msgtype,
-                                                                   typestore=self._ts)
+        if topic not in self._topics:
+            self._topics[topic] = msgtype
             self.counts[topic] = 0
+            if self._writer is not None:
+                self._connections[topic] = self._writer.add_connection(
+                    topic, msgtype, typestore=self._ts)
+
+    def _open_segment(self):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        index = len(self._segments)
+        folder = tempfile.mkdtemp(prefix=f'.segment{index}_', dir=self.path)
+        os.rmdir(folder)  # rosbags creates it
+        plugin = StoragePlugin.MCAP if self.storage == 'mcap' else StoragePlugin.SQLITE3
+        self._writer = Writer(folder, version=9, storage_plugin=plugin)
+        for key, value in self.custom_data.items():
+            self._writer.set_custom_data(key, value)
+        self._writer.open()
+        self._segment_folder = folder
+        self._connections = {t: self._writer.add_connection(t, m, typestore=self._ts)
+                             for t, m in self._topics.items()}
+        self._segment_started = time.monotonic_ns()
+
+    def _close_segment(self):
+        if self._writer is None:
+            return
+        self._writer.close()
+        self._writer = None
+        with open(os.path.join(self._segment_folder, 'metadata.yaml')) as fh:
+            meta = yaml.safe_load(fh)['rosbag2_bagfile_information']
+        name = os.path.basename(self.path.rstrip(os.sep))
+        ext = 'mcap' if self.storage == 'mcap' else 'db3'
+        final = f'{name}_{len(self._segments)}.{ext}'
+        src = os.path.join(self._segment_folder, meta['relative_file_paths'][0])
+        os.replace(src, os.path.join(self.path, final))
+        shutil.rmtree(self._segment_folder, ignore_errors=True)
+        meta['relative_file_paths'] = [final]
+        for entry in meta.get('files') or []:
+            entry['path'] = final
+        self._segments.append(meta)
+        self._write_metadata()
+
+    def _write_metadata(self):
+        segs = [s for s in self._segments if s['message_count'] > 0] or self._segments[:1]
+        first = dict(segs[0])
+        starts = [s['starting_time']['nanoseconds_since_epoch'] for s in segs]
+        ends = [a + s['duration']['nanoseconds'] for a, s in zip(starts, segs)]
+        topics = {}
+        for s in segs:
+            for t in s['topics_with_message_count']:
+                name = t['topic_metadata']['name']
+                if name in topics:
+                    topics[name]['message_count'] += t['message_count']
+                else:
+                    topics[name] = {'message_count': t['message_count'],
+                                    'topic_metadata': t['topic_metadata']}
+        first.update(
+            relative_file_paths=[p for s in segs for p in s['relative_file_paths']],
+            files=[f for s in segs for f in (s.get('files') or [])],
+            message_count=sum(s['message_count'] for s in segs),
+            starting_time={'nanoseconds_since_epoch': min(starts)},
+            duration={'nanoseconds': max(ends) - min(starts)},
+            topics_with_message_count=list(topics.values()))
+        tmp = os.path.join(self.path, 'metadata.yaml.tmp')
+        with open(tmp, 'w') as fh:
+            yaml.safe_dump({'rosbag2_bagfile_information': first}, fh, sort_keys=False)
+        os.replace(tmp, os.path.join(self.path, 'metadata.yaml'))
 
     def write(self, topic, stamp_ns, data):
-        """Append one serialised message received at `stamp_ns` [ns]."""
+        """Append one serialised message logged at `stamp_ns` [ns]."""
+        now = time.monotonic_ns()
+        if self._writer is not None and now - self._segment_started > self.segment_ns:
+            self._close_segment()
+        if self._writer is None:
+            self._open_segment()
         self._writer.write(self._connections[topic], int(stamp_ns), bytes(data))
         self.counts[topic] += 1
 
     def write_message(self, topic, stamp_ns, msg):
         """Serialise a rosbags message object and append it."""
-        conn = self._connections[topic]
-        self.write(topic, stamp_ns, self._ts.serialize_cdr(msg, conn.msgtype))
+        self.write(topic, stamp_ns, self._ts.serialize_cdr(msg, self._topics[topic]))
 
     def close(self):
-        """Finish the bag (writes metadata.yaml)."""
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+        """Finish the last segment (the bag is complete after this)."""
+        if self._writer is None and not self._segments:
+            self._open_segment()
+        self._close_segment()
+
+
+def _open_reader(path):
+    from rosbags.rosbag2 import Reader
+    if not os.path.isdir(path):
+        raise BagError(f'{path}: no such bag folder')
+    if not os.path.isfile(os.path.join(path, 'metadata.yaml')):
+        raise BagError(f'{path}: no metadata.yaml (not a rosbag2 folder, or a recording '
+                       'that never finished its first segment)')
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:  # rosbags raises several types for damaged bags
+        raise BagError(f'{path}: cannot be opened ({type(exc).__name__}: {exc})') from None
+    return reader
+
+
+def bag_info(path):
+    """(topics {name: (type, count)}, custom_data dict) of a bag."""
+    reader = _open_reader(path)
+    try:
+        topics = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+    finally:
+        reader.close()
+    with open(os.path.join(path, 'metadata.yaml')) as fh:
+        info = yaml.safe_load(fh).get('rosbag2_bagfile_information', {})
+    return topics, dict(info.get('custom_data') or {})
 
 
 def read_topic(path, topic):
     """All messages of `topic`: list of (log time [ns], deserialised message)."""
-    from rosbags.rosbag2 import Reader
-    if not os.path.isdir(path):
-        raise BagError(f'{path}: no such bag folder')
     ts = typestore()
+    reader = _open_reader(path)
     try:
-        with Reader(path) as reader:
-            conns = [c for c in reader.connections if c.topic == topic]
-            if not conns:
-                raise BagError(f'{path}: has no topic {topic!r} '
-                               f'(topics: {sorted({c.topic for c in reader.connections})})')
-            return [(t, ts.deserialize_cdr(raw, c.msgtype))
-                    for c, t, raw in reader.messages(connections=conns)]
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            raise BagError(f'{path}: has no topic {topic!r} '
+                           f'(topics: {sorted({c.topic for c in reader.connections})})')
+        return [(t, ts.deserialize_cdr(raw, c.msgtype))
+                for c, t, raw in reader.messages(connections=conns)]
     except BagError:
         raise
-    except Exception as exc:  # rosbags raises several types for damaged files
+    except Exception as exc:
         raise BagError(f'{path}: cannot be read ({type(exc).__name__}: {exc})') from None
+    finally:
+        reader.close()
 
 
 def read_poses(path, topic='stylus/pose'):
@@ -99,3 +235,20 @@ def read_poses(path, topic='stylus/pose'):
     pos = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
                     for _, m in msgs], dtype=np.float64).reshape(-1, 3)
     return log, stamp, pos
+
+
+def read_frames(path):
+    """HapticFrames as arrays: dict of stamp_ns, stylus (K, 3), force (K, 3), contact, ..."""
+    msgs = [m for _, m in read_topic(path, 'haptic/frame')]
+    return {
+        'stamp_ns': np.array([m.stamp.sec * 1_000_000_000 + m.stamp.nanosec for m in msgs],
+                             dtype=np.int64),
+        'stylus': np.array([[m.stylus.x, m.stylus.y, m.stylus.z] for m in msgs]).reshape(-1, 3),
+        'force': np.array([[m.force.x, m.force.y, m.force.z] for m in msgs]).reshape(-1, 3),
+        'contact': np.array([m.contact_node for m in msgs], dtype=np.int64),
+        'depth': np.array([m.depth for m in msgs]),
+        'rings': np.array([m.rings for m in msgs], dtype=np.int64),
+        'kh_area': np.array([m.kh_area for m in msgs]),
+        'km_area': np.array([m.km_area for m in msgs]),
+        'energy': np.array([m.energy for m in msgs]),
+    }

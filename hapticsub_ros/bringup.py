@@ -80,14 +80,14 @@ class Process:
         return self.proc.returncode
 
 
-def node_argv(name, params):
+def node_argv(name, params, extra=()):
     """argv of `ros2 run hapticsub_ros NAME --ros-args -p k:=v ...`, as a console script."""
     argv = [executable(name), '--ros-args']
     for key, value in params.items():
         if isinstance(value, bool):
             value = 'true' if value else 'false'
         argv += ['-p', f'{key}:={value}']
-    return argv
+    return argv + list(extra)
 
 
 class Bringup:
@@ -97,8 +97,8 @@ class Bringup:
         self.out = out
         self.processes = []
 
-    def start(self, name, params, *, watch=None):
-        proc = Process(name, node_argv(name, params), out=self.out, watch=watch)
+    def start(self, name, params, *, watch=None, extra=()):
+        proc = Process(name, node_argv(name, params, extra), out=self.out, watch=watch)
         self.processes.append(proc)
         return proc
 

@@ -26,6 +26,15 @@ def build_parser():
     demo.add_argument('--tissue', default='', help="tissue name or file ('' = the scene's)")
     demo.set_defaults(func=_demo)
 
+    up = sub.add_parser('bringup', help='start simulation and device_driver as processes '
+                        '(calibrating first when the table is missing); Ctrl-C stops all')
+    up.add_argument('--scene', default='flat_patch', help='scene name or file')
+    up.add_argument('--tissue', default='', help="tissue name or file ('' = the scene's)")
+    up.add_argument('--backend', default='scripted', choices=['scripted', 'bag', 'openhaptics'])
+    up.add_argument('--bag-path', default='', help='bag to replay with --backend bag')
+    up.add_argument('--namespace', default='', help='ROS namespace of the pair (/left ...)')
+    up.set_defaults(func=_bringup)
+
     cal = sub.add_parser('calibrate', help='calibrate a tissue on a scene, write its table')
     cal.add_argument('--tissue', default='paper_default', help='tissue name or file')
     cal.add_argument('--scene', default='flat_patch', help='scene name or file')
@@ -41,10 +50,37 @@ def build_parser():
                           'deformation shape) or a number')
     cal.set_defaults(func=_calibrate)
 
-    rep = sub.add_parser('replay', help='replay a bag through the core and compare wrenches')
-    rep.add_argument('bag', help='rosbag2 folder')
-    rep.add_argument('--check', action='store_true', help='exit non-zero on a mismatch')
-    rep.set_defaults(func=_not_yet('replay', 6))
+    rep = sub.add_parser('replay', help='replay a session bag through the core and compare '
+                         'the wrenches with the recorded ones')
+    rep.add_argument('bag', help='rosbag2 folder holding haptic/frame')
+    rep.add_argument('--check', action='store_true',
+                     help='exit 1 when any force differs by more than the tolerance')
+    rep.add_argument('--tolerance', type=float, default=None,
+                     help='force tolerance [N] (default 1e-6 of the peak force)')
+    rep.set_defaults(func=_replay)
+
+    mk = sub.add_parser('make-session', help='simulate a scripted session offline and write '
+                        'it as a regression bag')
+    mk.add_argument('out', help='bag folder to create')
+    mk.add_argument('--scene', default='flat_patch')
+    mk.add_argument('--tissue', default='')
+    mk.add_argument('--trajectory', default=None, choices=['press', 'sweep', 'poke',
+                                                           'random_walk'])
+    mk.add_argument('--depth', type=float, default=None, help='[m]')
+    mk.add_argument('--ramp-s', type=float, default=None)
+    mk.add_argument('--hold-s', type=float, default=None)
+    mk.add_argument('--frequency-hz', type=float, default=2.0)
+    mk.add_argument('--cycles', type=int, default=3)
+    mk.add_argument('--storage', default='mcap', choices=['mcap', 'sqlite3'])
+    mk.set_defaults(func=_make_session)
+
+    rec = sub.add_parser('record', help="record the package's topics from the network "
+                         'into a bag until Ctrl-C')
+    rec.add_argument('out', help='bag folder to create')
+    rec.add_argument('--storage', default='mcap', choices=['mcap', 'sqlite3'])
+    rec.add_argument('--namespace', default='')
+    rec.add_argument('--seconds', type=float, default=0.0, help='stop after this long')
+    rec.set_defaults(func=_record)
 
     bench = sub.add_parser('bench', help='time the haptic step and subdivision events')
     bench.add_argument('--quick', action='store_true', help='fewer repetitions')
@@ -66,6 +102,93 @@ def _calibrate(args):
     except (ConfigError, MeshError, CalibrationError) as exc:
         print(f'hapticsub calibrate: {exc}', file=sys.stderr)
         return 2
+    return 0
+
+
+def _bringup(args):
+    from hapticsub_ros.bringup import Bringup
+    from hapticsub_ros.core.config import ConfigError, load_scene
+    from hapticsub_ros.demo import ensure_calibrated
+    try:
+        tissue = args.tissue or load_scene(args.scene).tissue
+        bringup = Bringup()
+        if ensure_calibrated(bringup, tissue, args.scene) != 0:
+            return 1
+    except ConfigError as exc:
+        print(f'hapticsub bringup: {exc}', file=sys.stderr)
+        return 2
+    extra = ['-r', f'__ns:={args.namespace}'] if args.namespace else []
+    sim = bringup.start('simulation', {'scene': args.scene, 'tissue': tissue}, extra=extra,
+                        watch={'ready': 'ready:'})
+    sim.wait_for('ready', 120.0)
+    drv_params = {'scene': args.scene, 'backend': args.backend}
+    if args.bag_path:
+        drv_params['bag_path'] = args.bag_path
+    driver = bringup.start('device_driver', drv_params, extra=extra)
+    code = bringup.wait(until=driver if args.backend != 'openhaptics' else None)
+    codes = bringup.stop_all()
+    print(f'[bringup] stopped: {codes}', flush=True)
+    bad = {k: v for k, v in codes.items() if v not in (0, None)}
+    if bad:
+        print(f'hapticsub bringup: exit codes {codes}', file=sys.stderr)
+    return code if code not in (0, 130) else (1 if bad else 0)
+
+
+def _replay(args):
+    from hapticsub_ros.bags import BagError
+    from hapticsub_ros.core.config import ConfigError
+    from hapticsub_ros.session import replay
+    try:
+        r = replay(args.bag, tolerance=args.tolerance)
+    except (BagError, ConfigError) as exc:
+        print(f'hapticsub replay: {exc}', file=sys.stderr)
+        return 2
+    print(f"{args.bag}: {r['steps']} steps, max force error {r['max_error']:.3e} N at step "
+          f"{r['max_at']} (tolerance {r['tolerance']:.3e} N, peak {r['peak_force']:.4f} N)")
+    if r['first_bad'] is not None:
+        rec, got = r['first_bad_values']
+        print(f"first difference at step {r['first_bad']}: recorded {rec}, replayed {got}")
+        return 1 if args.check else 0
+    print('replay matches')
+    return 0
+
+
+def _make_session(args):
+    from hapticsub_ros.bags import BagError
+    from hapticsub_ros.core.config import ConfigError
+    from hapticsub_ros.session import make_session
+    try:
+        steps = make_session(args.out, args.scene, tissue_name=args.tissue,
+                             trajectory=args.trajectory, depth=args.depth, ramp_s=args.ramp_s,
+                             hold_s=args.hold_s, frequency_hz=args.frequency_hz,
+                             cycles=args.cycles, storage=args.storage)
+    except (BagError, ConfigError, ValueError) as exc:
+        print(f'hapticsub make-session: {exc}', file=sys.stderr)
+        return 2
+    print(f'wrote {args.out}: {steps} haptic steps')
+    return 0
+
+
+def _record(args):
+    import signal
+    import threading
+    import time as _time
+    from hapticsub_ros.bags import BagError
+    from hapticsub_ros.nodes.recorder import Recorder
+    try:
+        recorder = Recorder(args.out, storage=args.storage, namespace=args.namespace)
+    except BagError as exc:
+        print(f'hapticsub record: {exc}', file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    start = _time.monotonic()
+    while not stop.wait(0.1):
+        if args.seconds and _time.monotonic() - start > args.seconds:
+            break
+    counts = recorder.close()
+    print(f'wrote {args.out}: ' + ', '.join(f'{t}: {n}' for t, n in counts.items()))
     return 0
 
 

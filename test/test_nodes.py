@@ -87,15 +87,17 @@ def wait_ready(proc, timeout_s=90.0):
 
 
 @pytest.fixture(scope='module')
-def press_session():
-    """One scripted press on the default scene, sim and driver as processes."""
+def press_session(tmp_path_factory):
+    """One scripted press on the default scene, sim and driver as processes; the
+    simulation records its session bag."""
     import rclpy
     from rclpy.context import Context
 
     context = Context()
     rclpy.init(context=context)
     listener = Listener(context)
-    sim = start(node('simulation'))
+    bag = tmp_path_factory.mktemp('rec') / 'session'
+    sim = start(node('simulation', record_bag=str(bag)))
     wait_ready(sim)
     drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.6, hold_s=0.4))
     graph = {}
@@ -111,11 +113,11 @@ def press_session():
         codes = {'device_driver': stop(drv), 'simulation': stop(sim)}
         listener.close()
         rclpy.try_shutdown(context=context)
-    return listener, graph, codes
+    return listener, graph, codes, bag
 
 
 def test_topics_appear_with_the_contract_types(press_session):
-    _listener, graph, _codes = press_session
+    _listener, graph, _codes, _bag = press_session
     expected = {'/stylus/pose': 'geometry_msgs/msg/PoseStamped',
                 '/stylus/buttons': 'sensor_msgs/msg/Joy',
                 '/tissue/wrench': 'geometry_msgs/msg/WrenchStamped',
@@ -126,13 +128,13 @@ def test_topics_appear_with_the_contract_types(press_session):
 
 
 def test_every_node_exits_zero(press_session):
-    _listener, _graph, codes = press_session
+    _listener, _graph, codes, _bag = press_session
     for name, (code, _out, err) in codes.items():
         assert code == 0, f'{name}: {err[-2000:]}'
 
 
 def test_each_wrench_carries_the_stamp_of_a_pose(press_session):
-    listener, _graph, _codes = press_session
+    listener, _graph, _codes, _bag = press_session
     pose_stamps = {(s, n) for s, n, _ in listener.poses}
     assert len(listener.wrenches) > 1000
     assert all((s, n) in pose_stamps for s, n, _ in listener.wrenches)
@@ -143,7 +145,7 @@ def test_press_wrenches_match_the_offline_core_within_one_percent(press_session)
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.simulator import build_simulator
 
-    listener, _graph, _codes = press_session
+    listener, _graph, _codes, _bag = press_session
     poses = {(s, n): p for s, n, p in listener.poses}
     sim = build_simulator(load_scene('flat_patch'), load_tissue('paper_default'))
     errors, peak = [], 0.0
@@ -155,6 +157,16 @@ def test_press_wrenches_match_the_offline_core_within_one_percent(press_session)
     assert peak > 1.0 and len(errors) > 500
     assert np.max(errors) < 0.01, f'worst {np.max(errors):.3%}'
     assert sim.counters.subdivisions == 1 and sim.counters.coarsenings == 1
+
+
+def test_simulation_records_every_step_and_its_bag_replays(press_session):
+    from hapticsub_ros.bags import read_frames
+    from hapticsub_ros.session import replay
+    listener, _graph, _codes, bag = press_session
+    frames = read_frames(str(bag))
+    assert len(frames['stamp_ns']) >= len(listener.wrenches) > 1000
+    result = replay(str(bag))
+    assert result['first_bad'] is None, result
 
 
 def test_killing_the_simulation_ramps_the_commanded_force_to_zero(ros_context):
@@ -319,3 +331,29 @@ def test_press_across_a_lab_network_of_two_hosts(lab_network, tmp_path):
     assert len(data['round_trip_us']) > 900
     # The default press holds x/L = 0.5: the coarse static force there is 1.279 N.
     assert data['peak_wrench_n'] == pytest.approx(1.279, rel=0.02)
+
+
+def test_bringup_stops_every_node_on_ctrl_c():
+    proc = subprocess.Popen([executable('hapticsub'), 'bringup'], env=dict(os.environ),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if '[device_driver]' in line or 'ready:' in line:
+            break
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    text = ''.join(lines) + out
+    assert "[bringup] stopped: {'device_driver': 0, 'simulation': 0}" in text, text[-3000:]
+    assert proc.returncode == 0  # Ctrl-C is the normal way to end a bring-up
+
+
+def test_bringup_stops_all_when_one_node_fails(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('scene:\n  geometry: {type: flat_patch}\n  tissue: paper_default\n'
+                   '  integrator: euler\n')
+    result = subprocess.run([executable('hapticsub'), 'bringup', '--scene', str(bad)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+    assert "'scene.integrator'" in result.stdout + result.stderr

@@ -162,9 +162,14 @@ class Simulator:
         node, dist, _ = nearest_rest_node(self.coarse.node_rest, tip, -1)
         return node, dist
 
-    def depth_at(self, node, tip):
-        """Penetration of `tip` below the rest surface at `node` (inward normal) [m]."""
-        rest = self.config.mesh.node_rest[node]
+    def depth_at(self, node, tip, *, coarse=False):
+        """Penetration of `tip` below the rest surface at `node` (inward normal) [m].
+
+        With `coarse`, measured from the coarse rest position: contact starts and ends by
+        this one, so that the smoothed (Loop) rest position of a subdivided node, slightly
+        below the coarse one on a curved surface, cannot make the contact chatter.
+        """
+        rest = (self.coarse if coarse else self.config.mesh).node_rest[node]
         n = self.coarse_normals[node]
         return (rest[0] - tip[0]) * n[0] + (rest[1] - tip[1]) * n[1] + (rest[2] - tip[2]) * n[2]
 
@@ -172,7 +177,7 @@ class Simulator:
         event = ''
         node, dist, d_cur = nearest_rest_node(self.coarse.node_rest, tip, self.contact)
         if self.contact < 0:
-            if self.depth_at(node, tip) > 0.0:
+            if self.depth_at(node, tip, coarse=True) > 0.0:
                 self.contact = node
                 self._switch(node)
                 event = 'subdivide' if self.rings else 'contact'
@@ -181,7 +186,7 @@ class Simulator:
                 self.contact = node
                 self._switch(node)
                 event = 'resubdivide' if self.rings else 'move'
-            if self.depth_at(self.contact, tip) <= 0.0:
+            if self.depth_at(self.contact, tip, coarse=True) <= 0.0:
                 self.contact = -1
                 self._switch(-1)
                 event = 'coarsen' if self.rings else 'release'
@@ -207,7 +212,7 @@ class Simulator:
         info = StepInfo(contact=self.contact, event=event,
                         rings=self.rings if self.contact >= 0 else 0)
         if self.contact >= 0:
-            info.depth = self.depth_at(self.contact, tip)
+            info.depth = max(0.0, self.depth_at(self.contact, tip))
             if self.rings:
                 scales = self.scales(self.rings, info.depth / self.element_size)
                 info.kh_scale, info.km_scale = scales
@@ -215,6 +220,12 @@ class Simulator:
                     cfg.refinement.scale_area(*scales)
                     cfg.applied_scales = scales
             force = cfg.stepper.step(self.contact, tip)
+            # Unilateral point contact: the tissue pushes the stylus out, it never pulls it
+            # in (between the coarse and the smoothed rest surface the node sits above rest).
+            normal = self.coarse_normals[self.contact]
+            pull = force @ normal
+            if pull < 0.0:
+                force = force - pull * normal
         else:
             force = cfg.stepper.step(-1)
         info.cg_iterations = cfg.stepper.last_cg_iterations

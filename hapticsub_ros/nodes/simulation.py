@@ -13,6 +13,10 @@ PARAMS = """  scene            scene name or path (default flat_patch)
   rings            rings to subdivide (-1 = the scene's)
   integrator       auto | symplectic | implicit ('' = the scene's)
   mesh_rate_hz     tissue/mesh rate while subscribed [Hz] (default 30)
+  record_bag       record every haptic step (HapticFrame), the live poses and wrenches and
+                   the subdivision events into this new bag folder ('' = no); segments of
+                   1 s, so a crash loses at most the last second
+  record_storage   mcap | sqlite3 (default mcap)
   stats_file       write step times, events and counters there at exit ('' = no)
   run_duration_s   stop after this long [s]; 0 = until shut down"""
 
@@ -75,6 +79,18 @@ def make_node():
             self.mesh_rate = declare(self, 'mesh_rate_hz', 30.0, 'mesh rate [Hz]', low=0.1,
                                      high=240.0, read_only=True)
             self.stats_file = declare(self, 'stats_file', '', 'stats output', read_only=True)
+            self.recorder = None
+            bag = declare(self, 'record_bag', '', 'session bag to record', read_only=True)
+            storage = declare(self, 'record_storage', 'mcap', 'mcap or sqlite3',
+                              read_only=True)
+            if bag:
+                from hapticsub_ros.bags import BagError
+                from hapticsub_ros.session import SessionWriter
+                try:
+                    self.recorder = SessionWriter(bag, self.scene, self.tissue,
+                                                  storage=storage)
+                except BagError as exc:
+                    raise SystemExit(str(exc)) from None
             declare_common(self)
             best_effort = qos_profile_sensor_data
             self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench',
@@ -101,11 +117,25 @@ def make_node():
         def on_pose(self, msg):
             t0 = time.perf_counter_ns()
             force = self.sim.step(convert.pose_to_position(msg))
-            self.wrench_pub.publish(self.wrench_out.fill(force, msg.header.stamp))
+            wrench = self.wrench_out.fill(force, msg.header.stamp)
+            self.wrench_pub.publish(wrench)
             dt_us = (time.perf_counter_ns() - t0) * 1e-3
+            if self.recorder is not None:
+                self.record(msg, wrench, force, dt_us)
             self.step_us.add(dt_us)
             self.missed += dt_us > 1e6 * self.sim.h
             self.poses.tick()
+
+        def record(self, pose, wrench, force, dt_us):
+            from rclpy.serialization import serialize_message
+
+            from hapticsub_ros.session import record_step
+            now = self.get_clock().now().nanoseconds
+            stamp = convert.stamp_ns(pose.header.stamp)
+            record_step(self.recorder, self.sim, now, stamp, convert.pose_to_position(pose),
+                        force, dt_us, live=False)
+            self.recorder.bag.write('stylus/pose', now, serialize_message(pose))
+            self.recorder.bag.write('tissue/wrench', now, serialize_message(wrench))
 
         def publish_mesh(self):
             if self.mesh_pub.get_subscription_count() == 0:
@@ -136,6 +166,8 @@ def make_node():
             self.diag_pub.publish(msg)
 
         def destroy_node(self):
+            if self.recorder is not None:
+                self.recorder.close()
             if self.stats_file:
                 data = self.stats()
                 data['events'] = self.sim.counters.events

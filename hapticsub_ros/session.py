@@ -1,0 +1,185 @@
+"""Recorded sessions: make one offline, write it as a bag, replay it against this build.
+
+A session bag holds `haptic/frame` (hapticsub_ros/msg/HapticFrame, one per haptic step, in
+the order the simulation processed them), `stylus/pose` and `tissue/wrench` (the live
+topics), `haptic/event` (SubdivisionEvent), and in metadata.yaml's custom_data the scene and
+tissue files' full text, so the replay uses exactly the constants of the recording.
+"""
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from hapticsub_ros.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
+    read_frames
+from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.devices.scripted import ScriptedStylus
+
+TOPICS = {'haptic/frame': 'hapticsub_ros/msg/HapticFrame',
+          'haptic/event': 'hapticsub_ros/msg/SubdivisionEvent',
+          'stylus/pose': 'geometry_msgs/msg/PoseStamped',
+          'tissue/wrench': 'geometry_msgs/msg/WrenchStamped'}
+
+
+def _read(path):
+    with open(path, encoding='utf-8') as fh:
+        return fh.read()
+
+
+class SessionWriter:
+    """Writes a session bag: frames, poses, wrenches and events, scene/tissue embedded."""
+
+    def __init__(self, path, scene, tissue, *, storage='mcap', segment_s=1.0):
+        custom = {'hapticsub.scene_name': scene.name, 'hapticsub.scene': _read(scene.path),
+                  'hapticsub.tissue': _read(tissue.path),
+                  'hapticsub.tissue_name': tissue.name}
+        self.bag = BagRecorder(path, storage=storage, segment_s=segment_s,
+                               custom_data=custom)
+        for topic, msgtype in TOPICS.items():
+            self.bag.add_topic(topic, msgtype)
+        from hapticsub_ros.bags import typestore
+        self._ts = typestore()
+        store = self._ts.types
+        self._pose = store['geometry_msgs/msg/PoseStamped']
+        self._wrench = store['geometry_msgs/msg/WrenchStamped']
+        self._event = store['hapticsub_ros/msg/SubdivisionEvent']
+        self._types = store
+
+    def _header(self, stamp_ns):
+        Time = self._types['builtin_interfaces/msg/Time']
+        Header = self._types['std_msgs/msg/Header']
+        return Header(stamp=Time(sec=int(stamp_ns // 1_000_000_000),
+                                 nanosec=int(stamp_ns % 1_000_000_000)),
+                      frame_id='stylus_base')
+
+    def frame(self, log_ns, stamp_ns, tip, force, info, kh, km, step_us, energy,
+              live=True):
+        """Record one haptic step (and, with `live`, its pose and wrench messages)."""
+        sec, nsec = int(stamp_ns // 1_000_000_000), int(stamp_ns % 1_000_000_000)
+        self.bag.write('haptic/frame', log_ns, pack_haptic_frame(
+            sec, nsec, tip, force, info.contact, info.depth, info.rings, kh, km, step_us,
+            energy))
+        if live:
+            t = self._types
+            Vector3, Point = t['geometry_msgs/msg/Vector3'], t['geometry_msgs/msg/Point']
+            pose = self._pose(header=self._header(stamp_ns), pose=t['geometry_msgs/msg/Pose'](
+                position=Point(x=float(tip[0]), y=float(tip[1]), z=float(tip[2])),
+                orientation=t['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0)))
+            wrench = self._wrench(header=self._header(stamp_ns),
+                                  wrench=t['geometry_msgs/msg/Wrench'](
+                                      force=Vector3(x=float(force[0]), y=float(force[1]),
+                                                    z=float(force[2])),
+                                      torque=Vector3(x=0.0, y=0.0, z=0.0)))
+            self.bag.write_message('stylus/pose', log_ns, pose)
+            self.bag.write_message('tissue/wrench', log_ns, wrench)
+
+    def event(self, log_ns, stamp_ns, name, contact, n_nodes, step):
+        """Record a subdivision event."""
+        Time = self._types['builtin_interfaces/msg/Time']
+        msg = self._event(stamp=Time(sec=int(stamp_ns // 1_000_000_000),
+                                     nanosec=int(stamp_ns % 1_000_000_000)),
+                          event=name, contact_node=int(contact), n_nodes=int(n_nodes),
+                          step=int(step))
+        self.bag.write_message('haptic/event', log_ns, msg)
+
+    def close(self):
+        self.bag.close()
+
+
+def record_step(writer, sim, log_ns, stamp_ns, tip, force, step_us, live=True):
+    """Write the frame (and event) of the step `sim` just made."""
+    info = sim.info
+    mesh = sim.mesh
+    if info.rings:
+        kh, km = info.kh_scale * float(sim.coarse.node_kh[0]), \
+            info.km_scale * float(np.mean(sim.coarse.edge_km))
+    else:
+        kh, km = float(sim.coarse.node_kh[0]), float(np.mean(sim.coarse.edge_km))
+    u, t = sim.energy()
+    writer.frame(log_ns, stamp_ns, tip, force, info, kh, km, step_us, u + t, live=live)
+    if info.event:
+        writer.event(log_ns, stamp_ns, info.event, info.contact, mesh.n_nodes,
+                     sim.counters.steps)
+
+
+def make_session(path, scene_name, *, tissue_name='', trajectory=None, depth=None,
+                 ramp_s=None, hold_s=None, frequency_hz=2.0, cycles=3, storage='mcap'):
+    """Simulate a scripted session offline (exact 1 ms steps) and write it as a bag."""
+    scene = load_scene(scene_name)
+    tissue = load_tissue(tissue_name or scene.tissue)
+    sim = build_simulator(scene, tissue)
+    v, f = scene.build_vertices_faces()
+    from hapticsub_ros.core.mesh import vertex_normals
+    dev = dict(scene.device)
+    radius = float(scene.geometry.get('radius', 0.1)) if scene.geometry['type'] == \
+        'hemisphere' else 0.0
+    stylus = ScriptedStylus(
+        trajectory or dev.get('trajectory', 'press'), point=v[scene.contact_node],
+        normal=vertex_normals(v, f)[scene.contact_node],
+        depth=depth if depth is not None else float(dev.get('depth', 0.015)),
+        ramp_s=ramp_s if ramp_s is not None else 0.6,
+        hold_s=hold_s if hold_s is not None else 0.4, surface_radius=radius,
+        frequency_hz=frequency_hz, cycles=cycles,
+        sweep_length=0.06 if radius else 0.04)
+    writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0)
+    t0 = 1_700_000_000_000_000_000
+    k = 0
+    try:
+        while True:
+            now = t0 + k * 1_000_000
+            sample = stylus.read(now)
+            if sample is None:
+                break
+            start = time.perf_counter_ns()
+            force = sim.step(sample.position)
+            step_us = (time.perf_counter_ns() - start) * 1e-3
+            record_step(writer, sim, now, now, sample.position, force, step_us)
+            k += 1
+    finally:
+        writer.close()
+    return k
+
+
+def replay(path, *, tolerance=None, sim_override=None):
+    """Feed a session bag's frames through this build's core; compare the forces.
+
+    Returns a dict: steps, max_error [N], max_at (step), first_bad (step or None),
+    first_bad_values, tolerance [N]. The default tolerance is 1e-6 of the session's peak
+    force (plus 1e-12 N): a same-build replay is exact, a 1% change of a spring constant
+    is thousands of times larger.
+    """
+    _topics, custom = bag_info(path)
+    for key in ('hapticsub.scene', 'hapticsub.tissue'):
+        if key not in custom:
+            raise BagError(f"{path}: metadata custom_data lacks {key!r} (not a hapticsub "
+                           'session bag, or recorded without --embed)')
+    frames = read_frames(path)
+    if len(frames['stamp_ns']) == 0:
+        raise BagError(f'{path}: holds no haptic/frame messages')
+    with tempfile.TemporaryDirectory() as tmp:
+        scene_path = os.path.join(tmp, f"{custom.get('hapticsub.scene_name', 'scene')}.yaml")
+        tissue_path = os.path.join(tmp, 'tissue.yaml')
+        with open(scene_path, 'w') as fh:
+            fh.write(custom['hapticsub.scene'])
+        with open(tissue_path, 'w') as fh:
+            fh.write(custom['hapticsub.tissue'])
+        scene, tissue = load_scene(scene_path), load_tissue(tissue_path)
+        if sim_override is not None:
+            sim_override(scene, tissue)
+        sim = build_simulator(scene, tissue)
+    recorded = frames['force']
+    peak = float(np.linalg.norm(recorded, axis=1).max())
+    tol = tolerance if tolerance is not None else 1e-6 * peak + 1e-12
+    errors = np.empty(len(recorded))
+    produced = np.empty_like(recorded)
+    for i, tip in enumerate(frames['stylus']):
+        produced[i] = sim.step(tip)
+        errors[i] = np.linalg.norm(produced[i] - recorded[i])
+    bad = np.flatnonzero(errors > tol)
+    worst = int(np.argmax(errors))
+    return {'steps': len(errors), 'max_error': float(errors[worst]), 'max_at': worst,
+            'first_bad': int(bad[0]) if len(bad) else None,
+            'first_bad_values': (recorded[bad[0]].tolist(), produced[bad[0]].tolist())
+            if len(bad) else None, 'tolerance': tol, 'peak_force': peak}

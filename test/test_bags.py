@@ -1,0 +1,173 @@
+"""Bags: regression sessions replay, the check has teeth, reading is robust."""
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from hapticsub_ros.bags import BagError, BagRecorder, pack_haptic_frame, read_frames, \
+    read_topic, typestore
+from hapticsub_ros.session import make_session, replay
+
+from ros_helpers import ROOT, executable
+
+BAGS = os.path.join(ROOT, 'bags')
+SESSIONS = sorted(d for d in os.listdir(BAGS) if os.path.isdir(os.path.join(BAGS, d)))
+
+
+def test_three_regression_sessions_ship_each_under_two_megabytes():
+    assert {'press_flat_patch', 'sweep_hemisphere', 'poke_stiff_muscle'} <= set(SESSIONS)
+    for name in SESSIONS:
+        folder = os.path.join(BAGS, name)
+        size = sum(os.path.getsize(os.path.join(folder, f)) for f in os.listdir(folder))
+        assert size < 2 * 1024 * 1024, name
+
+
+@pytest.mark.parametrize('name', SESSIONS)
+def test_regression_session_replays_within_tolerance(name):
+    result = subprocess.run([executable('hapticsub'), 'replay', os.path.join(BAGS, name),
+                             '--check'], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'replay matches' in result.stdout
+
+
+def test_sweep_session_moves_the_contact():
+    events = [m.event for _, m in read_topic(os.path.join(BAGS, 'sweep_hemisphere'),
+                                             'haptic/event')]
+    assert events[0] == 'subdivide' and events[-1] == 'coarsen'
+    assert events.count('resubdivide') >= 2
+
+
+def test_replay_check_fails_when_a_spring_constant_changes_by_one_percent(capsys):
+    def stiffer(_scene, tissue):
+        tissue.mesh_stiffness *= 1.01
+    r = replay(os.path.join(BAGS, 'press_flat_patch'), sim_override=stiffer)
+    assert r['first_bad'] is not None
+    assert r['max_error'] > 100 * r['tolerance']
+
+
+def test_replay_check_prints_the_first_difference_and_exits_one(tmp_path):
+    bag = tmp_path / 'session'
+    shutil.copytree(os.path.join(BAGS, 'press_flat_patch'), bag)
+    meta_path = bag / 'metadata.yaml'
+    meta = yaml.safe_load(meta_path.read_text())
+    custom = meta['rosbag2_bagfile_information']['custom_data']
+    custom['hapticsub.tissue'] = custom['hapticsub.tissue'].replace(
+        'home_stiffness: 60.0', 'home_stiffness: 60.6')
+    meta_path.write_text(yaml.safe_dump(meta))
+    result = subprocess.run([executable('hapticsub'), 'replay', str(bag), '--check'],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1
+    assert 'first difference at step' in result.stdout
+    assert 'max force error' in result.stdout
+
+
+def test_haptic_frame_packing_is_byte_identical_to_rosbags():
+    ts = typestore()
+    t = ts.types
+    msg = t['hapticsub_ros/msg/HapticFrame'](
+        stamp=t['builtin_interfaces/msg/Time'](sec=12, nanosec=345),
+        stylus=t['geometry_msgs/msg/Point'](x=0.1, y=-0.2, z=0.3),
+        force=t['geometry_msgs/msg/Vector3'](x=1.0, y=2.0, z=3.0), contact_node=-1,
+        depth=0.004, rings=2, kh_area=55.0, km_area=44.0, step_time_us=12.5, energy=1e-3)
+    expected = bytes(ts.serialize_cdr(msg, 'hapticsub_ros/msg/HapticFrame'))
+    packed = pack_haptic_frame(12, 345, (0.1, -0.2, 0.3), (1.0, 2.0, 3.0), -1, 0.004, 2,
+                               55.0, 44.0, 12.5, 1e-3)
+    assert packed == expected
+
+
+def test_sqlite3_session_round_trips(tmp_path):
+    bag = tmp_path / 'sq'
+    steps = make_session(str(bag), 'flat_patch', trajectory='poke', depth=0.005,
+                         frequency_hz=5.0, cycles=1, storage='sqlite3')
+    assert any(f.endswith('.db3') for f in os.listdir(bag))
+    r = replay(str(bag))
+    assert r['steps'] == steps and r['first_bad'] is None
+
+
+def test_recorder_segments_every_second_and_reads_back_whole(tmp_path):
+    bag = tmp_path / 'seg'
+    rec = BagRecorder(str(bag), segment_s=0.2)
+    rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
+    for k in range(60):
+        rec.write('haptic/frame', 1_000_000_000 + k * 10_000_000, pack_haptic_frame(
+            1, k, (0.0, 0.0, float(k)), (0.0, 0.0, 1.0), 0, 0.0, 0, 1.0, 1.0, 1.0, 0.0))
+        time.sleep(0.01)
+    rec.close()
+    files = [f for f in os.listdir(bag) if f.endswith('.mcap')]
+    assert len(files) >= 2
+    frames = read_frames(str(bag))
+    np.testing.assert_array_equal(frames['stylus'][:, 2], np.arange(60))
+
+
+CRASHER = """
+import sys, time
+from hapticsub_ros.bags import BagRecorder, pack_haptic_frame
+rec = BagRecorder(sys.argv[1], segment_s=0.25)
+rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
+k = 0
+while True:
+    rec.write('haptic/frame', 10**9 + k * 10**6, pack_haptic_frame(
+        1, k, (0.0, 0.0, float(k)), (0.0, 0.0, 1.0), 0, 0.0, 0, 1.0, 1.0, 1.0, 0.0))
+    k += 1
+    if k == 200:
+        print('written', flush=True)
+    time.sleep(0.002)
+"""
+
+
+def test_a_killed_recorder_loses_at_most_the_last_segment(tmp_path):
+    bag = tmp_path / 'crash'
+    proc = subprocess.Popen([sys.executable, '-c', CRASHER, str(bag)], stdout=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout.readline().strip() == 'written'
+    time.sleep(0.8)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    frames = read_frames(str(bag))
+    z = frames['stylus'][:, 2]
+    np.testing.assert_array_equal(z, np.arange(len(z)))  # a clean prefix, nothing torn
+    assert len(z) >= 200
+
+
+def test_metadata_without_optional_fields_still_reads(tmp_path):
+    bag = tmp_path / 'lean'
+    shutil.copytree(os.path.join(BAGS, 'poke_stiff_muscle'), bag)
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    info = meta['rosbag2_bagfile_information']
+    for key in ('files', 'compression_format', 'compression_mode', 'ros_distro'):
+        info.pop(key, None)
+    (bag / 'metadata.yaml').write_text(yaml.safe_dump(meta))
+    assert len(read_frames(str(bag))['stamp_ns']) == 1301
+    info.pop('custom_data')
+    (bag / 'metadata.yaml').write_text(yaml.safe_dump(meta))
+    with pytest.raises(BagError, match="custom_data lacks 'hapticsub.scene'"):
+        replay(str(bag))
+
+
+@pytest.mark.parametrize('damage', ['truncated', 'garbage', 'no metadata'])
+def test_damaged_bag_gives_a_clear_error_not_a_traceback(tmp_path, damage):
+    bag = tmp_path / 'broken'
+    shutil.copytree(os.path.join(BAGS, 'poke_stiff_muscle'), bag)
+    data_file = next(bag / f for f in os.listdir(bag) if f.endswith('.mcap'))
+    if damage == 'truncated':
+        data_file.write_bytes(data_file.read_bytes()[: data_file.stat().st_size // 2])
+    elif damage == 'garbage':
+        data_file.write_bytes(b'\x89not an mcap file at all' * 100)
+    else:
+        (bag / 'metadata.yaml').unlink()
+    result = subprocess.run([executable('hapticsub'), 'replay', str(bag), '--check'],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert 'Traceback' not in result.stderr
+    assert str(bag) in result.stderr
+
+
+def test_a_bag_is_never_overwritten(tmp_path):
+    with pytest.raises(BagError, match='already exists'):
+        BagRecorder(str(tmp_path))
