@@ -53,7 +53,8 @@ class Listener:
 
     def _command(self, m):
         f = m.wrench.force
-        self.commands.append((time.monotonic(), np.linalg.norm([f.x, f.y, f.z])))
+        stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        self.commands.append((stamp * 1e-9, np.linalg.norm([f.x, f.y, f.z])))
 
     def spin(self, seconds=0.0):
         deadline = time.monotonic() + seconds
@@ -179,15 +180,16 @@ def test_killing_the_simulation_ramps_the_commanded_force_to_zero(ros_context):
     try:
         assert listener.spin_until(
             lambda: listener.commands and listener.commands[-1][1] > 0.5, 30.0)
+        killed = time.time()  # the driver stamps its force echo with the same clock
         sim.send_signal(signal.SIGKILL)
-        killed = time.monotonic()
         sim.wait(10)
         assert listener.spin_until(
             lambda: listener.commands and listener.commands[-1][1] == 0.0
             and listener.commands[-1][0] > killed, 5.0)
         zero_at = next(t for t, f in listener.commands if t > killed and f == 0.0)
-        # Timeout + ramp, with 50 ms for the last wrench in flight and the topic hop.
-        assert zero_at - killed < timeout_s + ramp_s + 0.05
+        # Timeout + ramp after the last wrench (which came before the kill), plus 20 ms:
+        # the force echo runs at 100 Hz.
+        assert zero_at - killed < timeout_s + ramp_s + 0.02
         assert drv.poll() is None  # the driver itself keeps running, force zero
     finally:
         code, _out, err = stop(drv)
