@@ -1,0 +1,81 @@
+"""Stability runs shared by the stability benchmark and its pytest cases.
+
+One run: a flat patch (3 rings, L = 30 mm, Kh = Km = k, node mass m, damping ratio 0.5 for a
+home spring: D = sqrt(k m)) pressed at its centre to `depth` at `speed`, then held; stepped
+with `h` by one integrator. Judged: finite state, energy bounded by ENERGY_FACTOR times the
+static energy at that depth, peak force within FORCE_FACTOR times the static force plus
+FORCE_MARGIN; the settled force against the static solution; the cost per step.
+"""
+import time
+
+import numpy as np
+
+from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.mesh import flat_patch, make_mesh
+from hapticsub_ros.core.springs import mesh_energy
+from hapticsub_ros.core.statics import press_force
+
+L = 0.03
+ENERGY_FACTOR = 10.0
+FORCE_FACTOR = 2.0
+FORCE_MARGIN = 0.1  # [N]
+_STATIC = {}
+
+
+def patch(k, m):
+    v, f = flat_patch(3, L)
+    return make_mesh(v, f, kh=k, km=k, mass=m, damping=float(np.sqrt(k * m)),
+                     source='stability')
+
+
+def static(k, depth):
+    """(force magnitude [N], potential energy [J]) at equilibrium; exact scaling in k.
+
+    With Kh = Km = k the equilibrium shape does not depend on k, so force and energy are
+    k / 60 times those of k = 60 N/m.
+    """
+    key = round(depth, 12)
+    if key not in _STATIC:
+        mesh = patch(60.0, 1e-3)
+        f, res = press_force(mesh, 0, depth)
+        m = mesh.copy()
+        m.node_pos = res.pos
+        _STATIC[key] = (float(np.linalg.norm(f)), mesh_energy(m)[0])
+    f, u = _STATIC[key]
+    return f * k / 60.0, u * k / 60.0
+
+
+def run(k, m, h, depth, speed, method, *, max_steps=1500, substeps=None):
+    """Press and hold; return a dict of the verdicts and measurements."""
+    mesh = patch(k, m)
+    stepper = Stepper(mesh, h, method=method, substeps=substeps)
+    f_static, u_static = static(k, depth)
+    start = mesh.node_rest[0].copy()
+    ramp_steps = max(1, int(np.ceil(depth / speed / h)))
+    peak_force, peak_energy, settled = 0.0, 0.0, False
+    force = np.zeros(3)
+    t0 = time.perf_counter()
+    steps = 0
+    with np.errstate(all='ignore'):
+        for steps in range(1, ramp_steps + max_steps + 1):
+            frac = min(1.0, steps / ramp_steps)
+            force = stepper.step(0, start + np.array([0.0, 0.0, -depth * frac]))
+            if not np.isfinite(force).all() or not np.isfinite(mesh.node_pos).all():
+                break
+            u, t = mesh_energy(mesh)
+            peak_energy = max(peak_energy, u + t)
+            peak_force = max(peak_force, float(np.linalg.norm(force)))
+            if peak_energy > 1e3 * ENERGY_FACTOR * u_static:
+                break
+            if frac == 1.0 and np.abs(mesh.node_vel).max() * h < 1e-9 * depth:
+                settled = True
+                break
+    cost_us = (time.perf_counter() - t0) / steps * 1e6
+    finite = bool(np.isfinite(force).all() and np.isfinite(mesh.node_pos).all())
+    bounded = finite and peak_energy <= ENERGY_FACTOR * u_static
+    force_ok = finite and peak_force <= FORCE_FACTOR * f_static + FORCE_MARGIN
+    error = abs(np.linalg.norm(force) / f_static - 1.0) if settled else float('nan')
+    return {'stable': bounded and force_ok, 'finite': finite, 'energy_bounded': bounded,
+            'force_bounded': force_ok, 'settled': settled, 'force_error': error,
+            'cost_us': cost_us, 'method': stepper.method, 'substeps': stepper.substeps,
+            'peak_force': peak_force, 'static_force': f_static}
