@@ -123,6 +123,28 @@ def bench_events(quick):
     return rows
 
 
+def bandwidth_gbs():
+    """Measured copy bandwidth [GB/s] (bytes read + written) of 256 MB arrays."""
+    src = np.ones(32_000_000)
+    dst = np.empty_like(src)
+    np.copyto(dst, src)
+    best = min(timed(lambda: np.copyto(dst, src), 5))
+    return 2 * src.nbytes / (best * 1e-6) / 1e9
+
+
+def bytes_per_step(method, n, e, substeps, cg_its):
+    """Compulsory memory traffic of one step [bytes] (each array touched once a pass).
+
+    Symplectic sub-step: nodes read pos, vel, rest, mass, kh, damping, write pos, vel (72 +
+    48 B); edges read ends, rest length, Km (24 B). Implicit: assembly touches 11 node
+    vectors of 24 B and 64 B an edge (ends, rest, Km, a, g, d); each CG iteration 48 B an
+    edge and 7 node vectors; two more node passes (rhs, update).
+    """
+    if method == 'symplectic':
+        return substeps * (n * 120 + e * 24)
+    return n * 11 * 24 + e * 64 + cg_its * (e * 48 + n * 7 * 24) + n * 2 * 5 * 24
+
+
 def report(quick):
     lines = [f'# Core benchmarks', '',
              f'Command: `.venv/bin/python benchmarks/bench_core.py{" --quick" if quick else ""}`',
@@ -140,7 +162,30 @@ def report(quick):
               'implicit us (CG its) | auto picks | auto us | sympl. sleeping us (awake) | '
               'impl. sleeping us (awake) | force diff. sleeping |',
               '| --- ' * 11 + '|']
-    for n, e, r, nps, npi, auto, n_sub in bench_integrators(quick):
+    rows = bench_integrators(quick)
+    bw = bandwidth_gbs()
+    scaling = ['# Scaling: time per step against node count', '',
+               f'Command: `.venv/bin/python benchmarks/bench_core.py{" --quick" if quick else ""}`'
+               f' (writes this and core.md). Machine: {machine()}; measured copy bandwidth '
+               f'{bw:.1f} GB/s (read + write, 256 MB arrays). Every node stepped (no '
+               'sleeping); the plain numpy version of the same step ran in the same process '
+               'as the ratio baseline. "Bound" = compulsory bytes a step moves / bandwidth: '
+               'the fastest a memory-bound step could be; "x bound" = measured / bound.', '',
+               '| nodes | edges | integrator | us a step | numpy us | speed-up | MB a step | '
+               'bound us | x bound |', '| --- ' * 9 + '|']
+    for n, e, r, nps, npi, auto, n_sub in rows:
+        for method, base in (('symplectic', nps), ('implicit', npi)):
+            mb = bytes_per_step(method, n, e, r[method + '_sub'], r[method + '_cg']) / 1e6
+            bound = mb * 1e6 / (bw * 1e9) * 1e6
+            scaling.append(f"| {n} | {e} | {method} ({r[method + '_sub']} sub-steps, "
+                           f"{r[method + '_cg']} CG its) | {r[method][0]:.0f} | {base[0]:.0f} | "
+                           f"{base[0] / r[method][0]:.1f}x | {mb:.2f} | {bound:.0f} | "
+                           f"{r[method][0] / bound:.1f}x |")
+    scaling += ['', 'The steps run far above the bandwidth bound: at these sizes the working '
+                'set (24-240 B a node) sits in L2, and the cost is per-edge arithmetic and '
+                'scattered loads, as shared/MEASURED.md found for the plain versions. What '
+                'beats that here is doing less: sleeping nodes at rest (core.md).']
+    for n, e, r, nps, npi, auto, n_sub in rows:
         diff = np.linalg.norm(r['implicit_sleep_force'] - r['implicit_force']) / \
             np.linalg.norm(r['implicit_force'])
         lines.append(
@@ -156,7 +201,7 @@ def report(quick):
               'coarsen step median (p99) us |', '| --- | --- | --- | --- |']
     for rings, (build, sm, sp, cm, cp) in bench_events(quick).items():
         lines.append(f'| {rings} | {build[0]:.0f} | {sm:.0f} ({sp:.0f}) | {cm:.0f} ({cp:.0f}) |')
-    return '\n'.join(lines) + '\n'
+    return '\n'.join(lines) + '\n', '\n'.join(scaling) + '\n'
 
 
 def main():
@@ -164,12 +209,15 @@ def main():
     parser.add_argument('--quick', action='store_true', help='fewer sizes and repetitions')
     parser.add_argument('--out', default=None, help='markdown file to write')
     args = parser.parse_args()
-    text = report(args.quick)
+    text, scaling = report(args.quick)
     print(text)
+    print(scaling)
     if args.out:
         os.makedirs(os.path.dirname(args.out) or '.', exist_ok=True)
         with open(args.out, 'w') as fh:
             fh.write(text)
+        with open(os.path.join(os.path.dirname(args.out) or '.', 'scaling.md'), 'w') as fh:
+            fh.write(scaling)
 
 
 if __name__ == '__main__':

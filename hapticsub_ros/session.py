@@ -135,7 +135,8 @@ def make_session(path, scene_name, *, tissue_name='', trajectory=None, depth=Non
             start = time.perf_counter_ns()
             force = sim.step(sample.position)
             step_us = (time.perf_counter_ns() - start) * 1e-3
-            record_step(writer, sim, now, now, sample.position, force, step_us)
+            if force is not None:
+                record_step(writer, sim, now, now, sample.position, force, step_us)
             k += 1
     finally:
         writer.close()
@@ -175,8 +176,9 @@ def replay(path, *, tolerance=None, sim_override=None):
     errors = np.empty(len(recorded))
     produced = np.empty_like(recorded)
     for i, tip in enumerate(frames['stylus']):
-        produced[i] = sim.step(tip)
-        errors[i] = np.linalg.norm(produced[i] - recorded[i])
+        force = sim.step(tip)
+        produced[i] = np.full(3, np.nan) if force is None else force
+        errors[i] = np.linalg.norm(produced[i] - recorded[i]) if force is not None else np.inf
     bad = np.flatnonzero(errors > tol)
     worst = int(np.argmax(errors))
     return {'steps': len(errors), 'max_error': float(errors[worst]), 'max_at': worst,

@@ -73,10 +73,38 @@ def test_non_finite_tip_is_dropped_and_counted():
     sim = Simulator(patch(3), rings=1)
     press(sim, 0.2 * L, steps=50, ramp=10)
     before = sim.mesh.node_pos.copy()
-    for bad in ([np.nan, 0, 0], [0, np.inf, 0], [1.0, 2.0]):
-        assert np.all(sim.step(np.array(bad, dtype=float)) == 0.0)
-    assert sim.counters.dropped_inputs == 3
+    for bad in ([np.nan, 0, 0], [0, np.inf, 0], [1.0, 2.0], [0.0, 0.0, -1.0]):
+        assert sim.step(np.array(bad, dtype=float)) is None
+    assert sim.counters.dropped_inputs == 4 and sim.counters.jumps == 1
     np.testing.assert_array_equal(sim.mesh.node_pos, before)
+
+
+def test_divergence_resets_to_rest_and_goes_on():
+    sim = Simulator(patch(3), rings=1)
+    press(sim, 0.2 * L, steps=50, ramp=10)
+    sim.mesh.node_vel[5] = np.nan  # a state gone bad
+    forces = [sim.step(np.array([0.0, 0.0, -0.2 * L])) for _ in range(20)]
+    assert sim.counters.resets == 1
+    assert all(np.isfinite(f).all() for f in forces)
+    assert np.isfinite(sim.mesh.node_pos).all()
+
+
+def test_energy_above_the_limit_resets():
+    sim = Simulator(patch(3), rings=0, energy_limit=1e-3)
+    press(sim, 0.5 * L, steps=100, ramp=10)
+    assert sim.counters.resets >= 1
+
+
+def test_rings_zero_builds_no_subdivision_machinery(monkeypatch):
+    import hapticsub_ros.core.simulator as simulator
+    def forbidden(*_a, **_k):
+        raise AssertionError('subdivision machinery built with rings = 0')
+    monkeypatch.setattr(simulator, 'Topology', forbidden)
+    monkeypatch.setattr(simulator, 'refine', forbidden)
+    monkeypatch.setattr(simulator, 'coarse_refinement', forbidden)
+    sim = Simulator(patch(4), rings=0)
+    force = press(sim, 0.3 * L)
+    assert sim.topology is None and force[2] > 0
 
 
 def test_core_never_imports_rclpy():

@@ -110,7 +110,7 @@ def freeze_inactive(mark, gen, old_nodes, n_old, vel, dv, pvec):
 
 @nb.njit(**FAST)
 def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, n_sub,
-                     contact, start, target, force, nodes, n_nodes, elist, n_edges):
+                     contact, start, target, force, nodes, n_nodes, elist, n_edges, damped):
     """Advance `n_sub` semi-implicit Euler sub-steps of h / n_sub [s], in place.
 
     Only the active nodes nodes[:n_nodes] move, under the edges elist[:n_edges]. The contact
@@ -140,7 +140,7 @@ def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, 
         for ii in range(n_nodes):
             i = nodes[ii]
             inv_m = 1.0 / mass[i]
-            shrink = 1.0 / (1.0 + hs * damping[i] * inv_m)
+            shrink = 1.0 / (1.0 + hs * damping[i] * inv_m) if damped else 1.0
             for d in range(3):
                 vel[i, d] = (vel[i, d] + hs * force[i, d] * inv_m) * shrink
                 pos[i, d] += hs * vel[i, d]
@@ -407,6 +407,8 @@ class Stepper:
         else:
             self.method, self.substeps = 'implicit', 1
         n, e = mesh.n_nodes, mesh.n_edges
+        # No damping term at all when D = 0 (issue 8: leave out what is not needed).
+        self.damped = bool(np.any(mesh.node_damping))
         self._force = np.zeros((n, 3))
         self.inc_offsets, self.inc_edges = incidence_csr(n, mesh.edge_nodes)
         self.last_cg_iterations = 0
@@ -467,7 +469,8 @@ class Stepper:
             symplectic_steps(m.node_pos, m.node_vel, m.node_rest, m.node_mass, m.node_kh,
                              m.node_damping, m.edge_nodes, m.edge_rest_length, m.edge_km,
                              self.h, self.substeps, contact, start, target, self._force,
-                             self._nodes, self.n_active, self._elist, self.n_active_edges)
+                             self._nodes, self.n_active, self._elist, self.n_active_edges,
+                             self.damped)
         else:
             dv, res, z, p, q, diag = self._vecs
             self.last_cg_iterations = implicit_step(

@@ -13,8 +13,8 @@ import numpy as np
 
 from hapticsub_ros.core.integrators import Stepper
 from hapticsub_ros.core.springs import JIT, mesh_energy
-from hapticsub_ros.core.subdivision import Topology, coarse_refinement, refine, \
-    transfer_state
+from hapticsub_ros.core.subdivision import Topology, coarse_refinement, \
+    identity_refinement, refine, transfer_state
 
 
 @nb.njit(**JIT)
@@ -57,6 +57,7 @@ class Counters:
     subdivisions: int = 0
     coarsenings: int = 0
     resets: int = 0
+    jumps: int = 0
     events: list = field(default_factory=list)
 
 
@@ -101,11 +102,20 @@ class Simulator:
     sleep_min_nodes : int
         Sleeping is used from this many coarse nodes up; below, its bookkeeping costs more
         than it saves (about 7 us a step against a 5 us step on the 127-node patch).
+    max_jump : float
+        A tip that moved more than this in one step is dropped as bad input [m] (5 cm in
+        1 ms is 50 m/s, far beyond a hand).
+    contact_range : float
+        A contact starts only when the tip is within this many element sizes of the
+        nearest rest node (and below the surface).
+    energy_limit : float or None
+        Divergence guard [J]: above it the simulator resets to rest. Default: the energy
+        of every node displaced by 10 element sizes, sum(Kh) (10 L)^2 / 2.
     """
 
     def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
                  scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
-                 sleep_min_nodes=1000):
+                 sleep_min_nodes=1000, max_jump=0.05, energy_limit=None, contact_range=1.0):
         self.coarse = coarse
         self.h = float(h)
         self.rings = int(rings)
@@ -116,8 +126,15 @@ class Simulator:
         self.element_size = coarse.element_size()
         self.active_tol = None if sleep_tol is None or coarse.n_nodes < sleep_min_nodes \
             else float(sleep_tol) * self.element_size
-        self.topology = Topology(coarse.node_rest, coarse.tri_nodes)
+        # With rings = 0 no subdivision machinery is built at all (issue 8: leave out what a
+        # scene does not need).
+        self.topology = Topology(coarse.node_rest, coarse.tri_nodes) if self.rings else None
         self.coarse_normals = coarse.vertex_normals()
+        self.max_jump = float(max_jump)
+        self.contact_range = float(contact_range)
+        self.energy_limit = energy_limit
+        self._last_tip = None
+        self._check_every = 16
         self._cache = {}
         self.counters = Counters()
         self.contact = -1
@@ -129,7 +146,9 @@ class Simulator:
         """The cached configuration for a contact at `node` (-1: coarse)."""
         cfg = self._cache.get(node)
         if cfg is None:
-            if node < 0 or self.rings == 0:
+            if self.rings == 0:
+                ref = identity_refinement(self.coarse)
+            elif node < 0:
                 ref = coarse_refinement(self.coarse, self.topology)
             else:
                 ref = refine(self.coarse, self.topology,
@@ -145,6 +164,8 @@ class Simulator:
 
     def _switch(self, node):
         new = self._config(node if self.rings else -1)
+        if new is self.config:
+            return new
         if new is not self.config:
             transfer_state(self.config.refinement, self.config.mesh, new.refinement, new.mesh)
             new.stepper.wake_all()
@@ -177,7 +198,10 @@ class Simulator:
         event = ''
         node, dist, d_cur = nearest_rest_node(self.coarse.node_rest, tip, self.contact)
         if self.contact < 0:
-            if self.depth_at(node, tip, coarse=True) > 0.0:
+            # A contact starts near the surface only: a tip that appears deep inside or far
+            # away (a first sample, a re-homed device) must not grab a node and fling it.
+            if self.depth_at(node, tip, coarse=True) > 0.0 and \
+                    dist <= self.contact_range * self.element_size:
                 self.contact = node
                 self._switch(node)
                 event = 'subdivide' if self.rings else 'contact'
@@ -200,13 +224,21 @@ class Simulator:
     def step(self, tip):
         """Advance one haptic step for stylus tip position `tip` (3,) [m].
 
-        Returns the reaction force on the stylus (3,) [N]. A non-finite tip is dropped and
-        counted (the state does not move, the force of the last step is not repeated: zero).
+        Returns the reaction force on the stylus (3,) [N], or None when the input was
+        dropped (non-finite, wrong shape, or a jump of more than `max_jump`): the state
+        does not move and nothing should be sent, so that the device's own stale-input ramp
+        takes the force down if good input does not resume. Counted in `counters`.
         """
         tip = np.asarray(tip, dtype=np.float64)
         if tip.shape != (3,) or not np.isfinite(tip).all():
             self.counters.dropped_inputs += 1
-            return np.zeros(3)
+            return None
+        if self._last_tip is not None and \
+                np.abs(tip - self._last_tip).max() > self.max_jump:
+            self.counters.dropped_inputs += 1
+            self.counters.jumps += 1
+            return None
+        self._last_tip = tip
         event = self._update_contact(tip)
         cfg = self.config
         info = StepInfo(contact=self.contact, event=event,
@@ -232,16 +264,30 @@ class Simulator:
         self.counters.steps += 1
         if event:
             self.counters.events.append((self.counters.steps, event, self.contact))
-        if not (np.isfinite(force).all() and np.isfinite(cfg.mesh.node_pos).all()):
+        if not np.isfinite(force).all() or (
+                self.counters.steps % self._check_every == 0 and self.diverged()):
             self.reset()
             self.counters.resets += 1
+            info.event = 'reset'
             force = np.zeros(3)
         self.info = info
         return force
 
+    def diverged(self):
+        """True when the state is non-finite or its energy passed the limit."""
+        mesh = self.config.mesh
+        if not np.isfinite(mesh.node_pos).all() or not np.isfinite(mesh.node_vel).all():
+            return True
+        limit = self.energy_limit
+        if limit is None:
+            limit = 0.5 * float(self.coarse.node_kh.sum()) * (10 * self.element_size) ** 2
+        u, t = self.energy()
+        return not u + t <= limit
+
     def reset(self):
         """Back to the coarse mesh at rest, no contact."""
         self.contact = -1
+        self._last_tip = None
         self.config = self._config(-1)
         for cfg in self._cache.values():
             cfg.mesh.node_pos[:] = cfg.mesh.node_rest

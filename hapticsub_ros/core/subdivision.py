@@ -310,6 +310,17 @@ def coarse_refinement(coarse, topo):
     return refine(coarse, topo, np.zeros(len(topo.faces), dtype=bool))
 
 
+def identity_refinement(coarse):
+    """The coarse mesh itself as a configuration, built without any Loop machinery (for
+    scenes with subdivision off)."""
+    n = coarse.n_nodes
+    return Refinement(tri_mask=np.zeros(len(coarse.tri_nodes), dtype=bool),
+                      keys=np.arange(n, dtype=np.int64), prolong=sp.identity(n, format='csr'),
+                      mesh=coarse.copy(), area_nodes=np.zeros(0, dtype=np.int64),
+                      area_edges=np.zeros(0, dtype=np.int64), n_area_coarse=0,
+                      coarse_kh=coarse.node_kh.copy(), coarse_km=np.zeros(0))
+
+
 def transfer_state(src, src_mesh, dst, dst_mesh):
     """Move positions and velocities from configuration `src` to `dst` without a jump.
 

@@ -28,3 +28,34 @@ def declare_common(node):
             node.finished = True
         node.create_timer(duration, _stop)
     return duration
+
+
+RUNTIME = {
+    # name: (low, high, allowed while in contact)
+    'stale_s': (0.0, 10.0, True),
+    'max_jump_m': (1e-4, 1.0, True),
+    'mesh_rate_hz': (0.1, 240.0, True),
+    'max_force_n': (0.0, 100.0, True),
+    'wrench_timeout_s': (1e-3, 10.0, True),
+    'ramp_down_s': (1e-3, 10.0, True),
+}
+UNSAFE_IN_CONTACT = ('rings', 'integrator', 'tissue', 'scene')
+
+
+def check_runtime_change(name, value, in_contact):
+    """(ok, reason) for setting parameter `name` to `value` while the node runs.
+
+    Stiffness, rings, integrator, scene and tissue change the physics under the hand: they
+    are read-only (declared so) and refused here with a reason; bounded safety parameters
+    take effect at the next step.
+    """
+    if name in UNSAFE_IN_CONTACT:
+        state = 'while in contact' if in_contact else 'at run time'
+        return False, f"'{name}' cannot change {state}: restart the node with the new value"
+    if name not in RUNTIME:
+        return True, ''
+    low, high, _ = RUNTIME[name]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            not (low <= float(value) <= high):
+        return False, f"'{name}' must be a number in [{low:g}, {high:g}], got {value!r}"
+    return True, ''

@@ -17,6 +17,8 @@ PARAMS = """  scene            scene name or path (default flat_patch)
                    the subdivision events into this new bag folder ('' = no); segments of
                    1 s, so a crash loses at most the last second
   record_storage   mcap | sqlite3 (default mcap)
+  max_jump_m       drop a pose that moved more than this since the last one [m] (0.05)
+  stale_s          drop poses older than this [s] (0 = off; needs synced clocks)
   stats_file       write step times, events and counters there at exit ('' = no)
   run_duration_s   stop after this long [s]; 0 = until shut down"""
 
@@ -105,6 +107,17 @@ def make_node():
                 self.mesh_pub = self.create_publisher(Marker, 'tissue/mesh', latched)
                 self.create_timer(1.0 / self.mesh_rate, self.publish_mesh)
             self.wrench_out = convert.WrenchOut()
+            self.last_stamp = -1
+            self.stale = 0
+            # Absolute age needs the two hosts' clocks in sync (chrony/PTP): off by default;
+            # out-of-order and repeated stamps are always dropped.
+            self.stale_ns = int(declare(self, 'stale_s', 0.0,
+                                        'drop poses older than this [s] (0 = off)',
+                                        low=0.0, high=10.0) * 1e9)
+            self.sim.max_jump = declare(self, 'max_jump_m', 0.05,
+                                        'drop a pose that jumped more than this [m]',
+                                        low=1e-4, high=1.0)
+            self.add_on_set_parameters_callback(self.on_parameters)
             self.step_us = Window()
             self.poses = RateMeter()
             self.missed = 0
@@ -116,7 +129,15 @@ def make_node():
 
         def on_pose(self, msg):
             t0 = time.perf_counter_ns()
+            stamp = convert.stamp_ns(msg.header.stamp)
+            if stamp <= self.last_stamp or (self.stale_ns and self.get_clock().now().nanoseconds
+                                            - stamp > self.stale_ns):
+                self.stale += 1  # out of order or too old: never integrated
+                return
+            self.last_stamp = stamp
             force = self.sim.step(convert.pose_to_position(msg))
+            if force is None:
+                return  # dropped and counted by the simulator; the device ramps down
             wrench = self.wrench_out.fill(force, msg.header.stamp)
             self.wrench_pub.publish(wrench)
             dt_us = (time.perf_counter_ns() - t0) * 1e-3
@@ -125,6 +146,20 @@ def make_node():
             self.step_us.add(dt_us)
             self.missed += dt_us > 1e6 * self.sim.h
             self.poses.tick()
+
+        def on_parameters(self, params):
+            from rcl_interfaces.msg import SetParametersResult
+            from hapticsub_ros.nodes.params import check_runtime_change
+            for p in params:
+                ok, reason = check_runtime_change(p.name, p.value, self.sim.contact >= 0)
+                if not ok:
+                    return SetParametersResult(successful=False, reason=reason)
+            for p in params:
+                if p.name == 'stale_s':
+                    self.stale_ns = int(p.value * 1e9)
+                elif p.name == 'max_jump_m':
+                    self.sim.max_jump = float(p.value)
+            return SetParametersResult(successful=True)
 
         def record(self, pose, wrench, force, dt_us):
             from rclpy.serialization import serialize_message
@@ -155,6 +190,7 @@ def make_node():
                     'step_p50_us': self.step_us.percentile(50),
                     'step_p99_us': self.step_us.percentile(99),
                     'missed_deadlines': self.missed, 'dropped_inputs': c.dropped_inputs,
+                    'stale_or_reordered_poses': self.stale, 'jumps': c.jumps,
                     'subdivisions': c.subdivisions, 'coarsenings': c.coarsenings,
                     'resets': c.resets, 'steps': c.steps, 'meshes_sent': self.meshes_sent}
 

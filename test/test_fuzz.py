@@ -1,0 +1,100 @@
+"""Fuzzing (hypothesis): bad poses, parameter values and parameter files never crash the
+haptic loop and never produce a non-finite force."""
+import os
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.simulator import Simulator
+from hapticsub_ros.devices.base import ForceCommand
+from hapticsub_ros.nodes.params import check_runtime_change
+
+from meshes import L, patch
+
+coordinate = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
+                       st.floats(-0.1, 0.1), st.sampled_from([0.0, -0.01, 1e308, -1e-320]))
+tips = st.lists(coordinate, min_size=0, max_size=4)
+SIM = Simulator(patch(4), rings=2)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(tips, min_size=1, max_size=40))
+def test_no_pose_sequence_crashes_or_makes_a_non_finite_force(sequence):
+    SIM.reset()
+    for tip in sequence:
+        force = SIM.step(np.array(tip, dtype=np.float64))
+        if force is not None:
+            assert force.shape == (3,) and np.isfinite(force).all()
+            assert np.linalg.norm(force) < 1e6
+    assert np.isfinite(SIM.mesh.node_pos).all()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.lists(coordinate, min_size=3, max_size=3),
+                          st.integers(0, 10**7)), max_size=30))
+def test_force_command_stays_finite_and_clamped(wrenches):
+    cmd = ForceCommand(max_force=5.0)
+    now = 0
+    for force, dt in wrenches:
+        now += dt
+        cmd.set_wrench(force, now)
+        out = cmd.update(now)
+        assert np.isfinite(out).all() and np.linalg.norm(out) <= 5.0 + 1e-9
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(['stale_s', 'max_jump_m', 'max_force_n', 'rings', 'integrator',
+                        'tissue', 'mesh_rate_hz', 'other']),
+       st.one_of(st.floats(allow_nan=True), st.integers(), st.text(max_size=5),
+                 st.booleans(), st.none()), st.booleans())
+def test_runtime_parameter_changes_are_judged_never_crash(name, value, in_contact):
+    ok, reason = check_runtime_change(name, value, in_contact)
+    assert isinstance(ok, bool) and (ok or reason)
+    if name in ('rings', 'integrator', 'tissue'):
+        assert not ok
+    if ok and name in ('stale_s', 'max_jump_m', 'max_force_n', 'mesh_rate_hz'):
+        assert np.isfinite(float(value))
+
+
+yaml_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.floats(allow_nan=True), st.integers(),
+              st.text(max_size=8)),
+    lambda children: st.one_of(st.lists(children, max_size=4),
+                               st.dictionaries(st.text(max_size=8), children, max_size=4)),
+    max_leaves=12)
+TISSUE_KEYS = ['name', 'home_stiffness', 'mesh_stiffness', 'node_mass', 'damping']
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[
+    HealthCheck.function_scoped_fixture])
+@given(st.dictionaries(st.sampled_from(TISSUE_KEYS + ['x']), yaml_values, max_size=6),
+       st.one_of(st.none(), st.dictionaries(st.text(max_size=6), yaml_values, max_size=3)))
+def test_any_tissue_file_loads_or_names_its_problem(tmp_path, tissue, lut):
+    doc = {'/**': {'ros__parameters': {'tissue': tissue}}}
+    if lut is not None:
+        doc['/**']['ros__parameters']['lut'] = lut
+    path = tmp_path / 'fuzz_tissue.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    try:
+        t = load_tissue(str(path))
+    except ConfigError as exc:
+        assert str(path) in str(exc)
+    else:
+        assert t.home_stiffness > 0 and np.isfinite(t.home_stiffness)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[
+    HealthCheck.function_scoped_fixture])
+@given(st.dictionaries(st.sampled_from(['geometry', 'tissue', 'rings', 'integrator',
+                                        'time_step', 'origin', 'outputs', 'device']),
+                       yaml_values, max_size=8))
+def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene):
+    path = tmp_path / 'fuzz_scene.yaml'
+    path.write_text(yaml.safe_dump({'scene': scene}))
+    try:
+        load_scene(str(path))
+    except ConfigError as exc:
+        assert str(path) in str(exc)
