@@ -34,15 +34,18 @@ def scenes(quick):
     for name in ('flat_patch', 'hemisphere'):
         scene = load_scene(name)
         out.append((name, scene.build_mesh(tissue), LookupTable.for_scene(tissue, name),
-                    ('coarse', 1, 2, 3, 'global1', 'global2')))
+                    ('coarse', 1, 2, 3, 'global1', 'global2'), 'global2'))
     rings = 20 if quick else 58
     v, f = flat_patch(rings, 0.03)
     big = make_mesh(v, f, kh=tissue.home_stiffness, km=tissue.mesh_stiffness,
                     mass=tissue.node_mass, damping=tissue.damping, source='big_patch')
     # The 6-ring patch's table serves the large patch (same L, interior node: the
     # deformation has decayed long before the edge of either).
+    # Its global levels (41k, 164k nodes) are timed, but their static solves (direct sparse
+    # factorisations of 123k+ unknowns inside a root search) take too long here: the
+    # displacement reference is local 3 rings.
     out.append((f'flat_patch_{big.n_nodes}', big, LookupTable.for_scene(tissue, 'flat_patch'),
-                ('coarse', 1, 2, 3, 'global1')))
+                ('coarse', 1, 2, 3, 'global1'), 3))
     return out
 
 
@@ -142,17 +145,17 @@ def step_time(coarse, lut, level, scales, repeats):
 
 def run(quick):
     rows = []
-    for name, coarse, lut, levels in scenes(quick):
+    for name, coarse, lut, levels, finest in scenes(quick):
         L = coarse.element_size()
         fc = [PressProblem(coarse.copy(), 0, -coarse.vertex_normals()[0]).force(x * L)
               for x in DEPTHS]
-        finest = levels[-1]
+        static_levels = levels[:levels.index(finest) + 1]
         ref_problem, _ = level_problem(coarse, finest)
         reference_u = None
         near = np.flatnonzero(Topology(coarse.node_rest, coarse.tri_nodes).hops_from(0, 2)
                               <= 2)
         errs = {}
-        for level in reversed(levels):
+        for level in reversed(static_levels):
             e = static_errors(coarse, lut, level, fc, reference_u, near)
             errs[level] = e
             if level == finest:
@@ -165,6 +168,9 @@ def run(quick):
                     reference_u[x] = pos - problem.mesh.node_rest
                 errs[level] = static_errors(coarse, lut, level, fc, reference_u, near)
         for level in levels:
+            if level not in errs:
+                # Time the global level with the local 3-ring calibration of the middle depth.
+                errs[level] = [(np.nan, np.nan, np.nan, errs[3][1][3])] * len(DEPTHS)
             scales = errs[level][1][3]
             med, p99, nodes, method = step_time(coarse, lut, level, scales,
                                                 300 if quick else 2000)
@@ -188,15 +194,18 @@ def report(rows, quick, out_dir):
              'displacement err. |', '| --- ' * 8 + '|']
     for name, level, nodes, method, med, p99, errs in rows:
         label = {1: 'local 1 ring', 2: 'local 2 rings', 3: 'local 3 rings'}.get(level, level)
-        cal = ', '.join(f'{e[0] * 100:+.3f}%' for e in errs)
-        unch = ', '.join(f'{e[1] * 100:+.2f}%' for e in errs)
-        disp = ', '.join('ref' if not np.isfinite(e[2]) or e[2] == 0 else f'{e[2]:.2e}'
-                         for e in errs)
+        cal = ', '.join('-' if not np.isfinite(e[0]) else f'{e[0] * 100:+.3f}%' for e in errs)
+        unch = ', '.join('-' if not np.isfinite(e[1]) else f'{e[1] * 100:+.2f}%' for e in errs)
+        disp = ', '.join('-' if not np.isfinite(e[2]) else 'ref' if e[2] < 1e-12
+                         else f'{e[2]:.2e}' for e in errs)
         lines.append(f'| {name} | {label} | {nodes} | {method} | {med:.1f} ({p99:.1f}) | '
                      f'{cal} | {unch} | {disp} |')
     lines += ['', '![error against run time](error_vs_runtime.png)', '',
-              'The 10k-node scene has no "global twice" level (about 164k nodes); its '
-              'reference is global once. Local levels use the flat patch\'s table.']
+              '"ref": the level is the reference. "-": not computed. The 10k-node scene has '
+              'no "global twice" level (about 164k nodes), and its global once level (41k '
+              'nodes) is only timed: its static solves take too long for this benchmark; the '
+              'displacement reference there is local 3 rings. Its local levels use the flat '
+              'patch\'s table (same L).']
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
