@@ -41,9 +41,12 @@ def main():
              f'Machine: {machine()}. Flat patch, 3 rings (37 nodes), L = 30 mm, Kh = Km = k, '
              'node mass m, damping D = sqrt(k m) (ratio 0.5 for a home spring). Press at the '
              f'centre to the depth at the stylus speed, hold up to 0.5 s (at most 3000 steps). '
-             f'Stable: finite, energy <= {ENERGY_FACTOR:g} x the static energy, peak force <= '
-             f'{FORCE_FACTOR:g} x the static force + {FORCE_MARGIN:g} N. `symplectic` = one '
-             'semi-implicit Euler step per h, no sub-steps.', '']
+             f'Stable: finite, energy <= {ENERGY_FACTOR:g} x (max(static, pinned) energy + '
+             'm v^2 / 2 of the driven node), peak '
+             f'force <= {FORCE_FACTOR:g} x max(static, pinned) force + {FORCE_MARGIN:g} N, '
+             'where "pinned" is the state with only the held node moved (the most a fast '
+             'press on heavy nodes can feel before the mesh follows; benchmarks/stability.py). '
+             '`symplectic` = one semi-implicit Euler step per h, no sub-steps.', '']
     for method in METHODS:
         sub = {key: r for key, r in results.items() if key[5] == method}
         stable = sum(r['stable'] for r in sub.values())

@@ -2,9 +2,13 @@
 
 One run: a flat patch (3 rings, L = 30 mm, Kh = Km = k, node mass m, damping ratio 0.5 for a
 home spring: D = sqrt(k m)) pressed at its centre to `depth` at `speed`, then held; stepped
-with `h` by one integrator. Judged: finite state, energy bounded by ENERGY_FACTOR times the
-static energy at that depth, peak force within FORCE_FACTOR times the static force plus
-FORCE_MARGIN; the settled force against the static solution; the cost per step.
+with `h` by one integrator. Judged: finite state; energy and peak force bounded. The bounds
+allow for inertia: a fast press on heavy nodes reaches depth before the rest of the mesh has
+moved, so the held node can feel up to the "pinned" force (every other node still at rest),
+more than the static one; and the stylus gives the held node its kinetic energy m v^2 / 2.
+Energy <= ENERGY_FACTOR x (max(static, pinned) energy + m v^2 / 2), peak force
+<= FORCE_FACTOR x max(static, pinned) force + FORCE_MARGIN. Also the settled force against
+the static solution and the cost per step.
 """
 import time
 
@@ -13,11 +17,11 @@ import numpy as np
 from hapticsub_ros.core.integrators import Stepper
 from hapticsub_ros.core.mesh import flat_patch, make_mesh
 from hapticsub_ros.core.springs import mesh_energy
-from hapticsub_ros.core.statics import press_force
+from hapticsub_ros.core.statics import node_force, press_force
 
 L = 0.03
 ENERGY_FACTOR = 10.0
-FORCE_FACTOR = 2.0
+FORCE_FACTOR = 1.5
 FORCE_MARGIN = 0.1  # [N]
 _STATIC = {}
 
@@ -29,10 +33,10 @@ def patch(k, m):
 
 
 def static(k, depth):
-    """(force magnitude [N], potential energy [J]) at equilibrium; exact scaling in k.
+    """(static force [N], static energy [J], pinned force [N], pinned energy [J]).
 
-    With Kh = Km = k the equilibrium shape does not depend on k, so force and energy are
-    k / 60 times those of k = 60 N/m.
+    Static: the equilibrium. Pinned: only the held node moved, every other at rest. With
+    Kh = Km = k neither shape depends on k, so all four are k / 60 times those at 60 N/m.
     """
     key = round(depth, 12)
     if key not in _STATIC:
@@ -40,16 +44,22 @@ def static(k, depth):
         f, res = press_force(mesh, 0, depth)
         m = mesh.copy()
         m.node_pos = res.pos
-        _STATIC[key] = (float(np.linalg.norm(f)), mesh_energy(m)[0])
-    f, u = _STATIC[key]
-    return f * k / 60.0, u * k / 60.0
+        pinned = mesh.copy()
+        pinned.node_pos[0, 2] -= depth
+        _STATIC[key] = (float(np.linalg.norm(f)), mesh_energy(m)[0],
+                        float(np.linalg.norm(node_force(pinned, pinned.node_pos, 0))),
+                        mesh_energy(pinned)[0])
+    return tuple(v * k / 60.0 for v in _STATIC[key])
 
 
 def run(k, m, h, depth, speed, method, *, max_steps=1500, substeps=None):
     """Press and hold; return a dict of the verdicts and measurements."""
     mesh = patch(k, m)
     stepper = Stepper(mesh, h, method=method, substeps=substeps)
-    f_static, u_static = static(k, depth)
+    f_static, u_static, f_pinned, u_pinned = static(k, depth)
+    # The stylus drives the held node at `speed`: its kinetic energy is input, not growth.
+    f_bound = max(f_static, f_pinned)
+    u_bound = max(u_static, u_pinned) + 0.5 * m * speed ** 2
     start = mesh.node_rest[0].copy()
     ramp_steps = max(1, int(np.ceil(depth / speed / h)))
     peak_force, peak_energy, settled = 0.0, 0.0, False
@@ -65,17 +75,17 @@ def run(k, m, h, depth, speed, method, *, max_steps=1500, substeps=None):
             u, t = mesh_energy(mesh)
             peak_energy = max(peak_energy, u + t)
             peak_force = max(peak_force, float(np.linalg.norm(force)))
-            if peak_energy > 1e3 * ENERGY_FACTOR * u_static:
+            if peak_energy > 1e3 * ENERGY_FACTOR * u_bound:
                 break
             if frac == 1.0 and np.abs(mesh.node_vel).max() * h < 1e-9 * depth:
                 settled = True
                 break
     cost_us = (time.perf_counter() - t0) / steps * 1e6
     finite = bool(np.isfinite(force).all() and np.isfinite(mesh.node_pos).all())
-    bounded = finite and peak_energy <= ENERGY_FACTOR * u_static
-    force_ok = finite and peak_force <= FORCE_FACTOR * f_static + FORCE_MARGIN
+    bounded = finite and peak_energy <= ENERGY_FACTOR * u_bound
+    force_ok = finite and peak_force <= FORCE_FACTOR * f_bound + FORCE_MARGIN
     error = abs(np.linalg.norm(force) / f_static - 1.0) if settled else float('nan')
     return {'stable': bounded and force_ok, 'finite': finite, 'energy_bounded': bounded,
             'force_bounded': force_ok, 'settled': settled, 'force_error': error,
             'cost_us': cost_us, 'method': stepper.method, 'substeps': stepper.substeps,
-            'peak_force': peak_force, 'static_force': f_static}
+            'peak_force': peak_force, 'static_force': f_static, 'pinned_force': f_pinned}

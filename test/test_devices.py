@@ -143,3 +143,32 @@ def test_orientation_of_an_identity_device_pose_is_the_frame_change():
 def test_missing_runtime_says_what_is_missing():
     with pytest.raises(OpenHapticsMissing, match='pyOpenHaptics'):
         OpenHapticsStylus()
+
+
+def test_bag_backend_replays_recorded_poses_at_the_recorded_pace():
+    import os
+    from hapticsub_ros.bags import read_poses
+    from hapticsub_ros.devices.bag import BagStylus
+    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    log, _stamps, positions = read_poses(bag)
+    stylus = BagStylus(bag, rate=2.0)
+    seen = []
+    t = 0
+    while not stylus.finished():
+        sample = stylus.read(t)
+        if sample is not None:
+            seen.append((t, sample.position))
+        t += MS // 4
+    # Every recorded pose comes out once, in order, at half the recorded time (rate 2).
+    assert len(seen) == len(positions)
+    np.testing.assert_array_equal(np.array([p for _, p in seen]), positions)
+    recorded = (log - log[0]) / 2.0
+    played = np.array([t for t, _ in seen], dtype=float)
+    assert np.abs(played - recorded).max() <= MS // 4
+
+
+def test_bag_backend_names_a_missing_bag():
+    from hapticsub_ros.bags import BagError
+    from hapticsub_ros.devices.bag import BagStylus
+    with pytest.raises(BagError, match='no such bag folder'):
+        BagStylus('/nonexistent/bag')

@@ -16,7 +16,8 @@ import math
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core.springs import JIT, incidence_csr, node_spring_force
+from hapticsub_ros.core.springs import JIT, add_pair, incidence_csr, node_spring_force, \
+    spring_pull
 
 METHODS = ('symplectic', 'implicit', 'auto')
 
@@ -125,18 +126,8 @@ def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, 
         for ee in range(n_edges):
             e = elist[ee]
             i, j = edges[e, 0], edges[e, 1]
-            dx = pos[j, 0] - pos[i, 0]
-            dy = pos[j, 1] - pos[i, 1]
-            dz = pos[j, 2] - pos[i, 2]
-            l2 = dx * dx + dy * dy + dz * dz
-            if l2 > 0.0:
-                c = km[e] * (1.0 - rest_len[e] / np.sqrt(l2))
-                force[i, 0] += c * dx
-                force[i, 1] += c * dy
-                force[i, 2] += c * dz
-                force[j, 0] -= c * dx
-                force[j, 1] -= c * dy
-                force[j, 2] -= c * dz
+            fx, fy, fz = spring_pull(pos, i, j, rest_len[e], km[e])
+            add_pair(force, i, j, fx, fy, fz)
         for ii in range(n_nodes):
             i = nodes[ii]
             inv_m = 1.0 / mass[i]
@@ -151,6 +142,16 @@ def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, 
                 prev = pos[contact, d] - hs * vel[contact, d]
                 vel[contact, d] = (goal - prev) / hs
                 pos[contact, d] = goal
+
+
+@nb.njit(inline='always', **FAST)
+def _block(a, g, dx, dy, dz, y, i, j):
+    """K_e (y_i - y_j) with K_e = a I + g d d^T (an edge's stiffness block)."""
+    wx = y[i, 0] - y[j, 0]
+    wy = y[i, 1] - y[j, 1]
+    wz = y[i, 2] - y[j, 2]
+    s = g * (dx * wx + dy * wy + dz * wz)
+    return a * wx + s * dx, a * wy + s * dy, a * wz + s * dz
 
 
 @nb.njit(**FAST)
@@ -191,35 +192,12 @@ def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
         edge_vec[e, 0] = dx
         edge_vec[e, 1] = dy
         edge_vec[e, 2] = dz
-        force[i, 0] += c * dx
-        force[i, 1] += c * dy
-        force[i, 2] += c * dz
-        force[j, 0] -= c * dx
-        force[j, 1] -= c * dy
-        force[j, 2] -= c * dz
+        add_pair(force, i, j, c * dx, c * dy, c * dz)
         # K_e applied to (y_i - y_j) for y = v and y = dv.
-        vx = vel[i, 0] - vel[j, 0]
-        vy = vel[i, 1] - vel[j, 1]
-        vz = vel[i, 2] - vel[j, 2]
-        s = g * (dx * vx + dy * vy + dz * vz)
-        kx, ky, kz = a * vx + s * dx, a * vy + s * dy, a * vz + s * dz
-        kv[i, 0] += kx
-        kv[i, 1] += ky
-        kv[i, 2] += kz
-        kv[j, 0] -= kx
-        kv[j, 1] -= ky
-        kv[j, 2] -= kz
-        vx = dv[i, 0] - dv[j, 0]
-        vy = dv[i, 1] - dv[j, 1]
-        vz = dv[i, 2] - dv[j, 2]
-        s = g * (dx * vx + dy * vy + dz * vz)
-        kx, ky, kz = a * vx + s * dx, a * vy + s * dy, a * vz + s * dz
-        kdv[i, 0] += kx
-        kdv[i, 1] += ky
-        kdv[i, 2] += kz
-        kdv[j, 0] -= kx
-        kdv[j, 1] -= ky
-        kdv[j, 2] -= kz
+        kx, ky, kz = _block(a, g, dx, dy, dz, vel, i, j)
+        add_pair(kv, i, j, kx, ky, kz)
+        kx, ky, kz = _block(a, g, dx, dy, dz, dv, i, j)
+        add_pair(kdv, i, j, kx, ky, kz)
         w = h2 * (a + g * dx * dx)
         diag[i, 0] += w
         diag[j, 0] += w
@@ -244,19 +222,9 @@ def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, ou
     for ee in range(n_edges):
         e = elist[ee]
         i, j = edges[e, 0], edges[e, 1]
-        rx = p[i, 0] - p[j, 0]
-        ry = p[i, 1] - p[j, 1]
-        rz = p[i, 2] - p[j, 2]
-        a = h2 * coef_a[e]
-        dx, dy, dz = edge_vec[e, 0], edge_vec[e, 1], edge_vec[e, 2]
-        s = h2 * coef_g[e] * (dx * rx + dy * ry + dz * rz)
-        gx, gy, gz = a * rx + s * dx, a * ry + s * dy, a * rz + s * dz
-        out[i, 0] += gx
-        out[i, 1] += gy
-        out[i, 2] += gz
-        out[j, 0] -= gx
-        out[j, 1] -= gy
-        out[j, 2] -= gz
+        gx, gy, gz = _block(h2 * coef_a[e], h2 * coef_g[e], edge_vec[e, 0], edge_vec[e, 1],
+                            edge_vec[e, 2], p, i, j)
+        add_pair(out, i, j, gx, gy, gz)
     if contact >= 0:
         for c in range(3):
             out[contact, c] = 0.0

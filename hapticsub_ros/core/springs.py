@@ -20,24 +20,37 @@ def add_home_forces(pos, rest, kh, out):
             out[i, d] -= kh[i] * (pos[i, d] - rest[i, d])
 
 
+@nb.njit(inline='always', **JIT)
+def spring_pull(pos, i, j, rest_len, km):
+    """Km (l - r) (x_j - x_i) / l: the pull of the spring ij on node i [N] (eq. 2)."""
+    dx = pos[j, 0] - pos[i, 0]
+    dy = pos[j, 1] - pos[i, 1]
+    dz = pos[j, 2] - pos[i, 2]
+    l2 = dx * dx + dy * dy + dz * dz
+    if l2 <= 0.0:
+        return 0.0, 0.0, 0.0
+    c = km * (1.0 - rest_len / np.sqrt(l2))
+    return c * dx, c * dy, c * dz
+
+
+@nb.njit(inline='always', **JIT)
+def add_pair(out, i, j, fx, fy, fz):
+    """out_i += f, out_j -= f (a spring's equal and opposite forces)."""
+    out[i, 0] += fx
+    out[i, 1] += fy
+    out[i, 2] += fz
+    out[j, 0] -= fx
+    out[j, 1] -= fy
+    out[j, 2] -= fz
+
+
 @nb.njit(**JIT)
 def add_mesh_forces(pos, edges, rest_len, km, out):
     """out_i += Km (l - r) (x_j - x_i)/l, out_j -= the same   (mesh springs, eq. 2)."""
     for e in range(edges.shape[0]):
         i, j = edges[e, 0], edges[e, 1]
-        dx = pos[j, 0] - pos[i, 0]
-        dy = pos[j, 1] - pos[i, 1]
-        dz = pos[j, 2] - pos[i, 2]
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
-        if length <= 0.0:
-            continue
-        s = km[e] * (length - rest_len[e]) / length
-        out[i, 0] += s * dx
-        out[i, 1] += s * dy
-        out[i, 2] += s * dz
-        out[j, 0] -= s * dx
-        out[j, 1] -= s * dy
-        out[j, 2] -= s * dz
+        fx, fy, fz = spring_pull(pos, i, j, rest_len[e], km[e])
+        add_pair(out, i, j, fx, fy, fz)
 
 
 @nb.njit(**JIT)
@@ -144,16 +157,10 @@ def node_spring_force(node, pos, rest, kh, edges, rest_len, km, inc_offsets, inc
         e = inc_edges[k]
         i, j = edges[e, 0], edges[e, 1]
         other = j if i == node else i
-        dx = pos[other, 0] - pos[node, 0]
-        dy = pos[other, 1] - pos[node, 1]
-        dz = pos[other, 2] - pos[node, 2]
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
-        if length <= 0.0:
-            continue
-        s = km[e] * (length - rest_len[e]) / length
-        f[0] += s * dx
-        f[1] += s * dy
-        f[2] += s * dz
+        fx, fy, fz = spring_pull(pos, node, other, rest_len[e], km[e])
+        f[0] += fx
+        f[1] += fy
+        f[2] += fz
     return f
 
 

@@ -136,8 +136,10 @@ def make_node():
             # The commanded force is echoed at 100 Hz for monitoring (not part of the loop).
             self.force_every = max(1, int(round(self.rate_hz / 100.0)))
             self.ticks = 0
-            # With a stats file every round trip is kept (an hour at 1 kHz is 29 MB).
-            self.latency = Window(size=4_000_000 if self.stats_file else 5000)
+            # Diagnostics use the last 1000 round trips (a percentile of more would stall the
+            # loop for milliseconds); with a stats file every one is kept for the file.
+            self.latency = Window(size=1000)
+            self.all_latencies = [] if self.stats_file else None
             self.poses, self.wrenches = RateMeter(), RateMeter()
             self.sent = {}
             self.buttons = None
@@ -188,7 +190,10 @@ def make_node():
         def on_wrench(self, msg):
             sent = self.sent.pop(convert.stamp_ns(msg.header.stamp), None)
             if sent is not None:
-                self.latency.add((time.monotonic_ns() - sent) * 1e-3)
+                rtt = (time.monotonic_ns() - sent) * 1e-3
+                self.latency.add(rtt)
+                if self.all_latencies is not None:
+                    self.all_latencies.append(rtt)
             self.wrenches.tick()
             force = convert.wrench_to_force(msg)
             self.peak_wrench = max(self.peak_wrench, float(np.linalg.norm(force)))
@@ -213,7 +218,7 @@ def make_node():
             self.backend.close()
             if self.stats_file:
                 with open(self.stats_file, 'w') as fh:
-                    json.dump({'round_trip_us': list(self.latency.values),
+                    json.dump({'round_trip_us': self.all_latencies,
                                'answered': self.latency.count,
                                'poses': self.poses.count, 'wrenches': self.wrenches.count,
                                'clamped': self.command.clamped,

@@ -1,4 +1,5 @@
 """The main-function pattern shared by the package's nodes (ros2/examples style)."""
+import gc
 import signal
 import sys
 
@@ -40,6 +41,11 @@ def run(node_factory, *, name, doc, params, args=None):
     code = 0
     try:
         node = node_factory()
+        # Start-up objects (meshes, configurations, modules) go to the permanent generation:
+        # the garbage collector's pauses in the haptic loop then scan only what the loop
+        # itself allocates.
+        gc.collect()
+        gc.freeze()
         # EventsExecutor by default: it cut the pose-to-wrench round trip against
         # SingleThreadedExecutor here (docs/benchmarks/latency.md); `executor:=single` keeps
         # the other for comparison.

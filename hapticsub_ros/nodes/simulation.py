@@ -118,7 +118,8 @@ def make_node():
                                         'drop a pose that jumped more than this [m]',
                                         low=1e-4, high=1.0)
             self.add_on_set_parameters_callback(self.on_parameters)
-            self.step_us = Window()
+            self.step_us = Window(size=1000)
+            self.all_steps = [] if self.stats_file else None
             self.poses = RateMeter()
             self.missed = 0
             self.meshes_sent = 0
@@ -144,6 +145,8 @@ def make_node():
             if self.recorder is not None:
                 self.record(msg, wrench, force, dt_us)
             self.step_us.add(dt_us)
+            if self.all_steps is not None:
+                self.all_steps.append(dt_us)
             self.missed += dt_us > 1e6 * self.sim.h
             self.poses.tick()
 
@@ -207,7 +210,7 @@ def make_node():
             if self.stats_file:
                 data = self.stats()
                 data['events'] = self.sim.counters.events
-                data['step_us'] = list(self.step_us.values)
+                data['step_us'] = self.all_steps
                 with open(self.stats_file, 'w') as fh:
                     json.dump(data, fh, default=float)
             return super().destroy_node()
