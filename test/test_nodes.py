@@ -359,3 +359,58 @@ def test_bringup_stops_all_when_one_node_fails(tmp_path):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode != 0
     assert "'scene.integrator'" in result.stdout + result.stderr
+
+
+def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_context):
+    """NaN, infinite, jumping and reordered poses sent to a running simulation."""
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+
+    tester = rclpy.create_node('bad_pose_sender', context=ros_context)
+    pub = tester.create_publisher(PoseStamped, 'stylus/pose', qos_profile_sensor_data)
+    wrenches = []
+    tester.create_subscription(WrenchStamped, 'tissue/wrench', wrenches.append,
+                               qos_profile_sensor_data)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(tester)
+    sim = start(node('simulation'))
+    wait_ready(sim)
+    spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
+    try:
+        assert wait_for(lambda: pub.get_subscription_count() > 0, timeout_s=20, spin=spin)
+        time.sleep(0.5)
+        good = [(0.0, 0.0, 0.001 - 0.0001 * k) for k in range(60)]
+        bad = [(float('nan'), 0.0, 0.0), (0.0, float('inf'), 0.0), (0.0, 0.0, -5.0),
+               (1e308, -1e308, 0.0)]
+        stamp = 1
+        sent_good = set()
+        for k, p in enumerate(good):
+            for q in ([p] + ([bad[k % len(bad)]] if k % 3 == 0 else [])):
+                msg = PoseStamped()
+                msg.header.stamp = Time(sec=100, nanosec=stamp)
+                msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = q
+                pub.publish(msg)
+                if q is p:
+                    sent_good.add(stamp)
+                stamp += 1
+                time.sleep(0.002)
+                spin()
+            if k == 30:  # a reordered (older) stamp
+                msg.header.stamp = Time(sec=100, nanosec=1)
+                pub.publish(msg)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            spin()
+    finally:
+        code, _out, err = stop(sim)
+        executor.shutdown()
+        tester.destroy_node()
+    assert code == 0, err
+    assert len(wrenches) > 30
+    for w in wrenches:
+        f = w.wrench.force
+        assert all(np.isfinite([f.x, f.y, f.z]))
+        assert w.header.stamp.nanosec in sent_good  # no answer to a bad pose
