@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from benchmarks.bench_core import machine  # noqa: E402
+from benchmarks.common import emit, machine  # noqa: E402
 from hapticsub_ros.core.calibration import AreaProblem, PressProblem, _solve_monotone  # noqa
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
 from hapticsub_ros.core.lut import LookupTable  # noqa: E402
@@ -235,10 +235,7 @@ def main():
     parser.add_argument('--out', default='docs/benchmarks/error_vs_runtime.md')
     args = parser.parse_args()
     rows = run(args.quick)
-    text = report(rows, args.quick, os.path.dirname(args.out) or '.')
-    print(text)
-    with open(args.out, 'w') as fh:
-        fh.write(text)
+    emit(report(rows, args.quick, os.path.dirname(args.out) or '.'), args.out)
 
 
 if __name__ == '__main__':

@@ -7,29 +7,19 @@ D = 0.5 N s/m in total, as in shared/MEASURED.md), single thread.
 """
 import argparse
 import os
-import platform
 import sys
 import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import emit, machine  # noqa: E402
 from numpy_baseline import implicit_step as np_implicit, symplectic_step as np_symplectic  # noqa
 
 from hapticsub_ros.core.integrators import Stepper, choose_method, stable_substeps  # noqa: E402
 from hapticsub_ros.core.mesh import flat_patch, icosphere, make_mesh  # noqa: E402
 from hapticsub_ros.core.simulator import Simulator  # noqa: E402
 from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
-
-
-def machine():
-    cpu = platform.processor() or 'unknown CPU'
-    try:
-        with open('/proc/cpuinfo') as fh:
-            cpu = next(line.split(':', 1)[1].strip() for line in fh if 'model name' in line)
-    except (OSError, StopIteration):
-        pass
-    return f'{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}'
 
 
 def timed(fn, repeats):
@@ -210,14 +200,9 @@ def main():
     parser.add_argument('--out', default=None, help='markdown file to write')
     args = parser.parse_args()
     text, scaling = report(args.quick)
-    print(text)
-    print(scaling)
-    if args.out:
-        os.makedirs(os.path.dirname(args.out) or '.', exist_ok=True)
-        with open(args.out, 'w') as fh:
-            fh.write(text)
-        with open(os.path.join(os.path.dirname(args.out) or '.', 'scaling.md'), 'w') as fh:
-            fh.write(scaling)
+    emit(text, args.out)
+    emit(scaling, os.path.join(os.path.dirname(args.out) or '.', 'scaling.md')
+         if args.out else None)
 
 
 if __name__ == '__main__':

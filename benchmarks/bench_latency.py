@@ -21,7 +21,7 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
-from benchmarks.bench_core import machine  # noqa: E402
+from benchmarks.common import emit, machine  # noqa: E402
 
 BIN = os.path.dirname(sys.executable)
 
@@ -124,11 +124,7 @@ def main():
     ratio = p99[('nodes', 'events')] / p99[('bare', 'events', 'best_effort')]
     lines += ['', f'Target: the nodes\' p99 at most 1.3x the bare ping-pong\'s with the same '
               f'executor and QoS (EventsExecutor, best effort): measured **{ratio:.2f}x**.']
-    text = '\n'.join(lines) + '\n'
-    print(text)
-    if args.out:
-        with open(args.out, 'w') as fh:
-            fh.write(text)
+    emit('\n'.join(lines) + '\n', args.out)
 
 
 if __name__ == '__main__':

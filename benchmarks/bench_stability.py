@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from benchmarks.bench_core import machine  # noqa: E402
+from benchmarks.common import emit, machine  # noqa: E402
 from benchmarks.stability import ENERGY_FACTOR, FORCE_FACTOR, FORCE_MARGIN, L, run  # noqa
 
 STIFFNESS = (1.0, 1e2, 1e3, 1e4, 1e5)
@@ -78,10 +78,7 @@ def main():
                          f'{r["cost_us"]:.1f} |')
     lines += ['', '"-" in the force error: not settled within the hold (slow, heavy cases: '
               'periods of seconds).', '']
-    text = '\n'.join(lines) + '\n'
-    print(text)
-    with open(args.out, 'w') as fh:
-        fh.write(text)
+    emit('\n'.join(lines) + '\n', args.out)
 
 
 if __name__ == '__main__':

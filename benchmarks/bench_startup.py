@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from benchmarks.bench_core import machine  # noqa: E402
+from benchmarks.common import emit, machine  # noqa: E402
 
 BIN = os.path.dirname(sys.executable)
 SCENES = {'haptics_only': 'no subdivision (rings 0), no mesh output',
@@ -56,10 +56,7 @@ def main():
         t = [startup(scene) for _ in range(args.repeats)]
         lines.append(f'| {scene} | {what} | {np.median(t):.2f} ({min(t):.2f}, {max(t):.2f}) |')
         print(lines[-1], flush=True)
-    text = '\n'.join(lines) + '\n'
-    print(text)
-    with open(args.out, 'w') as fh:
-        fh.write(text)
+    emit('\n'.join(lines) + '\n', args.out)
 
 
 if __name__ == '__main__':

@@ -132,15 +132,8 @@ def stiffness_matvec(x, kh, edges, coef_a, coef_b, out):
         rz = x[i, 2] - x[j, 2]
         dot = coef_b[e, 0] * rx + coef_b[e, 1] * ry + coef_b[e, 2] * rz
         a = coef_a[e]
-        gx = a * rx + dot * coef_b[e, 0]
-        gy = a * ry + dot * coef_b[e, 1]
-        gz = a * rz + dot * coef_b[e, 2]
-        out[i, 0] += gx
-        out[i, 1] += gy
-        out[i, 2] += gz
-        out[j, 0] -= gx
-        out[j, 1] -= gy
-        out[j, 2] -= gz
+        add_pair(out, i, j, a * rx + dot * coef_b[e, 0], a * ry + dot * coef_b[e, 1],
+                 a * rz + dot * coef_b[e, 2])
 
 
 @nb.njit(**JIT)
