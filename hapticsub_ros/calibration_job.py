@@ -58,6 +58,14 @@ def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings
     table['provenance'].update(scene=scene.name, scene_file=os.path.basename(scene.path),
                                geometry={k: v for k, v in scene.geometry.items()},
                                ratio_mode=str(ratio))
+    if scene.calibration_samples > 1:
+        spread = sampled_node_errors(coarse, scene.contact_node, scene.calibration_samples,
+                                     result, rings, q)
+        for node, err in spread.items():
+            log(f'table of node {scene.contact_node} used at node {node}: force error up to '
+                f'{err * 100:.2f}%')
+        table['provenance']['sampled_node_max_force_error'] = {
+            int(n): float(e) for n, e in spread.items()}
     luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
     luts[scene.name] = table
     luts = dict(sorted(luts.items()))
@@ -79,6 +87,44 @@ def _ratio(cal, ratio, rings, log):
             f'{q:g}: {np.nanmean(r[2]):.2e}' for q, r in results.items()))
         return best
     return float(mode)
+
+
+def sample_nodes(coarse, first, count, *, margin=2):
+    """`count` nodes spread over the surface (farthest-point sampling from `first`), each
+    at least `margin` rings from the mesh boundary."""
+    from hapticsub_ros.core.subdivision import Topology
+    topo = Topology(coarse.node_rest, coarse.tri_nodes)
+    boundary = np.unique(topo.edges[topo.boundary_edge])
+    interior = topo.hops_from(boundary, margin) > margin if len(boundary) else \
+        np.ones(coarse.n_nodes, dtype=bool)
+    chosen = [int(first)]
+    dist = np.linalg.norm(coarse.node_rest - coarse.node_rest[first], axis=1)
+    while len(chosen) < count:
+        candidates = np.where(interior, dist, -1.0)
+        nxt = int(np.argmax(candidates))
+        if candidates[nxt] <= 0:
+            break
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(coarse.node_rest - coarse.node_rest[nxt],
+                                               axis=1))
+    return chosen
+
+
+def sampled_node_errors(coarse, node, count, result, rings, q, *, every=5):
+    """Largest force error of `node`'s table used at other sampled nodes (every `every`-th
+    grid point), {node: relative error}."""
+    grid = result.x_over_l[::every]
+    out = {}
+    for other in sample_nodes(coarse, node, count)[1:]:
+        cal = Calibrator(coarse, other)
+        fc = cal.coarse_force(grid)
+        worst = 0.0
+        for k in rings:
+            kh, km = result.fixed_ratio[(k, q)]
+            for x, f, a, b in zip(grid, fc, kh[::every], km[::every]):
+                worst = max(worst, abs(check_force(cal, k, x, a, b) / f - 1.0))
+        out[other] = worst
+    return out
 
 
 def flat_table_error(cal, tissue, grid, rings=(1, 2)):

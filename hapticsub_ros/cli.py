@@ -137,10 +137,11 @@ def _bringup(args):
 def _replay(args):
     from hapticsub_ros.bags import BagError
     from hapticsub_ros.core.config import ConfigError
+    from hapticsub_ros.core.mesh import MeshError
     from hapticsub_ros.session import replay
     try:
         r = replay(args.bag, tolerance=args.tolerance)
-    except (BagError, ConfigError) as exc:
+    except (BagError, ConfigError, MeshError) as exc:
         print(f'hapticsub replay: {exc}', file=sys.stderr)
         return 2
     print(f"{args.bag}: {r['steps']} steps, max force error {r['max_error']:.3e} N at step "
@@ -156,13 +157,14 @@ def _replay(args):
 def _make_session(args):
     from hapticsub_ros.bags import BagError
     from hapticsub_ros.core.config import ConfigError
+    from hapticsub_ros.core.mesh import MeshError
     from hapticsub_ros.session import make_session
     try:
         steps = make_session(args.out, args.scene, tissue_name=args.tissue,
                              trajectory=args.trajectory, depth=args.depth, ramp_s=args.ramp_s,
                              hold_s=args.hold_s, frequency_hz=args.frequency_hz,
                              cycles=args.cycles, storage=args.storage)
-    except (BagError, ConfigError, ValueError) as exc:
+    except (BagError, ConfigError, MeshError, ValueError) as exc:
         print(f'hapticsub make-session: {exc}', file=sys.stderr)
         return 2
     print(f'wrote {args.out}: {steps} haptic steps')

@@ -35,6 +35,17 @@ class SessionWriter:
         custom = {'hapticsub.scene_name': scene.name, 'hapticsub.scene': _read(scene.path),
                   'hapticsub.tissue': _read(tissue.path),
                   'hapticsub.tissue_name': tissue.name}
+        if scene.geometry['type'] == 'mesh_file':
+            # The mesh goes into the bag too, so that the replay needs nothing beside it.
+            mesh_path = scene.geometry['file']
+            if not os.path.isabs(mesh_path):
+                mesh_path = os.path.join(os.path.dirname(scene.path), mesh_path)
+            try:
+                custom['hapticsub.mesh'] = _read(mesh_path)
+            except UnicodeDecodeError:
+                raise BagError(f'{mesh_path}: a binary mesh cannot be embedded in a session '
+                               'bag; use OBJ or ASCII PLY') from None
+            custom['hapticsub.mesh_name'] = 'mesh' + os.path.splitext(mesh_path)[1]
         self.bag = BagRecorder(path, storage=storage, segment_s=segment_s,
                                custom_data=custom)
         for topic, msgtype in TOPICS.items():
@@ -162,8 +173,16 @@ def replay(path, *, tolerance=None, sim_override=None):
     with tempfile.TemporaryDirectory() as tmp:
         scene_path = os.path.join(tmp, f"{custom.get('hapticsub.scene_name', 'scene')}.yaml")
         tissue_path = os.path.join(tmp, 'tissue.yaml')
+        scene_text = custom['hapticsub.scene']
+        if 'hapticsub.mesh' in custom:
+            import yaml
+            doc = yaml.safe_load(scene_text)
+            doc['scene']['geometry']['file'] = custom['hapticsub.mesh_name']
+            scene_text = yaml.safe_dump(doc)
+            with open(os.path.join(tmp, custom['hapticsub.mesh_name']), 'w') as fh:
+                fh.write(custom['hapticsub.mesh'])
         with open(scene_path, 'w') as fh:
-            fh.write(custom['hapticsub.scene'])
+            fh.write(scene_text)
         with open(tissue_path, 'w') as fh:
             fh.write(custom['hapticsub.tissue'])
         scene, tissue = load_scene(scene_path), load_tissue(tissue_path)

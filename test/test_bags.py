@@ -90,6 +90,14 @@ def test_sqlite3_session_round_trips(tmp_path):
     assert r['steps'] == steps and r['first_bad'] is None
 
 
+def test_a_mesh_file_scene_session_carries_its_mesh(tmp_path):
+    bag = tmp_path / 'organ'
+    make_session(str(bag), 'organ_cap', trajectory='poke', depth=0.004, frequency_hz=5.0,
+                 cycles=1)
+    r = replay(str(bag))
+    assert r['first_bad'] is None and r['peak_force'] > 0.1
+
+
 def test_recorder_segments_every_second_and_reads_back_whole(tmp_path):
     bag = tmp_path / 'seg'
     rec = BagRecorder(str(bag), segment_s=0.2)

@@ -58,11 +58,29 @@ def test_force_between_grid_points_within_one_percent(calibrators, scene, rings)
 @pytest.mark.parametrize('tissue', TISSUES)
 def test_every_shipped_tissue_has_tables_for_every_shipped_scene(tissue):
     t = load_tissue(tissue)
-    for scene in SCENES:
+    for scene in SCENES + ['organ_cap']:
         lut = LookupTable.for_scene(t, scene)
         assert {1, 2} <= set(lut.rings)
         assert len(lut.grid) >= 40
         assert lut.table.provenance.get('scene') == scene
+
+
+def test_loaded_mesh_table_reports_its_error_at_other_sampled_nodes():
+    prov = load_tissue('paper_default').lut['organ_cap'].provenance
+    errors = prov['sampled_node_max_force_error']
+    assert len(errors) == 3 and all(0.0 < e < 0.2 for e in errors.values())
+
+
+def test_sampled_nodes_are_spread_and_off_the_boundary():
+    from hapticsub_ros.calibration_job import sample_nodes
+    from hapticsub_ros.core.subdivision import Topology
+    scene = load_scene('organ_cap')
+    coarse = scene.build_mesh(load_tissue('paper_default'))
+    nodes = sample_nodes(coarse, scene.contact_node, 4)
+    assert nodes[0] == scene.contact_node and len(set(nodes)) == 4
+    topo = Topology(coarse.node_rest, coarse.tri_nodes)
+    boundary = np.unique(topo.edges[topo.boundary_edge])
+    assert (topo.hops_from(boundary, 3)[nodes] > 2).all()
 
 
 def test_fixed_ratio_tends_to_one_and_eq5_blows_up_as_depth_vanishes():

@@ -6,7 +6,7 @@ from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue, reso
 from hapticsub_ros.core.simulator import build_simulator
 
 
-@pytest.mark.parametrize('name', ['flat_patch', 'hemisphere'])
+@pytest.mark.parametrize('name', ['flat_patch', 'hemisphere', 'organ_cap', 'haptics_only'])
 def test_shipped_scene_builds_its_mesh_in_stylus_base(name):
     scene = load_scene(name)
     mesh = scene.build_mesh(load_tissue(scene.tissue))
@@ -36,6 +36,8 @@ BAD_SCENES = {
     'negative size': ('scene:\n  geometry: {type: flat_patch, element_size: -1.0}\n'
                       '  tissue: x\n', "'scene.geometry.element_size' must be > 0"),
     'not yaml': ('scene: [unclosed\n', 'not valid YAML'),
+    'bad samples': ('scene:\n  geometry: {type: flat_patch}\n  tissue: x\n'
+                    '  calibration_samples: 0\n', "'scene.calibration_samples' must be in"),
 }
 
 

@@ -214,6 +214,7 @@ class Scene:
     time_step: float = 1e-3
     origin: tuple = (0.0, 0.0, 0.0)
     contact_node: int = 0
+    calibration_samples: int = 1
     outputs: dict = field(default_factory=dict)
     device: dict = field(default_factory=dict)
     path: str = ''
@@ -244,6 +245,13 @@ GEOMETRIES = {'flat_patch': {'rings': int, 'element_size': float},
               'hemisphere': {'subdivisions': int, 'radius': float},
               'mesh_file': {'file': str, 'scale': float}}
 INTEGRATORS = ('auto', 'symplectic', 'implicit')
+
+
+def _samples(path, s):
+    n = _get(path, s, 'calibration_samples', int, required=False, default=1, where='scene.')
+    if not 1 <= n <= 20:
+        raise ConfigError(f"{path}: key 'scene.calibration_samples' must be in 1..20, got {n}")
+    return n
 
 
 def load_scene(name_or_path):
@@ -288,6 +296,7 @@ def load_scene(name_or_path):
                  origin=tuple(float(v) for v in origin),
                  contact_node=_get(path, s, 'contact_node', int, required=False, default=0,
                                    where=w),
+                 calibration_samples=_samples(path, s),
                  outputs={'haptic': True, 'mesh': True, 'record': False, **outputs},
                  device=_get(path, s, 'device', dict, required=False, default={}, where=w),
                  path=path)
