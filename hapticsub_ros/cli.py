@@ -5,14 +5,6 @@ import sys
 from hapticsub_ros import __version__
 
 
-def _not_yet(name, issue):
-    def handler(_args):
-        print(f'hapticsub {name}: not available in this build yet (tracked as issue {issue})',
-              file=sys.stderr)
-        return 3
-    return handler
-
-
 def build_parser():
     """Return the argument parser with one sub-parser per subcommand."""
     parser = argparse.ArgumentParser(
@@ -86,9 +78,12 @@ def build_parser():
     bench.add_argument('--quick', action='store_true', help='fewer repetitions')
     bench.set_defaults(func=_bench)
 
-    report = sub.add_parser('report', help='summarise a recorded session')
-    report.add_argument('bag', help='rosbag2 folder')
-    report.set_defaults(func=_not_yet('report', 7))
+    report = sub.add_parser('report', help='summarise a recorded session bag: steps, '
+                            'contact, forces, events, step times, energy')
+    report.add_argument('bag', help='rosbag2 folder holding haptic/frame')
+    report.add_argument('--plot', metavar='PNG', default='',
+                        help='also draw force and depth against time')
+    report.set_defaults(func=_report)
     return parser
 
 
@@ -132,6 +127,17 @@ def _bringup(args):
     if bad:
         print(f'hapticsub bringup: exit codes {codes}', file=sys.stderr)
     return code if code not in (0, 130) else (1 if bad else 0)
+
+
+def _report(args):
+    from hapticsub_ros.bags import BagError
+    from hapticsub_ros.session import summarise_bag
+    try:
+        print(summarise_bag(args.bag, plot=args.plot))
+    except BagError as exc:
+        print(f'hapticsub report: {exc}', file=sys.stderr)
+        return 2
+    return 0
 
 
 def _replay(args):

@@ -204,3 +204,50 @@ def replay(path, *, tolerance=None, sim_override=None):
             'first_bad': int(bad[0]) if len(bad) else None,
             'first_bad_values': (recorded[bad[0]].tolist(), produced[bad[0]].tolist())
             if len(bad) else None, 'tolerance': tol, 'peak_force': peak}
+
+
+def summarise_bag(path, *, plot=''):
+    """A text summary of a session bag (and optionally a PNG of force and depth)."""
+    from hapticsub_ros.bags import read_topic
+    topics, custom = bag_info(path)
+    frames = read_frames(path)
+    n = len(frames['stamp_ns'])
+    if n == 0:
+        raise BagError(f'{path}: holds no haptic/frame messages')
+    t = (frames['stamp_ns'] - frames['stamp_ns'][0]) * 1e-9
+    force = np.linalg.norm(frames['force'], axis=1)
+    contact = frames['contact'] >= 0
+    events = [m.event for _, m in read_topic(path, 'haptic/event')] \
+        if 'haptic/event' in topics else []
+    step = np.array([m.step_time_us for _, m in read_topic(path, 'haptic/frame')])
+    lines = [f'{path}: scene {custom.get("hapticsub.scene_name", "?")}, tissue '
+             f'{custom.get("hapticsub.tissue_name", "?")}',
+             f'  {n} haptic steps over {t[-1]:.3f} s ({(n - 1) / t[-1]:.0f} Hz)'
+             if t[-1] > 0 else f'  {n} haptic steps',
+             f'  in contact {contact.mean() * 100:.1f}% of steps, contact nodes '
+             f'{sorted(set(frames["contact"][contact].tolist()))[:12]}',
+             f'  peak force {force.max():.4f} N at {t[np.argmax(force)]:.3f} s, peak depth '
+             f'{frames["depth"].max() * 1e3:.2f} mm',
+             f"  K'h {frames['kh_area'][contact].min() if contact.any() else 0:.3f}.."
+             f"{frames['kh_area'].max():.3f} N/m, K'm {frames['km_area'].min():.3f}.."
+             f"{frames['km_area'].max():.3f} N/m",
+             f'  step time p50 {np.percentile(step, 50):.1f} us, p99 '
+             f'{np.percentile(step, 99):.1f} us, max {step.max():.1f} us',
+             f'  energy max {frames["energy"].max():.3e} J',
+             f'  events ({len(events)}): ' + ', '.join(
+                 f'{e} x{events.count(e)}' for e in dict.fromkeys(events)),
+             '  topics: ' + ', '.join(f'{k} ({c})' for k, (_ty, c) in sorted(topics.items()))]
+    if plot:
+        import matplotlib
+        matplotlib.use('Agg')
+        import matplotlib.pyplot as plt
+        fig, (a, b) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        a.plot(t, force)
+        a.set(ylabel='force [N]')
+        b.plot(t, frames['depth'] * 1e3)
+        b.set(xlabel='time [s]', ylabel='depth [mm]')
+        fig.tight_layout()
+        fig.savefig(plot, dpi=110)
+        plt.close(fig)
+        lines.append(f'  plot: {plot}')
+    return '\n'.join(lines)

@@ -2,7 +2,8 @@
 
 `Simulator.step(tip)` advances one haptic step for a stylus tip position and returns the
 reaction force on the stylus. Contact is a point contact on a node (the paper's model): the
-node under the tip is held at the tip while the tip is below the rest surface; its k-ring is
+node under the tip is held at the tip's projection on its normal line while the tip is
+below the rest surface; its k-ring is
 subdivided on contact, re-subdivided when the contact moves to another node, and coarsened
 on release. Configurations are built once and cached, so an event costs a state transfer.
 """
@@ -251,10 +252,15 @@ class Simulator:
                 if scales != cfg.applied_scales:
                     cfg.refinement.scale_area(*scales)
                     cfg.applied_scales = scales
-            force = cfg.stepper.step(self.contact, tip)
+            # The held node goes to the tip's projection on its normal line (DESIGN.md:
+            # frictionless point contact): holding it at the tip itself would drag it
+            # sideways by up to L / sqrt(3) when the contact starts off-centre.
+            rest = cfg.mesh.node_rest[self.contact]
+            normal = self.coarse_normals[self.contact]
+            target = rest + ((tip - rest) @ normal) * normal
+            force = cfg.stepper.step(self.contact, target)
             # Unilateral point contact: the tissue pushes the stylus out, it never pulls it
             # in (between the coarse and the smoothed rest surface the node sits above rest).
-            normal = self.coarse_normals[self.contact]
             pull = force @ normal
             if pull < 0.0:
                 force = force - pull * normal
