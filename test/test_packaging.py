@@ -67,3 +67,40 @@ def test_installed_executable_runs_from_the_install_space(colcon_install):
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert 'ros2 run hapticsub_ros simulation' in result.stdout
+
+
+def test_launch_file_parses_and_names_installed_executables():
+    """`launch` is not installable here: check the file's syntax and what it starts."""
+    import ast
+    path = os.path.join(ROOT, 'launch', 'hapticsub.launch.py')
+    tree = ast.parse(open(path).read())
+    names = {kw.value.value for node in ast.walk(tree) if isinstance(node, ast.Call)
+             for kw in node.keywords if kw.arg == 'executable'}
+    assert names == {'simulation', 'device_driver'}
+    assert any(isinstance(n, ast.FunctionDef) and n.name == 'generate_launch_description'
+               for n in tree.body)
+
+
+def test_installed_share_holds_config_msg_bags_and_launch(colcon_install):
+    share = colcon_install / 'hapticsub_ros' / 'share' / 'hapticsub_ros'
+    for rel in ('config/tissues/paper_default.yaml', 'config/scenes/flat_patch.yaml',
+                'config/meshes/organ_cap.obj', 'msg/HapticFrame.msg',
+                'bags/press_flat_patch/metadata.yaml', 'launch/hapticsub.launch.py'):
+        assert (share / rel).is_file(), rel
+
+
+def test_installed_package_finds_its_share_files(colcon_install):
+    prefix = colcon_install / 'hapticsub_ros'
+    site = next(prefix.glob('lib/python3*/site-packages'))
+    env = dict(os.environ, AMENT_PREFIX_PATH=f'{prefix}:{sys.prefix}', PYTHONPATH=str(site))
+    code = ('import hapticsub_ros, os;'
+            'from hapticsub_ros.core.config import load_scene, load_tissue, package_root;'
+            'from hapticsub_ros.bags import typestore;'
+            "s = load_scene('organ_cap'); t = load_tissue(s.tissue); s.build_mesh(t);"
+            "assert 'hapticsub_ros/msg/HapticFrame' in typestore().types;"
+            'print(os.path.dirname(hapticsub_ros.__file__)); print(package_root())')
+    result = subprocess.run([sys.executable, '-c', code], cwd='/', env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    module_dir, root = result.stdout.split()
+    assert module_dir.startswith(str(prefix)) and root.startswith(str(prefix))
