@@ -4,7 +4,8 @@ scene:
   geometry: {type: hemisphere, subdivisions: 3, radius: 0.15}   # L about 20 mm
   origin: [0.0, 0.0, 0.0]          # [m] pole at the origin, centre at (0, 0, -radius)
   tissue: paper_default
-  contact_node: 0                  # the pole
+  contact_node: 0                  # the pole (valence 5)
+  calibration_samples: 4           # also check the table at 3 nodes spread over the dome
   rings: 2
   integrator: auto
   time_step: 0.001
