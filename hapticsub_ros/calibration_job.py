@@ -58,11 +58,27 @@ def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings
     table['provenance'].update(scene=scene.name, scene_file=os.path.basename(scene.path),
                                geometry={k: v for k, v in scene.geometry.items()},
                                ratio_mode=str(ratio))
+    valence = np.diff(coarse.neighbours()[0])
+    table['provenance']['contact_valence'] = int(valence[scene.contact_node])
+    classes = {}
+    for v, node in valence_representatives(coarse, scene.contact_node).items():
+        log(f'calibrating valence {v} at node {node}')
+        other = Calibrator(coarse, node).run(grid, rings=rings, ratios=[q])
+        try:
+            classes[v] = lut_entry(other, rings, q)
+        except NoSolution as exc:
+            raise CalibrationError(f'{tissue.path} on {scene.path}, node {node}: {exc}') \
+                from None
+        table['provenance'].setdefault('valence_nodes', {})[int(v)] = int(node)
+    if classes:
+        table['by_valence'] = {f'valence_{v}': {k: e for k, e in entry.items()
+                                                if k.startswith('ring')}
+                               for v, entry in sorted(classes.items())}
     if scene.calibration_samples > 1:
         spread = sampled_node_errors(coarse, scene.contact_node, scene.calibration_samples,
-                                     result, rings, q)
+                                     table, rings)
         for node, err in spread.items():
-            log(f'table of node {scene.contact_node} used at node {node}: force error up to '
+            log(f'table used at node {node} (valence {valence[node]}): force error up to '
                 f'{err * 100:.2f}%')
         table['provenance']['sampled_node_max_force_error'] = {
             int(n): float(e) for n, e in spread.items()}
@@ -110,18 +126,39 @@ def sample_nodes(coarse, first, count, *, margin=2):
     return chosen
 
 
-def sampled_node_errors(coarse, node, count, result, rings, q, *, every=5):
-    """Largest force error of `node`'s table used at other sampled nodes (every `every`-th
-    grid point), {node: relative error}."""
-    grid = result.x_over_l[::every]
+def valence_representatives(coarse, contact, *, margin=2):
+    """{valence: node} for the interior valences other than the contact node's: the node of
+    that valence nearest to the contact node, at least `margin` rings off the boundary."""
+    from hapticsub_ros.core.subdivision import Topology
+    topo = Topology(coarse.node_rest, coarse.tri_nodes)
+    valence = np.diff(topo.offsets)
+    boundary = np.unique(topo.edges[topo.boundary_edge])
+    interior = topo.hops_from(boundary, margin) > margin if len(boundary) else \
+        np.ones(coarse.n_nodes, dtype=bool)
+    dist = np.linalg.norm(coarse.node_rest - coarse.node_rest[contact], axis=1)
+    out = {}
+    for v in sorted(set(valence[interior].tolist()) - {int(valence[contact])}):
+        nodes = np.flatnonzero(interior & (valence == v))
+        out[int(v)] = int(nodes[np.argmin(dist[nodes])])
+    return out
+
+
+def sampled_node_errors(coarse, node, count, table, rings, *, every=5):
+    """Largest force error of the scene's table (the class of each node's valence) used at
+    the other sampled nodes (every `every`-th grid point): {node: relative error}."""
+    from hapticsub_ros.core.config import _parse_lut
+    from hapticsub_ros.core.lut import LookupTable
+    lut = LookupTable(_parse_lut('calibration', 'lut.', table))
+    valence = np.diff(coarse.neighbours()[0])
+    grid = lut.grid[::every]
     out = {}
     for other in sample_nodes(coarse, node, count)[1:]:
         cal = Calibrator(coarse, other)
         fc = cal.coarse_force(grid)
         worst = 0.0
         for k in rings:
-            kh, km = result.fixed_ratio[(k, q)]
-            for x, f, a, b in zip(grid, fc, kh[::every], km[::every]):
+            for x, f in zip(grid, fc):
+                a, b = lut(k, x, int(valence[other]))
                 worst = max(worst, abs(check_force(cal, k, x, a, b) / f - 1.0))
         out[other] = worst
     return out

@@ -217,3 +217,25 @@ def test_offline_tool_exits_non_zero_naming_a_bad_file(tmp_path):
 def test_default_grid_has_fifty_points_from_two_percent_to_one():
     g = default_grid()
     assert len(g) == 50 and g[0] == 0.02 and g[-1] == 1.0
+
+
+def test_valence_tables_reproduce_the_force_at_nodes_of_that_valence():
+    """The hemisphere's pole has valence 5; its neighbours' neighbours valence 6. A node of
+    valence 6 gets the valence-6 table, and reproduces the coarse force there."""
+    tissue = load_tissue('paper_default')
+    scene = load_scene('hemisphere')
+    lut = LookupTable.for_scene(tissue, 'hemisphere')
+    coarse = scene.build_mesh(tissue)
+    valence = np.diff(coarse.neighbours()[0])
+    assert valence[scene.contact_node] == 5 and 6 in lut.classes
+    node = lut.table.provenance['valence_nodes'][6]
+    assert valence[node] == 6
+    cal = Calibrator(coarse, node)
+    grid = lut.grid[::7]
+    fc = cal.coarse_force(grid)
+    for x, f in zip(grid, fc):
+        own = check_force(cal, 2, x, *lut(2, x, 6)) / f - 1
+        assert abs(own) < 0.005
+    # ... and the pole's table would be off there (what the classes are for).
+    worst = max(abs(check_force(cal, 2, x, *lut(2, x, 5)) / f - 1) for x, f in zip(grid, fc))
+    assert worst > 0.01

@@ -120,6 +120,7 @@ class LutTable:
     kh_scale: dict
     km_scale: dict
     provenance: dict = field(default_factory=dict)
+    by_valence: dict = field(default_factory=dict)  # valence -> (kh_scale, km_scale)
 
 
 @dataclass
@@ -171,14 +172,8 @@ def load_tissue(name_or_path):
     return tissue
 
 
-def _parse_lut(path, where, table):
-    if not isinstance(table, dict):
-        raise ConfigError(f"{path}: key '{where[:-1]}' must be a mapping")
-    grid = _get(path, table, 'x_over_l', list, where=where)
-    if (grid <= 0).any() or (np.diff(grid) <= 0).any():
-        bad = int(np.argmax(np.concatenate([[grid[0] <= 0], np.diff(grid) <= 0])))
-        raise ConfigError(f"{path}: key '{where}x_over_l' must be positive and strictly "
-                          f"increasing (entry {bad} = {grid[bad]:g} breaks it)")
+def _parse_rings(path, where, table, n_grid):
+    """{rings: kh_scale}, {rings: km_scale} of the ringK_kh_scale / ringK_km_scale keys."""
     kh, km = {}, {}
     for key in table:
         if key.startswith('ring') and key.endswith('_kh_scale'):
@@ -189,17 +184,38 @@ def _parse_lut(path, where, table):
             kh[k] = _get(path, table, key, list, where=where)
             km[k] = _get(path, table, f'ring{k}_km_scale', list, where=where)
             for name, arr in ((key, kh[k]), (f'ring{k}_km_scale', km[k])):
-                if len(arr) != len(grid):
+                if len(arr) != n_grid:
                     raise ConfigError(f"{path}: key '{where}{name}' has {len(arr)} entries, "
-                                      f"'{where}x_over_l' has {len(grid)}")
+                                      f"the grid has {n_grid}")
                 if (arr <= 0).any():
                     raise ConfigError(f"{path}: key '{where}{name}' must be > 0 everywhere, "
                                       f"got {arr.min():g}")
     if not kh:
         raise ConfigError(f"{path}: key '{where}ring1_kh_scale' (or another ring count) "
                           'is missing')
+    return kh, km
+
+
+def _parse_lut(path, where, table):
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: key '{where[:-1]}' must be a mapping")
+    grid = _get(path, table, 'x_over_l', list, where=where)
+    if (grid <= 0).any() or (np.diff(grid) <= 0).any():
+        bad = int(np.argmax(np.concatenate([[grid[0] <= 0], np.diff(grid) <= 0])))
+        raise ConfigError(f"{path}: key '{where}x_over_l' must be positive and strictly "
+                          f"increasing (entry {bad} = {grid[bad]:g} breaks it)")
+    kh, km = _parse_rings(path, where, table, len(grid))
+    by_valence = {}
+    classes = _get(path, table, 'by_valence', dict, required=False, default={}, where=where)
+    for key, sub in classes.items():
+        if not (isinstance(key, str) and key.startswith('valence_') and key[8:].isdigit()):
+            raise ConfigError(f"{path}: key '{where}by_valence.{key}' must be valence_<N>")
+        if not isinstance(sub, dict):
+            raise ConfigError(f"{path}: key '{where}by_valence.{key}' must be a mapping")
+        by_valence[int(key[8:])] = _parse_rings(path, f'{where}by_valence.{key}.', sub,
+                                                len(grid))
     prov = table.get('provenance', {})
-    return LutTable(grid, kh, km, prov if isinstance(prov, dict) else {})
+    return LutTable(grid, kh, km, prov if isinstance(prov, dict) else {}, by_valence)
 
 
 @dataclass
@@ -350,6 +366,11 @@ def lut_to_document(table):
     for k in sorted(table.kh_scale):
         doc[f'ring{k}_kh_scale'] = [float(v) for v in table.kh_scale[k]]
         doc[f'ring{k}_km_scale'] = [float(v) for v in table.km_scale[k]]
+    if table.by_valence:
+        doc['by_valence'] = {f'valence_{v}': {
+            **{f'ring{k}_kh_scale': [float(x) for x in kh[k]] for k in sorted(kh)},
+            **{f'ring{k}_km_scale': [float(x) for x in km[k]] for k in sorted(km)}}
+            for v, (kh, km) in sorted(table.by_valence.items())}
     if table.provenance:
         doc['provenance'] = table.provenance
     return doc

@@ -28,6 +28,11 @@ class LookupTable:
         self.grid = np.asarray(table.x_over_l, dtype=np.float64)
         self.kh = {k: np.asarray(v, dtype=np.float64) for k, v in table.kh_scale.items()}
         self.km = {k: np.asarray(v, dtype=np.float64) for k, v in table.km_scale.items()}
+        # Tables for contact nodes of other valences (a valence-5 pole and the valence-6
+        # nodes around it need different constants); the main table serves the rest.
+        self.classes = {v: ({k: np.asarray(a) for k, a in kh.items()},
+                            {k: np.asarray(a) for k, a in km.items()})
+                        for v, (kh, km) in table.by_valence.items()}
         self.clamped_low = 0
         self.clamped_high = 0
         self.lookups = 0
@@ -39,11 +44,15 @@ class LookupTable:
 
     def bound(self, rings):
         """Largest (K'h / Kh, K'm / Km) the table can return for `rings`."""
-        return float(self.kh[rings].max()), float(self.km[rings].max())
+        tables = [(self.kh, self.km)] + list(self.classes.values())
+        return (max(float(kh[rings].max()) for kh, _ in tables if rings in kh),
+                max(float(km[rings].max()) for _, km in tables if rings in km))
 
-    def __call__(self, rings, x_over_l):
-        """(K'h / Kh, K'm / Km) at depth x / L, interpolated linearly, clamped to the grid."""
-        if rings not in self.kh:
+    def __call__(self, rings, x_over_l, valence=None):
+        """(K'h / Kh, K'm / Km) at depth x / L, interpolated linearly, clamped to the grid;
+        from the table of the contact node's valence when the file has one."""
+        kh_t, km_t = self.classes.get(valence, (self.kh, self.km))
+        if rings not in kh_t:
             raise ConfigError(f'{self.source}: no table for {rings} rings '
                               f'(has {self.rings})')
         self.lookups += 1
@@ -51,8 +60,8 @@ class LookupTable:
             self.clamped_low += 1
         elif x_over_l > self.grid[-1]:
             self.clamped_high += 1
-        return (float(np.interp(x_over_l, self.grid, self.kh[rings])),
-                float(np.interp(x_over_l, self.grid, self.km[rings])))
+        return (float(np.interp(x_over_l, self.grid, kh_t[rings])),
+                float(np.interp(x_over_l, self.grid, km_t[rings])))
 
     @classmethod
     def for_scene(cls, tissue, scene_name):

@@ -31,7 +31,7 @@ def nearest_rest_node(rest, tip, current):
     return best, np.sqrt(best_d2), np.sqrt(cur_d2)
 
 
-def unchanged_scales(_rings, _x_over_l):
+def unchanged_scales(_rings, _x_over_l, _valence=None):
     """K'h/Kh and K'm/Km when no calibration is loaded: the constants stay as they are."""
     return 1.0, 1.0
 
@@ -90,7 +90,8 @@ class Simulator:
     method : str
         Integrator: 'symplectic', 'implicit' or 'auto'.
     scales : callable
-        (rings, x / L) -> (K'h / Kh, K'm / Km); the calibrated look-up table at run time.
+        (rings, x / L, valence of the contact node) -> (K'h / Kh, K'm / Km); the
+        calibrated look-up table at run time.
     scale_bound : (float, float)
         Largest scales the table returns (used to choose stable sub-steps).
     switch_margin : float
@@ -131,6 +132,8 @@ class Simulator:
         # scene does not need).
         self.topology = Topology(coarse.node_rest, coarse.tri_nodes) if self.rings else None
         self.coarse_normals = coarse.vertex_normals()
+        offsets, _ = coarse.neighbours()
+        self.valence = np.diff(offsets)
         self.max_jump = float(max_jump)
         self.contact_range = float(contact_range)
         self.energy_limit = energy_limit
@@ -247,7 +250,8 @@ class Simulator:
         if self.contact >= 0:
             info.depth = max(0.0, self.depth_at(self.contact, tip))
             if self.rings:
-                scales = self.scales(self.rings, info.depth / self.element_size)
+                scales = self.scales(self.rings, info.depth / self.element_size,
+                                     int(self.valence[self.contact]))
                 info.kh_scale, info.km_scale = scales
                 if scales != cfg.applied_scales:
                     cfg.refinement.scale_area(*scales)
