@@ -136,7 +136,7 @@ def bytes_per_step(method, n, e, substeps, cg_its):
 
 
 def report(quick):
-    lines = [f'# Core benchmarks', '',
+    lines = ['# Core benchmarks', '',
              f'Command: `.venv/bin/python benchmarks/bench_core.py{" --quick" if quick else ""}`',
              f'Machine: {machine()}. Single thread; median (p99) microseconds.', '']
     lines += ['## Haptic step on the default scene (flat patch, 6 rings, 127 nodes; press at '

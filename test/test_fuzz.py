@@ -1,9 +1,6 @@
 """Fuzzing (hypothesis): bad poses, parameter values and parameter files never crash the
 haptic loop and never produce a non-finite force."""
-import os
-
 import numpy as np
-import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings, strategies as st
 
@@ -12,7 +9,7 @@ from hapticsub_ros.core.simulator import Simulator
 from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.nodes.params import check_runtime_change
 
-from meshes import L, patch
+from meshes import patch
 
 coordinate = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
                        st.floats(-0.1, 0.1), st.sampled_from([0.0, -0.01, 1e308, -1e-320]))

@@ -23,7 +23,6 @@ edge points; each fine node has a key (coarse vertex id, or N + coarse edge id) 
 moves between configurations without a jump.
 """
 from dataclasses import dataclass
-import math
 
 import numpy as np
 import scipy.sparse as sp
@@ -341,7 +340,3 @@ def transfer_state(src, src_mesh, dst, dst_mesh):
     dst_mesh.node_pos[:] = dst_mesh.node_rest + u
     dst_mesh.node_vel[:] = v
 
-
-def ring_count_for(depth, element_size, *, max_rings=3):
-    """Rings to subdivide for a depth (the paper's suggestion: grow with x / L)."""
-    return int(min(max_rings, max(1, math.ceil(depth / element_size))))

@@ -21,26 +21,6 @@ def pose_to_position(msg):
     return np.array([p.x, p.y, p.z], dtype=np.float64)
 
 
-def make_pose(position, orientation, stamp, frame=FRAME):
-    """(3,) [m], (4,) quaternion xyzw, builtin Time -> PoseStamped."""
-    msg = PoseStamped()
-    msg.header.stamp = stamp
-    msg.header.frame_id = frame
-    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
-    (msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
-     msg.pose.orientation.w) = (float(v) for v in orientation)
-    return msg
-
-
-def make_wrench(force, stamp, frame=FRAME):
-    """(3,) force [N] -> WrenchStamped (torque zero: 3-DOF output)."""
-    msg = WrenchStamped()
-    msg.header.stamp = stamp
-    msg.header.frame_id = frame
-    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in force)
-    return msg
-
-
 class PoseOut:
     """One reusable PoseStamped (a publish serialises it, so refilling is safe): building a
     new message per sample cost about 10 us of the 1 ms budget."""

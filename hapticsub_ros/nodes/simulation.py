@@ -61,7 +61,6 @@ def warm_up(sim):
 
 
 def make_node():
-    import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped, WrenchStamped
     from rclpy.node import Node
