@@ -26,6 +26,17 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 
 
+try:
+    from hypothesis import settings as _hypothesis_settings
+    # CI runs the fuzz tests with a fixed derivation of examples (a red build must be
+    # reproducible); locally they explore. No example database is written into the tree.
+    _hypothesis_settings.register_profile('ci', derandomize=True, database=None)
+    _hypothesis_settings.register_profile('dev', database=None)
+    _hypothesis_settings.load_profile('ci' if os.environ.get('CI') else 'dev')
+except ImportError:  # pragma: no cover - hypothesis is in requirements.txt
+    pass
+
+
 @pytest.fixture
 def ros_context():
     """A fresh, initialised rclpy Context, shut down after the test."""

@@ -84,3 +84,17 @@ def test_flat_patch_response_is_symmetric_under_sixty_degree_rotation():
     # Node i maps to node perm[i]; its displacement must be the rotated displacement of i.
     np.testing.assert_allclose(u[perm], u @ rot.T, atol=1e-12)
     assert np.abs(u[1:]).max() > 1e-4  # the neighbours really move
+
+
+def test_subdivided_flat_patch_response_is_symmetric_under_sixty_degree_rotation():
+    from hapticsub_ros.core.subdivision import Topology, refine
+    coarse = patch(4)
+    topo = Topology(coarse.node_rest, coarse.tri_nodes)
+    ref = refine(coarse, topo, topo.ring_triangles(0, 2))
+    ref.scale_area(0.8, 0.8)
+    fine = ref.mesh
+    _f, result = press_force(fine, 0, 0.5 * L)
+    u = result.pos - fine.node_rest
+    rot, perm = _rotation_permutation(fine.node_rest, np.pi / 3)
+    np.testing.assert_allclose(u[perm], u @ rot.T, atol=1e-12)
+    assert np.abs(u[ref.area_nodes[1:]]).max() > 1e-4
