@@ -239,3 +239,26 @@ def test_valence_tables_reproduce_the_force_at_nodes_of_that_valence():
     # ... and the pole's table would be off there (what the classes are for).
     worst = max(abs(check_force(cal, 2, x, *lut(2, x, 5)) / f - 1) for x, f in zip(grid, fc))
     assert worst > 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.dds
+def test_missing_table_is_calibrated_by_the_calibration_node_before_bring_up(tmp_path):
+    """What `./run demo` and `hapticsub bringup` do on a tissue without a table."""
+    import io
+    from hapticsub_ros.bringup import Bringup
+    from hapticsub_ros.demo import ensure_calibrated
+    scene = tmp_path / 'small_patch.yaml'
+    scene.write_text(SMALL_SCENE)
+    tissue = tmp_path / 'fresh.yaml'
+    src = os.path.join(os.path.dirname(__file__), '..', 'config', 'tissues', 'soft_fat.yaml')
+    doc = yaml.safe_load(open(src))
+    doc['/**']['ros__parameters'].pop('lut')
+    tissue.write_text(yaml.safe_dump(doc))
+    assert 'small_patch' not in load_tissue(str(tissue)).lut
+    code = ensure_calibrated(Bringup(out=io.StringIO()), str(tissue), str(scene),
+                             log=lambda *_: None)
+    assert code == 0
+    assert 1 in load_tissue(str(tissue)).lut['small_patch'].kh_scale
+    # A second call finds the table and runs nothing.
+    assert ensure_calibrated(Bringup(out=io.StringIO()), str(tissue), str(scene)) == 0
