@@ -126,9 +126,23 @@ def sample_nodes(coarse, first, count, *, margin=2):
     return chosen
 
 
+def node_curvature(coarse):
+    """(N,) discrete curvature of the rest surface [1/m]: the mean over a node's neighbours
+    of |n_i - n_j| / |x_i - x_j| (rest vertex normals)."""
+    normals = coarse.vertex_normals()
+    e = coarse.edge_nodes
+    k = np.linalg.norm(normals[e[:, 0]] - normals[e[:, 1]], axis=1) / coarse.edge_rest_length
+    total = np.bincount(e[:, 0], k, coarse.n_nodes) + np.bincount(e[:, 1], k, coarse.n_nodes)
+    return total / np.maximum(np.diff(coarse.neighbours()[0]), 1)
+
+
 def valence_representatives(coarse, contact, *, margin=2):
-    """{valence: node} for the interior valences other than the contact node's: the node of
-    that valence nearest to the contact node, at least `margin` rings off the boundary."""
+    """{valence: node} for the interior valences other than the contact node's.
+
+    The representative is the class's typical node: the one whose curvature is closest to
+    the class's median curvature (nearest to the contact node among equals), at least
+    `margin` rings off the boundary.
+    """
     from hapticsub_ros.core.subdivision import Topology
     topo = Topology(coarse.node_rest, coarse.tri_nodes)
     valence = np.diff(topo.offsets)
@@ -136,10 +150,13 @@ def valence_representatives(coarse, contact, *, margin=2):
     interior = topo.hops_from(boundary, margin) > margin if len(boundary) else \
         np.ones(coarse.n_nodes, dtype=bool)
     dist = np.linalg.norm(coarse.node_rest - coarse.node_rest[contact], axis=1)
+    curvature = node_curvature(coarse)
     out = {}
     for v in sorted(set(valence[interior].tolist()) - {int(valence[contact])}):
         nodes = np.flatnonzero(interior & (valence == v))
-        out[int(v)] = int(nodes[np.argmin(dist[nodes])])
+        off = np.abs(curvature[nodes] - np.median(curvature[nodes]))
+        typical = nodes[off <= off.min() * (1 + 1e-6) + 1e-12]
+        out[int(v)] = int(typical[np.argmin(dist[typical])])
     return out
 
 
