@@ -414,3 +414,35 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
         f = w.wrench.force
         assert all(np.isfinite([f.x, f.y, f.z]))
         assert w.header.stamp.nanosec in sent_good  # no answer to a bad pose
+
+
+def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_context):
+    """device_driver's bag backend replays a regression session into a live simulation."""
+    from hapticsub_ros.bags import read_frames
+    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    frames = read_frames(bag)
+    recorded = {tuple(np.round(p, 12)): f for p, f in zip(frames['stylus'], frames['force'])}
+    listener = Listener(ros_context)
+    sim = start(node('simulation'))
+    wait_ready(sim)
+    drv = start(node('device_driver', backend='bag', bag_path=bag, bag_rate=1.0,
+                     wait_subscribers=2))
+    try:
+        assert listener.spin_until(lambda: drv.poll() is not None, 60.0)
+        listener.spin(0.3)
+    finally:
+        codes = [stop(drv)[0], stop(sim)[0]]
+    poses = {(s, n): p for s, n, p in listener.poses}
+    errors = []
+    for s, n, force in listener.wrenches:
+        expected = recorded.get(tuple(np.round(poses[(s, n)], 12)))
+        if expected is not None and np.linalg.norm(expected) > 0.05:
+            errors.append(np.linalg.norm(force - expected) / np.linalg.norm(expected))
+    listener.close()
+    assert codes == [0, 0]
+    assert len(errors) > 800
+    # Exact while the live run sees the recorded pose sequence; a pose the driver's tick
+    # skips (a late timer) or the best-effort link drops changes the following steps a
+    # little: transients of about 1-2% were seen, settling back.
+    assert np.median(errors) < 1e-6
+    assert np.percentile(errors, 99) < 0.01 and np.max(errors) < 0.05
