@@ -20,9 +20,8 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
-from benchmarks.common import emit, machine  # noqa: E402
+from benchmarks.common import BIN, emit, machine, start_simulation  # noqa: E402
 
-BIN = os.path.dirname(sys.executable)
 
 
 def _start(argv):
@@ -62,13 +61,8 @@ def bare(executor, qos, seconds, one_process=False):
 
 def nodes(executor, seconds):
     out = tempfile.mktemp(suffix='.json')
-    sim = subprocess.Popen([os.path.join(BIN, 'simulation'), '--ros-args', '-p',
-                            f'executor:={executor}'], env=dict(os.environ),
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sim, _ready_s = start_simulation(executor=executor)
     try:
-        for line in sim.stderr:
-            if 'ready:' in line:
-                break
         subprocess.run([os.path.join(BIN, 'device_driver'), '--ros-args', '-p',
                         f'executor:={executor}', '-p', 'ramp_s:=0.5', '-p',
                         f'hold_s:={seconds}', '-p', f'stats_file:={out}'],

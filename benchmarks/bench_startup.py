@@ -9,34 +9,23 @@ wrench once a pose arrives is not included (see latency.md).
 import argparse
 import os
 import random
-import subprocess
 import sys
-import time
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from benchmarks.common import emit, machine  # noqa: E402
+from benchmarks.common import emit, machine, start_simulation  # noqa: E402
 
-BIN = os.path.dirname(sys.executable)
 SCENES = {'haptics_only': 'no subdivision (rings 0), no mesh output',
           'flat_patch': 'full: 2-ring subdivision, mesh output',
           'hemisphere': 'full: 2-ring subdivision on 341 nodes, mesh output'}
 
 
 def startup(scene):
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([os.path.join(BIN, 'simulation'), '--ros-args', '-p',
-                             f'scene:={scene}'], env=dict(os.environ),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        for line in proc.stderr:
-            if 'ready:' in line:
-                return time.perf_counter() - t0
-        raise RuntimeError(f'{scene}: simulation ended before ready')
-    finally:
-        proc.send_signal(2)
-        proc.wait(30)
+    proc, seconds = start_simulation(scene=scene)
+    proc.send_signal(2)
+    proc.wait(30)
+    return seconds
 
 
 def main():

@@ -1,6 +1,11 @@
 """Helpers shared by the benchmark scripts."""
 import os
 import platform
+import subprocess
+import sys
+import time
+
+BIN = os.path.dirname(sys.executable)
 
 
 def machine():
@@ -20,3 +25,21 @@ def emit(text, path):
         os.makedirs(os.path.dirname(path) or '.', exist_ok=True)
         with open(path, 'w') as fh:
             fh.write(text)
+
+
+def start_simulation(**params):
+    """Start the simulation node with `params`; return (process, seconds until 'ready').
+
+    Its log goes to a pipe read up to the ready line; the caller stops it (SIGINT).
+    """
+    argv = [os.path.join(BIN, 'simulation'), '--ros-args']
+    for key, value in params.items():
+        argv += ['-p', f'{key}:={value}']
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(argv, env=dict(os.environ), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    for line in proc.stderr:
+        if 'ready:' in line:
+            return proc, time.perf_counter() - t0
+    proc.wait(30)
+    raise RuntimeError(f'simulation {params} ended before ready (exit {proc.returncode})')

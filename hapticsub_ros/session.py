@@ -103,11 +103,8 @@ def record_step(writer, sim, log_ns, stamp_ns, tip, force, step_us, live=True):
     """Write the frame (and event) of the step `sim` just made."""
     info = sim.info
     mesh = sim.mesh
-    if info.rings:
-        kh, km = info.kh_scale * float(sim.coarse.node_kh[0]), \
-            info.km_scale * float(np.mean(sim.coarse.edge_km))
-    else:
-        kh, km = float(sim.coarse.node_kh[0]), float(np.mean(sim.coarse.edge_km))
+    # The scales are 1 without a subdivided contact: K'h, K'm are then Kh, Km.
+    kh, km = info.kh_scale * sim.base_kh, info.km_scale * sim.base_km
     u, t = sim.energy()
     writer.frame(log_ns, stamp_ns, tip, force, info, kh, km, step_us, u + t, live=live)
     if info.event:

@@ -2,6 +2,7 @@
 import numpy as np
 
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
+from hapticsub_ros.core.subdivision import Topology, refine
 
 L = 0.03       # [m] the paper's element size
 KH = 60.0      # [N/m] the paper's 0.06 N/mm
@@ -25,3 +26,9 @@ def perturbed(mesh, scale, seed=0):
     m = mesh.copy()
     m.node_pos += scale * rng.standard_normal(m.node_pos.shape)
     return m
+
+
+def ring_refinement(coarse, rings, node=0):
+    """(topology, refinement) of `coarse` with the `rings`-ring area of `node` subdivided."""
+    topo = Topology(coarse.node_rest, coarse.tri_nodes)
+    return topo, refine(coarse, topo, topo.ring_triangles(node, rings))

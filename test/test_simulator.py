@@ -7,9 +7,8 @@ import pytest
 
 from hapticsub_ros.core.simulator import Simulator
 from hapticsub_ros.core.statics import press_force
-from hapticsub_ros.core.subdivision import Topology, refine
 
-from meshes import L, dome, patch
+from meshes import L, dome, patch, ring_refinement
 
 CORE = os.path.join(os.path.dirname(__file__), '..', 'hapticsub_ros', 'core')
 
@@ -38,8 +37,7 @@ def test_settled_force_equals_static_force_on_the_subdivided_mesh():
     coarse = patch(5, damping=0.2)
     sim = Simulator(coarse, rings=2)
     force = press(sim, 0.5 * L, steps=3000, ramp=200)
-    topo = Topology(coarse.node_rest, coarse.tri_nodes)
-    fine = refine(coarse, topo, topo.ring_triangles(0, 2)).mesh
+    fine = ring_refinement(coarse, 2)[1].mesh
     static, _ = press_force(fine, 0, 0.5 * L)
     np.testing.assert_allclose(force, static, rtol=1e-6, atol=1e-6 * np.linalg.norm(static))
 

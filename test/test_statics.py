@@ -5,7 +5,7 @@ import pytest
 from hapticsub_ros.core.statics import dynamic_relaxation, node_force, press_force, \
     solve_static
 
-from meshes import KH, KM, L, dome, patch
+from meshes import KH, KM, L, dome, patch, ring_refinement
 
 
 def test_pinned_neighbours_give_the_closed_form_force():
@@ -87,10 +87,8 @@ def test_flat_patch_response_is_symmetric_under_sixty_degree_rotation():
 
 
 def test_subdivided_flat_patch_response_is_symmetric_under_sixty_degree_rotation():
-    from hapticsub_ros.core.subdivision import Topology, refine
     coarse = patch(4)
-    topo = Topology(coarse.node_rest, coarse.tri_nodes)
-    ref = refine(coarse, topo, topo.ring_triangles(0, 2))
+    _topo, ref = ring_refinement(coarse, 2)
     ref.scale_area(0.8, 0.8)
     fine = ref.mesh
     _f, result = press_force(fine, 0, 0.5 * L)

@@ -8,7 +8,7 @@ from hapticsub_ros.core.mesh import edges_of, icosphere, validate
 from hapticsub_ros.core.subdivision import Topology, loop_beta, loop_subdivide, refine, \
     transfer_state, coarse_refinement
 
-from meshes import dome, patch, perturbed
+from meshes import dome, patch, perturbed, ring_refinement
 
 
 def reference_loop(vertices, faces):
@@ -90,8 +90,7 @@ def _boundary_edges(f):
 @pytest.mark.parametrize('shape', ['patch', 'dome'])
 def test_local_subdivision_is_a_manifold_without_cracks_or_t_junctions(shape, rings):
     coarse = patch(5) if shape == 'patch' else dome(2)
-    topo = Topology(coarse.node_rest, coarse.tri_nodes)
-    ref = refine(coarse, topo, topo.ring_triangles(0, rings))
+    topo, ref = ring_refinement(coarse, rings)
     fine = ref.mesh
     validate(fine.node_rest, fine.tri_nodes, source='local')
     assert _euler(fine.node_rest, fine.tri_nodes) == _euler(coarse.node_rest, coarse.tri_nodes)
@@ -114,8 +113,7 @@ def test_local_subdivision_is_a_manifold_without_cracks_or_t_junctions(shape, ri
 def test_local_subdivision_equals_global_loop_inside_the_area(rings):
     coarse = perturbed(dome(2), 0.002, seed=11)
     coarse.node_rest = coarse.node_pos.copy()
-    topo = Topology(coarse.node_rest, coarse.tri_nodes)
-    ref = refine(coarse, topo, topo.ring_triangles(0, rings))
+    _topo, ref = ring_refinement(coarse, rings)
     global_v, _ = loop_subdivide(coarse.node_rest, coarse.tri_nodes)
     area = ref.area_nodes
     # Keys are the global Loop numbering: vertex points first, then edge points by edge id.
@@ -126,8 +124,7 @@ def test_local_subdivision_equals_global_loop_inside_the_area(rings):
 
 def test_mass_is_conserved_and_shared_as_m_n_over_n_prime():
     coarse = patch(5)
-    topo = Topology(coarse.node_rest, coarse.tri_nodes)
-    ref = refine(coarse, topo, topo.ring_triangles(0, 2))
+    _topo, ref = ring_refinement(coarse, 2)
     fine = ref.mesh
     assert fine.node_mass.sum() == pytest.approx(coarse.node_mass.sum(), rel=1e-14)
     n, n_prime = ref.n_area_coarse, ref.n_area_fine
@@ -140,8 +137,7 @@ def test_mass_is_conserved_and_shared_as_m_n_over_n_prime():
 
 def test_area_constants_and_crack_edges():
     coarse = patch(5)
-    topo = Topology(coarse.node_rest, coarse.tri_nodes)
-    ref = refine(coarse, topo, topo.ring_triangles(0, 1))
+    _topo, ref = ring_refinement(coarse, 1)
     ref.scale_area(0.5, 0.25)
     fine = ref.mesh
     assert np.all(fine.node_kh[ref.area_nodes] == 30.0)

@@ -126,6 +126,8 @@ class Simulator:
         self.scale_bound = scale_bound
         self.switch_margin = float(switch_margin)
         self.element_size = coarse.element_size()
+        self.base_kh = float(coarse.node_kh[0])         # Kh [N/m] the area scales are of
+        self.base_km = float(np.mean(coarse.edge_km))   # Km [N/m]
         self.active_tol = None if sleep_tol is None or coarse.n_nodes < sleep_min_nodes \
             else float(sleep_tol) * self.element_size
         # With rings = 0 no subdivision machinery is built at all (issue 8: leave out what a
@@ -168,8 +170,6 @@ class Simulator:
 
     def _switch(self, node):
         new = self._config(node if self.rings else -1)
-        if new is self.config:
-            return new
         if new is not self.config:
             transfer_state(self.config.refinement, self.config.mesh, new.refinement, new.mesh)
             new.stepper.wake_all()

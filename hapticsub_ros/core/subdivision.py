@@ -207,6 +207,10 @@ class Refinement:
         Fine edges of subdivided triangles (constant K'm).
     n_area_coarse : int
         N: coarse nodes of the area before subdivision.
+    coarse_kh : (N',) float64
+        Home constants of the fine nodes before K'h is applied [N/m].
+    coarse_km : (B,) float64
+        Mesh constants of the area edges before K'm is applied [N/m].
     """
 
     tri_mask: np.ndarray
@@ -216,7 +220,7 @@ class Refinement:
     area_nodes: np.ndarray
     area_edges: np.ndarray
     n_area_coarse: int
-    coarse_kh: float
+    coarse_kh: np.ndarray
     coarse_km: np.ndarray
 
     @property

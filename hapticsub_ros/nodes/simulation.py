@@ -67,6 +67,8 @@ def make_node():
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from visualization_msgs.msg import Marker
 
+    from rclpy.serialization import serialize_message
+
     from hapticsub_ros.nodes import convert
     from hapticsub_ros.nodes.params import declare_common, declare
     from hapticsub_ros.stats import RateMeter, Window
@@ -86,7 +88,8 @@ def make_node():
                               read_only=True)
             if bag:
                 from hapticsub_ros.bags import BagError
-                from hapticsub_ros.session import SessionWriter
+                from hapticsub_ros.session import SessionWriter, record_step
+                self.record_step = record_step  # the session module only when recording
                 try:
                     self.recorder = SessionWriter(bag, self.scene, self.tissue,
                                                   storage=storage)
@@ -164,13 +167,10 @@ def make_node():
             return SetParametersResult(successful=True)
 
         def record(self, pose, wrench, force, dt_us):
-            from rclpy.serialization import serialize_message
-
-            from hapticsub_ros.session import record_step
             now = self.get_clock().now().nanoseconds
             stamp = convert.stamp_ns(pose.header.stamp)
-            record_step(self.recorder, self.sim, now, stamp, convert.pose_to_position(pose),
-                        force, dt_us, live=False)
+            self.record_step(self.recorder, self.sim, now, stamp,
+                             convert.pose_to_position(pose), force, dt_us, live=False)
             self.recorder.bag.write('stylus/pose', now, serialize_message(pose))
             self.recorder.bag.write('tissue/wrench', now, serialize_message(wrench))
 
