@@ -179,3 +179,21 @@ def test_damaged_bag_gives_a_clear_error_not_a_traceback(tmp_path, damage):
 def test_a_bag_is_never_overwritten(tmp_path):
     with pytest.raises(BagError, match='already exists'):
         BagRecorder(str(tmp_path))
+
+
+def test_recorded_area_constants_are_the_table_values_at_the_recorded_depth(tmp_path):
+    from hapticsub_ros.core.config import load_tissue
+    from hapticsub_ros.core.lut import LookupTable
+    make_session(str(tmp_path / 'p'), 'flat_patch', trajectory='press', ramp_s=0.3,
+                 hold_s=0.1)
+    frames = read_frames(str(tmp_path / 'p'))
+    tissue = load_tissue('paper_default')
+    lut = LookupTable.for_scene(tissue, 'flat_patch')
+    pressed = np.flatnonzero((frames['contact'] >= 0) & (frames['depth'] > 0.003))
+    assert len(pressed) > 100
+    for i in pressed[::50]:
+        kh, km = lut(2, frames['depth'][i] / 0.03, 6)
+        assert frames['kh_area'][i] == pytest.approx(kh * tissue.home_stiffness, rel=1e-9)
+        assert frames['km_area'][i] == pytest.approx(km * tissue.mesh_stiffness, rel=1e-9)
+    idle = frames['contact'] < 0
+    np.testing.assert_allclose(frames['kh_area'][idle], tissue.home_stiffness)
