@@ -89,6 +89,58 @@ def bench_haptic_step(quick):
     return out
 
 
+def bench_paced(quick):
+    """The default scene's step (+ recording it) run hot, and paced at 1 kHz as in the node.
+
+    Paced: the loop sleeps to the next 1 ms deadline between steps, as the simulation node
+    does between poses; the interpreter's and the mesh's data then go cold between steps.
+    Recording: what the simulation node does with record_bag (SessionWriter, live=False),
+    written in the caller's thread or from the writer thread."""
+    import tempfile
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.session import SessionWriter, record_step
+    scene = load_scene('flat_patch')
+    tissue = load_tissue(scene.tissue)
+    n = 1500 if quick else 6000
+    tips = np.zeros((n, 3))
+    tips[:, 2] = 0.001 - 0.016 * np.minimum(np.arange(n) / (n / 2), 1.0)  # press and hold
+    rows = []
+    for label, paced, record in (('hot', False, None), ('paced 1 kHz', True, None),
+                                 ('paced 1 kHz, recording in the caller', True, 'caller'),
+                                 ('paced 1 kHz, recording from a thread', True, 'thread')):
+        sim = build_simulator(scene, tissue)
+        sim.precompute()
+        sim.energy()
+        prev = sys.getswitchinterval()
+        with tempfile.TemporaryDirectory() as tmp:
+            writer = None
+            if record:
+                writer = SessionWriter(os.path.join(tmp, 'b'), scene, tissue,
+                                       background=record == 'thread')
+                if record == 'thread':
+                    sys.setswitchinterval(2e-4)  # as the simulation node sets it
+            samples = np.empty(n)
+            deadline = time.perf_counter()
+            for k in range(n):
+                if paced:
+                    deadline += 1e-3
+                    pause = deadline - time.perf_counter()
+                    if pause > 0:
+                        time.sleep(pause)
+                t0 = time.perf_counter_ns()
+                force = sim.step(tips[k])
+                if writer is not None:
+                    record_step(writer, sim, time.monotonic_ns(), k, tips[k], force, 0.0,
+                                live=False)
+                samples[k] = (time.perf_counter_ns() - t0) / 1e3
+            if writer is not None:
+                writer.close()
+        sys.setswitchinterval(prev)
+        rows.append((label, *np.percentile(samples, [50, 99, 99.9]), samples.max()))
+    return rows
+
+
 def bench_events(quick):
     v, f = flat_patch(6, 0.03)
     coarse = make_mesh(v, f, kh=60.0, km=60.0, mass=1e-3, damping=0.2, source='flat_patch')
@@ -144,6 +196,14 @@ def report(quick):
               '| rings | fine nodes | median us | p99 us |', '| --- | --- | --- | --- |']
     for rings, ((med, p99), n) in bench_haptic_step(quick).items():
         lines.append(f'| {rings} | {n} | {med:.1f} | {p99:.1f} |')
+    lines += ['', '## The same step paced at 1 kHz, and with recording (default scene, 2 rings)',
+              '', 'Step plus (where said) `record_step` into a session bag, microseconds. '
+              'Paced = sleeping to the next 1 ms deadline between steps, as the node does '
+              'between poses. A bag segment closes every second (metadata YAML, file moves: '
+              '15-150 ms); from the writer thread that no longer lands in a step.', '',
+              '| loop | median | p99 | p99.9 | max |', '| --- | --- | --- | --- | --- |']
+    for label, med, p99, p999, worst in bench_paced(quick):
+        lines.append(f'| {label} | {med:.0f} | {p99:.0f} | {p999:.0f} | {worst:.0f} |')
     lines += ['', '## Integrators against plain numpy (icosphere press, one 1 ms step)', '',
               'Every node stepped (the reference), then with sleeping (`active_tol` = 1e-7 L: '
               'nodes at rest with their rings left out); force difference relative to the '

@@ -8,11 +8,17 @@ Flush policy: a recording is written in segments of `segment_s` seconds (default
 segment is a finished storage file, moved into the bag folder and listed in metadata.yaml
 (rewritten atomically) when it closes; so a crash (even SIGKILL) loses at most the segment
 being written, that is at most the last second. SIGINT and SIGTERM close the last segment.
+
+With `background=True` the caller's `write` only queues the bytes (about a microsecond); a
+writer thread appends them and closes segments, so that the 15-150 ms a segment's close
+takes (metadata YAML, file moves) never lands in a haptic callback.
 """
+import collections
 import os
 import shutil
 import struct
 import tempfile
+import threading
 import time
 
 import numpy as np
@@ -70,9 +76,14 @@ class BagRecorder:
         Segment length [s]: at most this much is lost in a crash.
     custom_data : dict of str -> str
         Stored in metadata.yaml (scene and tissue of a session, for its replay).
+    background : bool
+        Write from a thread of its own (see the module doc). Messages still queued beyond
+        `max_queue` are dropped and counted in `dropped`; a failure of the thread is raised
+        as BagError by the next `write` and by `close`.
     """
 
-    def __init__(self, path, *, storage='mcap', segment_s=1.0, custom_data=None):
+    def __init__(self, path, *, storage='mcap', segment_s=1.0, custom_data=None,
+                 background=False, max_queue=200_000):
         if storage not in STORAGES:
             raise BagError(f'{path}: storage must be one of {STORAGES}, got {storage!r}')
         if os.path.exists(path):
@@ -82,22 +93,46 @@ class BagRecorder:
         self.storage = storage
         self.segment_ns = int(segment_s * 1e9)
         self.custom_data = {k: str(v) for k, v in (custom_data or {}).items()}
-        self._ts = typestore()
+        self.store = typestore()
         self._topics = {}
         self._writer = None
         self._connections = {}
         self._segments = []
         self._segment_started = None
         self.counts = {}
+        self.dropped = 0
+        self._lock = threading.Lock()  # the writer thread against add_topic
+        self._error = None
+        self._thread = None
+        if background:
+            self._queue = collections.deque()
+            self._max_queue = int(max_queue)
+            self._stop = threading.Event()
+            self._thread = threading.Thread(target=self._run, name='bag-writer', daemon=True)
+            self._thread.start()
+
+    def _run(self):
+        try:
+            while True:
+                stopping = self._stop.wait(0.005)
+                queue = self._queue
+                while queue:
+                    self._write_now(*queue.popleft())
+                if stopping:
+                    return
+        except Exception as exc:  # reported to the caller by write() and close()
+            self._error = BagError(f'{self.path}: background writing failed '
+                                   f'({type(exc).__name__}: {exc})')
 
     def add_topic(self, topic, msgtype):
         """Declare `topic` with ROS type `msgtype` ('geometry_msgs/msg/PoseStamped')."""
-        if topic not in self._topics:
-            self._topics[topic] = msgtype
-            self.counts[topic] = 0
-            if self._writer is not None:
-                self._connections[topic] = self._writer.add_connection(
-                    topic, msgtype, typestore=self._ts)
+        with self._lock:
+            if topic not in self._topics:
+                self._topics[topic] = msgtype
+                self.counts[topic] = 0
+                if self._writer is not None:
+                    self._connections[topic] = self._writer.add_connection(
+                        topic, msgtype, typestore=self.store)
 
     def _open_segment(self):
         from rosbags.rosbag2 import StoragePlugin, Writer
@@ -110,7 +145,7 @@ class BagRecorder:
             self._writer.set_custom_data(key, value)
         self._writer.open()
         self._segment_folder = folder
-        self._connections = {t: self._writer.add_connection(t, m, typestore=self._ts)
+        self._connections = {t: self._writer.add_connection(t, m, typestore=self.store)
                              for t, m in self._topics.items()}
         self._segment_started = time.monotonic_ns()
 
@@ -161,6 +196,22 @@ class BagRecorder:
 
     def write(self, topic, stamp_ns, data):
         """Append one serialised message logged at `stamp_ns` [ns]."""
+        if self._thread is None:
+            self._write_now(topic, stamp_ns, data)
+        elif self._error is not None:
+            raise self._error
+        elif topic not in self._topics:
+            raise KeyError(topic)
+        elif len(self._queue) >= self._max_queue:
+            self.dropped += 1
+        else:
+            self._queue.append((topic, int(stamp_ns), bytes(data)))
+
+    def _write_now(self, topic, stamp_ns, data):
+        with self._lock:
+            self._append(topic, stamp_ns, data)
+
+    def _append(self, topic, stamp_ns, data):
         now = time.monotonic_ns()
         if self._writer is not None and now - self._segment_started > self.segment_ns:
             self._close_segment()
@@ -171,10 +222,16 @@ class BagRecorder:
 
     def write_message(self, topic, stamp_ns, msg):
         """Serialise a rosbags message object and append it."""
-        self.write(topic, stamp_ns, self._ts.serialize_cdr(msg, self._topics[topic]))
+        self.write(topic, stamp_ns, self.store.serialize_cdr(msg, self._topics[topic]))
 
     def close(self):
         """Finish the last segment (the bag is complete after this)."""
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+            if self._error is not None:
+                raise self._error
         if self._writer is None and not self._segments:
             self._open_segment()
         self._close_segment()
@@ -251,4 +308,5 @@ def read_frames(path):
         'kh_area': np.array([m.kh_area for m in msgs]),
         'km_area': np.array([m.km_area for m in msgs]),
         'energy': np.array([m.energy for m in msgs]),
+        'step_us': np.array([m.step_time_us for m in msgs]),
     }

@@ -31,7 +31,8 @@ def _read(path):
 class SessionWriter:
     """Writes a session bag: frames, poses, wrenches and events, scene/tissue embedded."""
 
-    def __init__(self, path, scene, tissue, *, storage='mcap', segment_s=1.0):
+    def __init__(self, path, scene, tissue, *, storage='mcap', segment_s=1.0,
+                 background=False):
         custom = {'hapticsub.scene_name': scene.name, 'hapticsub.scene': _read(scene.path),
                   'hapticsub.tissue': _read(tissue.path),
                   'hapticsub.tissue_name': tissue.name}
@@ -47,16 +48,21 @@ class SessionWriter:
                                'bag; use OBJ or ASCII PLY') from None
             custom['hapticsub.mesh_name'] = 'mesh' + os.path.splitext(mesh_path)[1]
         self.bag = BagRecorder(path, storage=storage, segment_s=segment_s,
-                               custom_data=custom)
+                               custom_data=custom, background=background)
         for topic, msgtype in TOPICS.items():
             self.bag.add_topic(topic, msgtype)
-        from hapticsub_ros.bags import typestore
-        self._ts = typestore()
+        self._ts = self.bag.store  # the bag's own: its serialisers are the ones warmed
         store = self._ts.types
         self._pose = store['geometry_msgs/msg/PoseStamped']
         self._wrench = store['geometry_msgs/msg/WrenchStamped']
         self._event = store['hapticsub_ros/msg/SubdivisionEvent']
         self._types = store
+        # rosbags builds a type's serialiser on its first use (milliseconds): build them now,
+        # not in the haptic step that first records an event.
+        self._ts.serialize_cdr(self._event_msg(0, 'warm-up', 0, 0, 0),
+                               TOPICS['haptic/event'])
+        self._ts.serialize_cdr(self._pose_msg(0, np.zeros(3)), TOPICS['stylus/pose'])
+        self._ts.serialize_cdr(self._wrench_msg(0, np.zeros(3)), TOPICS['tissue/wrench'])
 
     def _header(self, stamp_ns):
         Time = self._types['builtin_interfaces/msg/Time']
@@ -73,27 +79,35 @@ class SessionWriter:
             sec, nsec, tip, force, info.contact, info.depth, info.rings, kh, km, step_us,
             energy))
         if live:
-            t = self._types
-            Vector3, Point = t['geometry_msgs/msg/Vector3'], t['geometry_msgs/msg/Point']
-            pose = self._pose(header=self._header(stamp_ns), pose=t['geometry_msgs/msg/Pose'](
-                position=Point(x=float(tip[0]), y=float(tip[1]), z=float(tip[2])),
-                orientation=t['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0)))
-            wrench = self._wrench(header=self._header(stamp_ns),
-                                  wrench=t['geometry_msgs/msg/Wrench'](
-                                      force=Vector3(x=float(force[0]), y=float(force[1]),
-                                                    z=float(force[2])),
-                                      torque=Vector3(x=0.0, y=0.0, z=0.0)))
-            self.bag.write_message('stylus/pose', log_ns, pose)
-            self.bag.write_message('tissue/wrench', log_ns, wrench)
+            self.bag.write_message('stylus/pose', log_ns, self._pose_msg(stamp_ns, tip))
+            self.bag.write_message('tissue/wrench', log_ns, self._wrench_msg(stamp_ns, force))
+
+    def _pose_msg(self, stamp_ns, tip):
+        t = self._types
+        return self._pose(header=self._header(stamp_ns), pose=t['geometry_msgs/msg/Pose'](
+            position=t['geometry_msgs/msg/Point'](x=float(tip[0]), y=float(tip[1]),
+                                                  z=float(tip[2])),
+            orientation=t['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0)))
+
+    def _wrench_msg(self, stamp_ns, force):
+        Vector3 = self._types['geometry_msgs/msg/Vector3']
+        return self._wrench(header=self._header(stamp_ns),
+                            wrench=self._types['geometry_msgs/msg/Wrench'](
+                                force=Vector3(x=float(force[0]), y=float(force[1]),
+                                              z=float(force[2])),
+                                torque=Vector3(x=0.0, y=0.0, z=0.0)))
+
+    def _event_msg(self, stamp_ns, name, contact, n_nodes, step):
+        Time = self._types['builtin_interfaces/msg/Time']
+        return self._event(stamp=Time(sec=int(stamp_ns // 1_000_000_000),
+                                      nanosec=int(stamp_ns % 1_000_000_000)),
+                           event=name, contact_node=int(contact), n_nodes=int(n_nodes),
+                           step=int(step))
 
     def event(self, log_ns, stamp_ns, name, contact, n_nodes, step):
         """Record a subdivision event."""
-        Time = self._types['builtin_interfaces/msg/Time']
-        msg = self._event(stamp=Time(sec=int(stamp_ns // 1_000_000_000),
-                                     nanosec=int(stamp_ns % 1_000_000_000)),
-                          event=name, contact_node=int(contact), n_nodes=int(n_nodes),
-                          step=int(step))
-        self.bag.write_message('haptic/event', log_ns, msg)
+        self.bag.write_message('haptic/event', log_ns,
+                               self._event_msg(stamp_ns, name, contact, n_nodes, step))
 
     def close(self):
         self.bag.close()

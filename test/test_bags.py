@@ -98,19 +98,56 @@ def test_a_mesh_file_scene_session_carries_its_mesh(tmp_path):
     assert r['first_bad'] is None and r['peak_force'] > 0.1
 
 
-def test_recorder_segments_every_second_and_reads_back_whole(tmp_path):
+@pytest.mark.parametrize('background', [False, True])
+def test_recorder_segments_every_second_and_reads_back_whole(tmp_path, background):
     bag = tmp_path / 'seg'
-    rec = BagRecorder(str(bag), segment_s=0.2)
+    rec = BagRecorder(str(bag), segment_s=0.2, background=background)
     rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
     for k in range(60):
         rec.write('haptic/frame', 1_000_000_000 + k * 10_000_000, pack_haptic_frame(
             1, k, (0.0, 0.0, float(k)), (0.0, 0.0, 1.0), 0, 0.0, 0, 1.0, 1.0, 1.0, 0.0))
+        if k == 30:
+            rec.add_topic('late/topic', 'std_msgs/msg/String')  # while the thread writes
+            rec.write_message('late/topic', 1_000_000_000 + k * 10_000_000,
+                              rec.store.types['std_msgs/msg/String'](data='late'))
         time.sleep(0.01)
     rec.close()
+    assert rec.counts == {'haptic/frame': 60, 'late/topic': 1} and rec.dropped == 0
     files = [f for f in os.listdir(bag) if f.endswith('.mcap')]
     assert len(files) >= 2
     frames = read_frames(str(bag))
     np.testing.assert_array_equal(frames['stylus'][:, 2], np.arange(60))
+    assert [m.data for _, m in read_topic(str(bag), 'late/topic')] == ['late']
+
+
+def test_background_recorder_counts_what_overflows_its_queue_and_keeps_the_rest(tmp_path):
+    rec = BagRecorder(str(tmp_path / 'q'), background=True, max_queue=10)
+    rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
+    frame = pack_haptic_frame(1, 0, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0, 0.0, 0, 1.0, 1.0,
+                              1.0, 0.0)
+    with rec._lock:  # the writer thread is held: the queue fills
+        for k in range(25):
+            rec.write('haptic/frame', 10**9 + k, frame)
+    rec.close()
+    assert rec.dropped == 15 and rec.counts['haptic/frame'] == 10
+    assert len(read_frames(str(tmp_path / 'q'))['stamp_ns']) == 10
+
+
+def test_background_recorder_failure_reaches_the_caller(tmp_path):
+    rec = BagRecorder(str(tmp_path / 'f'), background=True)
+    rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
+    with pytest.raises(KeyError):
+        rec.write('no/such/topic', 1, b'')
+    with rec._lock:
+        rec._queue.append(('haptic/frame', 1, b'not a frame'))
+        rec._topics['haptic/frame'] = 'not/a/Type'  # the segment cannot be opened
+    deadline = time.monotonic() + 10
+    while rec._error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(BagError, match='background writing failed'):
+        rec.write('haptic/frame', 2, b'')
+    with pytest.raises(BagError, match=str(tmp_path / 'f')):
+        rec.close()
 
 
 CRASHER = """

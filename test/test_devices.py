@@ -167,6 +167,42 @@ def test_bag_backend_replays_recorded_poses_at_the_recorded_pace():
     assert np.abs(played - recorded).max() <= MS // 4
 
 
+@pytest.mark.parametrize('pace', ['sequence', 'clock'])
+def test_bag_backend_after_a_late_read(pace):
+    """A 5 ms stall: the sequence pace still plays every pose in order (and lags), the
+    clock pace jumps to the pose due and skips the ones in between."""
+    import os
+    from hapticsub_ros.bags import read_poses
+    from hapticsub_ros.devices.bag import BagStylus
+    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    _log, _stamps, positions = read_poses(bag)
+    stylus = BagStylus(bag, pace=pace)
+    seen, index, t, reads = [], [], 0, 0
+    while not stylus.finished():
+        sample = stylus.read(t)
+        if sample is not None:
+            seen.append(sample.position)
+            index.append(stylus.index)
+        reads += 1
+        t += 5 * MS if reads == 100 else MS
+        assert reads < 3 * len(positions)
+    seen = np.array(seen)
+    if pace == 'sequence':
+        np.testing.assert_array_equal(seen, positions)
+    else:
+        assert len(positions) - 6 <= len(seen) < len(positions)
+        np.testing.assert_array_equal(seen, positions[index])
+        assert np.all(np.diff(index) > 0) and np.diff(index).max() >= 4
+
+
+def test_bag_backend_rejects_an_unknown_pace():
+    import os
+    from hapticsub_ros.devices.bag import BagStylus
+    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    with pytest.raises(ValueError, match="pace must be one of sequence, clock, got 'fast'"):
+        BagStylus(bag, pace='fast')
+
+
 def test_bag_backend_names_a_missing_bag():
     from hapticsub_ros.bags import BagError
     from hapticsub_ros.devices.bag import BagStylus

@@ -416,14 +416,22 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
         assert w.header.stamp.nanosec in sent_good  # no answer to a bad pose
 
 
-def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_context):
-    """device_driver's bag backend replays a regression session into a live simulation."""
+def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_context,
+                                                                        tmp_path):
+    """device_driver's bag backend replays a regression session into a live simulation.
+
+    The driver plays every recorded pose in order (bag_pace sequence); the simulation records
+    the poses it stepped on. Two checks that do not depend on timing: the live forces are
+    what the core computes offline on exactly the poses the simulation received, and that
+    sequence is the recorded one, at most missing what the best-effort link dropped (then
+    the forces equal the recorded ones exactly until the first drop and stay close after)."""
     from hapticsub_ros.bags import read_frames
+    from hapticsub_ros.session import replay
     bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
-    frames = read_frames(bag)
-    recorded = {tuple(np.round(p, 12)): f for p, f in zip(frames['stylus'], frames['force'])}
+    original = read_frames(bag)
+    live_bag = tmp_path / 'live'
     listener = Listener(ros_context)
-    sim = start(node('simulation'))
+    sim = start(node('simulation', record_bag=str(live_bag)))
     wait_ready(sim)
     drv = start(node('device_driver', backend='bag', bag_path=bag, bag_rate=1.0,
                      wait_subscribers=2))
@@ -432,18 +440,32 @@ def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_co
         listener.spin(0.3)
     finally:
         codes = [stop(drv)[0], stop(sim)[0]]
-    poses = {(s, n): p for s, n, p in listener.poses}
-    errors = []
-    for s, n, force in listener.wrenches:
-        expected = recorded.get(tuple(np.round(poses[(s, n)], 12)))
-        if expected is not None and np.linalg.norm(expected) > 0.05:
-            errors.append(np.linalg.norm(force - expected) / np.linalg.norm(expected))
     listener.close()
     assert codes == [0, 0]
-    assert len(errors) > 800
-    # Exact while the live run sees the recorded pose sequence; a pose the driver's tick
-    # skips (a late timer: replay is paced by the recorded times) or the best-effort link
-    # drops changes the following steps a little: 1e-11 .. 3e-5 median and transients of
-    # 1-2% were seen, settling back.
-    assert np.median(errors) < 2e-3
-    assert np.percentile(errors, 95) < 0.01 and np.max(errors) < 0.05
+    # 1. The node is the core: its bag replays through this build exactly.
+    result = replay(str(live_bag))
+    assert result['first_bad'] is None, result
+    # 2. It stepped on the recorded sequence, in order (a subsequence when a pose was lost).
+    live = read_frames(str(live_bag))
+    n_live, n_rec = len(live['stylus']), len(original['stylus'])
+    assert n_live > 0.9 * n_rec
+    k, matched = 0, []
+    for p in live['stylus']:
+        while k < n_rec and not np.array_equal(original['stylus'][k], p):
+            k += 1
+        assert k < n_rec, 'a live pose that is not next in the recording'
+        matched.append(k)
+        k += 1
+    matched = np.array(matched)
+    # A step is 'settled' 100 steps (0.1 s, some 20 damping times m/D) after the last
+    # pose the simulation did not get (its queue keeps the newest 5 when it falls behind).
+    jump = np.r_[matched[0] > 0, np.diff(matched) > 1]  # a pose was lost before step i
+    last_jump = np.maximum.accumulate(np.where(jump, np.arange(n_live), -n_live))
+    settled = np.arange(n_live) - last_jump >= 100
+    unbroken = int(np.argmax(jump)) if jump.any() else n_live
+    peak = np.linalg.norm(original['force'], axis=1).max()
+    np.testing.assert_allclose(live['force'][:unbroken], original['force'][:unbroken],
+                               rtol=0, atol=1e-9 * peak)
+    errors = np.linalg.norm(live['force'] - original['force'][matched], axis=1) / peak
+    assert settled.mean() > 0.5
+    assert np.median(errors) < 1e-3 and errors[settled].max() < 1e-4

@@ -15,6 +15,9 @@ PARAMS = """  backend            scripted | bag | openhaptics (default scripted)
   ramp_s, hold_s     scripted ramp and hold durations [s]
   seed               random-walk seed
   bag_path, bag_rate bag backend: rosbag2 folder and replay speed factor
+  bag_pace           sequence (every recorded pose once, in order; a late tick delays the
+                     rest: regression replays, the default) | clock (latest pose due; a late
+                     tick skips poses, like a live device)
   max_force_n        force clamp [N] (default 8)
   wrench_timeout_s   stale-wrench timeout [s] (default 0.05)
   ramp_down_s        ramp of the force to zero once stale [s] (default 0.1)
@@ -66,12 +69,16 @@ def make_backend(node, declare):
             raise SystemExit(str(exc)) from None
     if backend == 'bag':
         from hapticsub_ros.bags import BagError
-        from hapticsub_ros.devices.bag import BagStylus
+        from hapticsub_ros.devices.bag import PACES, BagStylus
         path = declare(node, 'bag_path', '', 'rosbag2 folder to replay', read_only=True)
         rate = declare(node, 'bag_rate', 1.0, 'replay speed factor', low=1e-3, high=1e3,
                        read_only=True)
+        pace = declare(node, 'bag_pace', 'sequence', 'sequence | clock', read_only=True)
+        if pace not in PACES:
+            raise SystemExit(f"parameter 'bag_pace' must be one of {', '.join(PACES)}, got "
+                             f'{pace!r}')
         try:
-            return BagStylus(path, rate=rate)
+            return BagStylus(path, rate=rate, pace=pace)
         except (BagError, ValueError) as exc:
             raise SystemExit(str(exc)) from None
     if backend == 'openhaptics':

@@ -32,7 +32,7 @@ class Recorder:
         from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
         self.topics = dict(TOPICS if topics is None else topics)
-        self.bag = BagRecorder(path, storage=storage)
+        self.bag = BagRecorder(path, storage=storage, background=True)
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('hapticsub_recorder', context=self.context,
@@ -69,8 +69,8 @@ class Recorder:
         self._stop.set()
         self._thread.join(2.0)
         with self._lock:
-            counts = dict(self.bag.counts)
             self.bag.close()
+            counts = dict(self.bag.counts)
             self.bag = None
         self.executor.shutdown()
         self.node.destroy_node()

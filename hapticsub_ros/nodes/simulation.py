@@ -1,5 +1,6 @@
 """simulation: runs the subdivided mass-spring model and answers poses with wrenches."""
 import json
+import sys
 import time
 
 from hapticsub_ros.nodes.runner import run
@@ -56,6 +57,7 @@ def warm_up(sim):
     for target in (tip, tip + 1e-3 * sim.coarse_normals[node]):
         for _ in range(3):
             sim.step(target)
+            sim.energy()  # recorded with every step when recording
     sim.reset()
     sim.counters = type(sim.counters)()
 
@@ -91,8 +93,12 @@ def make_node():
                 from hapticsub_ros.session import SessionWriter, record_step
                 self.record_step = record_step  # the session module only when recording
                 try:
+                    # Written from a thread: a segment's close never stalls a step. The
+                    # thread holds the GIL for up to the switch interval (5 ms by default,
+                    # stalls of 5-14 ms were measured at segment closes); 0.2 ms bounds it.
                     self.recorder = SessionWriter(bag, self.scene, self.tissue,
-                                                  storage=storage)
+                                                  storage=storage, background=True)
+                    sys.setswitchinterval(2e-4)
                 except BagError as exc:
                     raise SystemExit(str(exc)) from None
             declare_common(self)
