@@ -228,6 +228,21 @@ def test_bad_scene_file_names_file_and_key(tmp_path):
     assert str(bad) in result.stderr and "'scene.rings'" in result.stderr
 
 
+def test_bad_pose_queue_depth_is_named():
+    result = subprocess.run(node('simulation', pose_queue_depth=0), capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 1
+    assert "parameter 'pose_queue_depth' must be 1..100000, got 0" in result.stderr
+
+
+def test_bad_bag_pace_is_named():
+    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    result = subprocess.run(node('device_driver', backend='bag', bag_path=bag,
+                                 bag_pace='fast'), capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1
+    assert "parameter 'bag_pace' must be one of sequence, clock, got 'fast'" in result.stderr
+
+
 def test_two_pairs_in_different_namespaces_do_not_see_each_other(ros_context):
     """Two device/tissue pairs on one domain, namespaced /left and /right."""
     left = Listener(ros_context, namespace='left')
@@ -431,7 +446,7 @@ def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_co
     original = read_frames(bag)
     live_bag = tmp_path / 'live'
     listener = Listener(ros_context)
-    sim = start(node('simulation', record_bag=str(live_bag)))
+    sim = start(node('simulation', record_bag=str(live_bag), pose_queue_depth=2000))
     wait_ready(sim)
     drv = start(node('device_driver', backend='bag', bag_path=bag, bag_rate=1.0,
                      wait_subscribers=2))

@@ -20,6 +20,8 @@ PARAMS = """  scene            scene name or path (default flat_patch)
   record_storage   mcap | sqlite3 (default mcap)
   max_jump_m       drop a pose that moved more than this since the last one [m] (0.05)
   stale_s          drop poses older than this [s] (0 = off; needs synced clocks)
+  pose_queue_depth stylus/pose queue (default 5: a late step answers the newest poses;
+                   raise it for a regression replay on a loaded machine, so none is lost)
   stats_file       write step times, events and counters there at exit ('' = no)
   run_duration_s   stop after this long [s]; 0 = until shut down"""
 
@@ -66,7 +68,8 @@ def make_node():
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped, WrenchStamped
     from rclpy.node import Node
-    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, \
+        qos_profile_sensor_data
     from visualization_msgs.msg import Marker
 
     from rclpy.serialization import serialize_message
@@ -105,7 +108,13 @@ def make_node():
             best_effort = qos_profile_sensor_data
             self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench',
                                                     best_effort)
-            self.create_subscription(PoseStamped, 'stylus/pose', self.on_pose, best_effort)
+            depth = declare(self, 'pose_queue_depth', 5, 'stylus/pose queue depth',
+                            read_only=True)
+            if not 1 <= depth <= 100_000:
+                raise SystemExit(f"parameter 'pose_queue_depth' must be 1..100000, got {depth}")
+            pose_qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                  durability=DurabilityPolicy.VOLATILE)
+            self.create_subscription(PoseStamped, 'stylus/pose', self.on_pose, pose_qos)
             self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
             self.create_timer(1.0, self.publish_diagnostics)
             self.mesh_pub = None
