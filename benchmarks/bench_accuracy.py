@@ -44,7 +44,8 @@ def scenes(quick):
     # Its global levels (41k, 164k nodes) are timed, but their static solves (direct sparse
     # factorisations of 123k+ unknowns inside a root search) take too long here: the
     # displacement reference is local 3 rings.
-    out.append((f'flat_patch_{big.n_nodes}', big, LookupTable.for_scene(tissue, 'flat_patch'),
+    out.append((f'flat_patch_{big.n_nodes}', big,
+                LookupTable.for_scene(tissue, 'flat_patch').without_node_factors(),
                 ('coarse', 1, 2, 3, 'global1'), 3))
     return out
 

@@ -3,6 +3,7 @@
 Both call `calibrate_tissue` with the same options, so they write identical files.
 """
 import os
+import time
 
 import numpy as np
 
@@ -74,14 +75,21 @@ def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings
         table['by_valence'] = {f'valence_{v}': {k: e for k, e in entry.items()
                                                 if k.startswith('ring')}
                                for v, entry in sorted(classes.items())}
+    if scene.node_corrections and scene.rings in rings:
+        calibrated = [scene.contact_node] + list(table['provenance'].get('valence_nodes',
+                                                                         {}).values())
+        table.update(node_corrections_entry(coarse, table, scene.rings, q, calibrated,
+                                            log=log))
+        table['provenance']['node_corrections'] = table.pop('_provenance')
     if scene.calibration_samples > 1:
         spread = sampled_node_errors(coarse, scene.contact_node, scene.calibration_samples,
                                      table, rings)
-        for node, err in spread.items():
-            log(f'table used at node {node} (valence {valence[node]}): force error up to '
-                f'{err * 100:.2f}%')
+        for node, errors in spread.items():
+            log(f'table used at node {node} (valence {valence[node]}): force error up to ' +
+                ', '.join(f'{e * 100:.2f}% ({k} rings)' for k, e in errors.items()))
         table['provenance']['sampled_node_max_force_error'] = {
-            int(n): float(e) for n, e in spread.items()}
+            int(n): {f'rings_{k}': float(e) for k, e in errors.items()}
+            for n, errors in spread.items()}
     luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
     luts[scene.name] = table
     luts = dict(sorted(luts.items()))
@@ -161,24 +169,104 @@ def valence_representatives(coarse, contact, *, margin=2):
 
 
 def sampled_node_errors(coarse, node, count, table, rings, *, every=5):
-    """Largest force error of the scene's table (the class of each node's valence) used at
-    the other sampled nodes (every `every`-th grid point): {node: relative error}."""
+    """Largest force error of the scene's table (the class of each node's valence, times
+    the node's factor where the table has one) used at the other sampled nodes: {node:
+    {rings: relative error}}. Checked at every `every`-th grid point and, where the table has node
+    factors, half-way between their grid points (where their interpolation is worst)."""
     from hapticsub_ros.core.config import _parse_lut
     from hapticsub_ros.core.lut import LookupTable
     lut = LookupTable(_parse_lut('calibration', 'lut.', table))
     valence = np.diff(coarse.neighbours()[0])
     grid = lut.grid[::every]
+    if lut.node_grid is not None:
+        grid = np.union1d(grid, 0.5 * (lut.node_grid[1:] + lut.node_grid[:-1]))
     out = {}
     for other in sample_nodes(coarse, node, count)[1:]:
         cal = Calibrator(coarse, other)
         fc = cal.coarse_force(grid)
-        worst = 0.0
+        out[other] = {}
         for k in rings:
-            for x, f in zip(grid, fc):
-                a, b = lut(k, x, int(valence[other]))
-                worst = max(worst, abs(check_force(cal, k, x, a, b) / f - 1.0))
-        out[other] = worst
+            out[other][k] = max(abs(check_force(cal, k, x, *lut(k, x, int(valence[other]),
+                                                                node=other)) / f - 1.0)
+                                for x, f in zip(grid, fc))
     return out
+
+
+# The node factors' grid. The factors are smooth in x / L (on the shipped curved meshes
+# one minimum near x / L = 0.3, second differences up to 2e-3 per 0.02 at the small end);
+# an 11-point uniform grid left 0.4% between its points, these 17 (0.03-0.05 apart below
+# x / L = 0.6, 0.1 above) about 0.1%.
+NODE_GRID = np.array([0.02, 0.05, 0.08, 0.12, 0.16, 0.2, 0.25, 0.3, 0.35, 0.4, 0.46, 0.52, 0.6,
+                      0.7, 0.8, 0.9, 1.0])
+
+
+def symmetry_classes(coarse, nodes):
+    """`nodes` grouped by a signature a mesh symmetry preserves (valence and the sorted
+    distances to every node, to 1e-6 L): the nodes of a group have the same press
+    problem up to a rigid motion, so one calibration serves them all."""
+    valence = np.diff(coarse.neighbours()[0])
+    scale = coarse.element_size()
+    groups = {}
+    for n in nodes:
+        d = np.sort(np.linalg.norm(coarse.node_rest - coarse.node_rest[n], axis=1))
+        key = (int(valence[n]), np.round(d / scale, 6).tobytes())
+        groups.setdefault(key, []).append(int(n))
+    return list(groups.values())
+
+
+def node_corrections_entry(coarse, table, rings, q, calibrated, *, grid=NODE_GRID,
+                           max_classes=1000, log=print):
+    """The `node_corrections` of a table: for every interior node not already calibrated
+    (nor symmetric to one), its own K'h / Kh over its class table's on `grid`.
+
+    Returns {'node_corrections': mapping, '_provenance': dict}; nodes whose press has no
+    solution keep their class table (listed under 'uncorrected').
+    """
+    from hapticsub_ros.core.config import _parse_lut
+    from hapticsub_ros.core.lut import LookupTable
+    from hapticsub_ros.core.subdivision import Topology
+    t0 = time.monotonic()
+    lut = LookupTable(_parse_lut('calibration', 'lut.', table))
+    topo = Topology(coarse.node_rest, coarse.tri_nodes)
+    boundary = set(np.unique(topo.edges[topo.boundary_edge]).tolist())
+    valence = np.diff(coarse.neighbours()[0])
+    nodes = [n for n in range(coarse.n_nodes) if n not in boundary]
+    groups = [g for g in symmetry_classes(coarse, nodes)
+              if not set(g) & {int(c) for c in calibrated}]
+    prov = {'grid_points': len(grid), 'rings': int(rings), 'classes': len(groups),
+            'uncorrected': []}
+    if len(groups) > max_classes:
+        log(f'node corrections skipped: {len(groups)} node classes (> {max_classes})')
+        prov['skipped'] = f'{len(groups)} node classes > {max_classes}'
+        return {'_provenance': prov}
+    log(f'node corrections: {len(nodes)} interior nodes, {len(groups)} classes to calibrate, '
+        f'{rings} rings, {len(grid)} depths each')
+    factors = {}
+    for group in groups:
+        n = group[0]
+        cal = Calibrator(coarse, n)
+        row = []
+        try:
+            for x, f in zip(grid, cal.coarse_force(grid)):
+                base = lut(rings, x, int(valence[n]))[0]
+                row.append(cal.solve_fixed_ratio(rings, x * cal.element_size, f, q,
+                                                 guess=base) / base)
+        except NoSolution:
+            prov['uncorrected'].extend(group)
+            continue
+        for m in group:
+            factors[m] = row
+    prov['nodes'] = len(factors)  # (no run time here: the file must not depend on it)
+    if factors:
+        spread = np.array(list(factors.values()))
+        prov['factor_range'] = [float(spread.min()), float(spread.max())]
+        log(f'node factors {spread.min():.4f} .. {spread.max():.4f} over {len(factors)} '
+            f'nodes ({time.monotonic() - t0:.1f} s)')
+    doc = {'mesh_fingerprint': coarse.fingerprint(), 'x_over_l': [float(x) for x in grid],
+           f'ring{rings}': {f'node_{m}': [round(float(v), 9) for v in factors[m]]
+                            for m in sorted(factors)}}
+    return {'node_corrections': doc, '_provenance': prov} if factors else \
+        {'_provenance': prov}
 
 
 def flat_table_error(cal, tissue, grid, rings=(1, 2)):

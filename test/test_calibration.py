@@ -65,10 +65,39 @@ def test_every_shipped_tissue_has_tables_for_every_shipped_scene(tissue):
         assert lut.table.provenance.get('scene') == scene
 
 
-def test_loaded_mesh_table_reports_its_error_at_other_sampled_nodes():
-    prov = load_tissue('paper_default').lut['organ_cap'].provenance
-    errors = prov['sampled_node_max_force_error']
-    assert len(errors) == 3 and all(0.0 < e < 0.2 for e in errors.values())
+@pytest.mark.parametrize('tissue', TISSUES)
+@pytest.mark.parametrize('scene', SCENES + ['organ_cap'])
+def test_shipped_tables_hold_half_a_percent_at_the_sampled_nodes(tissue, scene):
+    """Recorded by the calibration: the force error of the table (class table times the
+    node's factor) at 3 nodes spread over the surface, at the scene's ring count."""
+    table = load_tissue(tissue).lut[scene]
+    rings = load_scene(scene).rings
+    errors = table.provenance['sampled_node_max_force_error']
+    assert len(errors) == 3
+    assert all(0.0 < e[f'rings_{rings}'] < 0.005 for e in errors.values()), errors
+    assert table.provenance['node_corrections']['nodes'] > 0.8 * len(
+        table.by_node[rings]) > 0
+
+
+def test_node_factors_hold_the_force_between_their_depths_at_a_curved_node():
+    """An independent check on the loaded mesh (not the nodes the calibration sampled):
+    fresh statics solves at depths off both grids."""
+    tissue, scene = load_tissue('paper_default'), load_scene('organ_cap')
+    lut = LookupTable.for_scene(tissue, 'organ_cap')
+    coarse = scene.build_mesh(tissue)
+    valence = np.diff(coarse.neighbours()[0])
+    sampled = set(lut.table.provenance['sampled_node_max_force_error'])
+    factors = lut.by_node[2]
+    node = max((n for n in factors if n not in sampled),
+               key=lambda n: np.abs(factors[n] - 1).max())
+    cal = Calibrator(coarse, node)
+    xs = np.array([0.035, 0.14, 0.27, 0.43, 0.65, 0.95])
+    corrected, class_only = [], []
+    for x, f in zip(xs, cal.coarse_force(xs)):
+        corrected.append(check_force(cal, 2, x, *lut(2, x, int(valence[node]), node=node)) / f)
+        class_only.append(check_force(cal, 2, x, *lut(2, x, int(valence[node]))) / f)
+    assert np.abs(np.array(corrected) - 1).max() < 0.005
+    assert np.abs(np.array(class_only) - 1).max() > 0.02  # what the factor is for
 
 
 def test_sampled_nodes_are_spread_and_off_the_boundary():
@@ -262,3 +291,81 @@ def test_missing_table_is_calibrated_by_the_calibration_node_before_bring_up(tmp
     assert 1 in load_tissue(str(tissue)).lut['small_patch'].kh_scale
     # A second call finds the table and runs nothing.
     assert ensure_calibrated(Bringup(out=io.StringIO()), str(tissue), str(scene)) == 0
+
+
+def _with_node_corrections(corrections):
+    doc = _tissue_text()
+    doc['/**']['ros__parameters']['lut'] = {'flat_patch': {
+        'x_over_l': [0.1, 0.5, 1.0], 'ring2_kh_scale': [1.0, 0.8, 0.6],
+        'ring2_km_scale': [1.0, 0.8, 0.6],
+        'node_corrections': {'mesh_fingerprint': 'f00d', **corrections}}}
+    return doc
+
+
+BAD_CORRECTIONS = {
+    'short row': ({'x_over_l': [0.1, 1.0], 'ring2': {'node_4': [1.0]}},
+                  "'lut.flat_patch.node_corrections.ring2.node_4' must hold 2 positive"),
+    'no such rings': ({'x_over_l': [0.1, 1.0], 'ring3': {'node_4': [1.0, 1.0]}},
+                      "'lut.flat_patch.node_corrections.ring3' must be ring<K> for a ring "
+                      'count the table holds ([2])'),
+    'node name': ({'x_over_l': [0.1, 1.0], 'ring2': {'four': [1.0, 1.0]}},
+                  "'lut.flat_patch.node_corrections.ring2.four' must be node_<index>"),
+    'negative': ({'x_over_l': [0.1, 1.0], 'ring2': {'node_4': [1.0, -1.0]}},
+                 "'lut.flat_patch.node_corrections.ring2.node_4' must hold 2 positive"),
+    'grid': ({'x_over_l': [0.5, 0.1], 'ring2': {'node_4': [1.0, 1.0]}},
+             "'lut.flat_patch.node_corrections.x_over_l' must hold at least 2 positive"),
+}
+
+
+@pytest.mark.parametrize('case', sorted(BAD_CORRECTIONS))
+def test_malformed_node_corrections_name_file_and_key(tmp_path, case):
+    corrections, message = BAD_CORRECTIONS[case]
+    path = tmp_path / 'nodes.yaml'
+    path.write_text(yaml.safe_dump(_with_node_corrections(corrections)))
+    with pytest.raises(ConfigError) as err:
+        load_tissue(str(path))
+    assert str(path) in str(err.value) and message in str(err.value)
+
+
+def test_node_factor_applies_at_its_node_only_and_round_trips(tmp_path):
+    from hapticsub_ros.core.config import lut_to_document
+    path = tmp_path / 'nodes.yaml'
+    path.write_text(yaml.safe_dump(_with_node_corrections(
+        {'x_over_l': [0.1, 1.0], 'ring2': {'node_4': [1.1, 0.9]}})))
+    table = load_tissue(str(path)).lut['flat_patch']
+    lut = LookupTable(table)
+    assert lut(2, 0.5) == pytest.approx((0.8, 0.8))
+    assert lut(2, 0.5, 6, node=3) == pytest.approx((0.8, 0.8))
+    c = 1.1 + (0.9 - 1.1) * (0.5 - 0.1) / 0.9  # the factor, interpolated linearly
+    assert lut(2, 0.5, 6, node=4) == pytest.approx((0.8 * c, 0.8 * c))
+    assert lut.bound(2) == pytest.approx((1.1, 1.1))  # 1.0 * the largest factor
+    doc = lut_to_document(table)
+    assert doc['node_corrections'] == {'mesh_fingerprint': 'f00d', 'x_over_l': [0.1, 1.0],
+                                       'ring2': {'node_4': [1.1, 0.9]}}
+    with pytest.raises(ConfigError, match="'node_corrections.mesh_fingerprint' is f00d"):
+        lut.check_mesh(patch(3))
+    assert lut.without_node_factors()(2, 0.5, 6, node=4) == pytest.approx((0.8, 0.8))
+
+
+def test_symmetric_nodes_share_a_class_and_get_the_same_constants():
+    """One calibration serves a class: check it against separate calibrations."""
+    from hapticsub_ros.calibration_job import symmetry_classes
+    coarse = patch(3)
+    groups = symmetry_classes(coarse, range(coarse.n_nodes))
+    assert sorted(len(g) for g in groups) == [1, 6, 6, 6, 6, 12]  # hexagon of 37 nodes
+    offsets, nbrs = coarse.neighbours()
+    first = int(nbrs[offsets[0]])  # a node of the centre's first ring
+    ring = next(g for g in groups if first in g)
+    assert set(ring) == set(nbrs[offsets[0]:offsets[1]].tolist())
+    a, b = Calibrator(coarse, ring[0]), Calibrator(coarse, ring[3])
+    for x in (0.2, 0.7):
+        fa, fb = a.coarse_force([x])[0], b.coarse_force([x])[0]
+        assert fa == pytest.approx(fb, rel=1e-9)
+        sa = a.solve_fixed_ratio(1, x * a.element_size, fa, 1.0)
+        sb = b.solve_fixed_ratio(1, x * b.element_size, fb, 1.0)
+        assert sa == pytest.approx(sb, rel=1e-7)
+    # Nodes of different classes need different constants (what the factors are for).
+    other = next(g for g in groups if len(g) == 12)[0]
+    c = Calibrator(coarse, other)
+    fc = c.coarse_force([0.7])[0]
+    assert abs(c.solve_fixed_ratio(1, 0.7 * c.element_size, fc, 1.0) / sa - 1) > 1e-3

@@ -111,3 +111,15 @@ def test_make_mesh_rest_lengths_and_constants():
     assert m.node_kh.tolist() == [10.0] * m.n_nodes
     assert np.all(m.edge_km == 20.0) and np.all(m.node_level == 0)
     assert m.element_size() == pytest.approx(0.02)
+
+
+def test_fingerprint_follows_the_rest_mesh_not_its_state():
+    from meshes import patch
+    a = patch(3)
+    b = a.copy()
+    b.node_pos += 1e-3  # a deformed state: same mesh
+    assert a.fingerprint() == b.fingerprint() == patch(3).fingerprint()
+    c = a.copy()
+    c.node_rest[5, 2] += 1e-3 * a.element_size()
+    assert c.fingerprint() != a.fingerprint()
+    assert patch(4).fingerprint() != a.fingerprint()

@@ -119,3 +119,42 @@ def test_core_never_imports_rclpy():
                 else:
                     continue
                 assert not any(m.split('.')[0] in ('rclpy', 'rosbags') for m in mods), name
+
+
+@pytest.mark.parametrize('corrected', [True, False])
+def test_force_at_an_off_centre_node_matches_the_coarse_force(corrected):
+    """The shipped default scene pressed near its border, where the centre's table alone
+    is off by about 1%: with the node's factor the settled force is the coarse force."""
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.simulator import build_simulator
+    scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
+    sim = build_simulator(scene, tissue)
+    factors = sim.scales.by_node[2]
+    node = min(factors, key=lambda n: factors[n].min())  # the node farthest from its class
+    assert factors[node].min() < 0.99
+    if not corrected:
+        sim.scales.by_node = {}
+    rest = sim.coarse.node_rest[node]
+    depth = 0.5 * sim.element_size
+    force = None
+    for k in range(3000):
+        force = sim.step(rest + np.array([0.0, 0.0, 1e-4 - (depth + 1e-4) * min(1, k / 300)]))
+    assert sim.contact == node
+    coarse, _ = press_force(sim.coarse, node, depth)
+    error = np.linalg.norm(force) / np.linalg.norm(coarse) - 1
+    if corrected:
+        assert abs(error) < 0.005
+    else:
+        assert abs(error) > 0.005
+
+
+def test_a_table_whose_node_factors_belong_to_another_mesh_is_refused(tmp_path):
+    from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
+    from hapticsub_ros.core.simulator import build_simulator
+    edited = tmp_path / 'flat_patch.yaml'  # same name, one more ring of elements
+    edited.write_text('scene:\n  name: flat_patch\n  geometry: {type: flat_patch, rings: 7}\n'
+                      '  tissue: paper_default\n  rings: 2\n')
+    tissue = load_tissue('paper_default')
+    with pytest.raises(ConfigError, match="lut.flat_patch: key 'node_corrections."
+                                          "mesh_fingerprint'"):
+        build_simulator(load_scene(str(edited)), tissue)

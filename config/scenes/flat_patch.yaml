@@ -5,6 +5,7 @@ scene:
   origin: [0.0, 0.0, 0.0]          # [m] in stylus_base
   tissue: paper_default
   contact_node: 0                  # calibration node (the centre)
+  calibration_samples: 4           # check the table at 3 more nodes spread over the patch
   rings: 2                         # 2-ring haptic subdivision
   integrator: auto
   time_step: 0.001                 # [s] 1 kHz haptic rate

@@ -60,7 +60,9 @@ def _read_yaml(path, kind):
         raise ConfigError(f'{path}: no such {kind} file')
     try:
         with open(path, encoding='utf-8') as fh:
-            data = yaml.safe_load(fh)
+            # libyaml's loader where PyYAML has it: a tissue file with per-node factors is
+            # 200 KB, 0.4 s with the pure-Python loader, a tenth of that with libyaml.
+            data = yaml.load(fh, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
     except yaml.YAMLError as exc:
         raise ConfigError(f'{path}: not valid YAML: {exc}') from None
     if not isinstance(data, dict):
@@ -121,6 +123,11 @@ class LutTable:
     km_scale: dict
     provenance: dict = field(default_factory=dict)
     by_valence: dict = field(default_factory=dict)  # valence -> (kh_scale, km_scale)
+    # Per-node corrections: rings -> {coarse node: factor on the grid node_x_over_l}, the
+    # node's own K'h / Kh over its class table's (K'm / Km scales alike: q is fixed).
+    node_x_over_l: np.ndarray = None
+    by_node: dict = field(default_factory=dict)
+    node_mesh: str = ''  # Mesh.fingerprint() of the mesh the node factors belong to
 
 
 @dataclass
@@ -214,8 +221,45 @@ def _parse_lut(path, where, table):
             raise ConfigError(f"{path}: key '{where}by_valence.{key}' must be a mapping")
         by_valence[int(key[8:])] = _parse_rings(path, f'{where}by_valence.{key}.', sub,
                                                 len(grid))
+    node_grid, by_node, node_mesh = _parse_node_corrections(path, where, table, kh)
     prov = table.get('provenance', {})
-    return LutTable(grid, kh, km, prov if isinstance(prov, dict) else {}, by_valence)
+    return LutTable(grid, kh, km, prov if isinstance(prov, dict) else {}, by_valence,
+                    node_grid, by_node, node_mesh)
+
+
+def _parse_node_corrections(path, where, table, kh):
+    """(grid, {rings: {node: factors}}, mesh fingerprint) of the optional
+    `node_corrections` mapping."""
+    doc = _get(path, table, 'node_corrections', dict, required=False, default=None,
+               where=where)
+    if doc is None:
+        return None, {}, ''
+    w = f'{where}node_corrections.'
+    fingerprint = _get(path, doc, 'mesh_fingerprint', str, where=w)
+    grid = _get(path, doc, 'x_over_l', list, where=w)
+    if len(grid) < 2 or (grid <= 0).any() or (np.diff(grid) <= 0).any():
+        raise ConfigError(f"{path}: key '{w}x_over_l' must hold at least 2 positive, "
+                          'strictly increasing values')
+    out = {}
+    for key, nodes in doc.items():
+        if key in ('x_over_l', 'mesh_fingerprint'):
+            continue
+        if not (key.startswith('ring') and key[4:].isdigit() and int(key[4:]) in kh):
+            raise ConfigError(f"{path}: key '{w}{key}' must be ring<K> for a ring count "
+                              f'the table holds ({sorted(kh)})')
+        if not isinstance(nodes, dict):
+            raise ConfigError(f"{path}: key '{w}{key}' must be a mapping node_<i>: [...]")
+        per = {}
+        for name in nodes:
+            if not (isinstance(name, str) and name.startswith('node_') and name[5:].isdigit()):
+                raise ConfigError(f"{path}: key '{w}{key}.{name}' must be node_<index>")
+            arr = _get(path, nodes, name, list, where=f'{w}{key}.')
+            if len(arr) != len(grid) or not (arr > 0).all():
+                raise ConfigError(f"{path}: key '{w}{key}.{name}' must hold {len(grid)} "
+                                  'positive factors (one per node_corrections.x_over_l)')
+            per[int(name[5:])] = arr
+        out[int(key[4:])] = per
+    return grid, out, fingerprint
 
 
 @dataclass
@@ -231,6 +275,7 @@ class Scene:
     origin: tuple = (0.0, 0.0, 0.0)
     contact_node: int = 0
     calibration_samples: int = 1
+    node_corrections: bool = True
     outputs: dict = field(default_factory=dict)
     device: dict = field(default_factory=dict)
     path: str = ''
@@ -313,6 +358,8 @@ def load_scene(name_or_path):
                  contact_node=_get(path, s, 'contact_node', int, required=False, default=0,
                                    where=w),
                  calibration_samples=_samples(path, s),
+                 node_corrections=_get(path, s, 'node_corrections', bool, required=False,
+                                       default=True, where=w),
                  outputs={'haptic': True, 'mesh': True, 'record': False, **outputs},
                  device=_get(path, s, 'device', dict, required=False, default={}, where=w),
                  path=path)
@@ -371,6 +418,12 @@ def lut_to_document(table):
             **{f'ring{k}_kh_scale': [float(x) for x in kh[k]] for k in sorted(kh)},
             **{f'ring{k}_km_scale': [float(x) for x in km[k]] for k in sorted(km)}}
             for v, (kh, km) in sorted(table.by_valence.items())}
+    if table.by_node:
+        doc['node_corrections'] = {'mesh_fingerprint': table.node_mesh,
+                                   'x_over_l': [float(x) for x in table.node_x_over_l]}
+        for k, per in sorted(table.by_node.items()):
+            doc['node_corrections'][f'ring{k}'] = {
+                f'node_{n}': [round(float(x), 9) for x in per[n]] for n in sorted(per)}
     if table.provenance:
         doc['provenance'] = table.provenance
     return doc

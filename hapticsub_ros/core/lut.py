@@ -33,6 +33,12 @@ class LookupTable:
         self.classes = {v: ({k: np.asarray(a) for k, a in kh.items()},
                             {k: np.asarray(a) for k, a in km.items()})
                         for v, (kh, km) in table.by_valence.items()}
+        # Per-node factors (curved meshes: nodes of one valence are not alike), on their own
+        # coarser grid; a node without one uses its class table as it is.
+        self.node_grid = None if table.node_x_over_l is None else \
+            np.asarray(table.node_x_over_l, dtype=np.float64)
+        self.by_node = {k: {n: np.asarray(a, dtype=np.float64) for n, a in per.items()}
+                        for k, per in table.by_node.items()}
         self.clamped_low = 0
         self.clamped_high = 0
         self.lookups = 0
@@ -45,12 +51,14 @@ class LookupTable:
     def bound(self, rings):
         """Largest (K'h / Kh, K'm / Km) the table can return for `rings`."""
         tables = [(self.kh, self.km)] + list(self.classes.values())
-        return (max(float(kh[rings].max()) for kh, _ in tables if rings in kh),
-                max(float(km[rings].max()) for _, km in tables if rings in km))
+        factor = max([1.0] + [float(a.max()) for a in self.by_node.get(rings, {}).values()])
+        return (factor * max(float(kh[rings].max()) for kh, _ in tables if rings in kh),
+                factor * max(float(km[rings].max()) for _, km in tables if rings in km))
 
-    def __call__(self, rings, x_over_l, valence=None):
+    def __call__(self, rings, x_over_l, valence=None, node=None):
         """(K'h / Kh, K'm / Km) at depth x / L, interpolated linearly, clamped to the grid;
-        from the table of the contact node's valence when the file has one."""
+        from the table of the contact node's valence when the file has one, times the
+        node's own factor when the file has one for `node` (a coarse node index)."""
         kh_t, km_t = self.classes.get(valence, (self.kh, self.km))
         if rings not in kh_t:
             raise ConfigError(f'{self.source}: no table for {rings} rings '
@@ -60,8 +68,28 @@ class LookupTable:
             self.clamped_low += 1
         elif x_over_l > self.grid[-1]:
             self.clamped_high += 1
-        return (float(np.interp(x_over_l, self.grid, kh_t[rings])),
-                float(np.interp(x_over_l, self.grid, km_t[rings])))
+        kh = float(np.interp(x_over_l, self.grid, kh_t[rings]))
+        km = float(np.interp(x_over_l, self.grid, km_t[rings]))
+        factors = self.by_node.get(rings)
+        if factors and node in factors:
+            c = float(np.interp(x_over_l, self.node_grid, factors[node]))
+            return kh * c, km * c
+        return kh, km
+
+    def check_mesh(self, mesh):
+        """Raise ConfigError when the node factors belong to another mesh than `mesh` (their
+        node indices would land on the wrong nodes)."""
+        if self.by_node and self.table.node_mesh != mesh.fingerprint():
+            raise ConfigError(
+                f"{self.source}: key 'node_corrections.mesh_fingerprint' is "
+                f'{self.table.node_mesh}, the scene\'s mesh is {mesh.fingerprint()}: the '
+                'table was calibrated on another mesh (recalibrate the tissue on this scene)')
+
+    def without_node_factors(self):
+        """This table for another mesh of the same element size (the class tables only)."""
+        import dataclasses
+        return type(self)(dataclasses.replace(self.table, node_x_over_l=None, by_node={},
+                                              node_mesh=''), source=self.source)
 
     @classmethod
     def for_scene(cls, tissue, scene_name):

@@ -83,6 +83,16 @@ class Mesh:
         """Mean rest edge length L [m]."""
         return float(self.edge_rest_length.mean())
 
+    def fingerprint(self):
+        """A short hash of the rest mesh (triangles, and rest positions to 1e-4 L): what
+        per-node calibration data is tied to."""
+        import hashlib
+        digest = hashlib.sha1(np.int64(self.n_nodes).tobytes())
+        digest.update(np.ascontiguousarray(self.tri_nodes, dtype=np.int64).tobytes())
+        grid = np.round(self.node_rest / (1e-4 * self.element_size())).astype(np.int64)
+        digest.update(grid.tobytes())
+        return digest.hexdigest()[:16]
+
     def displacement(self):
         """(N, 3) displacement x - x0 [m]."""
         return self.node_pos - self.node_rest

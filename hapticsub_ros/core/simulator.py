@@ -31,7 +31,7 @@ def nearest_rest_node(rest, tip, current):
     return best, np.sqrt(best_d2), np.sqrt(cur_d2)
 
 
-def unchanged_scales(_rings, _x_over_l, _valence=None):
+def unchanged_scales(_rings, _x_over_l, _valence=None, node=None):
     """K'h/Kh and K'm/Km when no calibration is loaded: the constants stay as they are."""
     return 1.0, 1.0
 
@@ -90,8 +90,8 @@ class Simulator:
     method : str
         Integrator: 'symplectic', 'implicit' or 'auto'.
     scales : callable
-        (rings, x / L, valence of the contact node) -> (K'h / Kh, K'm / Km); the
-        calibrated look-up table at run time.
+        (rings, x / L, valence of the contact node, node=contact node) -> (K'h / Kh,
+        K'm / Km); the calibrated look-up table at run time.
     scale_bound : (float, float)
         Largest scales the table returns (used to choose stable sub-steps).
     switch_margin : float
@@ -251,7 +251,7 @@ class Simulator:
             info.depth = max(0.0, self.depth_at(self.contact, tip))
             if self.rings:
                 scales = self.scales(self.rings, info.depth / self.element_size,
-                                     int(self.valence[self.contact]))
+                                     int(self.valence[self.contact]), node=self.contact)
                 info.kh_scale, info.km_scale = scales
                 if scales != cfg.applied_scales:
                     cfg.refinement.scale_area(*scales)
@@ -326,6 +326,7 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
         if rings not in lut.rings:
             raise ConfigError(f"{tissue.path}: key 'lut.{scene.name}.ring{rings}_kh_scale' is "
                               f'missing (the scene asks for {rings} rings)')
+        lut.check_mesh(coarse)
         scales, bound = lut, lut.bound(rings)
     return Simulator(coarse, h=scene.time_step, rings=rings,
                      method=scene.integrator if method is None else method, scales=scales,

@@ -44,6 +44,13 @@ def load_simulator(node, declare):
                               method=integrator or None)
     except (ConfigError, MeshError, ValueError) as exc:
         raise SystemExit(str(exc)) from None
+    factors = getattr(sim.scales, 'by_node', None)
+    if sim.rings and factors is not None and sim.rings not in factors:
+        node.get_logger().warning(
+            f"the table of '{scene.name}' in {tissue.path} has no node factors for "
+            f'{sim.rings} rings (it has them for {sorted(factors) or "none"}): away from the '
+            'calibrated nodes the force may be off by 1-7% (docs/calibration.md); calibrate '
+            'with the scene set to these rings')
     warm_up(sim)
     return scene, tissue, sim
 
