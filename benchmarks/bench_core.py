@@ -200,7 +200,9 @@ def report(quick):
               '', 'Step plus (where said) `record_step` into a session bag, microseconds. '
               'Paced = sleeping to the next 1 ms deadline between steps, as the node does '
               'between poses. A bag segment closes every second (metadata YAML, file moves: '
-              '15-150 ms); from the writer thread that no longer lands in a step.', '',
+              'the "max" of the caller row); from the writer thread it no longer lands in a '
+              'step, what is left is the thread holding the GIL (switch interval 0.2 ms). '
+              'The machine is shared: p99.9 and max vary by 2-4x between runs.', '',
               '| loop | median | p99 | p99.9 | max |', '| --- | --- | --- | --- | --- |']
     for label, med, p99, p999, worst in bench_paced(quick):
         lines.append(f'| {label} | {med:.0f} | {p99:.0f} | {p999:.0f} | {worst:.0f} |')

@@ -10,7 +10,7 @@ segment is a finished storage file, moved into the bag folder and listed in meta
 being written, that is at most the last second. SIGINT and SIGTERM close the last segment.
 
 With `background=True` the caller's `write` only queues the bytes (about a microsecond); a
-writer thread appends them and closes segments, so that the 15-150 ms a segment's close
+writer thread appends them and closes segments, so that the 10-30 ms a segment's close
 takes (metadata YAML, file moves) never lands in a haptic callback.
 """
 import collections
@@ -25,6 +25,8 @@ import numpy as np
 import yaml
 
 STORAGES = ('mcap', 'sqlite3')
+_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)  # libyaml where PyYAML has it
+_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 PACKAGE_TYPES = ('HapticFrame', 'SubdivisionEvent')
 
 
@@ -93,6 +95,14 @@ class BagRecorder:
         self.storage = storage
         self.segment_ns = int(segment_s * 1e9)
         self.custom_data = {k: str(v) for k, v in (custom_data or {}).items()}
+        # Rendered once: metadata.yaml is rewritten at every segment close, and dumping a
+        # 200 KB tissue file each time holds the GIL for milliseconds (libyaml is not
+        # released). Its lines go under the same top-level key as the rest (see below).
+        self._custom_yaml = ''
+        if self.custom_data:
+            text = yaml.dump({'rosbag2_bagfile_information': {'custom_data': self.custom_data}},
+                             Dumper=_DUMPER, sort_keys=False, default_flow_style=False)
+            self._custom_yaml = text.split('\n', 1)[1]
         self.store = typestore()
         self._topics = {}
         self._writer = None
@@ -141,8 +151,9 @@ class BagRecorder:
         os.rmdir(folder)  # rosbags creates it
         plugin = StoragePlugin.MCAP if self.storage == 'mcap' else StoragePlugin.SQLITE3
         self._writer = Writer(folder, version=9, storage_plugin=plugin)
-        for key, value in self.custom_data.items():
-            self._writer.set_custom_data(key, value)
+        # custom_data goes into the bag's own metadata.yaml only (written here with
+        # libyaml): through each segment's rosbags metadata it was parsed and re-dumped in
+        # pure Python at every segment close, 0.7 s a second with a 200 KB tissue file.
         self._writer.open()
         self._segment_folder = folder
         self._connections = {t: self._writer.add_connection(t, m, typestore=self.store)
@@ -155,7 +166,7 @@ class BagRecorder:
         self._writer.close()
         self._writer = None
         with open(os.path.join(self._segment_folder, 'metadata.yaml')) as fh:
-            meta = yaml.safe_load(fh)['rosbag2_bagfile_information']
+            meta = yaml.load(fh, Loader=_LOADER)['rosbag2_bagfile_information']
         name = os.path.basename(self.path.rstrip(os.sep))
         ext = 'mcap' if self.storage == 'mcap' else 'db3'
         final = f'{name}_{len(self._segments)}.{ext}'
@@ -189,9 +200,12 @@ class BagRecorder:
             starting_time={'nanoseconds_since_epoch': min(starts)},
             duration={'nanoseconds': max(ends) - min(starts)},
             topics_with_message_count=list(topics.values()))
+        first.pop('custom_data', None)
         tmp = os.path.join(self.path, 'metadata.yaml.tmp')
         with open(tmp, 'w') as fh:
-            yaml.safe_dump({'rosbag2_bagfile_information': first}, fh, sort_keys=False)
+            yaml.dump({'rosbag2_bagfile_information': first}, fh, Dumper=_DUMPER,
+                      sort_keys=False)
+            fh.write(self._custom_yaml)  # the last key of the same block mapping
         os.replace(tmp, os.path.join(self.path, 'metadata.yaml'))
 
     def write(self, topic, stamp_ns, data):
