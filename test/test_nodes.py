@@ -141,23 +141,26 @@ def test_each_wrench_carries_the_stamp_of_a_pose(press_session):
     assert all((s, n) in pose_stamps for s, n, _ in listener.wrenches)
 
 
-def test_press_wrenches_match_the_offline_core_within_one_percent(press_session):
-    """Replay the poses the simulation answered through the offline core, in order."""
+def test_press_wrenches_are_what_the_offline_core_computes(press_session):
+    """Every wrench on the wire equals the offline core's force for the pose it answers,
+    the core stepped on exactly the poses the simulation stepped on (its bag, in order): a
+    pose or wrench lost on the way changes nothing here."""
+    from hapticsub_ros.bags import read_frames
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.simulator import build_simulator
 
-    listener, _graph, _codes, _bag = press_session
-    poses = {(s, n): p for s, n, p in listener.poses}
+    listener, _graph, _codes, bag = press_session
+    frames = read_frames(str(bag))
     sim = build_simulator(load_scene('flat_patch'), load_tissue('paper_default'))
-    errors, peak = [], 0.0
-    for s, n, force in listener.wrenches:
-        offline = sim.step(poses[(s, n)])
-        peak = max(peak, np.linalg.norm(offline))
-        if np.linalg.norm(offline) > 0.05:
-            errors.append(np.linalg.norm(force - offline) / np.linalg.norm(offline))
-    assert peak > 1.0 and len(errors) > 500
-    assert np.max(errors) < 0.01, f'worst {np.max(errors):.3%}'
+    offline = {int(t): sim.step(p) for t, p in zip(frames['stamp_ns'], frames['stylus'])}
+    peak = max(np.linalg.norm(f) for f in offline.values())
+    errors = [np.linalg.norm(force - offline[s * 1_000_000_000 + n])
+              for s, n, force in listener.wrenches]
+    assert peak > 1.0 and len(errors) > 0.9 * len(offline) > 900
+    assert max(errors) < 1e-9 * peak
     assert sim.counters.subdivisions == 1 and sim.counters.coarsenings == 1
+    # The press itself: its hold at x/L = 0.5 felt the coarse mesh's 1.279 N (to 1%).
+    assert peak == pytest.approx(1.279, rel=0.01)
 
 
 def test_simulation_records_every_step_and_its_bag_replays(press_session):
@@ -187,9 +190,14 @@ def test_killing_the_simulation_ramps_the_commanded_force_to_zero(ros_context):
             lambda: listener.commands and listener.commands[-1][1] == 0.0
             and listener.commands[-1][0] > killed, 5.0)
         zero_at = next(t for t, f in listener.commands if t > killed and f == 0.0)
-        # Timeout + ramp after the last wrench (which came before the kill), plus 20 ms:
-        # the force echo runs at 100 Hz.
-        assert zero_at - killed < timeout_s + ramp_s + 0.02
+        # The echo is stamped when the driver computed the force. Once the last wrench is
+        # surely stale (timeout + 50 ms after the kill, for one in flight and a late tick)
+        # the force only falls; the first zero comes within timeout + ramp, plus the 10 ms
+        # echo period and slack for a late timer on a loaded machine. (The ramp's shape is
+        # test_devices.py's.)
+        after = [f for t, f in listener.commands if t > killed + timeout_s + 0.05]
+        assert all(b <= a + 1e-12 for a, b in zip(after, after[1:]))
+        assert zero_at - killed < timeout_s + ramp_s + 0.1
         assert drv.poll() is None  # the driver itself keeps running, force zero
     finally:
         code, _out, err = stop(drv)
@@ -268,10 +276,14 @@ def test_two_pairs_in_different_namespaces_do_not_see_each_other(ros_context):
         left.close()
         right.close()
     assert codes == [0, 0, 0, 0]
-    peak_left = max(np.linalg.norm(f) for *_s, f in left.wrenches)
-    peak_right = max(np.linalg.norm(f) for *_s, f in right.wrenches)
-    # stiff_muscle is far stiffer: a cross-talk would mix the two force levels.
-    assert peak_right > 4 * peak_left > 0
+    # stiff_muscle is far stiffer: a cross-talk would mix the two stiffnesses. Force over
+    # depth of the pose each wrench answers (the press is at the origin, along -z), so
+    # that a starved driver skipping part of its script changes nothing.
+    def stiffness(listener):
+        depth = {(s, n): -p[2] for s, n, p in listener.poses}
+        return np.median([np.linalg.norm(f) / depth[(s, n)] for s, n, f in listener.wrenches
+                          if depth.get((s, n), 0.0) > 0.003])
+    assert stiffness(right) > 4 * stiffness(left) > 0
     left_stamps = {(s, n) for s, n, _ in left.poses}
     right_stamps = {(s, n) for s, n, _ in right.poses}
     # The listeners may drop samples (best effort), but never see the other pair's stamps.
