@@ -85,6 +85,29 @@ def test_any_tissue_file_loads_or_names_its_problem(tmp_path, tissue, lut):
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[
     HealthCheck.function_scoped_fixture])
+@given(st.dictionaries(st.one_of(st.sampled_from(['mesh_fingerprint', 'x_over_l', 'ring1',
+                                                  'ring2']), st.integers(0, 3),
+                                 st.text(max_size=6)), yaml_values, max_size=4))
+def test_any_node_corrections_load_or_name_their_problem(tmp_path, corrections):
+    doc = {'/**': {'ros__parameters': {
+        'tissue': {'name': 'fuzz', 'home_stiffness': 60.0, 'mesh_stiffness': 60.0,
+                   'node_mass': 0.001, 'damping': 0.2},
+        'lut': {'s': {'x_over_l': [0.1, 1.0], 'ring1_kh_scale': [1.0, 0.9],
+                      'ring1_km_scale': [1.0, 0.9], 'node_corrections': corrections}}}}}
+    path = tmp_path / 'fuzz_nodes.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    try:
+        t = load_tissue(str(path))
+    except ConfigError as exc:
+        assert str(path) in str(exc)
+    else:
+        for per in t.lut['s'].by_node.values():
+            for factors in per.values():
+                assert len(factors) == len(t.lut['s'].node_x_over_l) and (factors > 0).all()
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[
+    HealthCheck.function_scoped_fixture])
 @given(st.dictionaries(st.sampled_from(['geometry', 'tissue', 'rings', 'integrator',
                                         'time_step', 'origin', 'outputs', 'device']),
                        yaml_values, max_size=8))

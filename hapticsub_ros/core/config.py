@@ -244,7 +244,8 @@ def _parse_node_corrections(path, where, table, kh):
     for key, nodes in doc.items():
         if key in ('x_over_l', 'mesh_fingerprint'):
             continue
-        if not (key.startswith('ring') and key[4:].isdigit() and int(key[4:]) in kh):
+        if not (isinstance(key, str) and key.startswith('ring') and key[4:].isdigit()
+                and int(key[4:]) in kh):
             raise ConfigError(f"{path}: key '{w}{key}' must be ring<K> for a ring count "
                               f'the table holds ({sorted(kh)})')
         if not isinstance(nodes, dict):
