@@ -236,6 +236,16 @@ def test_bad_scene_file_names_file_and_key(tmp_path):
     assert str(bad) in result.stderr and "'scene.rings'" in result.stderr
 
 
+def test_a_ring_count_without_node_factors_is_warned_about():
+    sim = start(node('simulation', rings=1))
+    try:
+        lines = wait_ready(sim)
+    finally:
+        stop(sim)
+    assert any('has no node factors for 1 rings (it has them for [2])' in line
+               for line in lines), ''.join(lines)
+
+
 def test_bad_pose_queue_depth_is_named():
     result = subprocess.run(node('simulation', pose_queue_depth=0), capture_output=True,
                             text=True, timeout=120)
