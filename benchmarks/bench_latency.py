@@ -3,7 +3,10 @@
 Run:  .venv/bin/python benchmarks/bench_latency.py [--seconds 30] [--out docs/benchmarks/latency.md]
 
 Every case runs in the same invocation (same machine, same load), one after the other, on a
-private ROS_DOMAIN_ID with localhost discovery. Bare: `benchmarks/pingpong.py`, two processes
+private ROS_DOMAIN_ID with localhost discovery. The target's two cases (bare and nodes,
+EventsExecutor, best effort) run first, interleaved in `--rounds` rounds of
+seconds / rounds each, so that a slow drift of the shared machine's load falls on both alike; their samples
+are pooled, and the ratio of each round is printed too. Bare: `benchmarks/pingpong.py`, two processes
 (or two nodes in one process). Nodes: `device_driver` (scripted press held for the whole run)
 and `simulation` on the default scene; the round trip is timed by the driver from publishing
 a pose to receiving the wrench with its stamp, so it includes one haptic step.
@@ -88,35 +91,55 @@ def row(name, data):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=30.0)
+    parser.add_argument('--rounds', type=int, default=3)
     parser.add_argument('--out', default='')
     args = parser.parse_args()
     os.environ['ROS_DOMAIN_ID'] = os.environ.get('ROS_DOMAIN_ID', str(random.randint(1, 101)))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     s = args.seconds
     lines = ['# Pose-to-wrench round trip (1 kHz)', '',
-             f'Command: `.venv/bin/python benchmarks/bench_latency.py --seconds {s:g}`', '',
+             f'Command: `.venv/bin/python benchmarks/bench_latency.py --seconds {s:g} '
+             f'--rounds {args.rounds}`', '',
              f'Machine: {machine()}. Each case {s:g} s at 1 kHz, all in one run, one after the '
              'other. Microseconds; "lost" = poses without an answer; "missed" = round trips '
              'over 1 ms.', '',
              '| case | p50 | p90 | p99 | max | lost | missed 1 ms |', '| --- ' * 7 + '|']
     p99 = {}
+    pooled = {key: {'round_trip_us': [], 'sent': 0} for key in ('bare', 'nodes')}
+    rounds = []
+    for _ in range(max(1, args.rounds)):
+        one = {'bare': bare('events', 'best_effort', s / args.rounds),
+               'nodes': nodes('events', s / args.rounds)}
+        for key, data in one.items():
+            pooled[key]['round_trip_us'] += list(data['round_trip_us'])
+            pooled[key]['sent'] += data['sent']
+        rounds.append(np.percentile(one['nodes']['round_trip_us'], 99) /
+                      np.percentile(one['bare']['round_trip_us'], 99))
+        print(f'round {len(rounds)}: p99 ratio {rounds[-1]:.2f}', flush=True)
+    for key, name in (('bare', 'bare rclpy, two processes, events, best_effort'),
+                      ('nodes', 'device_driver + simulation, events, best_effort')):
+        text, p99[key] = row(f'{name} ({args.rounds} rounds, pooled)', pooled[key])
+        lines.append(text)
     for executor in ('events', 'single'):
-        for qos in ('best_effort', 'reliable'):
-            text, p99[('bare', executor, qos)] = row(
-                f'bare rclpy, two processes, {executor}, {qos}', bare(executor, qos, s))
+        for qos in ('best_effort', 'reliable') if executor == 'single' else ('reliable',):
+            text, _ = row(f'bare rclpy, two processes, {executor}, {qos}',
+                          bare(executor, qos, s))
             lines.append(text)
             print(text, flush=True)
-        text, p99[('nodes', executor)] = row(
-            f'device_driver + simulation, {executor}, best_effort', nodes(executor, s))
-        lines.append(text)
-        print(text, flush=True)
+        if executor == 'single':
+            text, _ = row(f'device_driver + simulation, {executor}, best_effort',
+                          nodes(executor, s))
+            lines.append(text)
+            print(text, flush=True)
         text, _ = row(f'bare rclpy, one process, {executor}, best_effort',
                       bare(executor, 'best_effort', s, one_process=True))
         lines.append(text)
         print(text, flush=True)
-    ratio = p99[('nodes', 'events')] / p99[('bare', 'events', 'best_effort')]
+    ratio = p99['nodes'] / p99['bare']
     lines += ['', f'Target: the nodes\' p99 at most 1.3x the bare ping-pong\'s with the same '
-              f'executor and QoS (EventsExecutor, best effort): measured **{ratio:.2f}x**.']
+              f'executor and QoS (EventsExecutor, best effort), interleaved: measured '
+              f'**{ratio:.2f}x** pooled; by round ' + ', '.join(f'{r:.2f}x' for r in rounds)
+              + '.']
     emit('\n'.join(lines) + '\n', args.out)
 
 

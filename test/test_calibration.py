@@ -369,3 +369,13 @@ def test_symmetric_nodes_share_a_class_and_get_the_same_constants():
     c = Calibrator(coarse, other)
     fc = c.coarse_force([0.7])[0]
     assert abs(c.solve_fixed_ratio(1, 0.7 * c.element_size, fc, 1.0) / sa - 1) > 1e-3
+
+
+def test_run_time_interpolation_is_numpys_to_the_bit():
+    from hapticsub_ros.core.lut import _interp
+    rng = np.random.default_rng(3)
+    xp = np.sort(rng.uniform(0.02, 1.0, 50))
+    fp = rng.uniform(0.5, 1.5, 50)
+    xs = np.concatenate([rng.uniform(-0.5, 1.5, 5000), xp, [xp[0], xp[-1]]])
+    ours = np.array([_interp(xp.tolist(), fp.tolist(), float(x)) for x in xs])
+    np.testing.assert_array_equal(ours, np.interp(xs, xp, fp))

@@ -133,7 +133,7 @@ def test_force_at_an_off_centre_node_matches_the_coarse_force(corrected):
     node = min(factors, key=lambda n: factors[n].min())  # the node farthest from its class
     assert factors[node].min() < 0.99
     if not corrected:
-        sim.scales.by_node = {}
+        sim.scales = sim.scales.without_node_factors()
     rest = sim.coarse.node_rest[node]
     depth = 0.5 * sim.element_size
     force = None

@@ -6,9 +6,22 @@ tables (dx = 0.02) the force error between grid points is measured by
 `test_calibration.py::test_force_between_grid_points_within_one_percent`. Outside the grid
 the first or last entry is used (clamped) and the clamp is counted.
 """
+from bisect import bisect_right
+
 import numpy as np
 
 from hapticsub_ros.core.config import ConfigError
+
+
+def _interp(xp, fp, x):
+    """np.interp(x, xp, fp) for one float on Python lists: the same arithmetic (so the
+    same bits), without numpy's per-call overhead (about 1.5 us a call, 3 calls a step)."""
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[-1]:
+        return fp[-1]
+    j = bisect_right(xp, x) - 1
+    return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (x - xp[j]) + fp[j]
 
 
 class LookupTable:
@@ -39,6 +52,16 @@ class LookupTable:
             np.asarray(table.node_x_over_l, dtype=np.float64)
         self.by_node = {k: {n: np.asarray(a, dtype=np.float64) for n, a in per.items()}
                         for k, per in table.by_node.items()}
+        # Python lists for the per-step look-up (see _interp).
+        self._grid = self.grid.tolist()
+        self._tables = {v: ({k: a.tolist() for k, a in kh.items()},
+                            {k: a.tolist() for k, a in km.items()})
+                        for v, (kh, km) in self.classes.items()}
+        self._main = ({k: a.tolist() for k, a in self.kh.items()},
+                      {k: a.tolist() for k, a in self.km.items()})
+        self._node_grid = None if self.node_grid is None else self.node_grid.tolist()
+        self._factors = {k: {n: a.tolist() for n, a in per.items()}
+                         for k, per in self.by_node.items()}
         self.clamped_low = 0
         self.clamped_high = 0
         self.lookups = 0
@@ -59,20 +82,22 @@ class LookupTable:
         """(K'h / Kh, K'm / Km) at depth x / L, interpolated linearly, clamped to the grid;
         from the table of the contact node's valence when the file has one, times the
         node's own factor when the file has one for `node` (a coarse node index)."""
-        kh_t, km_t = self.classes.get(valence, (self.kh, self.km))
+        kh_t, km_t = self._tables.get(valence, self._main)
         if rings not in kh_t:
             raise ConfigError(f'{self.source}: no table for {rings} rings '
                               f'(has {self.rings})')
         self.lookups += 1
-        if x_over_l < self.grid[0]:
+        x = float(x_over_l)
+        grid = self._grid
+        if x < grid[0]:
             self.clamped_low += 1
-        elif x_over_l > self.grid[-1]:
+        elif x > grid[-1]:
             self.clamped_high += 1
-        kh = float(np.interp(x_over_l, self.grid, kh_t[rings]))
-        km = float(np.interp(x_over_l, self.grid, km_t[rings]))
-        factors = self.by_node.get(rings)
+        kh = _interp(grid, kh_t[rings], x)
+        km = _interp(grid, km_t[rings], x)
+        factors = self._factors.get(rings)
         if factors and node in factors:
-            c = float(np.interp(x_over_l, self.node_grid, factors[node]))
+            c = _interp(self._node_grid, factors[node], x)
             return kh * c, km * c
         return kh, km
 

@@ -7,6 +7,7 @@ below the rest surface; its k-ring is
 subdivided on contact, re-subdivided when the contact moves to another node, and coarsened
 on release. Configurations are built once and cached, so an event costs a state transfer.
 """
+import math
 from dataclasses import dataclass, field
 
 import numba as nb
@@ -233,16 +234,23 @@ class Simulator:
         does not move and nothing should be sent, so that the device's own stale-input ramp
         takes the force down if good input does not resume. Counted in `counters`.
         """
+        # Checks on plain floats: numpy's per-call overhead on 3-vectors was a third of the
+        # step's own time (the step's cost after a sleep grows with what it touches).
         tip = np.asarray(tip, dtype=np.float64)
-        if tip.shape != (3,) or not np.isfinite(tip).all():
+        if tip.shape != (3,):
             self.counters.dropped_inputs += 1
             return None
-        if self._last_tip is not None and \
-                np.abs(tip - self._last_tip).max() > self.max_jump:
+        x, y, z = float(tip[0]), float(tip[1]), float(tip[2])
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            self.counters.dropped_inputs += 1
+            return None
+        last = self._last_tip
+        if last is not None and max(abs(x - last[0]), abs(y - last[1]),
+                                    abs(z - last[2])) > self.max_jump:
             self.counters.dropped_inputs += 1
             self.counters.jumps += 1
             return None
-        self._last_tip = tip
+        self._last_tip = (x, y, z)
         event = self._update_contact(tip)
         cfg = self.config
         info = StepInfo(contact=self.contact, event=event,
@@ -261,11 +269,14 @@ class Simulator:
             # sideways by up to L / sqrt(3) when the contact starts off-centre.
             rest = cfg.mesh.node_rest[self.contact]
             normal = self.coarse_normals[self.contact]
-            target = rest + ((tip - rest) @ normal) * normal
+            rx, ry, rz = float(rest[0]), float(rest[1]), float(rest[2])
+            nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
+            along = (x - rx) * nx + (y - ry) * ny + (z - rz) * nz
+            target = np.array((rx + along * nx, ry + along * ny, rz + along * nz))
             force = cfg.stepper.step(self.contact, target)
             # Unilateral point contact: the tissue pushes the stylus out, it never pulls it
             # in (between the coarse and the smoothed rest surface the node sits above rest).
-            pull = force @ normal
+            pull = float(force[0]) * nx + float(force[1]) * ny + float(force[2]) * nz
             if pull < 0.0:
                 force = force - pull * normal
         else:
@@ -274,7 +285,8 @@ class Simulator:
         self.counters.steps += 1
         if event:
             self.counters.events.append((self.counters.steps, event, self.contact))
-        if not np.isfinite(force).all() or (
+        if not (math.isfinite(force[0]) and math.isfinite(force[1])
+                and math.isfinite(force[2])) or (
                 self.counters.steps % self._check_every == 0 and self.diverged()):
             self.reset()
             self.counters.resets += 1

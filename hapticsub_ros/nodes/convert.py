@@ -1,4 +1,6 @@
 """Message <-> array conversions (the only place that knows both)."""
+import struct
+
 import numpy as np
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -8,37 +10,6 @@ from geometry_msgs.msg import Point
 
 FRAME = 'stylus_base'
 LEVEL_COLOURS = [(0.75, 0.75, 0.75, 1.0), (0.9, 0.35, 0.2, 1.0), (0.2, 0.5, 0.9, 1.0)]
-
-
-def stamp_ns(stamp):
-    """builtin_interfaces/Time -> ns."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def pose_to_position(msg):
-    """PoseStamped -> (3,) tip position [m]."""
-    p = msg.pose.position
-    return np.array([p.x, p.y, p.z], dtype=np.float64)
-
-
-class PoseOut:
-    """One reusable PoseStamped (a publish serialises it, so refilling is safe): building a
-    new message per sample cost about 10 us of the 1 ms budget."""
-
-    def __init__(self, frame=FRAME):
-        self.msg = PoseStamped()
-        self.msg.header.frame_id = frame
-        self.msg.pose.orientation.w = 1.0
-
-    def fill(self, position, orientation, stamp):
-        m = self.msg
-        m.header.stamp = stamp
-        p = m.pose.position
-        p.x, p.y, p.z = float(position[0]), float(position[1]), float(position[2])
-        q = m.pose.orientation
-        q.x, q.y, q.z, q.w = (float(orientation[0]), float(orientation[1]),
-                              float(orientation[2]), float(orientation[3]))
-        return m
 
 
 class WrenchOut:
@@ -56,10 +27,70 @@ class WrenchOut:
         return m
 
 
-def wrench_to_force(msg):
-    """WrenchStamped -> (3,) force [N]."""
-    f = msg.wrench.force
-    return np.array([f.x, f.y, f.z], dtype=np.float64)
+class StampedBytes:
+    """A stamped message kept serialised (CDR): each render rewrites the stamp and a run of
+    float64 fields in place. rclpy publishes bytes as they are: 1.5 us a publish against
+    7.5 us for a message object, on both ends of the 1 kHz loop.
+
+    `msg` is a filled message whose float run (given by `fields`, in order) holds distinct
+    sentinel values, found in its serialisation to locate the run.
+    """
+
+    SENTINELS = (1234.5678125, -8765.4321875, 3141.5926, -2718.2818, 1414.2135, -1732.0508,
+                 2236.0679)
+
+    def __init__(self, msg, count):
+        from rclpy.serialization import serialize_message
+        raw = bytearray(serialize_message(msg))
+        if raw[0:2] != b'\x00\x01':
+            raise RuntimeError('unexpected serialisation (need little-endian CDR)')
+        self.offset = raw.find(struct.pack(f'<{count}d', *self.SENTINELS[:count]))
+        if self.offset < 0:
+            raise RuntimeError('sentinel values not found in the serialised message')
+        self.template = raw
+        self.count = count
+        self._pack = struct.Struct(f'<{count}d').pack_into
+
+    def render(self, sec, nanosec, *values):
+        out = bytearray(self.template)
+        _STAMP.pack_into(out, 4, sec, nanosec)
+        self._pack(out, self.offset, *values)
+        return bytes(out)
+
+
+_STAMP = struct.Struct('<iI')
+
+
+def wrench_bytes(frame=FRAME):
+    """StampedBytes of a WrenchStamped: render(sec, nanosec, fx, fy, fz) (torque zero)."""
+    m = WrenchStamped()
+    m.header.frame_id = frame
+    m.wrench.force.x, m.wrench.force.y, m.wrench.force.z = StampedBytes.SENTINELS[:3]
+    return StampedBytes(m, 3)
+
+
+def pose_bytes(frame=FRAME):
+    """StampedBytes of a PoseStamped: render(sec, nanosec, x, y, z, qx, qy, qz, qw)."""
+    m = PoseStamped()
+    m.header.frame_id = frame
+    p, q = m.pose.position, m.pose.orientation
+    p.x, p.y, p.z, q.x, q.y, q.z, q.w = StampedBytes.SENTINELS
+    return StampedBytes(m, 7)
+
+
+def parse_stamped(data, count):
+    """(sec, nanosec, first `count` float64 after the header) of a serialised message that
+    is a std_msgs/Header followed by float64 fields (PoseStamped, WrenchStamped); None when
+    the bytes are not plain CDR of that shape (the caller then deserialises them fully)."""
+    if len(data) < 16 or data[0] != 0 or data[1] > 1:
+        return None
+    end = '<' if data[1] == 1 else '>'
+    sec, nanosec, length = struct.unpack_from(end + 'iII', data, 4)
+    start = 16 + length
+    start += (-(start - 4)) % 8  # float64 aligned to 8 from the start of the body
+    if length == 0 or start + 8 * count > len(data):
+        return None
+    return sec, nanosec, struct.unpack_from(f'{end}{count}d', data, start)
 
 
 def fill_marker(marker, positions, triangles, node_level):

@@ -1,5 +1,6 @@
 """device_driver: publishes stylus poses (and buttons) and commands the device force."""
 import json
+import math
 import time
 
 from hapticsub_ros.nodes.runner import run
@@ -97,6 +98,7 @@ def make_node():
     from geometry_msgs.msg import WrenchStamped
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import Joy
     from geometry_msgs.msg import PoseStamped
 
@@ -137,9 +139,10 @@ def make_node():
             self.force_pub = self.create_publisher(WrenchStamped, 'stylus/force_command',
                                                    best_effort)
             self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+            # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
             self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
-                                     best_effort)
-            self.pose_out, self.force_out = convert.PoseOut(), convert.WrenchOut()
+                                     best_effort, raw=True)
+            self.pose_out, self.force_out = convert.pose_bytes(), convert.WrenchOut()
             # The commanded force is echoed at 100 Hz for monitoring (not part of the loop).
             self.force_every = max(1, int(round(self.rate_hz / 100.0)))
             self.ticks = 0
@@ -174,9 +177,11 @@ def make_node():
             if sample is None and self.backend.finished():
                 self.finished = True
             if sample is not None and np.isfinite(sample.position).all():
-                stamp = now.to_msg()
-                self.pose_pub.publish(self.pose_out.fill(sample.position, sample.orientation,
-                                                         stamp))
+                sec, nanosec = divmod(now_ns, 1_000_000_000)
+                p, q = sample.position, sample.orientation
+                self.pose_pub.publish(self.pose_out.render(
+                    sec, nanosec, float(p[0]), float(p[1]), float(p[2]), float(q[0]),
+                    float(q[1]), float(q[2]), float(q[3])))
                 self.sent[now_ns] = time.monotonic_ns()
                 if len(self.sent) > 2000:
                     self.sent.pop(next(iter(self.sent)))
@@ -184,7 +189,7 @@ def make_node():
                 if sample.buttons != self.buttons:
                     self.buttons = sample.buttons
                     joy = Joy()
-                    joy.header.stamp = stamp
+                    joy.header.stamp = now.to_msg()
                     joy.header.frame_id = convert.FRAME
                     joy.buttons = [int(b) for b in sample.buttons]
                     self.joy_pub.publish(joy)
@@ -194,16 +199,22 @@ def make_node():
             if self.ticks % self.force_every == 0:
                 self.force_pub.publish(self.force_out.fill(force, now.to_msg()))
 
-        def on_wrench(self, msg):
-            sent = self.sent.pop(convert.stamp_ns(msg.header.stamp), None)
+        def on_wrench(self, data):
+            parsed = convert.parse_stamped(data, 3)
+            if parsed is None:  # not plain CDR: the full deserialiser
+                msg = deserialize_message(data, WrenchStamped)
+                f = msg.wrench.force
+                parsed = (msg.header.stamp.sec, msg.header.stamp.nanosec, (f.x, f.y, f.z))
+            sec, nanosec, force = parsed
+            sent = self.sent.pop(sec * 1_000_000_000 + nanosec, None)
             if sent is not None:
                 rtt = (time.monotonic_ns() - sent) * 1e-3
                 self.latency.add(rtt)
                 if self.all_latencies is not None:
                     self.all_latencies.append(rtt)
             self.wrenches.tick()
-            force = convert.wrench_to_force(msg)
-            self.peak_wrench = max(self.peak_wrench, float(np.linalg.norm(force)))
+            self.peak_wrench = max(self.peak_wrench, math.sqrt(
+                force[0] * force[0] + force[1] * force[1] + force[2] * force[2]))
             self.command.set_wrench(force, self.get_clock().now().nanoseconds)
 
         def publish_diagnostics(self):

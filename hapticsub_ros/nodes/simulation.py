@@ -79,7 +79,7 @@ def make_node():
         qos_profile_sensor_data
     from visualization_msgs.msg import Marker
 
-    from rclpy.serialization import serialize_message
+    from rclpy.serialization import deserialize_message
 
     from hapticsub_ros.nodes import convert
     from hapticsub_ros.nodes.params import declare_common, declare
@@ -121,7 +121,10 @@ def make_node():
                 raise SystemExit(f"parameter 'pose_queue_depth' must be 1..100000, got {depth}")
             pose_qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
                                   durability=DurabilityPolicy.VOLATILE)
-            self.create_subscription(PoseStamped, 'stylus/pose', self.on_pose, pose_qos)
+            # Raw: the pose is read from its CDR bytes and the wrench published as bytes
+            # (convert.StampedBytes), about 10 us less a step than message objects.
+            self.create_subscription(PoseStamped, 'stylus/pose', self.on_pose, pose_qos,
+                                     raw=True)
             self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
             self.create_timer(1.0, self.publish_diagnostics)
             self.mesh_pub = None
@@ -130,7 +133,7 @@ def make_node():
                 latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
                 self.mesh_pub = self.create_publisher(Marker, 'tissue/mesh', latched)
                 self.create_timer(1.0 / self.mesh_rate, self.publish_mesh)
-            self.wrench_out = convert.WrenchOut()
+            self.wrench_out = convert.wrench_bytes()
             self.last_stamp = -1
             self.stale = 0
             # Absolute age needs the two hosts' clocks in sync (chrony/PTP): off by default;
@@ -152,22 +155,28 @@ def make_node():
                 f'{self.sim.coarse.n_nodes} nodes, rings {self.sim.rings}, '
                 f'integrator {self.sim.config.stepper.method}')
 
-        def on_pose(self, msg):
+        def on_pose(self, data):
             t0 = time.perf_counter_ns()
-            stamp = convert.stamp_ns(msg.header.stamp)
+            parsed = convert.parse_stamped(data, 3)
+            if parsed is None:  # not plain little/big-endian CDR: the full deserialiser
+                msg = deserialize_message(data, PoseStamped)
+                p = msg.pose.position
+                parsed = (msg.header.stamp.sec, msg.header.stamp.nanosec, (p.x, p.y, p.z))
+            sec, nanosec, tip = parsed
+            stamp = sec * 1_000_000_000 + nanosec
             if stamp <= self.last_stamp or (self.stale_ns and self.get_clock().now().nanoseconds
                                             - stamp > self.stale_ns):
                 self.stale += 1  # out of order or too old: never integrated
                 return
             self.last_stamp = stamp
-            force = self.sim.step(convert.pose_to_position(msg))
+            force = self.sim.step(tip)
             if force is None:
                 return  # dropped and counted by the simulator; the device ramps down
-            wrench = self.wrench_out.fill(force, msg.header.stamp)
+            wrench = self.wrench_out.render(sec, nanosec, force[0], force[1], force[2])
             self.wrench_pub.publish(wrench)
             dt_us = (time.perf_counter_ns() - t0) * 1e-3
             if self.recorder is not None:
-                self.record(msg, wrench, force, dt_us)
+                self.record(data, stamp, tip, wrench, force, dt_us)
             self.step_us.add(dt_us)
             if self.all_steps is not None:
                 self.all_steps.append(dt_us)
@@ -188,13 +197,13 @@ def make_node():
                     self.sim.max_jump = float(p.value)
             return SetParametersResult(successful=True)
 
-        def record(self, pose, wrench, force, dt_us):
+        def record(self, pose, stamp, tip, wrench, force, dt_us):
+            """`pose` and `wrench` are the serialised messages as received and sent."""
             now = self.get_clock().now().nanoseconds
-            stamp = convert.stamp_ns(pose.header.stamp)
-            self.record_step(self.recorder, self.sim, now, stamp,
-                             convert.pose_to_position(pose), force, dt_us, live=False)
-            self.recorder.bag.write('stylus/pose', now, serialize_message(pose))
-            self.recorder.bag.write('tissue/wrench', now, serialize_message(wrench))
+            self.record_step(self.recorder, self.sim, now, stamp, tip, force, dt_us,
+                             live=False)
+            self.recorder.bag.write('stylus/pose', now, pose)
+            self.recorder.bag.write('tissue/wrench', now, wrench)
 
         def publish_mesh(self):
             if self.mesh_pub.get_subscription_count() == 0:
