@@ -3,6 +3,10 @@ import collections
 
 import numpy as np
 
+# np.percentile imports a part of numpy on its first call (17 ms measured): pay that at
+# import, not in the first diagnostics tick, which runs between two haptic steps.
+np.percentile(np.zeros(1), 50)
+
 
 class Window:
     """The last `size` samples of a quantity, with percentiles."""
