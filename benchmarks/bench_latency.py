@@ -139,7 +139,10 @@ def main():
     lines += ['', f'Target: the nodes\' p99 at most 1.3x the bare ping-pong\'s with the same '
               f'executor and QoS (EventsExecutor, best effort), interleaved: measured '
               f'**{ratio:.2f}x** pooled; by round ' + ', '.join(f'{r:.2f}x' for r in rounds)
-              + '.']
+              + '.', '', 'The nodes pass their 1 kHz messages as CDR bytes '
+              '(`convert.StampedBytes`, `parse_stamped`), the bare ping-pong as rclpy message '
+              'objects (about 6 us a publish and 4 us a take more, on each side): so the '
+              "nodes' round trip, a haptic step included, can come out shorter."]
     emit('\n'.join(lines) + '\n', args.out)
 
 
