@@ -45,7 +45,8 @@ def run_demo(args):
     os.makedirs(out, exist_ok=True)
     bag_path = os.path.join(out, 'session')
     shutil.rmtree(bag_path, ignore_errors=True)
-    print(f'[demo] scene {args.scene}, tissue {args.tissue}, ROS_DOMAIN_ID={domain}, '
+    tissue_label = args.tissue or "the scene's"
+    print(f'[demo] scene {args.scene}, tissue {tissue_label}, ROS_DOMAIN_ID={domain}, '
           f'output {out}', flush=True)
     try:
         scene = load_scene(args.scene)
