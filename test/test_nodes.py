@@ -398,8 +398,9 @@ def test_bringup_stops_all_when_one_node_fails(tmp_path):
     assert "'scene.integrator'" in result.stdout + result.stderr
 
 
-def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_context):
-    """NaN, infinite, jumping and reordered poses sent to a running simulation."""
+def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_context,
+                                                                          tmp_path):
+    """NaN, infinite, jumping, reordered and malformed poses sent to a running simulation."""
     import rclpy
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import PoseStamped, WrenchStamped
@@ -413,7 +414,8 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
                                qos_profile_sensor_data)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(tester)
-    sim = start(node('simulation'))
+    stats = tmp_path / 'sim.json'
+    sim = start(node('simulation', stats_file=str(stats)))
     wait_ready(sim)
     spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
     try:
@@ -438,6 +440,9 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
             if k == 30:  # a reordered (older) stamp
                 msg.header.stamp = Time(sec=100, nanosec=1)
                 pub.publish(msg)
+            if k in (10, 40):  # bytes that are no PoseStamped at all (a broken peer)
+                pub.publish(b'\x00\x07' + bytes(range(40)))
+                pub.publish(b'\x00\x01\x00\x00\xff\xff')
         deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline:
             spin()
@@ -451,6 +456,8 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
         f = w.wrench.force
         assert all(np.isfinite([f.x, f.y, f.z]))
         assert w.header.stamp.nanosec in sent_good  # no answer to a bad pose
+    import json
+    assert 1 <= json.loads(stats.read_text())['malformed_poses'] <= 4  # best effort: may lose one
 
 
 def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_context,

@@ -202,7 +202,11 @@ def make_node():
         def on_wrench(self, data):
             parsed = convert.parse_stamped(data, 3)
             if parsed is None:  # not plain CDR: the full deserialiser
-                msg = deserialize_message(data, WrenchStamped)
+                try:
+                    msg = deserialize_message(data, WrenchStamped)
+                except Exception:  # malformed bytes from a broken peer: dropped, counted
+                    self.command.dropped += 1
+                    return
                 f = msg.wrench.force
                 parsed = (msg.header.stamp.sec, msg.header.stamp.nanosec, (f.x, f.y, f.z))
             sec, nanosec, force = parsed

@@ -136,6 +136,7 @@ def make_node():
             self.wrench_out = convert.wrench_bytes()
             self.last_stamp = -1
             self.stale = 0
+            self.malformed = 0
             # Absolute age needs the two hosts' clocks in sync (chrony/PTP): off by default;
             # out-of-order and repeated stamps are always dropped.
             self.stale_ns = int(declare(self, 'stale_s', 0.0,
@@ -159,7 +160,11 @@ def make_node():
             t0 = time.perf_counter_ns()
             parsed = convert.parse_stamped(data, 3)
             if parsed is None:  # not plain little/big-endian CDR: the full deserialiser
-                msg = deserialize_message(data, PoseStamped)
+                try:
+                    msg = deserialize_message(data, PoseStamped)
+                except Exception:  # malformed bytes from a broken peer: dropped, counted
+                    self.malformed += 1
+                    return
                 p = msg.pose.position
                 parsed = (msg.header.stamp.sec, msg.header.stamp.nanosec, (p.x, p.y, p.z))
             sec, nanosec, tip = parsed
@@ -223,7 +228,8 @@ def make_node():
                     'step_p50_us': self.step_us.percentile(50),
                     'step_p99_us': self.step_us.percentile(99),
                     'missed_deadlines': self.missed, 'dropped_inputs': c.dropped_inputs,
-                    'stale_or_reordered_poses': self.stale, 'jumps': c.jumps,
+                    'stale_or_reordered_poses': self.stale,
+                    'malformed_poses': self.malformed, 'jumps': c.jumps,
                     'subdivisions': c.subdivisions, 'coarsenings': c.coarsenings,
                     'resets': c.resets, 'steps': c.steps, 'meshes_sent': self.meshes_sent}
 
