@@ -65,6 +65,17 @@ yaml_values = st.recursive(
 TISSUE_KEYS = ['name', 'home_stiffness', 'mesh_stiffness', 'node_mass', 'damping']
 
 
+def _loads_or_names_the_file(tmp_path, doc):
+    """The tissue of `doc` written to a file, or None after a ConfigError naming it."""
+    path = tmp_path / 'fuzz_tissue.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    try:
+        return load_tissue(str(path))
+    except ConfigError as exc:
+        assert str(path) in str(exc)
+        return None
+
+
 @settings(max_examples=200, deadline=None, suppress_health_check=[
     HealthCheck.function_scoped_fixture])
 @given(st.dictionaries(st.sampled_from(TISSUE_KEYS + ['x']), yaml_values, max_size=6),
@@ -73,13 +84,8 @@ def test_any_tissue_file_loads_or_names_its_problem(tmp_path, tissue, lut):
     doc = {'/**': {'ros__parameters': {'tissue': tissue}}}
     if lut is not None:
         doc['/**']['ros__parameters']['lut'] = lut
-    path = tmp_path / 'fuzz_tissue.yaml'
-    path.write_text(yaml.safe_dump(doc))
-    try:
-        t = load_tissue(str(path))
-    except ConfigError as exc:
-        assert str(path) in str(exc)
-    else:
+    t = _loads_or_names_the_file(tmp_path, doc)
+    if t is not None:
         assert t.home_stiffness > 0 and np.isfinite(t.home_stiffness)
 
 
@@ -94,13 +100,8 @@ def test_any_node_corrections_load_or_name_their_problem(tmp_path, corrections):
                    'node_mass': 0.001, 'damping': 0.2},
         'lut': {'s': {'x_over_l': [0.1, 1.0], 'ring1_kh_scale': [1.0, 0.9],
                       'ring1_km_scale': [1.0, 0.9], 'node_corrections': corrections}}}}}
-    path = tmp_path / 'fuzz_nodes.yaml'
-    path.write_text(yaml.safe_dump(doc))
-    try:
-        t = load_tissue(str(path))
-    except ConfigError as exc:
-        assert str(path) in str(exc)
-    else:
+    t = _loads_or_names_the_file(tmp_path, doc)
+    if t is not None:
         for per in t.lut['s'].by_node.values():
             for factors in per.values():
                 assert len(factors) == len(t.lut['s'].node_x_over_l) and (factors > 0).all()
