@@ -154,6 +154,8 @@ def make_node():
             self.sent = {}
             self.buttons = None
             self.peak_wrench = 0.0
+            self.last_tick_ns = None
+            self.stalls, self.longest_stall_ms = 0, 0.0
             self.create_timer(1.0 / self.rate_hz, self.tick)
             self.create_timer(1.0, self.publish_diagnostics)
 
@@ -173,6 +175,16 @@ def make_node():
         def tick(self):
             now = self.get_clock().now()
             now_ns = now.nanoseconds
+            started = time.monotonic_ns()
+            if self.last_tick_ns is not None and started - self.last_tick_ns > 100_000_000:
+                # Nothing ran here meanwhile, the force command included (docs/safety.md:
+                # a publish can block inside Fast DDS when a peer is killed).
+                gap_ms = (started - self.last_tick_ns) * 1e-6
+                self.stalls += 1
+                self.longest_stall_ms = max(self.longest_stall_ms, gap_ms)
+                self.get_logger().warning(f'the 1 kHz loop stalled for {gap_ms:.0f} ms: the '
+                                          'commanded force was held meanwhile')
+            self.last_tick_ns = started
             sample = self.backend.read(time.monotonic_ns()) if self.ready() else None
             if sample is None and self.backend.finished():
                 self.finished = True
@@ -229,6 +241,8 @@ def make_node():
                       'round_trip_p99_us': self.latency.percentile(99),
                       'commanded_force_n': float(np.linalg.norm(self.command.output)),
                       'clamped_wrenches': self.command.clamped,
+                      'loop_stalls_over_100ms': self.stalls,
+                      'longest_stall_ms': self.longest_stall_ms,
                       'dropped_wrenches': self.command.dropped}
             msg = DiagnosticArray()
             msg.header.stamp = self.get_clock().now().to_msg()
@@ -244,7 +258,8 @@ def make_node():
                                'answered': self.latency.count,
                                'poses': self.poses.count, 'wrenches': self.wrenches.count,
                                'clamped': self.command.clamped,
-                               'peak_wrench_n': self.peak_wrench,
+                               'peak_wrench_n': self.peak_wrench, 'stalls': self.stalls,
+                               'longest_stall_ms': self.longest_stall_ms,
                                'dropped': self.command.dropped}, fh)
             return super().destroy_node()
 
