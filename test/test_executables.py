@@ -1,5 +1,6 @@
 """The console scripts start and exit cleanly: --help, a short --ros-args run, SIGINT."""
 import subprocess
+import time
 
 import pytest
 
@@ -48,3 +49,19 @@ def test_node_exits_zero_on_sigint(node):
     assert not wait_for(lambda: proc.poll() is not None, timeout_s=2.0), proc.communicate()
     code, _out, err = stop(proc)
     assert code == 0, err
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize('node', ['device_driver', 'simulation'])
+def test_ctrl_c_at_any_moment_of_start_up_exits_zero_without_a_traceback(node):
+    """A Ctrl-C while rclpy starts or the node is being built (a loaded machine makes that
+    window long) is an interrupted start-up, not a crash. (Before the interpreter reaches
+    the package, Python's own default applies: the process ends by SIGINT.)"""
+    import signal
+    for delay in (0.05, 0.15, 0.3, 0.45, 0.6, 0.8):
+        proc = start([executable(node)])
+        time.sleep(delay)
+        code, _out, err = stop(proc)
+        ours = '/hapticsub_ros/' in err or 'rclpy' in err
+        assert code == 0 or (code == -signal.SIGINT and not ours), (delay, code, err[-2000:])
+        assert 'Traceback' not in err or not ours, (delay, err[-2000:])

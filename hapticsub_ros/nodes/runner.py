@@ -32,11 +32,14 @@ def run(node_factory, *, name, doc, params, args=None):
     if wants_help(argv):
         print(USAGE.format(name=name, doc=doc, params=params))
         return 0
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.experimental import EventsExecutor
+    try:
+        import rclpy
+        from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
 
-    rclpy.init(args=argv)
+        rclpy.init(args=argv)
+    except KeyboardInterrupt:  # Ctrl-C before anything started: nothing to clean up
+        return 0
     node = None
     code = 0
     try:
@@ -63,6 +66,12 @@ def run(node_factory, *, name, doc, params, args=None):
             code = 1
         else:
             code = exc.code or 0
+    except Exception:
+        if rclpy.ok():
+            raise
+        # Ctrl-C while the node was being built: rclpy's handler shut the context down under
+        # it, and its next rclpy call failed. An interrupted start-up, not a crash.
+        print(f'{name}: interrupted during start-up', file=sys.stderr)
     finally:
         # A second Ctrl-C (or a relayed SIGINT) must not cut the clean-up short: the device
         # driver zeroes the force and files are closed here.
