@@ -1,4 +1,5 @@
 """The console scripts start and exit cleanly: --help, a short --ros-args run, SIGINT."""
+import re
 import subprocess
 import time
 
@@ -62,6 +63,8 @@ def test_ctrl_c_at_any_moment_of_start_up_exits_zero_without_a_traceback(node):
         proc = start([executable(node)])
         time.sleep(delay)
         code, _out, err = stop(proc)
-        ours = '/hapticsub_ros/' in err or 'rclpy' in err
+        # A traceback through the node's main() means our code let it through; one from the
+        # interpreter's imports before main() runs is Python's default, not ours.
+        ours = re.search(r', in (main|run|make_node)\n', err) is not None
         assert code == 0 or (code == -signal.SIGINT and not ours), (delay, code, err[-2000:])
         assert 'Traceback' not in err or not ours, (delay, err[-2000:])
