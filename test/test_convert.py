@@ -55,3 +55,12 @@ def test_truncated_messages_are_refused():
     for cut in range(template.offset + 24):  # short of the force's three float64
         assert convert.parse_stamped(raw[:cut], 3) is None
     assert convert.parse_stamped(raw[:template.offset + 24], 3) == (1, 2, (3.0, 4.0, 5.0))
+
+
+def test_read_pose_and_wrench_take_plain_cdr_and_refuse_what_is_no_message():
+    pose = convert.pose_bytes().render(3, 4, 0.5, -0.5, 0.25, 0.0, 0.0, 0.0, 1.0)
+    assert convert.read_pose(pose) == (3, 4, (0.5, -0.5, 0.25))
+    wrench = convert.wrench_bytes().render(5, 6, 1.0, 2.0, 3.0)
+    assert convert.read_wrench(wrench) == (5, 6, (1.0, 2.0, 3.0))
+    for junk in (b'', b'\x00\x07' + bytes(range(40)), b'\x00\x01\x00\x00\xff\xff'):
+        assert convert.read_pose(junk) is None and convert.read_wrench(junk) is None

@@ -12,28 +12,13 @@ FRAME = 'stylus_base'
 LEVEL_COLOURS = [(0.75, 0.75, 0.75, 1.0), (0.9, 0.35, 0.2, 1.0), (0.2, 0.5, 0.9, 1.0)]
 
 
-class WrenchOut:
-    """One reusable WrenchStamped (torque stays zero: 3-DOF output)."""
-
-    def __init__(self, frame=FRAME):
-        self.msg = WrenchStamped()
-        self.msg.header.frame_id = frame
-
-    def fill(self, force, stamp):
-        m = self.msg
-        m.header.stamp = stamp
-        f = m.wrench.force
-        f.x, f.y, f.z = float(force[0]), float(force[1]), float(force[2])
-        return m
-
-
 class StampedBytes:
     """A stamped message kept serialised (CDR): each render rewrites the stamp and a run of
     float64 fields in place. rclpy publishes bytes as they are: 1.5 us a publish against
     7.5 us for a message object, on both ends of the 1 kHz loop.
 
-    `msg` is a filled message whose float run (given by `fields`, in order) holds distinct
-    sentinel values, found in its serialisation to locate the run.
+    `msg` is a filled message whose `count` float64 fields to rewrite hold, in order, the
+    first `count` SENTINELS: found in its serialisation, they locate the run.
     """
 
     SENTINELS = (1234.5678125, -8765.4321875, 3141.5926, -2718.2818, 1414.2135, -1732.0508,
@@ -48,7 +33,6 @@ class StampedBytes:
         if self.offset < 0:
             raise RuntimeError('sentinel values not found in the serialised message')
         self.template = raw
-        self.count = count
         self._pack = struct.Struct(f'<{count}d').pack_into
 
     def render(self, sec, nanosec, *values):
@@ -91,6 +75,33 @@ def parse_stamped(data, count):
     if length == 0 or start + 8 * count > len(data):
         return None
     return sec, nanosec, struct.unpack_from(f'{end}{count}d', data, start)
+
+
+def _read(data, msg_type, floats):
+    """parse_stamped(data, 3), else rclpy's full deserialiser; None when the bytes are no
+    `msg_type` at all (a broken peer: the caller drops and counts them)."""
+    parsed = parse_stamped(data, 3)
+    if parsed is not None:
+        return parsed
+    from rclpy.serialization import deserialize_message
+    try:
+        msg = deserialize_message(data, msg_type)
+    except Exception:  # rclpy raises several types for malformed bytes
+        return None
+    return msg.header.stamp.sec, msg.header.stamp.nanosec, floats(msg)
+
+
+def read_pose(data):
+    """(sec, nanosec, (x, y, z)) of serialised PoseStamped bytes, or None if malformed."""
+    return _read(data, PoseStamped, lambda m: (m.pose.position.x, m.pose.position.y,
+                                               m.pose.position.z))
+
+
+def read_wrench(data):
+    """(sec, nanosec, (fx, fy, fz)) of serialised WrenchStamped bytes, or None if
+    malformed."""
+    return _read(data, WrenchStamped, lambda m: (m.wrench.force.x, m.wrench.force.y,
+                                                 m.wrench.force.z))
 
 
 def fill_marker(marker, positions, triangles, node_level):

@@ -98,7 +98,6 @@ def make_node():
     from geometry_msgs.msg import WrenchStamped
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-    from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import Joy
     from geometry_msgs.msg import PoseStamped
 
@@ -142,7 +141,7 @@ def make_node():
             # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
             self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
                                      best_effort, raw=True)
-            self.pose_out, self.force_out = convert.pose_bytes(), convert.WrenchOut()
+            self.pose_out, self.force_out = convert.pose_bytes(), convert.wrench_bytes()
             # The commanded force is echoed at 100 Hz for monitoring (not part of the loop).
             self.force_every = max(1, int(round(self.rate_hz / 100.0)))
             self.ticks = 0
@@ -209,18 +208,15 @@ def make_node():
             self.backend.command_force(force)
             self.ticks += 1
             if self.ticks % self.force_every == 0:
-                self.force_pub.publish(self.force_out.fill(force, now.to_msg()))
+                sec, nanosec = divmod(now_ns, 1_000_000_000)
+                self.force_pub.publish(self.force_out.render(sec, nanosec, float(force[0]),
+                                                             float(force[1]), float(force[2])))
 
         def on_wrench(self, data):
-            parsed = convert.parse_stamped(data, 3)
-            if parsed is None:  # not plain CDR: the full deserialiser
-                try:
-                    msg = deserialize_message(data, WrenchStamped)
-                except Exception:  # malformed bytes from a broken peer: dropped, counted
-                    self.command.dropped += 1
-                    return
-                f = msg.wrench.force
-                parsed = (msg.header.stamp.sec, msg.header.stamp.nanosec, (f.x, f.y, f.z))
+            parsed = convert.read_wrench(data)
+            if parsed is None:  # malformed bytes from a broken peer: dropped, counted
+                self.command.dropped += 1
+                return
             sec, nanosec, force = parsed
             sent = self.sent.pop(sec * 1_000_000_000 + nanosec, None)
             if sent is not None:

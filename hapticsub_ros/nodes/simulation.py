@@ -79,8 +79,6 @@ def make_node():
         qos_profile_sensor_data
     from visualization_msgs.msg import Marker
 
-    from rclpy.serialization import deserialize_message
-
     from hapticsub_ros.nodes import convert
     from hapticsub_ros.nodes.params import declare_common, declare
     from hapticsub_ros.stats import RateMeter, Window
@@ -158,15 +156,10 @@ def make_node():
 
         def on_pose(self, data):
             t0 = time.perf_counter_ns()
-            parsed = convert.parse_stamped(data, 3)
-            if parsed is None:  # not plain little/big-endian CDR: the full deserialiser
-                try:
-                    msg = deserialize_message(data, PoseStamped)
-                except Exception:  # malformed bytes from a broken peer: dropped, counted
-                    self.malformed += 1
-                    return
-                p = msg.pose.position
-                parsed = (msg.header.stamp.sec, msg.header.stamp.nanosec, (p.x, p.y, p.z))
+            parsed = convert.read_pose(data)
+            if parsed is None:  # malformed bytes from a broken peer: dropped, counted
+                self.malformed += 1
+                return
             sec, nanosec, tip = parsed
             stamp = sec * 1_000_000_000 + nanosec
             if stamp <= self.last_stamp or (self.stale_ns and self.get_clock().now().nanoseconds
