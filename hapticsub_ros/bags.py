@@ -24,8 +24,9 @@ import time
 import numpy as np
 import yaml
 
+from hapticsub_ros.core.config import YAML_LOADER, package_root
+
 STORAGES = ('mcap', 'sqlite3')
-_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)  # libyaml where PyYAML has it
 _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 PACKAGE_TYPES = ('HapticFrame', 'SubdivisionEvent')
 
@@ -35,7 +36,6 @@ class BagError(RuntimeError):
 
 
 def _msg_folder():
-    from hapticsub_ros.core.config import package_root
     return os.path.join(package_root(), 'msg')
 
 
@@ -166,7 +166,7 @@ class BagRecorder:
         self._writer.close()
         self._writer = None
         with open(os.path.join(self._segment_folder, 'metadata.yaml')) as fh:
-            meta = yaml.load(fh, Loader=_LOADER)['rosbag2_bagfile_information']
+            meta = yaml.load(fh, Loader=YAML_LOADER)['rosbag2_bagfile_information']
         name = os.path.basename(self.path.rstrip(os.sep))
         ext = 'mcap' if self.storage == 'mcap' else 'db3'
         final = f'{name}_{len(self._segments)}.{ext}'
@@ -274,7 +274,7 @@ def bag_info(path):
     finally:
         reader.close()
     with open(os.path.join(path, 'metadata.yaml')) as fh:
-        info = yaml.safe_load(fh).get('rosbag2_bagfile_information', {})
+        info = yaml.load(fh, Loader=YAML_LOADER).get('rosbag2_bagfile_information', {})
     return topics, dict(info.get('custom_data') or {})
 
 

@@ -55,14 +55,17 @@ def resolve(kind, name):
     return os.path.join(package_root(), 'config', f'{kind}s', f'{name}.yaml')
 
 
+# libyaml's safe loader where PyYAML has it: a tissue file with per-node factors is 200 KB,
+# 0.4 s with the pure-Python loader, a tenth of that with libyaml.
+YAML_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
 def _read_yaml(path, kind):
     if not os.path.isfile(path):
         raise ConfigError(f'{path}: no such {kind} file')
     try:
         with open(path, encoding='utf-8') as fh:
-            # libyaml's loader where PyYAML has it: a tissue file with per-node factors is
-            # 200 KB, 0.4 s with the pure-Python loader, a tenth of that with libyaml.
-            data = yaml.load(fh, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+            data = yaml.load(fh, Loader=YAML_LOADER)
     except yaml.YAMLError as exc:
         raise ConfigError(f'{path}: not valid YAML: {exc}') from None
     if not isinstance(data, dict):
