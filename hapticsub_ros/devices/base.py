@@ -64,7 +64,6 @@ class ForceCommand:
         self.timeout_ns = int(timeout_s * 1e9)
         self.ramp_ns = max(1, int(ramp_s * 1e9))
         self.max_rate = float(max_rate)
-        self.target = np.zeros(3)
         self.output = np.zeros(3)
         self.last_wrench_ns = None
         self.last_update_ns = None
@@ -86,7 +85,6 @@ class ForceCommand:
             k = self.max_force / norm
             fx, fy, fz = fx * k, fy * k, fz * k
             self.clamped += 1
-        self.target = np.array([fx, fy, fz])
         self._target = (fx, fy, fz)
         self.last_wrench_ns = now_ns
         self.stale_since_ns = None
