@@ -93,6 +93,11 @@ def _summary(res, ratios, shapes, flat, cal):
                      'solution')
         lines.append(f'- {k} ring(s), shape error (mean) by q: ' + ', '.join(
             f'{q:g}: {np.nanmean(e):.2e}' for q, e in shapes[k].items()))
+    for what, points in sorted(res.no_solution.items(), key=str):
+        label = ', '.join([what[0], f'{what[1]} ring(s)'] + [f'q = {v:g}' for v in what[2:]])
+        xs = sorted(points)
+        lines.append(f'- no solution ({label}) at {len(xs)} point(s), x/L {xs[0]:g}..{xs[-1]:g}'
+                     f' (NaN in the tables): {points[xs[0]]}')
     for k, errors in flat.items():
         lines.append(f'- flat-patch table used here, {k} ring(s): force error '
                      f'{np.nanmin(errors) * 100:+.2f}% .. {np.nanmax(errors) * 100:+.2f}%')

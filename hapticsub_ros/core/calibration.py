@@ -20,12 +20,19 @@ import numpy as np
 from scipy.optimize import brentq
 
 from hapticsub_ros import __version__
-from hapticsub_ros.core.statics import node_force, solve_static
+from hapticsub_ros.core.errors import HapticsubError
+from hapticsub_ros.core.statics import FLOOR_FACTOR, FORCE_RTOL, HessianPattern, \
+    StaticsError, node_force, solve_static
 from hapticsub_ros.core.subdivision import Topology, refine
 
 
-class NoSolution(ValueError):
+class NoSolution(HapticsubError, ValueError):
     """No constant in the search range reproduces the coarse force."""
+
+
+class SolveError(HapticsubError, RuntimeError):
+    """An equilibrium solve failed during calibration; the message names the ring count,
+    the method and x / L, and the solver's reason."""
 
 
 def default_grid(points=50, low=0.02, high=1.0):
@@ -51,16 +58,33 @@ class PressProblem:
         self.node = int(node)
         self.direction = np.asarray(direction, dtype=np.float64)
         self._guess = {}
+        self._pattern = None   # statics.HessianPattern of this mesh and node, built once
         self.solves = 0
 
     def solve(self, depth):
-        """Equilibrium positions at `depth` [m] with the current constants."""
+        """Equilibrium positions at `depth` [m] with the current constants, warm-started
+        from the last equilibrium at this depth (or the nearest depth solved so far)."""
         target = self.mesh.node_rest[self.node] + depth * self.direction
         key = round(depth, 15)
         x0 = self._guess.get(key)
         if x0 is None and self._guess:
             x0 = self._guess[min(self._guess, key=lambda d: abs(d - key))]
-        result = solve_static(self.mesh, [self.node], target[None, :], x0=x0)
+        if self._pattern is None:
+            free = np.ones(self.mesh.n_nodes, dtype=bool)
+            free[self.node] = False
+            self._pattern = HessianPattern(self.mesh, np.repeat(free, 3))
+        try:
+            result = solve_static(self.mesh, [self.node], target[None, :], x0=x0,
+                                  pattern=self._pattern)
+        except StaticsError:
+            # From a start far from this equilibrium (another constant's, another depth's)
+            # a very stiff mesh can defeat Newton's method: load in steps from rest.
+            result = None
+            for frac in (0.125, 0.25, 0.5, 0.75, 1.0):
+                start = self.mesh.node_rest[self.node] + frac * depth * self.direction
+                result = solve_static(self.mesh, [self.node], start[None, :],
+                                      x0=None if result is None else result.pos,
+                                      pattern=self._pattern)
         self._guess[key] = result.pos
         self.solves += 1
         return result.pos
@@ -89,8 +113,21 @@ class AreaProblem(PressProblem):
         return self.force(depth)
 
 
-def _solve_monotone(fn, target, guess, *, low=1e-4, high=1e4, rtol=1e-9):
-    """Root of fn(s) = target for fn increasing in s > 0, bracketed around `guess`."""
+# Brent's method stops within ROOT_RTOL of a sign change of the force residual. The force
+# itself is resolved to ~1e-10 (statics.FORCE_RTOL), so a root this much finer than that is
+# set by the physics, not by where Brent happened to stop: perturbing the problem at
+# round-off then moves the table by ~1e-10, not by the bracket's width.
+ROOT_RTOL = 1e-12
+
+
+def _solve_monotone(fn, target, guess, *, low=1e-4, high=1e4, rtol=ROOT_RTOL):
+    """Root of fn(s) = target for fn increasing in s > 0, bracketed around `guess`.
+
+    Where the energy is not convex (a buckling membrane) the equilibrium, hence fn, can
+    depend on where its solve started: evaluated again, an end of the bracket may change
+    sign. Brent's method then refuses the bracket, and bisection on the signs seen goes on
+    (every new value decides its own half), to the same tolerance.
+    """
     lo, hi = guess / 1.5, guess * 1.5
     f_lo, f_hi = fn(lo) - target, fn(hi) - target
     while f_lo > 0.0 and lo > low:
@@ -100,7 +137,19 @@ def _solve_monotone(fn, target, guess, *, low=1e-4, high=1e4, rtol=1e-9):
     if f_lo > 0.0 or f_hi < 0.0:
         raise NoSolution(f'no value in [{low:g}, {high:g}] gives the target force '
                          f'{target:.6g} N (range {f_lo + target:.6g}..{f_hi + target:.6g} N)')
-    return brentq(lambda s: fn(s) - target, lo, hi, xtol=1e-14, rtol=rtol, maxiter=200)
+    if f_lo == 0.0 or f_hi == 0.0:
+        return lo if f_lo == 0.0 else hi
+    try:
+        return brentq(lambda s: fn(s) - target, lo, hi, xtol=1e-14, rtol=rtol, maxiter=200)
+    except ValueError:
+        pass
+    while hi - lo > 2.0 * (rtol * hi + 1e-14):
+        mid = 0.5 * (lo + hi)
+        if fn(mid) - target < 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 @dataclass
@@ -112,6 +161,8 @@ class Calibration:
     coarse_force: np.ndarray
     n_area: dict = field(default_factory=dict)         # rings -> (N, N')
     fixed_ratio: dict = field(default_factory=dict)    # (rings, q) -> (kh_scale, km_scale)
+    # (method, rings[, q]) -> {x / L: why that point has no solution}
+    no_solution: dict = field(default_factory=dict)
     eq5: dict = field(default_factory=dict)            # rings -> (kh_scale, km_scale)
     kh_unchanged: dict = field(default_factory=dict)   # rings -> (kh_scale, km_scale)
     unchanged_force: dict = field(default_factory=dict)  # rings -> force [N]
@@ -149,8 +200,16 @@ class Calibrator:
         return self._areas[rings]
 
     def coarse_force(self, x_over_l):
-        """Fc at each x / L [N] (paper Figure 5)."""
-        return np.array([self._coarse_problem.force(x * self.element_size) for x in x_over_l])
+        """Fc at each x / L [N] (paper Figure 5); a failed solve is raised as SolveError
+        naming the node and x / L."""
+        out = []
+        for x in x_over_l:
+            try:
+                out.append(self._coarse_problem.force(x * self.element_size))
+            except StaticsError as exc:
+                raise SolveError(f'coarse mesh, node {self.node}, x/L = {x:g}: {exc}') \
+                    from None
+        return np.array(out)
 
     def solve_fixed_ratio(self, rings, depth, target, q, guess=1.0):
         """K'h / Kh with K'm = q K'h that reproduces `target` [N] at `depth` [m]."""
@@ -193,33 +252,58 @@ class Calibrator:
                 for q in ratios:
                     out.fixed_ratio[(k, q)] = self._sweep(
                         grid, fc, lambda d, f, g, q=q, k=k: self.solve_fixed_ratio(
-                            k, d, f, q, g), lambda s, q=q: (s, q * s * self.kh / self.km))
+                            k, d, f, q, g), lambda s, q=q: (s, q * s * self.kh / self.km),
+                        what=('fixed_ratio', k, q), reasons=out.no_solution)
             if 'eq5' in methods:
                 kh5 = self.kh * n / n_prime
                 out.eq5[k] = self._sweep(
                     grid, fc, lambda d, f, g, k=k: self.solve_km(k, d, f, kh5, g),
-                    lambda s: (n / n_prime, s))
+                    lambda s: (n / n_prime, s), what=('eq5', k), reasons=out.no_solution,
+                    tolerate=True)
             if 'kh_unchanged' in methods:
                 out.kh_unchanged[k] = self._sweep(
                     grid, fc, lambda d, f, g, k=k: self.solve_km(k, d, f, self.kh, g),
-                    lambda s: (1.0, s))
+                    lambda s: (1.0, s), what=('kh_unchanged', k), reasons=out.no_solution,
+                    tolerate=True)
         out.provenance = {
             'contact_node': self.node, 'element_size': self.element_size,
             'coarse_nodes': int(self.coarse.n_nodes), 'rings': list(rings),
             'ratio_km_over_kh': [float(q) for q in ratios],
-            'force_tolerance': 'brentq rtol 1e-9 on K, statics residual 1e-12 (Kh+Km) L',
+            'force_tolerance': f'brentq rtol {ROOT_RTOL:g} on K; statics imbalance '
+                               f'{FORCE_RTOL:g} of the largest spring force, at least '
+                               f'{FLOOR_FACTOR:g} round-off floors',
             'date': datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d'),
             'package_version': __version__}
         return out
 
-    def _sweep(self, grid, fc, solve, to_scales):
-        """Solve each grid point, continuing from the previous root; NaN where none."""
+    def _sweep(self, grid, fc, solve, to_scales, *, what=('fixed_ratio',), reasons=None,
+               tolerate=False):
+        """Solve each grid point, continuing from the previous root; NaN where none.
+
+        `what` = (method, rings[, q]) names the sweep in errors and in `reasons`, which
+        collects {what: {x / L: why there is no solution}}. A failed equilibrium solve is
+        raised as SolveError naming the method, ring count and x / L, unless `tolerate`:
+        the report's eq. 5 and K'h-unchanged sweeps search K'm over eight decades, where an
+        extreme tissue meets meshes no solver can balance (K'm / K'h of 1e8: an
+        inextensible membrane on nothing), and such a point is NaN with that reason.
+        """
         kh_s, km_s = np.full(len(grid), np.nan), np.full(len(grid), np.nan)
         guess = 1.0
+        label = ', '.join([f'{what[1]} rings' if len(what) > 1 else '', what[0]] +
+                          [f'q = {v:g}' for v in what[2:]]).lstrip(', ')
         for i, x in enumerate(grid):
             try:
                 s = solve(x * self.element_size, fc[i], guess)
-            except NoSolution:
+            except NoSolution as exc:
+                if reasons is not None:
+                    reasons.setdefault(what, {})[float(x)] = str(exc)
+                continue
+            except StaticsError as exc:
+                if not tolerate:
+                    raise SolveError(f'{label}, node {self.node}, x/L = {x:g}: {exc}') \
+                        from None
+                if reasons is not None:
+                    reasons.setdefault(what, {})[float(x)] = f'equilibrium not found: {exc}'
                 continue
             guess = s
             kh_s[i], km_s[i] = to_scales(s)

@@ -1,0 +1,83 @@
+"""Issue 11: calibration and an offline press complete, with finite results, across the
+tissue range (Km / Kh 1e-3..1e3, stiffness to 1e5 N/m, mass 1e-6..1 kg, L 1..100 mm).
+
+A small patch (37 nodes, 1-ring subdivision) keeps this in the suite; the full-size runs
+and their timings are benchmarks/bench_tissue_range.py (docs/benchmarks/stability.md).
+"""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..'))
+from benchmarks.tissue_range import CASES, write_case  # noqa: E402
+
+from ros_helpers import executable  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize('case', [c for c in CASES if c != 'paper_default'])
+def test_calibration_and_a_press_session_complete_across_the_tissue_range(case, tmp_path):
+    from hapticsub_ros.bags import read_frames
+    from hapticsub_ros.calibration_job import calibrate_tissue
+    from hapticsub_ros.core.config import load_tissue
+    from hapticsub_ros.session import make_session
+    tissue, scene = write_case(str(tmp_path), case, patch_rings=3, rings=1, samples=1)
+    calibrate_tissue(tissue, scene, rings=(1,), points=40, log=lambda *_: None)
+    table = load_tissue(tissue).lut[f'{case}_patch']
+    assert np.isfinite(table.kh_scale[1]).all() and (table.kh_scale[1] > 0).all()
+    bag = str(tmp_path / 'press')
+    assert make_session(bag, scene, trajectory='press') > 0
+    forces = np.linalg.norm(read_frames(bag)['force'], axis=1)
+    assert np.isfinite(forces).all() and forces.max() > 0
+
+
+def test_the_stiff_membrane_report_completes_from_the_command_line(tmp_path):
+    """Km / Kh = 1000 crashed the coarse force curve's Newton solve; the report's eq. 5 and
+    K'h-unchanged sweeps must give numbers or NaN with a reason, never a traceback."""
+    tissue, scene = write_case(str(tmp_path), 'km_over_kh_1e3', patch_rings=3, rings=1,
+                               samples=1)
+    report = tmp_path / 'report'
+    result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', tissue,
+                             '--scene', scene, '--rings', '1', '2', '--points', '40',
+                             '--output', str(tmp_path / 'out.yaml'), '--report', str(report)],
+                            capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert 'Traceback' not in result.stderr
+    summary = (report / 'summary.md').read_text()
+    for line in summary.splitlines():  # a NaN point always says why
+        if line.startswith('- no solution'):
+            assert 'no value in' in line or 'equilibrium not found' in line, line
+    for name in ('force_curve.csv', 'calibration_ring1.csv', 'calibration_ring2.csv'):
+        assert (report / name).exists()
+
+
+def test_a_failed_solve_is_one_line_naming_tissue_scene_rings_and_depth(monkeypatch, capsys,
+                                                                         tmp_path):
+    """A solve that really fails ends `hapticsub calibrate` with one line (exit 2) naming
+    the tissue, scene, ring count, x/L and what did not converge; --debug shows the
+    traceback."""
+    import hapticsub_ros.core.calibration as calibration
+    from hapticsub_ros import cli
+    from hapticsub_ros.calibration_job import CalibrationError
+    from hapticsub_ros.core.statics import StaticsError
+    real = calibration.solve_static
+
+    def failing(mesh, *args, **kwargs):
+        if mesh.n_nodes > 127:  # every subdivided mesh of the flat patch
+            raise StaticsError('no equilibrium after 300 Newton iterations (test)')
+        return real(mesh, *args, **kwargs)
+    monkeypatch.setattr(calibration, 'solve_static', failing)
+    argv = ['calibrate', '--tissue', 'paper_default', '--scene', 'flat_patch', '--rings', '1',
+            '--points', '40', '--output', str(tmp_path / 'T.yaml')]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and 'Traceback' not in err
+    for part in ('paper_default', 'flat_patch', '1 rings', 'x/L = 0.02',
+                 'no equilibrium after 300 Newton iterations'):
+        assert part in err, err
+    with pytest.raises(CalibrationError):
+        cli.main(['--debug'] + argv)
