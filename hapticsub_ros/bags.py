@@ -25,13 +25,14 @@ import numpy as np
 import yaml
 
 from hapticsub_ros.core.config import YAML_LOADER, package_root
+from hapticsub_ros.core.errors import HapticsubError
 
 STORAGES = ('mcap', 'sqlite3')
 _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 PACKAGE_TYPES = ('HapticFrame', 'SubdivisionEvent')
 
 
-class BagError(RuntimeError):
+class BagError(HapticsubError, RuntimeError):
     """A bag that cannot be read or written; the message names the bag."""
 
 

@@ -8,15 +8,17 @@ import time
 import numpy as np
 
 from hapticsub_ros.core.calibration import Calibrator, NoSolution, ShapeReference, \
-    check_force, choose_ratio_for_shape, default_grid, lut_entry
+    SolveError, check_force, choose_ratio_for_shape, default_grid, lut_entry
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue, lut_to_document, \
     write_tissue
+from hapticsub_ros.core.errors import HapticsubError
+from hapticsub_ros.core.statics import StaticsError
 
 SHAPE_CANDIDATES = (0.25, 0.5, 1.0, 2.0, 4.0)
 PAPER_RATIOS = (4.0, 1.0, 0.25)
 
 
-class CalibrationError(RuntimeError):
+class CalibrationError(HapticsubError, RuntimeError):
     """The calibration could not produce a complete table."""
 
 
@@ -44,6 +46,15 @@ def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings
         raise ConfigError(f'points must be >= 40 (the table grid), got {points}')
     tissue = load_tissue(tissue_name)
     scene = load_scene(scene_name)
+    try:
+        return _calibrate(tissue, scene, output=output, report_dir=report_dir, rings=rings,
+                          points=points, ratio=ratio, log=log)
+    except (SolveError, StaticsError) as exc:
+        raise CalibrationError(f'calibrating tissue {tissue.name} ({tissue.path}) on scene '
+                               f'{scene.name}: {exc}') from None
+
+
+def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log):
     coarse = scene.build_mesh(tissue)
     cal = Calibrator(coarse, scene.contact_node)
     grid = default_grid(points)
@@ -186,9 +197,15 @@ def sampled_node_errors(coarse, node, count, table, rings, *, every=5):
         fc = cal.coarse_force(grid)
         out[other] = {}
         for k in rings:
-            out[other][k] = max(abs(check_force(cal, k, x, *lut(k, x, int(valence[other]),
-                                                                node=other)) / f - 1.0)
-                                for x, f in zip(grid, fc))
+            errors = []
+            for x, f in zip(grid, fc):
+                try:
+                    errors.append(abs(check_force(cal, k, x, *lut(k, x, int(valence[other]),
+                                                                   node=other)) / f - 1.0))
+                except StaticsError as exc:
+                    raise SolveError(f'{k} rings, table check at node {other}, x/L = {x:g}: '
+                                     f'{exc}') from None
+            out[other][k] = max(errors)
     return out
 
 
@@ -249,14 +266,20 @@ def node_corrections_entry(coarse, table, rings, q, calibrated, *, grid=NODE_GRI
         try:
             for x, f in zip(grid, cal.coarse_force(grid)):
                 base = lut(rings, x, int(valence[n]))[0]
-                row.append(cal.solve_fixed_ratio(rings, x * cal.element_size, f, q,
-                                                 guess=base) / base)
+                try:
+                    row.append(cal.solve_fixed_ratio(rings, x * cal.element_size, f, q,
+                                                     guess=base) / base)
+                except StaticsError as exc:
+                    raise SolveError(f'{rings} rings, node factor of node {n}, x/L = {x:g}: '
+                                     f'{exc}') from None
         except NoSolution:
             prov['uncorrected'].extend(group)
             continue
         for m in group:
             factors[m] = row
     prov['nodes'] = len(factors)  # (no run time here: the file must not depend on it)
+    if not prov['uncorrected']:
+        del prov['uncorrected']   # an empty list has no type as a ROS parameter
     if factors:
         spread = np.array(list(factors.values()))
         prov['factor_range'] = [float(spread.min()), float(spread.max())]

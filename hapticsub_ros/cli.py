@@ -10,6 +10,8 @@ def build_parser():
     parser = argparse.ArgumentParser(
         prog='hapticsub', description='Offline tools of hapticsub_ros (no ROS graph needed).')
     parser.add_argument('--version', action='version', version=f'hapticsub {__version__}')
+    parser.add_argument('--debug', action='store_true',
+                        help="show the full traceback of the package's own errors too")
     sub = parser.add_subparsers(dest='command', required=True)
 
     demo = sub.add_parser('demo', help='run the main job on the embedded default scene')
@@ -88,30 +90,20 @@ def build_parser():
 
 
 def _calibrate(args):
-    from hapticsub_ros.calibration_job import CalibrationError, calibrate_tissue
-    from hapticsub_ros.core.config import ConfigError
-    from hapticsub_ros.core.mesh import MeshError
-    try:
-        calibrate_tissue(args.tissue, args.scene, output=args.output, report_dir=args.report,
-                         rings=tuple(args.rings), points=args.points, ratio=args.ratio)
-    except (ConfigError, MeshError, CalibrationError) as exc:
-        print(f'hapticsub calibrate: {exc}', file=sys.stderr)
-        return 2
+    from hapticsub_ros.calibration_job import calibrate_tissue
+    calibrate_tissue(args.tissue, args.scene, output=args.output, report_dir=args.report,
+                     rings=tuple(args.rings), points=args.points, ratio=args.ratio)
     return 0
 
 
 def _bringup(args):
     from hapticsub_ros.bringup import Bringup
-    from hapticsub_ros.core.config import ConfigError, load_scene
+    from hapticsub_ros.core.config import load_scene
     from hapticsub_ros.demo import ensure_calibrated
-    try:
-        tissue = args.tissue or load_scene(args.scene).tissue
-        bringup = Bringup()
-        if ensure_calibrated(bringup, tissue, args.scene) != 0:
-            return 1
-    except ConfigError as exc:
-        print(f'hapticsub bringup: {exc}', file=sys.stderr)
-        return 2
+    tissue = args.tissue or load_scene(args.scene).tissue
+    bringup = Bringup()
+    if ensure_calibrated(bringup, tissue, args.scene) != 0:
+        return 1
     extra = ['-r', f'__ns:={args.namespace}'] if args.namespace else []
     sim = bringup.start('simulation', {'scene': args.scene, 'tissue': tissue}, extra=extra,
                         watch={'ready': 'ready:'})
@@ -130,26 +122,14 @@ def _bringup(args):
 
 
 def _report(args):
-    from hapticsub_ros.bags import BagError
     from hapticsub_ros.session import summarise_bag
-    try:
-        print(summarise_bag(args.bag, plot=args.plot))
-    except BagError as exc:
-        print(f'hapticsub report: {exc}', file=sys.stderr)
-        return 2
+    print(summarise_bag(args.bag, plot=args.plot))
     return 0
 
 
 def _replay(args):
-    from hapticsub_ros.bags import BagError
-    from hapticsub_ros.core.config import ConfigError
-    from hapticsub_ros.core.mesh import MeshError
     from hapticsub_ros.session import replay
-    try:
-        r = replay(args.bag, tolerance=args.tolerance)
-    except (BagError, ConfigError, MeshError) as exc:
-        print(f'hapticsub replay: {exc}', file=sys.stderr)
-        return 2
+    r = replay(args.bag, tolerance=args.tolerance)
     print(f"{args.bag}: {r['steps']} steps, max force error {r['max_error']:.3e} N at step "
           f"{r['max_at']} (tolerance {r['tolerance']:.3e} N, peak {r['peak_force']:.4f} N)")
     if r['first_bad'] is not None:
@@ -161,18 +141,11 @@ def _replay(args):
 
 
 def _make_session(args):
-    from hapticsub_ros.bags import BagError
-    from hapticsub_ros.core.config import ConfigError
-    from hapticsub_ros.core.mesh import MeshError
     from hapticsub_ros.session import make_session
-    try:
-        steps = make_session(args.out, args.scene, tissue_name=args.tissue,
-                             trajectory=args.trajectory, depth=args.depth, ramp_s=args.ramp_s,
-                             hold_s=args.hold_s, frequency_hz=args.frequency_hz,
-                             cycles=args.cycles, storage=args.storage)
-    except (BagError, ConfigError, MeshError, ValueError) as exc:
-        print(f'hapticsub make-session: {exc}', file=sys.stderr)
-        return 2
+    steps = make_session(args.out, args.scene, tissue_name=args.tissue,
+                         trajectory=args.trajectory, depth=args.depth, ramp_s=args.ramp_s,
+                         hold_s=args.hold_s, frequency_hz=args.frequency_hz,
+                         cycles=args.cycles, storage=args.storage)
     print(f'wrote {args.out}: {steps} haptic steps')
     return 0
 
@@ -181,13 +154,8 @@ def _record(args):
     import signal
     import threading
     import time as _time
-    from hapticsub_ros.bags import BagError
     from hapticsub_ros.nodes.recorder import Recorder
-    try:
-        recorder = Recorder(args.out, storage=args.storage, namespace=args.namespace)
-    except BagError as exc:
-        print(f'hapticsub record: {exc}', file=sys.stderr)
-        return 2
+    recorder = Recorder(args.out, storage=args.storage, namespace=args.namespace)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -211,9 +179,21 @@ def _bench(args):
 
 
 def main(argv=None):
-    """Entry point of the `hapticsub` console script."""
+    """Entry point of the `hapticsub` console script.
+
+    The package's own errors (`core.errors.HapticsubError`: a bad file, a solve that did
+    not converge, an unreadable bag) are one line and exit 2; `--debug` shows their
+    traceback. Anything else is a bug and keeps its traceback.
+    """
+    from hapticsub_ros.core.errors import HapticsubError
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except HapticsubError as exc:
+        if args.debug:
+            raise
+        print(f'hapticsub {args.command}: {exc}', file=sys.stderr)
+        return 2
 
 
 if __name__ == '__main__':

@@ -29,10 +29,11 @@ import os
 import numpy as np
 import yaml
 
+from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, load_mesh, make_mesh
 
 
-class ConfigError(ValueError):
+class ConfigError(HapticsubError, ValueError):
     """A tissue or scene file that cannot be used; the message names the file and key."""
 
 

@@ -16,6 +16,7 @@ import math
 import numba as nb
 import numpy as np
 
+from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.springs import JIT, add_pair, incidence_csr, node_spring_force, \
     spring_pull
 
@@ -359,7 +360,7 @@ class Stepper:
     def __init__(self, mesh, h=1e-3, *, method='auto', substeps=None, cg_tol=1e-6,
                  cg_force_tol=1e-7, cg_max_iter=100, active_tol=None):
         if method not in METHODS:
-            raise ValueError(f"integrator must be one of {METHODS}, got {method!r}")
+            raise InputError(f"integrator must be one of {METHODS}, got {method!r}")
         self.mesh = mesh
         self.h = float(h)
         self.cg_tol = float(cg_tol)

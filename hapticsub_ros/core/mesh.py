@@ -9,8 +9,10 @@ import os
 
 import numpy as np
 
+from hapticsub_ros.core.errors import HapticsubError
 
-class MeshError(ValueError):
+
+class MeshError(HapticsubError, ValueError):
     """A mesh that cannot be simulated; the message names the source and the element."""
 
 

@@ -2,6 +2,7 @@
 import numpy as np
 
 from hapticsub_ros.bags import read_poses
+from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.devices.base import StylusSample
 
 PACES = ('sequence', 'clock')
@@ -20,12 +21,12 @@ class BagStylus:
 
     def __init__(self, path, *, rate=1.0, topic='stylus/pose', pace='sequence'):
         if not rate > 0:
-            raise ValueError(f'rate must be > 0, got {rate}')
+            raise InputError(f'rate must be > 0, got {rate}')
         if pace not in PACES:
-            raise ValueError(f"pace must be one of {', '.join(PACES)}, got {pace!r}")
+            raise InputError(f"pace must be one of {', '.join(PACES)}, got {pace!r}")
         self.log_ns, _stamps, self.positions = read_poses(path, topic)
         if len(self.log_ns) == 0:
-            raise ValueError(f'{path}: topic {topic!r} holds no poses')
+            raise InputError(f'{path}: topic {topic!r} holds no poses')
         self.offsets = self.log_ns - self.log_ns[0]
         self.rate = float(rate)
         self.pace = pace

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.devices.base import StylusSample
 
 DEVICE_TO_BASE = np.array([[1.0, 0.0, 0.0],
@@ -18,7 +19,7 @@ DEVICE_TO_BASE = np.array([[1.0, 0.0, 0.0],
 """(3, 3) rotation from the OpenHaptics device frame to stylus_base."""
 
 
-class OpenHapticsMissing(RuntimeError):
+class OpenHapticsMissing(HapticsubError, RuntimeError):
     """pyOpenHaptics or the OpenHaptics runtime (libHD) is not installed."""
 
 

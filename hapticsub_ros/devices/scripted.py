@@ -14,6 +14,7 @@ All positions are in stylus_base [m]; the surface point is `point` with outward 
 """
 import numpy as np
 
+from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.devices.base import StylusSample
 
 TRAJECTORIES = ('press', 'sweep', 'poke', 'random_walk')
@@ -33,7 +34,7 @@ class ScriptedStylus:
                  frequency_hz=1.0, cycles=3, walk_radius=0.01, walk_step=2e-5, seed=0,
                  duration_s=3.0):
         if trajectory not in TRAJECTORIES:
-            raise ValueError(f'trajectory must be one of {TRAJECTORIES}, got {trajectory!r}')
+            raise InputError(f'trajectory must be one of {TRAJECTORIES}, got {trajectory!r}')
         self.trajectory = trajectory
         self.point = np.asarray(point, dtype=np.float64)
         self.normal = _unit(normal)
