@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from hapticsub_ros.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
-    read_frames
+    read_frames, read_topic
 from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.simulator import build_simulator
 from hapticsub_ros.devices.scripted import ScriptedStylus
@@ -173,7 +173,7 @@ def replay(path, *, tolerance=None, sim_override=None):
     force (plus 1e-12 N): a same-build replay is exact, a 1% change of a spring constant
     is thousands of times larger.
     """
-    _topics, custom = bag_info(path)
+    topics, custom = bag_info(path)
     for key in ('hapticsub.scene', 'hapticsub.tissue'):
         if key not in custom:
             raise BagError(f"{path}: metadata custom_data lacks {key!r} (not a hapticsub "
@@ -205,8 +205,14 @@ def replay(path, *, tolerance=None, sim_override=None):
     tol = tolerance if tolerance is not None else 1e-6 * peak + 1e-12
     errors = np.empty(len(recorded))
     produced = np.empty_like(recorded)
+    # The live step saw each pose's time (a burst of lost poses is no jump) and re-anchored
+    # where the recorded events say so.
+    reanchored = {int(m.stamp.sec) * 1_000_000_000 + int(m.stamp.nanosec)
+                  for _, m in (read_topic(path, 'haptic/event') if 'haptic/event' in topics
+                               else []) if m.event == 'reanchor'}
     for i, tip in enumerate(frames['stylus']):
-        force = sim.step(tip)
+        stamp = int(frames['stamp_ns'][i])
+        force = sim.step(tip, stamp * 1e-9, reanchor=stamp in reanchored)
         produced[i] = np.full(3, np.nan) if force is None else force
         errors[i] = np.linalg.norm(produced[i] - recorded[i]) if force is not None else np.inf
     bad = np.flatnonzero(errors > tol)

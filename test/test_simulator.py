@@ -77,6 +77,59 @@ def test_non_finite_tip_is_dropped_and_counted():
     np.testing.assert_array_equal(sim.mesh.node_pos, before)
 
 
+def test_a_single_outlier_is_dropped_and_the_session_goes_on():
+    sim = Simulator(patch(4), rings=1)
+    before = press(sim, 0.2 * L, steps=100, ramp=20)
+    assert sim.step(np.array([0.08, 0.0, -0.2 * L])) is None
+    after = sim.step(np.array([0.0, 0.0, -0.2 * L]))
+    assert after is not None and sim.contact == 0
+    np.testing.assert_allclose(after, before, rtol=1e-3, atol=1e-9)
+    assert sim.counters.jumps == 1 and sim.counters.reanchors == 0
+
+
+def test_a_confirmed_jump_reanchors_without_an_impulse_and_contact_resumes():
+    """Pressed at the centre, then the stylus shows up 8 cm away inside the tissue (a
+    re-homed device): two poses are dropped, the third re-anchors. The contact is released,
+    not grabbed at depth (zero force); once the tip has been outside, a press there starts
+    from the surface: the force grows from zero in small 1 ms steps."""
+    sim = Simulator(patch(5), rings=1)
+    before = press(sim, 0.2 * L, steps=1000, ramp=200)
+    far = np.array([2.8 * L, 0.0, -0.2 * L])
+    answers = [sim.step(far) for _ in range(50)]
+    assert answers[0] is None and answers[1] is None
+    assert sim.counters.jumps == 2 and sim.counters.reanchors == 1
+    assert [e for _s, e, _c in sim.counters.events].count('reanchor') == 1
+    assert sim.contact == -1
+    assert all(np.linalg.norm(f) < 1e-12 for f in answers[2:])
+    for k in range(20):  # out of the tissue, then a press at the new place
+        sim.step(far + [0.0, 0.0, 0.3 * L * min(1.0, k / 5)])
+    forces = [np.linalg.norm(sim.step(far + [0.0, 0.0, 0.3 * L - 0.5 * L * min(1.0, k / 200)]))
+              for k in range(1000)]
+    # (the ramp itself adds up to ~3% a step here; entering at depth would be ~100%)
+    assert max(np.abs(np.diff(forces))) < 0.05 * np.linalg.norm(before)
+    assert sim.contact >= 0 and forces[-1] > 0.5 * np.linalg.norm(before)
+
+
+def test_a_burst_of_lost_poses_at_device_speed_is_no_jump():
+    """A stroke at 1 m/s across the patch, 3 mm deep, with 80 ms of poses lost (8 cm):
+    given the poses' times, every pose after the gap is stepped, nothing re-anchors; the
+    same poses without times are a jump."""
+    def stroke(with_times):
+        sim = Simulator(patch(6), rings=1)
+        press(sim, 0.1 * L, steps=300, ramp=100)
+        answered = 0
+        for k in range(160):
+            if 40 <= k < 120:
+                continue  # lost on the network
+            tip = np.array([1e-3 * k, 0.0, -0.1 * L])
+            answered += sim.step(tip, 1.0 + 1e-3 * k if with_times else None) is not None
+        return sim, answered
+    sim, answered = stroke(True)
+    assert answered == 80 and sim.counters.jumps == 0 and sim.counters.reanchors == 0
+    sim, answered = stroke(False)
+    assert sim.counters.jumps >= 1
+
+
 def test_divergence_resets_to_rest_and_goes_on():
     sim = Simulator(patch(3), rings=1)
     press(sim, 0.2 * L, steps=50, ramp=10)

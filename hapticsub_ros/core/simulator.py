@@ -60,6 +60,7 @@ class Counters:
     coarsenings: int = 0
     resets: int = 0
     jumps: int = 0
+    reanchors: int = 0
     events: list = field(default_factory=list)
 
 
@@ -107,7 +108,16 @@ class Simulator:
         than it saves (about 7 us a step against a 5 us step on the 127-node patch).
     max_jump : float
         A tip that moved more than this in one step is dropped as bad input [m] (5 cm in
-        1 ms is 50 m/s, far beyond a hand).
+        1 ms is 50 m/s, far beyond a hand) ...
+    max_speed : float
+        ... unless the time since the last accepted pose allows it at this speed [m/s]:
+        after a burst of lost poses the stylus is where the hand took it.
+    reanchor_after : int
+        A jump that this many poses in a row confirm (each within `max_jump` of the one
+        before) is where the stylus now is (a re-homed device, a gap in a bag): the
+        simulator re-anchors there. The contact is released (the mesh keeps its state and
+        relaxes, no impulse), and a new contact starts only once the tip has been outside
+        the tissue, so that a stylus re-appearing inside it does not grab it at depth.
     contact_range : float
         A contact starts only when the tip is within this many element sizes of the
         nearest rest node (and below the surface).
@@ -118,7 +128,8 @@ class Simulator:
 
     def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
                  scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
-                 sleep_min_nodes=1000, max_jump=0.05, energy_limit=None, contact_range=1.0):
+                 sleep_min_nodes=1000, max_jump=0.05, max_speed=5.0, reanchor_after=3,
+                 energy_limit=None, contact_range=1.0):
         self.coarse = coarse
         self.h = float(h)
         self.rings = int(rings)
@@ -138,9 +149,14 @@ class Simulator:
         offsets, _ = coarse.neighbours()
         self.valence = np.diff(offsets)
         self.max_jump = float(max_jump)
+        self.max_speed = float(max_speed)
+        self.reanchor_after = int(reanchor_after)
         self.contact_range = float(contact_range)
         self.energy_limit = energy_limit
         self._last_tip = None
+        self._last_time = None
+        self._jump = None        # (x, y, z, count): the place a run of jumped poses agrees on
+        self._armed = True       # False after a re-anchor until the tip has been outside
         self._check_every = 16
         self._cache = {}
         self.counters = Counters()
@@ -202,7 +218,11 @@ class Simulator:
     def _update_contact(self, tip):
         event = ''
         node, dist, d_cur = nearest_rest_node(self.coarse.node_rest, tip, self.contact)
-        if self.contact < 0:
+        if self.contact < 0 and not self._armed:
+            # After a re-anchor: contact starts again only from outside the tissue.
+            self._armed = self.depth_at(node, tip, coarse=True) <= 0.0 or \
+                dist > self.contact_range * self.element_size
+        elif self.contact < 0:
             # A contact starts near the surface only: a tip that appears deep inside or far
             # away (a first sample, a re-homed device) must not grab a node and fling it.
             if self.depth_at(node, tip, coarse=True) > 0.0 and \
@@ -226,13 +246,53 @@ class Simulator:
         return event
 
     # -- stepping -------------------------------------------------------------------------
-    def step(self, tip):
+    def _jumped(self, x, y, z, t):
+        """True when (x, y, z) at time t [s] (None: one step after the last) is further
+        from the last accepted tip than `max_jump`, or than `max_speed` allows since then."""
+        last = self._last_tip
+        if last is None:
+            return False
+        allowed = self.max_jump
+        if t is not None and self._last_time is not None:
+            allowed = max(allowed, self.max_speed * (t - self._last_time))
+        return max(abs(x - last[0]), abs(y - last[1]), abs(z - last[2])) > allowed
+
+    def _confirms_jump(self, x, y, z):
+        """Count a jumped pose; True when `reanchor_after` in a row agree on one place."""
+        j = self._jump
+        if j is not None and max(abs(x - j[0]), abs(y - j[1]), abs(z - j[2])) <= self.max_jump:
+            self._jump = (x, y, z, j[3] + 1)
+        else:
+            self._jump = (x, y, z, 1)
+        return self._jump[3] >= self.reanchor_after
+
+    def reanchor(self):
+        """Take the next tip as where the stylus is: release the contact (state kept, no
+        impulse) and start a new one only once the tip has been outside the tissue."""
+        self._last_tip = None
+        self._last_time = None
+        self._jump = None
+        self._armed = False
+        if self.contact >= 0:
+            self.contact = -1
+            self._switch(-1)
+            if self.rings:
+                self.counters.coarsenings += 1
+        self.counters.reanchors += 1
+
+    def step(self, tip, t=None, *, reanchor=False):
         """Advance one haptic step for stylus tip position `tip` (3,) [m].
 
+        `t` is the pose's time [s] (its stamp), used to tell a burst of lost poses from a
+        jump; None counts one step since the last. `reanchor` re-anchors at `tip` first
+        (a replay repeating a recorded re-anchor).
+
         Returns the reaction force on the stylus (3,) [N], or None when the input was
-        dropped (non-finite, wrong shape, or a jump of more than `max_jump`): the state
+        dropped (non-finite, wrong shape, or a jump: see `max_jump`, `max_speed`): the state
         does not move and nothing should be sent, so that the device's own stale-input ramp
-        takes the force down if good input does not resume. Counted in `counters`.
+        takes the force down if good input does not resume. Counted in `counters`. A jump
+        that `reanchor_after` poses confirm re-anchors (event 'reanchor'), so a session
+        always goes on.
         """
         # Checks on plain floats: numpy's per-call overhead on 3-vectors was a third of the
         # step's own time (the step's cost after a sleep grows with what it touches).
@@ -244,14 +304,21 @@ class Simulator:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             self.counters.dropped_inputs += 1
             return None
-        last = self._last_tip
-        if last is not None and max(abs(x - last[0]), abs(y - last[1]),
-                                    abs(z - last[2])) > self.max_jump:
-            self.counters.dropped_inputs += 1
-            self.counters.jumps += 1
-            return None
+        if reanchor:
+            self.reanchor()
+        elif self._jumped(x, y, z, t):
+            if not self._confirms_jump(x, y, z):
+                self.counters.dropped_inputs += 1
+                self.counters.jumps += 1
+                return None
+            self.reanchor()
+            reanchor = True
+        self._jump = None
         self._last_tip = (x, y, z)
+        self._last_time = t
         event = self._update_contact(tip)
+        if reanchor:
+            event = 'reanchor'
         cfg = self.config
         info = StepInfo(contact=self.contact, event=event,
                         rings=self.rings if self.contact >= 0 else 0)
@@ -310,6 +377,9 @@ class Simulator:
         """Back to the coarse mesh at rest, no contact."""
         self.contact = -1
         self._last_tip = None
+        self._last_time = None
+        self._jump = None
+        self._armed = True
         self.config = self._config(-1)
         for cfg in self._cache.values():
             cfg.mesh.node_pos[:] = cfg.mesh.node_rest

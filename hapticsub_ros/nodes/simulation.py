@@ -167,9 +167,14 @@ def make_node():
                 self.stale += 1  # out of order or too old: never integrated
                 return
             self.last_stamp = stamp
-            force = self.sim.step(tip)
+            force = self.sim.step(tip, stamp * 1e-9)
             if force is None:
                 return  # dropped and counted by the simulator; the device ramps down
+            if self.sim.info.event == 'reanchor':
+                self.get_logger().warning(
+                    f'the stylus jumped and {self.sim.reanchor_after} poses confirmed it: '
+                    f're-anchored at ({tip[0]:.4f}, {tip[1]:.4f}, {tip[2]:.4f}) m, contact '
+                    f'released (re-anchor {self.sim.counters.reanchors})')
             wrench = self.wrench_out.render(sec, nanosec, force[0], force[1], force[2])
             self.wrench_pub.publish(wrench)
             dt_us = (time.perf_counter_ns() - t0) * 1e-3
@@ -223,6 +228,7 @@ def make_node():
                     'missed_deadlines': self.missed, 'dropped_inputs': c.dropped_inputs,
                     'stale_or_reordered_poses': self.stale,
                     'malformed_poses': self.malformed, 'jumps': c.jumps,
+                    'reanchors': c.reanchors,
                     'subdivisions': c.subdivisions, 'coarsenings': c.coarsenings,
                     'resets': c.resets, 'steps': c.steps, 'meshes_sent': self.meshes_sent}
 
