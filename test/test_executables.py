@@ -1,6 +1,7 @@
 """The console scripts start and exit cleanly: --help, a short --ros-args run, SIGINT."""
 import re
 import subprocess
+import sys
 import time
 
 import pytest
@@ -54,17 +55,55 @@ def test_node_exits_zero_on_sigint(node):
 
 @pytest.mark.dds
 @pytest.mark.parametrize('node', ['device_driver', 'simulation'])
-def test_ctrl_c_at_any_moment_of_start_up_exits_zero_without_a_traceback(node):
-    """A Ctrl-C while rclpy starts or the node is being built (a loaded machine makes that
-    window long) is an interrupted start-up, not a crash. (Before the interpreter reaches
-    the package, Python's own default applies: the process ends by SIGINT.)"""
+def test_ctrl_c_at_any_moment_of_start_up_ends_the_process(node):
+    """A Ctrl-C at any moment from exec to shutdown ends the process, never "runs on" (a
+    node that logs ready after it). Once our code runs (the node's main()) the exit is 0
+    with no traceback through it; before that Python's own default applies: death by
+    SIGINT, or KeyboardInterrupt out of the interpreter's start-up (exit 1)."""
     import signal
-    for delay in (0.05, 0.15, 0.3, 0.45, 0.6, 0.8):
+    for delay in (0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.45, 0.6, 0.8, 1.2):
         proc = start([executable(node)])
         time.sleep(delay)
-        code, _out, err = stop(proc)
-        # A traceback through the node's main() means our code let it through; one from the
-        # interpreter's imports before main() runs is Python's default, not ours.
-        ours = re.search(r', in (main|run|make_node)\n', err) is not None
-        assert code == 0 or (code == -signal.SIGINT and not ours), (delay, code, err[-2000:])
+        # The 60 s allow for a loaded machine's shutdown; a lost signal never ends.
+        code, _out, err = stop(proc, timeout_s=60.0)
+        assert code != -signal.SIGKILL, f'Ctrl-C at {delay} s was lost: {err[-2000:]}'
+        # A traceback through the package's files means our code let it through.
+        ours = re.search(r'hapticsub_ros/[^"]*", line \d+, in ', err) is not None
+        before_ours = code == -signal.SIGINT or (code == 1 and 'KeyboardInterrupt' in err)
+        assert code == 0 or (before_ours and not ours), (delay, code, err[-2000:])
         assert 'Traceback' not in err or not ours, (delay, err[-2000:])
+
+
+def test_a_ctrl_c_during_the_wheels_re_exec_is_kept(tmp_path):
+    """The ROS wheels' bootstrapper re-executes every venv Python (os.execve); a SIGINT
+    that Python's handler noted just before the exec was thrown away with the old process
+    image, and the program ran on. The guard .pth (nodes/sigint_guard.py, installed by
+    ./run setup) holds SIGINT blocked across the exec: here a SIGINT sent inside the
+    window ends the process by SIGINT instead of letting it run."""
+    import os
+    import signal
+    import subprocess
+    import sysconfig
+    from hapticsub_ros.nodes.sigint_guard import BOOTSTRAPPER_PTH, PTH_NAME
+    site = sysconfig.get_paths()['purelib']
+    if not os.path.exists(os.path.join(site, BOOTSTRAPPER_PTH)):
+        pytest.skip('no ros_wheels_bootstrapper in this environment (a full ROS install)')
+    assert os.path.exists(os.path.join(site, PTH_NAME)), './run setup did not install it'
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('_ROS_WHEELS_BOOTSTRAP_COMPLETE', 'LD_LIBRARY_PATH')}
+    marker = tmp_path / 'ran'
+    script = f'open({str(marker)!r}, "w").close()'
+    result = subprocess.run([os.path.join(os.path.dirname(sys.executable), 'python'), '-c',
+                             script], env=dict(env, HAPTICSUB_TEST_SIGINT_IN_BOOTSTRAP='1'),
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == -signal.SIGINT, (result.returncode, result.stderr)
+    assert not marker.exists()
+    # Without a Ctrl-C the same start runs the program, and leaves SIGINT unblocked with
+    # Python's handler in place.
+    check = ('import signal; assert signal.SIGINT not in signal.pthread_sigmask('
+             'signal.SIG_BLOCK, []); assert signal.getsignal(signal.SIGINT) is '
+             'signal.default_int_handler; ' + script)
+    result = subprocess.run([os.path.join(os.path.dirname(sys.executable), 'python'), '-c',
+                             check], env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert marker.exists()

@@ -1,7 +1,10 @@
 """The main-function pattern shared by the package's nodes (ros2/examples style)."""
 import gc
+import os
 import signal
 import sys
+
+from hapticsub_ros.core.errors import HapticsubError
 
 USAGE = """usage: ros2 run hapticsub_ros {name} [--ros-args -p NAME:=VALUE ...]
 
@@ -15,6 +18,27 @@ def wants_help(argv):
     """Return True when --help/-h comes before any --ros-args block."""
     user = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
     return '--help' in user or '-h' in user
+
+
+class _Interrupts:
+    """SIGINT handler that remembers: it raises KeyboardInterrupt as Python's does, and
+    counts. A KeyboardInterrupt raised inside a finaliser (`__del__`, a weakref callback), a
+    ctypes callback or under a bare `except:` is printed or dropped by Python, not
+    propagated; during start-up (imports, kernel compiles, the garbage collector) that lost
+    the Ctrl-C and the node ran on. The count is checked after each stage instead."""
+
+    def __init__(self):
+        self.count = 0
+
+    def __call__(self, _signum, _frame):
+        self.count += 1
+        raise KeyboardInterrupt
+
+
+def wants_debug(argv):
+    """True with --debug before any --ros-args block, or HAPTICSUB_DEBUG=1."""
+    user = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
+    return '--debug' in user or os.environ.get('HAPTICSUB_DEBUG') == '1'
 
 
 def run(node_factory, *, name, doc, params, args=None):
@@ -32,18 +56,27 @@ def run(node_factory, *, name, doc, params, args=None):
     if wants_help(argv):
         print(USAGE.format(name=name, doc=doc, params=params))
         return 0
+    interrupts = _Interrupts()
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, interrupts)
     try:
         import rclpy
         from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
         from rclpy.experimental import EventsExecutor
 
+        # rclpy's own handler (installed here) calls the one above before it shuts down.
         rclpy.init(args=argv)
     except KeyboardInterrupt:  # Ctrl-C before anything started: nothing to clean up
+        return 0
+    if interrupts.count:
+        rclpy.try_shutdown()
         return 0
     node = None
     code = 0
     try:
         node = node_factory()
+        if interrupts.count:
+            raise KeyboardInterrupt
         # Start-up objects (meshes, configurations, modules) go to the permanent generation:
         # the garbage collector's pauses in the haptic loop then scan only what the loop
         # itself allocates.
@@ -55,9 +88,9 @@ def run(node_factory, *, name, doc, params, args=None):
         kind = getattr(node, 'executor_kind', 'events')
         executor = SingleThreadedExecutor() if kind == 'single' else EventsExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, 'finished', False):
+        while rclpy.ok() and not getattr(node, 'finished', False) and not interrupts.count:
             executor.spin_once(timeout_sec=0.1)
-        code = getattr(node, 'exit_code', 0)
+        code = 0 if interrupts.count else getattr(node, 'exit_code', 0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as exc:
@@ -66,8 +99,14 @@ def run(node_factory, *, name, doc, params, args=None):
             code = 1
         else:
             code = exc.code or 0
+    except HapticsubError as exc:
+        # The package's own errors (a bad file, a failed solve): one line, unless --debug.
+        if wants_debug(argv):
+            raise
+        print(f'{name}: {exc}', file=sys.stderr)
+        code = 1
     except Exception:
-        if rclpy.ok():
+        if rclpy.ok() and not interrupts.count:
             raise
         # Ctrl-C while the node was being built: rclpy's handler shut the context down under
         # it, and its next rclpy call failed. An interrupted start-up, not a crash.
