@@ -24,6 +24,7 @@ STEP = (1e-4, 1e-3, 5e-3)
 DEPTH = (0.5 * L, 3 * L)
 SPEED = (0.02, 2.0)
 METHODS = ('symplectic', 'implicit', 'auto')
+RATIOS = (1e-3, 1e3)   # Km / Kh at the extremes (a stiff membrane over soft tissue, and back)
 
 
 def main():
@@ -78,7 +79,38 @@ def main():
                          f'{r["cost_us"]:.1f} |')
     lines += ['', '"-" in the force error: not settled within the hold (slow, heavy cases: '
               'periods of seconds).', '']
-    emit('\n'.join(lines) + '\n', args.out)
+    lines += ratio_extremes()
+    # The tissue-range section is bench_tissue_range.py's: keep it.
+    from benchmarks.bench_tissue_range import SECTION
+    old = open(args.out).read() if os.path.exists(args.out) else ''
+    kept = old[old.index(SECTION):] if SECTION in old else ''
+    emit('\n'.join(lines) + '\n' + kept, args.out)
+
+
+def ratio_extremes():
+    """The same press with Km = q Kh at the extreme ratios, at h = 1 ms: stable cases per
+    stiffness Kh and mass, implicit and auto."""
+    lines = ['## Km / Kh at the extremes (h = 1 ms)', '',
+             f'Km = q Kh with q in {", ".join(f"{q:g}" for q in RATIOS)}; Kh = k as above, '
+             f'depths {", ".join(f"{d / L:g} L" for d in DEPTH)}, speeds '
+             f'{", ".join(f"{v:g}" for v in SPEED)} m/s: '
+             f'{len(DEPTH) * len(SPEED)} cases a cell.', '']
+    for q in RATIOS:
+        for method in ('implicit', 'auto'):
+            cells = {}
+            for k, m, d, v in itertools.product(STIFFNESS, MASS, DEPTH, SPEED):
+                r = run(k, m, 1e-3, d, v, method, q=q, max_steps=500)
+                cells.setdefault((k, m), []).append(r['stable'])
+            total = sum(sum(c) for c in cells.values())
+            lines += [f'### q = {q:g}, {method}: stable in {total} of '
+                      f'{sum(len(c) for c in cells.values())}', '',
+                      '| Kh [N/m] \\ m [kg] | ' + ' | '.join(f'{m:g}' for m in MASS) + ' |',
+                      '| --- ' * (len(MASS) + 1) + '|']
+            for k in STIFFNESS:
+                lines.append(f'| {k:g} | ' + ' | '.join(
+                    f'{sum(cells[(k, m)])}/{len(cells[(k, m)])}' for m in MASS) + ' |')
+            lines.append('')
+    return lines
 
 
 if __name__ == '__main__':

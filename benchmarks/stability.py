@@ -1,7 +1,7 @@
 """Stability runs shared by the stability benchmark and its pytest cases.
 
-One run: a flat patch (3 rings, L = 30 mm, Kh = Km = k, node mass m, damping ratio 0.5 for a
-home spring: D = sqrt(k m)) pressed at its centre to `depth` at `speed`, then held; stepped
+One run: a flat patch (3 rings, L = 30 mm, Kh = k, Km = q k with q = 1 unless given, node
+mass m, damping ratio 0.5 for a home spring: D = sqrt(k m)) pressed at its centre to `depth` at `speed`, then held; stepped
 with `h` by one integrator. Judged: finite state; energy and peak force bounded. The bounds
 allow for inertia: a fast press on heavy nodes reaches depth before the rest of the mesh has
 moved, so the held node can feel up to the "pinned" force (every other node still at rest),
@@ -26,21 +26,22 @@ FORCE_MARGIN = 0.1  # [N]
 _STATIC = {}
 
 
-def patch(k, m):
+def patch(k, m, q=1.0):
     v, f = flat_patch(3, L)
-    return make_mesh(v, f, kh=k, km=k, mass=m, damping=float(np.sqrt(k * m)),
+    return make_mesh(v, f, kh=k, km=q * k, mass=m, damping=float(np.sqrt(k * m)),
                      source='stability')
 
 
-def static(k, depth):
+def static(k, depth, q=1.0):
     """(static force [N], static energy [J], pinned force [N], pinned energy [J]).
 
     Static: the equilibrium. Pinned: only the held node moved, every other at rest. With
-    Kh = Km = k neither shape depends on k, so all four are k / 60 times those at 60 N/m.
+    Km = q Kh neither shape depends on Kh = k, so all four are k / 60 times those at
+    Kh = 60 N/m.
     """
-    key = round(depth, 12)
+    key = (round(depth, 12), q)
     if key not in _STATIC:
-        mesh = patch(60.0, 1e-3)
+        mesh = patch(60.0, 1e-3, q)
         f, res = press_force(mesh, 0, depth)
         m = mesh.copy()
         m.node_pos = res.pos
@@ -52,11 +53,11 @@ def static(k, depth):
     return tuple(v * k / 60.0 for v in _STATIC[key])
 
 
-def run(k, m, h, depth, speed, method, *, max_steps=1500, substeps=None):
+def run(k, m, h, depth, speed, method, *, max_steps=1500, substeps=None, q=1.0):
     """Press and hold; return a dict of the verdicts and measurements."""
-    mesh = patch(k, m)
+    mesh = patch(k, m, q)
     stepper = Stepper(mesh, h, method=method, substeps=substeps)
-    f_static, u_static, f_pinned, u_pinned = static(k, depth)
+    f_static, u_static, f_pinned, u_pinned = static(k, depth, q)
     # The stylus drives the held node at `speed`: its kinetic energy is input, not growth.
     f_bound = max(f_static, f_pinned)
     u_bound = max(u_static, u_pinned) + 0.5 * m * speed ** 2

@@ -43,13 +43,24 @@ def test_node_short_run_exits_zero(node):
     assert result.returncode == 0, result.stderr
 
 
+def wait_in_graph(context, names, timeout_s=90.0):
+    """Wait until every node name in `names` is in the ROS graph (a loaded machine can take
+    seconds to get there; a fixed sleep would signal it before its main() runs)."""
+    import rclpy
+    probe = rclpy.create_node('graph_probe', context=context)
+    try:
+        return wait_for(lambda: set(names) <= set(probe.get_node_names()),
+                        timeout_s=timeout_s, period_s=0.05)
+    finally:
+        probe.destroy_node()
+
+
 @pytest.mark.dds
 @pytest.mark.parametrize('node', ['device_driver', 'simulation'])
-def test_node_exits_zero_on_sigint(node):
+def test_node_exits_zero_on_sigint(node, ros_context):
     proc = start([executable(node)])
-    # Give rclpy time to install its signal handler: wait for the node's log-free start.
-    assert not wait_for(lambda: proc.poll() is not None, timeout_s=2.0), proc.communicate()
-    code, _out, err = stop(proc)
+    assert wait_in_graph(ros_context, [node]), proc.communicate()
+    code, _out, err = stop(proc, timeout_s=60.0)
     assert code == 0, err
 
 
@@ -58,8 +69,9 @@ def test_node_exits_zero_on_sigint(node):
 def test_ctrl_c_at_any_moment_of_start_up_ends_the_process(node):
     """A Ctrl-C at any moment from exec to shutdown ends the process, never "runs on" (a
     node that logs ready after it). Once our code runs (the node's main()) the exit is 0
-    with no traceback through it; before that Python's own default applies: death by
-    SIGINT, or KeyboardInterrupt out of the interpreter's start-up (exit 1)."""
+    with no traceback through it; before that (the interpreter's start-up, the imports of
+    the console script) Python's own default applies: death by SIGINT, or
+    KeyboardInterrupt out of the interpreter's start-up (exit 1)."""
     import signal
     for delay in (0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.45, 0.6, 0.8, 1.2):
         proc = start([executable(node)])
@@ -67,8 +79,9 @@ def test_ctrl_c_at_any_moment_of_start_up_ends_the_process(node):
         # The 60 s allow for a loaded machine's shutdown; a lost signal never ends.
         code, _out, err = stop(proc, timeout_s=60.0)
         assert code != -signal.SIGKILL, f'Ctrl-C at {delay} s was lost: {err[-2000:]}'
-        # A traceback through the package's files means our code let it through.
-        ours = re.search(r'hapticsub_ros/[^"]*", line \d+, in ', err) is not None
+        # A traceback through a function of the package means our code let it through
+        # (one that ends in a module's import, before main() runs, is Python's default).
+        ours = re.search(r'hapticsub_ros/[^"]*", line \d+, in (?!<module>)', err) is not None
         before_ours = code == -signal.SIGINT or (code == 1 and 'KeyboardInterrupt' in err)
         assert code == 0 or (before_ours and not ours), (delay, code, err[-2000:])
         assert 'Traceback' not in err or not ours, (delay, err[-2000:])

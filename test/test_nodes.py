@@ -97,10 +97,13 @@ def press_session(tmp_path_factory):
     context = Context()
     rclpy.init(context=context)
     listener = Listener(context)
-    bag = tmp_path_factory.mktemp('rec') / 'session'
-    sim = start(node('simulation', record_bag=str(bag)))
+    folder = tmp_path_factory.mktemp('rec')
+    bag = folder / 'session'
+    # A deep pose queue: a loaded machine delays steps but loses no pose to the queue.
+    sim = start(node('simulation', record_bag=str(bag), pose_queue_depth=5000))
     wait_ready(sim)
-    drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.6, hold_s=0.4))
+    drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.6, hold_s=0.4,
+                     stats_file=str(folder / 'driver.json')))
     graph = {}
 
     def running():
@@ -114,6 +117,8 @@ def press_session(tmp_path_factory):
         codes = {'device_driver': stop(drv), 'simulation': stop(sim)}
         listener.close()
         rclpy.try_shutdown(context=context)
+    import json
+    listener.driver = json.loads((folder / 'driver.json').read_text())
     return listener, graph, codes, bag
 
 
@@ -135,10 +140,17 @@ def test_every_node_exits_zero(press_session):
 
 
 def test_each_wrench_carries_the_stamp_of_a_pose(press_session):
-    listener, _graph, _codes, _bag = press_session
-    pose_stamps = {(s, n) for s, n, _ in listener.poses}
-    assert len(listener.wrenches) > 1000
-    assert all((s, n) in pose_stamps for s, n, _ in listener.wrenches)
+    """Every wrench answers a pose the simulation stepped on (its bag), and the whole press
+    was played: counts are relative to what the driver sent (a loaded machine runs the
+    1 kHz timer slower; that is no failure of the stamps)."""
+    from hapticsub_ros.bags import read_frames
+    listener, _graph, _codes, bag = press_session
+    frames = read_frames(str(bag))
+    stepped = {int(t) for t in frames['stamp_ns']}
+    assert all(s * 1_000_000_000 + n in stepped for s, n, _ in listener.wrenches)
+    assert len(listener.wrenches) >= 0.9 * listener.driver['poses']
+    assert frames['depth'].max() == pytest.approx(0.015, rel=0.01)  # the full press ...
+    assert frames['contact'][-1] == -1                              # ... and its release
 
 
 def test_press_wrenches_are_what_the_offline_core_computes(press_session):
@@ -156,11 +168,14 @@ def test_press_wrenches_are_what_the_offline_core_computes(press_session):
     peak = max(np.linalg.norm(f) for f in offline.values())
     errors = [np.linalg.norm(force - offline[s * 1_000_000_000 + n])
               for s, n, force in listener.wrenches]
-    assert peak > 1.0 and len(errors) > 0.9 * len(offline) > 900
+    assert peak > 1.0 and len(errors) > 0.9 * len(offline)
     assert max(errors) < 1e-9 * peak
     assert sim.counters.subdivisions == 1 and sim.counters.coarsenings == 1
-    # The press itself: its hold at x/L = 0.5 felt the coarse mesh's 1.279 N (to 1%).
-    assert peak == pytest.approx(1.279, rel=0.01)
+    # The press itself: the end of its hold at x/L = 0.5 (settled; the peak may overshoot
+    # when a loaded driver sends fewer, larger steps) felt the coarse mesh's 1.279 N.
+    held = np.flatnonzero(frames['depth'] >= frames['depth'].max() * (1 - 1e-9))
+    assert np.linalg.norm(offline[int(frames['stamp_ns'][held[-1]])]) == \
+        pytest.approx(1.279, rel=0.01)
 
 
 def test_simulation_records_every_step_and_its_bag_replays(press_session):
@@ -168,7 +183,8 @@ def test_simulation_records_every_step_and_its_bag_replays(press_session):
     from hapticsub_ros.session import replay
     listener, _graph, _codes, bag = press_session
     frames = read_frames(str(bag))
-    assert len(frames['stamp_ns']) >= len(listener.wrenches) > 1000
+    assert len(frames['stamp_ns']) >= len(listener.wrenches)
+    assert len(frames['stamp_ns']) >= 0.9 * listener.driver['poses']
     result = replay(str(bag))
     assert result['first_bad'] is None, result
 
@@ -359,7 +375,8 @@ def test_press_across_a_lab_network_of_two_hosts(lab_network, tmp_path):
                                 env=dict(env, ROS_STATIC_PEERS=peer), stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
 
-    sim = in_ns(ns_sim, ip_dev, node('simulation', stats_file=str(tmp_path / 'sim.json')))
+    sim = in_ns(ns_sim, ip_dev, node('simulation', stats_file=str(tmp_path / 'sim.json'),
+                                     pose_queue_depth=5000))
     wait_ready(sim)
     drv = in_ns(ns_dev, ip_sim, node('device_driver', ramp_s=0.5, hold_s=0.3,
                                      wait_timeout_s=30.0, stats_file=str(stats)))
@@ -371,24 +388,28 @@ def test_press_across_a_lab_network_of_two_hosts(lab_network, tmp_path):
     assert code_drv == 0 and code_sim == 0, err_sim[-2000:]
     import json
     data = json.loads(stats.read_text())
-    assert data['wrenches'] > 0.9 * data['poses'] > 900
-    assert len(data['round_trip_us']) > 900
+    steps = json.loads((tmp_path / 'sim.json').read_text())['steps']
+    # What was sent, stepped and answered, relative to each other (a loaded machine sends
+    # fewer poses in the script's time; none of them may be lost on the way).
+    assert data['wrenches'] <= steps <= data['poses']
+    assert data['answered'] == data['wrenches'] == len(data['round_trip_us'])
+    assert data['wrenches'] >= 0.9 * data['poses'] > 0
     # The default press holds x/L = 0.5: the coarse static force there is 1.279 N.
     assert data['peak_wrench_n'] == pytest.approx(1.279, rel=0.02)
 
 
-def test_bringup_stops_every_node_on_ctrl_c():
+def test_bringup_stops_every_node_on_ctrl_c(ros_context):
+    from test_executables import wait_in_graph
     proc = subprocess.Popen([executable('hapticsub'), 'bringup'], env=dict(os.environ),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = []
-    for line in proc.stdout:
-        lines.append(line)
-        if '[device_driver]' in line or 'ready:' in line:
-            break
-    time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
-    text = ''.join(lines) + out
+    try:
+        # Both nodes in the graph, not a fixed sleep: under load the driver may still be
+        # importing half a second after the simulation is ready.
+        assert wait_in_graph(ros_context, ['simulation', 'device_driver'])
+    finally:
+        proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    text = out
     assert "[bringup] stopped: {'device_driver': 0, 'simulation': 0}" in text, text[-3000:]
     assert proc.returncode == 0  # Ctrl-C is the normal way to end a bring-up
 
@@ -518,3 +539,102 @@ def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_co
     errors = np.linalg.norm(live['force'] - original['force'][matched], axis=1) / peak
     assert settled.mean() > 0.5
     assert np.median(errors) < 1e-3 and errors[settled].max() < 1e-4
+
+
+def _send_poses(pub, spin, tips, stamps_ns, *, period_s=0.001):
+    """Publish PoseStamped tips with the given stamps (the test's own clock: what the
+    simulation sees does not depend on how fast this machine runs the loop)."""
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PoseStamped
+    for tip, stamp in zip(tips, stamps_ns):
+        msg = PoseStamped()
+        msg.header.stamp = Time(sec=int(stamp // 1_000_000_000),
+                                nanosec=int(stamp % 1_000_000_000))
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, tip)
+        msg.pose.orientation.w = 1.0
+        pub.publish(msg)
+        time.sleep(period_s)
+        spin()
+
+
+def test_a_stylus_jump_over_dds_reanchors_and_the_tissue_answers_again(ros_context,
+                                                                       tmp_path):
+    """Issue 11: pressed at (0, 0, -5 mm) for 1 s, then the stylus shows up 8 cm away. The
+    simulation used to answer no pose after that. Now the jump is confirmed by the poses
+    that follow and the simulation re-anchors: it answers again at once, with no force
+    until the tip has been outside the tissue, then the press at the new place is felt.
+    Then a stroke at 1 m/s with 60 ms of poses lost: every pose after the gap is answered.
+    Counted in the stats file and logged once."""
+    import json
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    tester = rclpy.create_node('jump_sender', context=ros_context)
+    qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                     history=HistoryPolicy.KEEP_LAST, depth=5000)
+    pub = tester.create_publisher(PoseStamped, 'stylus/pose', qos)
+    wrenches = {}
+    tester.create_subscription(
+        WrenchStamped, 'tissue/wrench',
+        lambda m: wrenches.__setitem__(m.header.stamp.sec * 1_000_000_000
+                                       + m.header.stamp.nanosec,
+                                       np.array([m.wrench.force.x, m.wrench.force.y,
+                                                 m.wrench.force.z])), qos)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(tester)
+    spin = lambda: executor.spin_once(timeout_sec=0.0)  # noqa: E731
+    stats = tmp_path / 'sim.json'
+    sim = start(node('simulation', stats_file=str(stats), pose_queue_depth=5000))
+    wait_ready(sim)
+    phases = {}
+    t0 = 100 * 1_000_000_000
+
+    def phase(name, tips):
+        start_ns = t0 + 1_000_000 * sum(len(p) for p in phases.values())
+        stamps = [start_ns + 1_000_000 * k for k in range(len(tips))]
+        phases[name] = stamps
+        _send_poses(pub, spin, tips, stamps)
+    try:
+        assert wait_for(lambda: pub.get_subscription_count() > 0, timeout_s=30, spin=spin)
+        assert wait_for(lambda: tester.count_publishers('tissue/wrench') > 0, timeout_s=30,
+                        spin=spin)
+        press = [(0.0, 0.0, 1e-3 - 6e-3 * min(1.0, k / 300)) for k in range(1000)]
+        phase('press', press)
+        far = np.array([0.08, 0.0, -0.005])
+        phase('jumped', [far] * 300)
+        phase('lift', [far + [0.0, 0.0, 0.005 + 0.005 * min(1.0, k / 20)] for k in range(50)])
+        phase('press_again', [far + [0.0, 0.0, 0.01 - 0.015 * min(1.0, k / 300)]
+                              for k in range(600)])
+        # The stroke: 1 m/s along y from the pressed point, 60 ms of it lost on the way.
+        stroke = [far + [0.0, 1e-3 * k, 0.0] for k in range(100)]
+        phase('stroke', stroke[:20])
+        phases['lost'] = [phases['stroke'][-1] + 1_000_000 * (k + 1) for k in range(60)]
+        start_ns = phases['lost'][-1] + 1_000_000
+        phases['after_gap'] = [start_ns + 1_000_000 * k for k in range(20)]
+        _send_poses(pub, spin, stroke[80:], phases['after_gap'])
+        last = phases['after_gap'][-1]
+        listen = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
+        wait_for(lambda: last in wrenches, timeout_s=10, spin=listen)
+    finally:
+        code, _out, err = stop(sim)
+        executor.shutdown()
+        tester.destroy_node()
+    assert code == 0, err
+    data = json.loads(stats.read_text())
+    assert data['reanchors'] == 1 and data['jumps'] == 2, data
+    assert err.count('re-anchored at') == 1, err[-3000:]
+    force = lambda stamps: [np.linalg.norm(wrenches[s]) for s in stamps if s in wrenches]  # noqa
+    pressed = force(phases['press'])[-1]
+    assert pressed > 0.2
+    jumped = force(phases['jumped'])
+    # Two poses dropped as a jump, then answers again, with no force (released, inside).
+    assert len(jumped) >= 0.9 * 298 and phases['jumped'][0] not in wrenches
+    assert max(jumped) == 0.0
+    again = force(phases['press_again'])
+    assert max(np.abs(np.diff(again))) < 0.05 * pressed   # no impulse at the new contact
+    assert again[-1] > 0.5 * pressed
+    # Every pose after the 60 ms gap at 1 m/s that reached the simulation was answered.
+    assert data['dropped_inputs'] == 2, data
+    assert len(force(phases['after_gap'])) >= 18

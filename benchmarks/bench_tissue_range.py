@@ -1,0 +1,119 @@
+"""Calibration across the tissue range: each case's table, report and offline press.
+
+Run:  .venv/bin/python benchmarks/bench_tissue_range.py [--out docs/benchmarks/stability.md]
+
+For every case of benchmarks/tissue_range.py (Km / Kh 1e-3..1e3, stiffness to 1e5 N/m, node
+mass 1e-6..1 kg, element size 1..100 mm) on the paper's flat patch (127 nodes, 2-ring
+subdivision, per-node factors and 3 sampled nodes, as the shipped scene): the time of
+`hapticsub calibrate` with `--report`, the Newton iterations of its equilibrium solves, the
+largest force error of the written table against the coarse mesh (2 rings, every 5th grid
+point, solved afresh), the report's points without a solution, and an offline press session
+(`hapticsub make-session --trajectory press`). The section is written into the stability
+page (replacing an older one).
+"""
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from benchmarks.common import machine  # noqa: E402
+from benchmarks.tissue_range import CASES, constants, write_case  # noqa: E402
+
+SECTION = '## Calibration across the tissue range'
+
+
+class NewtonCounter:
+    """Counts the solves and Newton iterations of statics.solve_static (patched in)."""
+
+    def __init__(self):
+        import hapticsub_ros.core.calibration as calibration
+        self.module, self.original = calibration, calibration.solve_static
+        self.solves = self.iterations = 0
+        calibration.solve_static = self
+
+    def __call__(self, *args, **kwargs):
+        result = self.original(*args, **kwargs)
+        self.solves += 1
+        self.iterations += result.iterations
+        return result
+
+
+def run_case(case, folder):
+    from hapticsub_ros.calibration_job import calibrate_tissue
+    from hapticsub_ros.core.calibration import Calibrator, check_force
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.lut import LookupTable
+    from hapticsub_ros.session import make_session
+    tissue, scene = write_case(folder, case)
+    counter = NewtonCounter()
+    t0 = time.perf_counter()
+    calibrate_tissue(tissue, scene, report_dir=os.path.join(folder, f'{case}_report'),
+                     log=lambda *_: None)
+    seconds = time.perf_counter() - t0
+    counter.module.solve_static = counter.original
+    sc, ti = load_scene(scene), load_tissue(tissue)
+    coarse = sc.build_mesh(ti)
+    lut = LookupTable.for_scene(ti, sc.name)
+    cal = Calibrator(coarse, sc.contact_node)
+    grid = lut.grid[::5]
+    errors = [abs(check_force(cal, 2, x, *lut(2, x, 6)) / f - 1.0)
+              for x, f in zip(grid, cal.coarse_force(grid))]
+    summary = open(os.path.join(folder, f'{case}_report', 'summary.md')).read()
+    nan_points = sum(int(line.split(' at ')[1].split(' point')[0])
+                     for line in summary.splitlines() if line.startswith('- no solution'))
+    bag = os.path.join(folder, f'{case}_press')
+    steps = make_session(bag, scene, trajectory='press')
+    from hapticsub_ros.bags import read_frames
+    forces = np.linalg.norm(read_frames(bag)['force'], axis=1)
+    return {'seconds': seconds, 'solves': counter.solves, 'iterations': counter.iterations,
+            'max_error': max(errors), 'nan_points': nan_points, 'steps': steps,
+            'finite': bool(np.isfinite(forces).all()), 'peak': float(forces.max())}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--out', default='docs/benchmarks/stability.md')
+    parser.add_argument('--cases', nargs='*', default=list(CASES))
+    args = parser.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in args.cases:
+            r = run_case(case, tmp)
+            c = constants(case)
+            rows.append(f"| {case} | {c['home_stiffness']:g} | {c['mesh_stiffness']:g} | "
+                        f"{c['node_mass']:g} | {c['element_size'] * 1e3:g} | "
+                        f"{r['seconds']:.1f} | {r['solves']} | "
+                        f"{r['iterations'] / max(r['solves'], 1):.1f} | "
+                        f"{r['max_error'] * 100:.3f}% | {r['nan_points']} | "
+                        f"{'yes' if r['finite'] else '**NO**'} ({r['steps']} steps, peak "
+                        f"{r['peak']:.4g} N) |")
+            print(rows[-1], flush=True)
+    text = '\n'.join([
+        SECTION, '',
+        'Command: `.venv/bin/python benchmarks/bench_tissue_range.py`', '',
+        f'Machine: {machine()}. Each case changes one thing from the paper\'s constants '
+        '(benchmarks/tissue_range.py) on the paper\'s flat patch (127 nodes, 2 rings, node '
+        'factors, 3 sampled nodes). Time: `hapticsub calibrate --report` (table for 1-3 '
+        'rings, per-node factors, sampled-node checks, then the report\'s eq. 5, K\'h '
+        'unchanged, four ratios and the shape study). Newton: equilibrium solves and '
+        'iterations per solve (statics.solve_static). Table error: the written 2-ring table '
+        'against the coarse force, solved afresh, every 5th grid point. No solution: report '
+        'points that are NaN with their reason (eq. 5 at small x/L, where no K\'m reaches '
+        'the coarse force). Press: `hapticsub make-session --trajectory press`.', '',
+        '| case | Kh [N/m] | Km [N/m] | m [kg] | L [mm] | time [s] | solves | Newton its '
+        '| table force error | no solution | press finite |',
+        '| --- ' * 11 + '|', *rows, ''])
+    page = open(args.out).read() if os.path.exists(args.out) else ''
+    if SECTION in page:
+        page = page[:page.index(SECTION)].rstrip() + '\n\n'
+    with open(args.out, 'w') as fh:
+        fh.write(page + text)
+    print(text)
+
+
+if __name__ == '__main__':
+    main()
