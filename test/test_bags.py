@@ -171,7 +171,17 @@ def test_a_killed_recorder_loses_at_most_the_last_segment(tmp_path):
     proc = subprocess.Popen([sys.executable, '-c', CRASHER, str(bag)], stdout=subprocess.PIPE,
                             text=True)
     assert proc.stdout.readline().strip() == 'written'
-    time.sleep(0.8)
+
+    def closed_frames():  # what the closed segments hold so far (the writer goes on)
+        try:
+            return len(read_frames(str(bag))['stamp_ns'])
+        except Exception:  # noqa: BLE001 - a segment being opened right now
+            return 0
+    # Kill once 200 frames are on disk in closed segments, however slow the machine: a
+    # fixed sleep was a bet on how many 0.25 s segments a loaded child had closed.
+    deadline = time.monotonic() + 120
+    while closed_frames() < 200 and time.monotonic() < deadline:
+        time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait(10)
     frames = read_frames(str(bag))

@@ -222,6 +222,25 @@ def test_node_and_offline_tool_write_identical_files(tmp_path):
     assert 'small_patch' in load_tissue(str(node)).lut
 
 
+@pytest.mark.slow
+def test_the_readme_calibration_command_with_its_report_completes(tmp_path):
+    """Issue 11: the README's command wrote the table, then crashed in the report's eq. 5
+    solve on another CPU (a Newton tolerance at the round-off floor). Run as a user types
+    it; the written table equals the shipped one to 1e-8 (the shipped files were made by
+    the earlier stopping rule: the tables agree to its precision)."""
+    out, report = tmp_path / 'T.yaml', tmp_path / 'report'
+    result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', 'paper_default',
+                             '--scene', 'flat_patch', '--output', str(out), '--report',
+                             str(report)], capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert 'Traceback' not in result.stderr
+    assert (report / 'summary.md').exists() and (report / 'figure7.png').exists()
+    written = load_tissue(str(out)).lut['flat_patch']
+    shipped = load_tissue('paper_default').lut['flat_patch']
+    for k in (1, 2, 3):
+        np.testing.assert_allclose(written.kh_scale[k], shipped.kh_scale[k], rtol=1e-8)
+
+
 @pytest.mark.dds
 def test_calibration_node_exits_non_zero_naming_a_bad_file(tmp_path):
     bad = tmp_path / 'bad.yaml'

@@ -208,3 +208,24 @@ def test_bag_backend_names_a_missing_bag():
     from hapticsub_ros.devices.bag import BagStylus
     with pytest.raises(BagError, match='no such bag folder'):
         BagStylus('/nonexistent/bag')
+
+
+def test_a_lowered_clamp_holds_at_the_next_update_not_only_for_the_next_wrench():
+    """Issue 12: max_force_n := 0.5 was accepted at run time and the device kept getting
+    1.28 N. The clamp now holds for the force being commanded, at once; a new timeout and
+    ramp change when and how fast a stale force goes to zero."""
+    cmd = ForceCommand(max_force=8.0, timeout_s=0.05, ramp_s=0.1)
+    ms = 1_000_000
+    for k in range(200):
+        cmd.set_wrench((0.0, 0.0, 1.28), k * ms)
+        out = cmd.update(k * ms)
+    assert np.linalg.norm(out) == pytest.approx(1.28)
+    cmd.configure(max_force=0.5)
+    assert np.linalg.norm(cmd.update(200 * ms)) <= 0.5 + 1e-12
+    cmd.set_wrench((0.0, 0.0, 1.28), 201 * ms)
+    assert np.linalg.norm(cmd.update(201 * ms)) <= 0.5 + 1e-12
+    cmd.configure(timeout_s=0.5, ramp_s=0.2)   # the last wrench at 201 ms
+    assert np.linalg.norm(cmd.update(650 * ms)) == pytest.approx(0.5)   # not stale yet
+    cmd.update(702 * ms)                                                # stale from here
+    assert np.linalg.norm(cmd.update(760 * ms)) < 0.5                   # ramping
+    assert np.linalg.norm(cmd.update(905 * ms)) == 0.0                  # 0.2 s ramp done

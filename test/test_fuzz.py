@@ -52,8 +52,27 @@ def test_runtime_parameter_changes_are_judged_never_crash(name, value, in_contac
     assert isinstance(ok, bool) and (ok or reason)
     if name in ('rings', 'integrator', 'tissue'):
         assert not ok
-    if ok and name in ('stale_s', 'max_jump_m', 'max_force_n', 'mesh_rate_hz'):
+    if ok and name in ('stale_s', 'max_jump_m', 'max_force_n'):
         assert np.isfinite(float(value))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from([('float', 0.0, 100.0), ('float', None, None), ('int', -1, 6),
+                        ('int', None, None), ('string', None, None), ('bool', None, None)]),
+       st.one_of(st.floats(allow_nan=True), st.integers(), st.text(max_size=5),
+                 st.booleans(), st.none(), st.lists(st.integers(), max_size=3)))
+def test_any_parameter_value_is_judged_with_a_reason_never_a_crash(spec, value):
+    """Issue 12: an integer for a float parameter is accepted (as a float); anything else
+    of the wrong kind or out of range is refused with one line naming the parameter."""
+    from hapticsub_ros.nodes.params import check_value
+    ok, reason, used = check_value('p', value, spec)
+    kind, low, high = spec
+    assert ok or ("'p'" in reason and '\n' not in reason)
+    if ok and kind == 'float':
+        assert isinstance(used, float) and not isinstance(value, bool)
+        assert low is None or low <= used <= high
+    if ok and kind == 'int':
+        assert isinstance(used, int) and not isinstance(used, bool)
 
 
 yaml_values = st.recursive(

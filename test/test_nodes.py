@@ -441,12 +441,13 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(tester)
     stats = tmp_path / 'sim.json'
-    sim = start(node('simulation', stats_file=str(stats)))
+    sim = start(node('simulation', stats_file=str(stats), pose_queue_depth=1000))
     wait_ready(sim)
     spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
     try:
-        assert wait_for(lambda: pub.get_subscription_count() > 0, timeout_s=20, spin=spin)
-        time.sleep(0.5)
+        assert wait_for(lambda: pub.get_subscription_count() > 0, timeout_s=30, spin=spin)
+        assert wait_for(lambda: tester.count_publishers('tissue/wrench') > 0, timeout_s=30,
+                        spin=spin)
         good = [(0.0, 0.0, 0.001 - 0.0001 * k) for k in range(60)]
         bad = [(float('nan'), 0.0, 0.0), (0.0, float('inf'), 0.0), (0.0, 0.0, -5.0),
                (1e308, -1e308, 0.0)]
@@ -477,13 +478,15 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
         executor.shutdown()
         tester.destroy_node()
     assert code == 0, err
-    assert len(wrenches) > 30
+    import json
+    data = json.loads(stats.read_text())
+    # Relative to what reached the simulation and was stepped (best effort may lose a few).
+    assert data['steps'] > 30 and len(wrenches) >= 0.9 * data['steps']
     for w in wrenches:
         f = w.wrench.force
         assert all(np.isfinite([f.x, f.y, f.z]))
         assert w.header.stamp.nanosec in sent_good  # no answer to a bad pose
-    import json
-    assert 1 <= json.loads(stats.read_text())['malformed_poses'] <= 4  # best effort: may lose one
+    assert 1 <= data['malformed_poses'] <= 4  # best effort: may lose one
 
 
 def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_context,
@@ -638,3 +641,66 @@ def test_a_stylus_jump_over_dds_reanchors_and_the_tissue_answers_again(ros_conte
     # Every pose after the 60 ms gap at 1 m/s that reached the simulation was answered.
     assert data['dropped_inputs'] == 2, data
     assert len(force(phases['after_gap'])) >= 18
+
+
+def _set_parameters(node, spin, target, **values):
+    """Call `target`/set_parameters (rcl_interfaces/srv/SetParameters), as `ros2 param
+    set` does; returns the SetParametersResult list."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    client = node.create_client(SetParameters, f'{target}/set_parameters')
+    assert wait_for(client.service_is_ready, timeout_s=30, spin=spin)
+    future = client.call_async(SetParameters.Request(parameters=[
+        Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
+    assert wait_for(future.done, timeout_s=30, spin=spin)
+    node.destroy_client(client)
+    return future.result().results
+
+
+def test_a_new_force_clamp_set_over_the_parameter_service_holds_at_once(ros_context):
+    """Issue 12: `max_force_n := 0.5` through device_driver/set_parameters was accepted and
+    the commanded force stayed at 1.28 N. Now every echo of the commanded force computed
+    after the change (stamped by the driver) respects it; an integer is accepted for the
+    float parameter; a string and a read-only parameter are refused with the reason."""
+    listener = Listener(ros_context)
+    spin = lambda: listener.spin()  # noqa: E731
+    sim = start(node('simulation'))
+    wait_ready(sim)
+    drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.3, hold_s=60.0))
+    try:
+        assert listener.spin_until(
+            lambda: listener.commands and listener.commands[-1][1] > 1.0, 60.0)
+        results = _set_parameters(listener.node, spin, '/device_driver', max_force_n=0.5)
+        assert results[0].successful, results[0].reason
+        changed = time.time()   # the driver stamps its echo with the same (system) clock
+        listener.spin(0.5)
+        after = [f for t, f in listener.commands if t > changed]
+        assert len(after) >= 5 and max(after) <= 0.5 + 1e-9, after[:10]
+        results = _set_parameters(listener.node, spin, '/device_driver', max_force_n=1)
+        assert results[0].successful, results[0].reason
+        changed = time.time()
+        listener.spin(0.5)
+        after = [f for t, f in listener.commands if t > changed]
+        assert max(after) == pytest.approx(1.0, abs=1e-9)   # pressing at 1.28 N, clamped
+        bad = _set_parameters(listener.node, spin, '/device_driver', max_force_n='lots')
+        assert not bad[0].successful and 'max_force_n' in bad[0].reason
+        read_only = _set_parameters(listener.node, spin, '/device_driver', rate_hz=500.0)
+        assert not read_only[0].successful
+    finally:
+        code, _out, err = stop(drv)
+        stop(sim)
+        listener.close()
+    assert code == 0, err
+
+
+def test_integer_literals_start_the_nodes_and_bad_values_are_one_line():
+    """Issue 12: `-p run_duration_s:=600` and `-p max_force_n:=5` ended the nodes with a
+    traceback; `-p rings:=-3` started silently with the scene's rings."""
+    ok = subprocess.run(node('device_driver', max_force_n=5, run_duration_s=1),
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    bad = subprocess.run(node('simulation', rings=-3), capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 1 and 'Traceback' not in bad.stderr
+    assert "'rings'" in bad.stderr or 'rings' in bad.stderr.splitlines()[-1], bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr

@@ -383,7 +383,6 @@
             grid_points: 17
             rings: 2
             classes: 11
-            uncorrected: []
             nodes: 90
             factor_range: [0.9854541496672826, 1.0005316979390022]
           sampled_node_max_force_error:
@@ -1437,7 +1436,6 @@
             grid_points: 17
             rings: 2
             classes: 36
-            uncorrected: []
             nodes: 290
             factor_range: [0.9841268334874416, 1.0172296792326807]
           sampled_node_max_force_error:
@@ -1548,7 +1546,6 @@
             grid_points: 17
             rings: 2
             classes: 115
-            uncorrected: []
             nodes: 218
             factor_range: [0.905226923053286, 1.0319482305442917]
           sampled_node_max_force_error:

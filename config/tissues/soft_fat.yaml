@@ -383,7 +383,6 @@
             grid_points: 17
             rings: 2
             classes: 11
-            uncorrected: []
             nodes: 90
             factor_range: [0.9941749962978562, 1.0003129442850451]
           sampled_node_max_force_error:
@@ -1427,7 +1426,6 @@
             grid_points: 17
             rings: 2
             classes: 36
-            uncorrected: []
             nodes: 290
             factor_range: [0.9878616530837212, 1.013398541767479]
           sampled_node_max_force_error:
@@ -1538,7 +1536,6 @@
             grid_points: 17
             rings: 2
             classes: 115
-            uncorrected: []
             nodes: 218
             factor_range: [0.9256096245028083, 1.0250970193825537]
           sampled_node_max_force_error:

@@ -383,7 +383,6 @@
             grid_points: 17
             rings: 2
             classes: 11
-            uncorrected: []
             nodes: 90
             factor_range: [0.972387699168118, 1.0008264854728308]
           sampled_node_max_force_error:
@@ -1437,7 +1436,6 @@
             grid_points: 17
             rings: 2
             classes: 36
-            uncorrected: []
             nodes: 290
             factor_range: [0.9811005300285197, 1.0225246973555084]
           sampled_node_max_force_error:
@@ -1548,7 +1546,6 @@
             grid_points: 17
             rings: 2
             classes: 115
-            uncorrected: []
             nodes: 218
             factor_range: [0.8880224931230927, 1.0371910046138395]
           sampled_node_max_force_error:

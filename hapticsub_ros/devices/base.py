@@ -74,18 +74,33 @@ class ForceCommand:
         self.clamped = 0
         self.dropped = 0
 
+    def configure(self, *, max_force=None, timeout_s=None, ramp_s=None):
+        """Change the clamp [N], the stale timeout [s] or the ramp [s] while running. A
+        lower clamp applies to the force being commanded at the next `update`, not only to
+        the next wrench."""
+        if max_force is not None:
+            self.max_force = float(max_force)
+            self._target = self._clamp(*self._target, count=False)
+        if timeout_s is not None:
+            self.timeout_ns = int(timeout_s * 1e9)
+        if ramp_s is not None:
+            self.ramp_ns = max(1, int(ramp_s * 1e9))
+
+    def _clamp(self, fx, fy, fz, *, count=True):
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if norm > self.max_force:
+            k = self.max_force / norm
+            fx, fy, fz = fx * k, fy * k, fz * k
+            self.clamped += count
+        return fx, fy, fz
+
     def set_wrench(self, force, now_ns):
         """A new wrench from the simulation; non-finite ones are dropped and counted."""
         fx, fy, fz = (float(v) for v in force)
         if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
             self.dropped += 1
             return
-        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-        if norm > self.max_force:
-            k = self.max_force / norm
-            fx, fy, fz = fx * k, fy * k, fz * k
-            self.clamped += 1
-        self._target = (fx, fy, fz)
+        self._target = self._clamp(fx, fy, fz)
         self.last_wrench_ns = now_ns
         self.stale_since_ns = None
 
@@ -114,6 +129,9 @@ class ForceCommand:
                 k = limit / norm
                 sx, sy, sz = sx * k, sy * k, sz * k
             out = (out[0] + sx, out[1] + sy, out[2] + sz)
+        # The clamp holds at once, also after it was lowered at run time: never more force
+        # than max_force, rate limit or not (a lower force is never the unsafe direction).
+        out = self._clamp(*out, count=False)
         self._out = out
         self.last_update_ns = now_ns
         self.output = np.array(out)

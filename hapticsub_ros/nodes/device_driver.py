@@ -157,6 +157,21 @@ def make_node():
             self.stalls, self.longest_stall_ms = 0, 0.0
             self.create_timer(1.0 / self.rate_hz, self.tick)
             self.create_timer(1.0, self.publish_diagnostics)
+            self.add_on_set_parameters_callback(self.on_parameters)
+
+        def on_parameters(self, params):
+            """The safety values take effect at the next tick (docs/safety.md); read-only
+            parameters are refused by rclpy with the reason."""
+            from rcl_interfaces.msg import SetParametersResult
+            from hapticsub_ros.nodes.params import check_changes
+            ok, reason = check_changes(self, params)
+            if not ok:
+                return SetParametersResult(successful=False, reason=reason)
+            keys = {'max_force_n': 'max_force', 'wrench_timeout_s': 'timeout_s',
+                    'ramp_down_s': 'ramp_s'}
+            self.command.configure(**{keys[p.name]: float(p.value) for p in params
+                                      if p.name in keys})
+            return SetParametersResult(successful=True)
 
         def ready(self):
             """A finite script starts once the simulation (and recorders) are matched, so

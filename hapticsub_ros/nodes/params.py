@@ -1,13 +1,88 @@
-"""Parameter declaration helpers: every parameter declared once, with a descriptor."""
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+"""Parameter declaration helpers: every parameter declared once, with a descriptor.
+
+`declare` records each parameter's kind and range on the node (`node.parameter_specs`), so
+that one check (`check_value`) serves the start-up value and every run-time change: a float
+parameter takes an integer literal (`-p max_force_n:=5`, `ros2 param set ... 5`), a value of
+the wrong kind or out of range gets one line naming the parameter and what is allowed.
+"""
+import math
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+
+def _kind(default):
+    if isinstance(default, bool):
+        return 'bool'
+    if isinstance(default, int):
+        return 'int'
+    if isinstance(default, float):
+        return 'float'
+    if isinstance(default, str):
+        return 'string'
+    return 'list'
+
+
+def check_value(name, value, spec):
+    """(ok, reason, value as the node uses it) for `value` of the parameter `name`."""
+    kind, low, high = spec
+    if kind == 'float':
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                not math.isfinite(value):
+            return False, f"parameter '{name}' must be a finite number, got {value!r}", value
+        value = float(value)
+    elif kind == 'int':
+        if isinstance(value, bool) or not isinstance(value, int):
+            return False, f"parameter '{name}' must be an integer, got {value!r}", value
+    elif kind == 'bool' and not isinstance(value, bool):
+        return False, f"parameter '{name}' must be true or false, got {value!r}", value
+    elif kind == 'string' and not isinstance(value, str):
+        return False, f"parameter '{name}' must be a string, got {value!r}", value
+    if low is not None and not low <= value <= high:
+        return False, f"parameter '{name}' must be in [{low:g}, {high:g}], got {value!r}", value
+    return True, '', value
 
 
 def declare(node, name, default, description, *, low=None, high=None, read_only=False):
-    """Declare `name` with a ParameterDescriptor and return its current value."""
-    desc = ParameterDescriptor(description=description, read_only=read_only)
-    if low is not None and isinstance(default, float):
+    """Declare `name` with a ParameterDescriptor and return its checked current value.
+
+    Float parameters are dynamically typed so that an integer literal is accepted (rclpy
+    refuses it otherwise, with a traceback at start-up); their range is then enforced here
+    rather than by rclpy, which checks a float range on floats only. A bad value raises
+    SystemExit with one line naming the parameter and what is allowed.
+    """
+    kind = _kind(default)
+    desc = ParameterDescriptor(description=description, read_only=read_only,
+                               dynamic_typing=kind == 'float')
+    if low is not None and kind == 'float':
         desc.floating_point_range = [FloatingPointRange(from_value=low, to_value=high)]
-    return node.declare_parameter(name, default, desc).value
+    elif low is not None and kind == 'int':
+        desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+    spec = (kind, low, high)
+    if not hasattr(node, 'parameter_specs'):
+        node.parameter_specs = {}
+    node.parameter_specs[name] = spec
+    try:
+        value = node.declare_parameter(name, default, desc).value
+    except Exception as exc:  # noqa: BLE001 - rclpy's type and range errors at start-up
+        raise SystemExit(f"parameter '{name}': {exc}") from None
+    ok, reason, value = check_value(name, value, spec)
+    if not ok:
+        raise SystemExit(reason)
+    return value
+
+
+def check_changes(node, params, in_contact=False):
+    """(ok, reason) for a run-time change of `params` (rclpy Parameters) on `node`."""
+    for p in params:
+        spec = getattr(node, 'parameter_specs', {}).get(p.name)
+        if spec is not None:
+            ok, reason, _value = check_value(p.name, p.value, spec)
+            if not ok:
+                return False, reason
+        ok, reason = check_runtime_change(p.name, p.value, in_contact)
+        if not ok:
+            return False, reason
+    return True, ''
 
 
 def declare_common(node):
@@ -34,7 +109,6 @@ RUNTIME = {
     # name: (low, high, allowed while in contact)
     'stale_s': (0.0, 10.0, True),
     'max_jump_m': (1e-4, 1.0, True),
-    'mesh_rate_hz': (0.1, 240.0, True),
     'max_force_n': (0.0, 100.0, True),
     'wrench_timeout_s': (1e-3, 10.0, True),
     'ramp_down_s': (1e-3, 10.0, True),

@@ -35,7 +35,8 @@ def load_simulator(node, declare):
     ro = dict(read_only=True)
     scene_name = declare(node, 'scene', 'flat_patch', 'scene name or file', **ro)
     tissue_name = declare(node, 'tissue', '', "tissue name or file ('' = scene's)", **ro)
-    rings = declare(node, 'rings', -1, 'rings to subdivide (-1 = scene)', **ro)
+    rings = declare(node, 'rings', -1, 'rings to subdivide (-1 = scene)', low=-1, high=6,
+                    **ro)
     integrator = declare(node, 'integrator', '', "integrator ('' = scene)", **ro)
     try:
         scene = load_scene(scene_name)
@@ -113,10 +114,8 @@ def make_node():
             best_effort = qos_profile_sensor_data
             self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench',
                                                     best_effort)
-            depth = declare(self, 'pose_queue_depth', 5, 'stylus/pose queue depth',
-                            read_only=True)
-            if not 1 <= depth <= 100_000:
-                raise SystemExit(f"parameter 'pose_queue_depth' must be 1..100000, got {depth}")
+            depth = declare(self, 'pose_queue_depth', 5, 'stylus/pose queue depth', low=1,
+                            high=100_000, read_only=True)
             pose_qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
                                   durability=DurabilityPolicy.VOLATILE)
             # Raw: the pose is read from its CDR bytes and the wrench published as bytes
@@ -188,11 +187,10 @@ def make_node():
 
         def on_parameters(self, params):
             from rcl_interfaces.msg import SetParametersResult
-            from hapticsub_ros.nodes.params import check_runtime_change
-            for p in params:
-                ok, reason = check_runtime_change(p.name, p.value, self.sim.contact >= 0)
-                if not ok:
-                    return SetParametersResult(successful=False, reason=reason)
+            from hapticsub_ros.nodes.params import check_changes
+            ok, reason = check_changes(self, params, self.sim.contact >= 0)
+            if not ok:
+                return SetParametersResult(successful=False, reason=reason)
             for p in params:
                 if p.name == 'stale_s':
                     self.stale_ns = int(p.value * 1e9)
