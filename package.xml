@@ -11,7 +11,13 @@
   <maintainer email="maintainers@hapticsub.invalid">hapticsub_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- One exec_depend per import of the package (rosdep keys); test/test_packaging.py reads
+       the imports and fails on one that is not declared. pyOpenHaptics is optional (the
+       openhaptics backend only) and has no rosdep key: `pip install pyOpenHaptics==1.0.1`. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
@@ -20,8 +26,12 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -44,3 +44,33 @@ class RateMeter:
         r = (self.count - self._last_count) / dt if dt > 0 else float('nan')
         self._last_ns, self._last_count = now_ns, self.count
         return r
+
+
+OK, WARN, ERROR = 0, 1, 2   # diagnostic_msgs/DiagnosticStatus levels
+
+
+def health(*, pose_rate_hz=None, expected_hz=None, missed=0, steps=0, wrench_stale=False,
+           stall_ms=0.0):
+    """(level, message) of one diagnostics period (the last second) from real thresholds.
+
+    - pose rate below 90% of the expected rate: WARN (below 50%: ERROR); a NaN or absent
+      rate (nothing to compare yet) is no verdict;
+    - more than 1% of the period's steps missed their deadline: WARN;
+    - the wrench is stale (the force is ramping to zero or held at zero): WARN;
+    - the loop stalled for more than 100 ms: ERROR.
+    """
+    level, reasons = OK, []
+    if pose_rate_hz is not None and expected_hz and pose_rate_hz == pose_rate_hz:
+        if pose_rate_hz < 0.9 * expected_hz:
+            level = max(level, ERROR if pose_rate_hz < 0.5 * expected_hz else WARN)
+            reasons.append(f'pose rate {pose_rate_hz:.0f} Hz < 90% of {expected_hz:.0f} Hz')
+    if steps and missed > 0.01 * steps:
+        level = max(level, WARN)
+        reasons.append(f'{missed} of {steps} steps missed their deadline')
+    if wrench_stale:
+        level = max(level, WARN)
+        reasons.append('wrench stale: force ramped to zero')
+    if stall_ms > 100.0:
+        level = max(level, ERROR)
+        reasons.append(f'loop stalled for {stall_ms:.0f} ms')
+    return level, '; '.join(reasons) or 'ok'

@@ -229,3 +229,14 @@ def test_a_lowered_clamp_holds_at_the_next_update_not_only_for_the_next_wrench()
     cmd.update(702 * ms)                                                # stale from here
     assert np.linalg.norm(cmd.update(760 * ms)) < 0.5                   # ramping
     assert np.linalg.norm(cmd.update(905 * ms)) == 0.0                  # 0.2 s ramp done
+
+
+def test_health_levels_come_from_the_thresholds():
+    from hapticsub_ros.stats import ERROR, OK, WARN, health
+    assert health(pose_rate_hz=995.0, expected_hz=1000.0) == (OK, 'ok')
+    assert health(pose_rate_hz=850.0, expected_hz=1000.0)[0] == WARN
+    assert health(pose_rate_hz=400.0, expected_hz=1000.0)[0] == ERROR
+    assert health(pose_rate_hz=float('nan'), expected_hz=1000.0)[0] == OK
+    assert health(missed=11, steps=1000)[0] == WARN and health(missed=10, steps=1000)[0] == OK
+    assert health(wrench_stale=True) == (WARN, 'wrench stale: force ramped to zero')
+    assert health(stall_ms=150.0)[0] == ERROR and health(stall_ms=90.0)[0] == OK

@@ -704,3 +704,44 @@ def test_integer_literals_start_the_nodes_and_bad_values_are_one_line():
     assert bad.returncode == 1 and 'Traceback' not in bad.stderr
     assert "'rings'" in bad.stderr or 'rings' in bad.stderr.splitlines()[-1], bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+def test_diagnostics_reach_the_absolute_topic_named_by_node_with_real_levels(ros_context):
+    """Issue 12: under a namespace the diagnostics went to /left/diagnostics, where no
+    aggregator listens, always OK. Now: /diagnostics, the status named by the node's fully
+    qualified name, and WARN once the wrench it had is stale."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    tester = rclpy.create_node('diag_listener', context=ros_context)
+    statuses = []
+    tester.create_subscription(DiagnosticArray, '/diagnostics',
+                               lambda m: statuses.extend(m.status), 10)
+    wrench = tester.create_publisher(WrenchStamped, '/left/tissue/wrench',
+                                     qos_profile_sensor_data)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(tester)
+    spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
+    drv = start(node('device_driver', backend='scripted', hold_s=60.0, wait_subscribers=0)
+                + ['-r', '__ns:=/left'])
+    try:
+        mine = lambda: [s for s in statuses if s.name == 'hapticsub: /left/device_driver']  # noqa
+        assert wait_for(lambda: mine(), timeout_s=60, spin=spin), [s.name for s in statuses]
+        assert mine()[0].hardware_id == '/left/device_driver'
+        assert wait_for(lambda: wrench.get_subscription_count() > 0, timeout_s=30, spin=spin)
+        msg = WrenchStamped()
+        msg.wrench.force.z = 0.3
+        for _ in range(20):   # one wrench (sent a few times: best effort), then silence
+            wrench.publish(msg)
+            spin()
+        statuses.clear()
+        assert wait_for(lambda: any(s.level == b'\x01' and 'stale' in s.message
+                                    for s in mine()), timeout_s=10, spin=spin), \
+            [(s.level, s.message) for s in mine()]
+    finally:
+        code, _out, err = stop(drv)
+        executor.shutdown()
+        tester.destroy_node()
+    assert code == 0, err

@@ -104,3 +104,46 @@ def test_installed_package_finds_its_share_files(colcon_install):
     assert result.returncode == 0, result.stderr
     module_dir, root = result.stdout.split()
     assert module_dir.startswith(str(prefix)) and root.startswith(str(prefix))
+
+
+# rosdep key of each third-party module the package or its tests import.
+ROSDEP_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'scipy': 'python3-scipy',
+               'numba': 'python3-numba', 'matplotlib': 'python3-matplotlib',
+               'mpl_toolkits': 'python3-matplotlib', 'rosbags': 'python3-rosbags-pip',
+               'pytest': 'python3-pytest', 'hypothesis': 'python3-hypothesis'}
+OPTIONAL = {'pyOpenHaptics'}   # the openhaptics backend only; pip, no rosdep key (package.xml)
+
+
+def _imports(folder):
+    import ast
+    names = set()
+    for dirpath, _dirs, files in os.walk(folder):
+        for name in files:
+            if name.endswith('.py'):
+                with open(os.path.join(dirpath, name)) as fh:
+                    tree = ast.parse(fh.read())
+                for node in ast.walk(tree):
+                    if isinstance(node, ast.Import):
+                        names |= {a.name.split('.')[0] for a in node.names}
+                    elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                        names.add(node.module.split('.')[0])
+    return names - set(sys.stdlib_module_names)
+
+
+def test_package_xml_declares_every_third_party_import_and_a_matching_license():
+    """Issue 12: rosdep would have installed a node without numba, rosbags, matplotlib,
+    ament_index_python or rcl_interfaces; the declared license had no LICENSE file."""
+    import xml.etree.ElementTree as ET
+    root = ET.parse(os.path.join(ROOT, 'package.xml')).getroot()
+    exec_deps = {e.text for e in root.findall('exec_depend')}
+    test_deps = {e.text for e in root.findall('test_depend')} | exec_deps
+    local = {'hapticsub_ros', 'benchmarks', 'meshes', 'ros_helpers', 'conftest',
+             'test_executables'}
+    for folder, declared in (('hapticsub_ros', exec_deps), ('test', test_deps)):
+        for module in sorted(_imports(os.path.join(ROOT, folder)) - local - OPTIONAL):
+            key = ROSDEP_KEYS.get(module, module)   # ROS packages are their own keys
+            assert key in declared, f'{folder}/ imports {module}: package.xml lacks {key}'
+    assert root.find('license').text == 'Apache-2.0'
+    with open(os.path.join(ROOT, 'LICENSE')) as fh:
+        text = fh.read()
+    assert 'Apache License' in text and 'Version 2.0, January 2004' in text

@@ -105,7 +105,7 @@ def make_node():
     from hapticsub_ros.devices.openhaptics import OpenHapticsStylus as OpenHapticsStylusType
     from hapticsub_ros.nodes import convert
     from hapticsub_ros.nodes.params import declare_common, declare
-    from hapticsub_ros.stats import RateMeter, Window
+    from hapticsub_ros.stats import RateMeter, Window, health
 
     class DeviceDriver(Node):
         """Stylus poses out at rate_hz, wrenches in, a safe force to the device."""
@@ -137,7 +137,8 @@ def make_node():
             self.joy_pub = self.create_publisher(Joy, 'stylus/buttons', reliable)
             self.force_pub = self.create_publisher(WrenchStamped, 'stylus/force_command',
                                                    best_effort)
-            self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+            # Absolute: aggregators listen on /diagnostics, whatever the node's namespace.
+            self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
             # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
             self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
                                      best_effort, raw=True)
@@ -155,6 +156,7 @@ def make_node():
             self.peak_wrench = 0.0
             self.last_tick_ns = None
             self.stalls, self.longest_stall_ms = 0, 0.0
+            self.stalls_reported = 0
             self.create_timer(1.0 / self.rate_hz, self.tick)
             self.create_timer(1.0, self.publish_diagnostics)
             self.add_on_set_parameters_callback(self.on_parameters)
@@ -255,9 +257,18 @@ def make_node():
                       'loop_stalls_over_100ms': self.stalls,
                       'longest_stall_ms': self.longest_stall_ms,
                       'dropped_wrenches': self.command.dropped}
+            stale = self.command.last_wrench_ns is not None and \
+                self.command.stale_since_ns is not None
+            stall = self.longest_stall_ms if self.stalls > self.stalls_reported else 0.0
+            self.stalls_reported = self.stalls
+            level, message = health(pose_rate_hz=values['pose_rate_hz'],
+                                    expected_hz=self.rate_hz, wrench_stale=stale,
+                                    stall_ms=stall)
             msg = DiagnosticArray()
             msg.header.stamp = self.get_clock().now().to_msg()
-            msg.status = [convert.status('hapticsub: device_driver', 'stylus', values)]
+            msg.status = [convert.status(f'hapticsub: {self.get_fully_qualified_name()}',
+                                         self.get_fully_qualified_name(), values,
+                                         level=level, message=message)]
             self.diag_pub.publish(msg)
 
         def destroy_node(self):

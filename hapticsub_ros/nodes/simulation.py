@@ -82,7 +82,7 @@ def make_node():
 
     from hapticsub_ros.nodes import convert
     from hapticsub_ros.nodes.params import declare_common, declare
-    from hapticsub_ros.stats import RateMeter, Window
+    from hapticsub_ros.stats import RateMeter, Window, health
 
     class Simulation(Node):
         """One haptic step per pose; wrench out with the pose's stamp."""
@@ -122,7 +122,9 @@ def make_node():
             # (convert.StampedBytes), about 10 us less a step than message objects.
             self.create_subscription(PoseStamped, 'stylus/pose', self.on_pose, pose_qos,
                                      raw=True)
-            self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+            # Absolute: aggregators listen on /diagnostics, whatever the node's namespace.
+            self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+            self.reported = (0, 0)   # steps and missed deadlines at the last diagnostics
             self.create_timer(1.0, self.publish_diagnostics)
             self.mesh_pub = None
             self.marker_templates = {}
@@ -231,10 +233,18 @@ def make_node():
                     'resets': c.resets, 'steps': c.steps, 'meshes_sent': self.meshes_sent}
 
         def publish_diagnostics(self):
+            values = self.stats()
+            steps = values['steps'] - self.reported[0]
+            missed = values['missed_deadlines'] - self.reported[1]
+            self.reported = (values['steps'], values['missed_deadlines'])
+            # Poses are expected at the haptic rate once they arrive at all.
+            level, message = health(pose_rate_hz=values['pose_rate_hz'] if steps else None,
+                                    expected_hz=1.0 / self.sim.h, missed=missed, steps=steps)
             msg = DiagnosticArray()
             msg.header.stamp = self.get_clock().now().to_msg()
-            msg.status = [convert.status('hapticsub: simulation', self.scene.name,
-                                         self.stats())]
+            name = self.get_fully_qualified_name()
+            msg.status = [convert.status(f'hapticsub: {name}', f'{name} ({self.scene.name})',
+                                         values, level=level, message=message)]
             self.diag_pub.publish(msg)
 
         def destroy_node(self):
