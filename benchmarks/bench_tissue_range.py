@@ -6,8 +6,8 @@ For every case of benchmarks/tissue_range.py (Km / Kh 1e-3..1e3, stiffness to 1e
 mass 1e-6..1 kg, element size 1..100 mm) on the paper's flat patch (127 nodes, 2-ring
 subdivision, per-node factors and 3 sampled nodes, as the shipped scene): the time of
 `hapticsub calibrate` with `--report`, the Newton iterations of its equilibrium solves, the
-largest force error of the written table against the coarse mesh (2 rings, every 5th grid
-point, solved afresh), the report's points without a solution, and an offline press session
+largest force error of the written table against the coarse mesh (2 rings, half-way
+between grid points, every 5th, solved afresh), the report's points without a solution, and an offline press session
 (`hapticsub make-session --trajectory press`). The section is written into the stability
 page (replacing an older one).
 """
@@ -59,7 +59,7 @@ def run_case(case, folder):
     coarse = sc.build_mesh(ti)
     lut = LookupTable.for_scene(ti, sc.name)
     cal = Calibrator(coarse, sc.contact_node)
-    grid = lut.grid[::5]
+    grid = (0.5 * (lut.grid[1:] + lut.grid[:-1]))[::5]   # between grid points: interpolated
     errors = [abs(check_force(cal, 2, x, *lut(2, x, 6)) / f - 1.0)
               for x, f in zip(grid, cal.coarse_force(grid))]
     summary = open(os.path.join(folder, f'{case}_report', 'summary.md')).read()
@@ -88,7 +88,7 @@ def main():
                         f"{c['node_mass']:g} | {c['element_size'] * 1e3:g} | "
                         f"{r['seconds']:.1f} | {r['solves']} | "
                         f"{r['iterations'] / max(r['solves'], 1):.1f} | "
-                        f"{r['max_error'] * 100:.3f}% | {r['nan_points']} | "
+                        f"{r['max_error']:.1e} | {r['nan_points']} | "
                         f"{'yes' if r['finite'] else '**NO**'} ({r['steps']} steps, peak "
                         f"{r['peak']:.4g} N) |")
             print(rows[-1], flush=True)
@@ -101,11 +101,12 @@ def main():
         'rings, per-node factors, sampled-node checks, then the report\'s eq. 5, K\'h '
         'unchanged, four ratios and the shape study). Newton: equilibrium solves and '
         'iterations per solve (statics.solve_static). Table error: the written 2-ring table '
-        'against the coarse force, solved afresh, every 5th grid point. No solution: report '
+        'against the coarse force, solved afresh, half-way between every 5th pair of grid points '
+        '(where the interpolation is worst). No solution: report '
         'points that are NaN with their reason (eq. 5 at small x/L, where no K\'m reaches '
         'the coarse force). Press: `hapticsub make-session --trajectory press`.', '',
         '| case | Kh [N/m] | Km [N/m] | m [kg] | L [mm] | time [s] | solves | Newton its '
-        '| table force error | no solution | press finite |',
+        '| table force error (relative) | no solution | press finite |',
         '| --- ' * 11 + '|', *rows, ''])
     page = open(args.out).read() if os.path.exists(args.out) else ''
     if SECTION in page:
