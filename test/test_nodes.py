@@ -745,3 +745,64 @@ def test_diagnostics_reach_the_absolute_topic_named_by_node_with_real_levels(ros
         executor.shutdown()
         tester.destroy_node()
     assert code == 0, err
+
+
+def _call(node, spin, srv_type, name, request):
+    client = node.create_client(srv_type, name)
+    assert wait_for(client.service_is_ready, timeout_s=30, spin=spin), name
+    future = client.call_async(request)
+    assert wait_for(future.done, timeout_s=30, spin=spin)
+    node.destroy_client(client)
+    return future.result()
+
+
+def test_enable_force_and_reset_services_over_dds(ros_context):
+    """Issue 12: device_driver/enable_force (std_srvs/SetBool) false ramps the commanded
+    force to zero within ramp_down_s and holds it while the tissue still pushes; true
+    brings it back. simulation/reset (std_srvs/Trigger) puts the tissue at rest: zero
+    force while the stylus stays inside. Frames carry the namespace."""
+    from std_srvs.srv import SetBool, Trigger
+    listener = Listener(ros_context, namespace='/left')
+    frames = set()
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import qos_profile_sensor_data
+    listener.node.create_subscription(WrenchStamped, 'tissue/wrench',
+                                      lambda m: frames.add(m.header.frame_id),
+                                      qos_profile_sensor_data)
+    spin = lambda: listener.spin()  # noqa: E731
+    ns = ['-r', '__ns:=/left']
+    ramp_s = 0.2
+    sim = start(node('simulation') + ns)
+    wait_ready(sim)
+    drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.3, hold_s=60.0,
+                     ramp_down_s=ramp_s) + ns)
+    try:
+        assert listener.spin_until(
+            lambda: listener.commands and listener.commands[-1][1] > 1.0, 60.0)
+        result = _call(listener.node, spin, SetBool, '/left/device_driver/enable_force',
+                       SetBool.Request(data=False))
+        assert result.success
+        off = time.time()
+        listener.spin(ramp_s + 0.5)
+        late = [f for t, f in listener.commands if t > off + ramp_s + 0.05]
+        assert late and max(late) == 0.0, late[:5]
+        assert len(listener.wrenches) and np.linalg.norm(listener.wrenches[-1][2]) > 1.0
+        result = _call(listener.node, spin, SetBool, '/left/device_driver/enable_force',
+                       SetBool.Request(data=True))
+        assert result.success
+        on = time.time()
+        listener.spin(0.3)
+        assert max(f for t, f in listener.commands if t > on) > 1.0
+        result = _call(listener.node, spin, Trigger, '/left/simulation/reset',
+                       Trigger.Request())
+        assert result.success
+        n = len(listener.wrenches)
+        listener.spin(0.3)
+        after = [np.linalg.norm(w[2]) for w in listener.wrenches[n + 5:]]
+        assert after and max(after) < 1e-9, after[:5]
+    finally:
+        code, _out, err = stop(drv)
+        stop(sim)
+        listener.close()
+    assert code == 0, err
+    assert frames == {'left/stylus_base'}

@@ -373,13 +373,15 @@ class Simulator:
         u, t = self.energy()
         return not u + t <= limit
 
-    def reset(self):
-        """Back to the coarse mesh at rest, no contact."""
+    def reset(self, *, from_outside=False):
+        """Back to the coarse mesh at rest, no contact. With `from_outside` a new contact
+        starts only once the tip has been outside the tissue (a reset asked for while the
+        stylus presses must not grab the tissue again at depth)."""
         self.contact = -1
         self._last_tip = None
         self._last_time = None
         self._jump = None
-        self._armed = True
+        self._armed = not from_outside
         self.config = self._config(-1)
         for cfg in self._cache.values():
             cfg.mesh.node_pos[:] = cfg.mesh.node_rest

@@ -73,6 +73,7 @@ class ForceCommand:
         self._stale_from = (0.0, 0.0, 0.0)
         self.clamped = 0
         self.dropped = 0
+        self.enabled = True
 
     def configure(self, *, max_force=None, timeout_s=None, ramp_s=None):
         """Change the clamp [N], the stale timeout [s] or the ramp [s] while running. A
@@ -85,6 +86,14 @@ class ForceCommand:
             self.timeout_ns = int(timeout_s * 1e9)
         if ramp_s is not None:
             self.ramp_ns = max(1, int(ramp_s * 1e9))
+
+    def set_enabled(self, enabled, now_ns):
+        """Disabled, the force ramps to zero over the ramp time and stays there, whatever
+        the wrenches say, until enabled again (then it follows them, rate-limited)."""
+        if self.enabled and not enabled:
+            self.stale_since_ns = now_ns
+            self._stale_from = self._out
+        self.enabled = bool(enabled)
 
     def _clamp(self, fx, fy, fz, *, count=True):
         norm = math.sqrt(fx * fx + fy * fy + fz * fz)
@@ -102,12 +111,13 @@ class ForceCommand:
             return
         self._target = self._clamp(fx, fy, fz)
         self.last_wrench_ns = now_ns
-        self.stale_since_ns = None
+        if self.enabled:
+            self.stale_since_ns = None
 
     def update(self, now_ns):
         """The force to command at `now_ns` [N] (plain floats: this runs at 1 kHz)."""
-        fresh = self.last_wrench_ns is not None and now_ns - self.last_wrench_ns <= \
-            self.timeout_ns
+        fresh = self.enabled and self.last_wrench_ns is not None and \
+            now_ns - self.last_wrench_ns <= self.timeout_ns
         out = self._out
         if fresh:
             goal = self._target

@@ -9,6 +9,14 @@ from std_msgs.msg import ColorRGBA
 from geometry_msgs.msg import Point
 
 FRAME = 'stylus_base'
+
+
+def frame_id(namespace, base_frame=FRAME):
+    """The frame id of a node's messages: `base_frame` under the node's namespace
+    (`/left` -> `left/stylus_base`), so two namespaced devices never share a frame. tf2
+    frame ids carry no leading slash (REP 105 naming)."""
+    ns = namespace.strip('/')
+    return f'{ns}/{base_frame}' if ns else base_frame
 LEVEL_COLOURS = [(0.75, 0.75, 0.75, 1.0), (0.9, 0.35, 0.2, 1.0), (0.2, 0.5, 0.9, 1.0)]
 
 

@@ -99,6 +99,7 @@ def make_node():
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Joy
+    from std_srvs.srv import SetBool
     from geometry_msgs.msg import PoseStamped
 
     from hapticsub_ros.devices.base import ForceCommand
@@ -142,7 +143,12 @@ def make_node():
             # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
             self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
                                      best_effort, raw=True)
-            self.pose_out, self.force_out = convert.pose_bytes(), convert.wrench_bytes()
+            base = declare(self, 'base_frame', convert.FRAME,
+                           'frame of poses, wrenches and buttons (namespaced)', read_only=True)
+            self.frame = convert.frame_id(self.get_namespace(), base)
+            self.pose_out = convert.pose_bytes(self.frame)
+            self.force_out = convert.wrench_bytes(self.frame)
+            self.create_service(SetBool, '~/enable_force', self.on_enable_force)
             # The commanded force is echoed at 100 Hz for monitoring (not part of the loop).
             self.force_every = max(1, int(round(self.rate_hz / 100.0)))
             self.ticks = 0
@@ -160,6 +166,16 @@ def make_node():
             self.create_timer(1.0 / self.rate_hz, self.tick)
             self.create_timer(1.0, self.publish_diagnostics)
             self.add_on_set_parameters_callback(self.on_parameters)
+
+        def on_enable_force(self, request, response):
+            """std_srvs/SetBool: false ramps the force to zero over ramp_down_s and holds it
+            there; true follows the wrenches again."""
+            self.command.set_enabled(request.data, self.get_clock().now().nanoseconds)
+            response.success = True
+            response.message = 'force enabled' if request.data else \
+                'force disabled: ramping to zero'
+            self.get_logger().info(response.message)
+            return response
 
         def on_parameters(self, params):
             """The safety values take effect at the next tick (docs/safety.md); read-only
@@ -218,7 +234,7 @@ def make_node():
                     self.buttons = sample.buttons
                     joy = Joy()
                     joy.header.stamp = now.to_msg()
-                    joy.header.frame_id = convert.FRAME
+                    joy.header.frame_id = self.frame
                     joy.buttons = [int(b) for b in sample.buttons]
                     self.joy_pub.publish(joy)
             force = self.command.update(now_ns)

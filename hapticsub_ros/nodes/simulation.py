@@ -78,6 +78,7 @@ def make_node():
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, \
         qos_profile_sensor_data
+    from std_srvs.srv import Trigger
     from visualization_msgs.msg import Marker
 
     from hapticsub_ros.nodes import convert
@@ -129,10 +130,16 @@ def make_node():
             self.mesh_pub = None
             self.marker_templates = {}
             if self.scene.outputs.get('mesh', True):
-                latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+                # Latched: a late RViz gets the last mesh at once.
+                latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
                 self.mesh_pub = self.create_publisher(Marker, 'tissue/mesh', latched)
                 self.create_timer(1.0 / self.mesh_rate, self.publish_mesh)
-            self.wrench_out = convert.wrench_bytes()
+            base = declare(self, 'base_frame', convert.FRAME,
+                           'frame of wrenches and meshes (namespaced)', read_only=True)
+            self.frame = convert.frame_id(self.get_namespace(), base)
+            self.wrench_out = convert.wrench_bytes(self.frame)
+            self.create_service(Trigger, '~/reset', self.on_reset)
             self.last_stamp = -1
             self.stale = 0
             self.malformed = 0
@@ -200,6 +207,15 @@ def make_node():
                     self.sim.max_jump = float(p.value)
             return SetParametersResult(successful=True)
 
+        def on_reset(self, _request, response):
+            """std_srvs/Trigger: back to the coarse mesh at rest, no contact, zero force; a
+            new contact starts once the stylus has left the tissue."""
+            self.sim.reset(from_outside=True)
+            response.success = True
+            response.message = 'reset to the rest state'
+            self.get_logger().info(response.message)
+            return response
+
         def record(self, pose, stamp, tip, wrench, force, dt_us):
             """`pose` and `wrench` are the serialised messages as received and sent."""
             now = self.get_clock().now().nanoseconds
@@ -214,7 +230,8 @@ def make_node():
             mesh = self.sim.mesh
             template = self.marker_templates.get(id(mesh))
             if template is None:
-                template = convert.MarkerBytes(mesh.tri_nodes, mesh.node_level)
+                template = convert.MarkerBytes(mesh.tri_nodes, mesh.node_level,
+                                               frame=self.frame)
                 self.marker_templates[id(mesh)] = template
             self.mesh_pub.publish(template.render(mesh.node_pos,
                                                   self.get_clock().now().to_msg()))
