@@ -271,7 +271,7 @@ def test_bad_pose_queue_depth_is_named():
     result = subprocess.run(node('simulation', pose_queue_depth=0), capture_output=True,
                             text=True, timeout=120)
     assert result.returncode == 1
-    assert "parameter 'pose_queue_depth' must be 1..100000, got 0" in result.stderr
+    assert "parameter 'pose_queue_depth' must be in [1, 100000], got 0" in result.stderr
 
 
 def test_bad_bag_pace_is_named():
@@ -806,3 +806,43 @@ def test_enable_force_and_reset_services_over_dds(ros_context):
         listener.close()
     assert code == 0, err
     assert frames == {'left/stylus_base'}
+
+
+def test_a_tissue_params_file_loads_that_tissue_and_its_constants_are_parameters(
+        ros_context):
+    """Issue 12: `--params-file config/tissues/stiff_muscle.yaml` ran paper_default, and
+    `ros2 param get` knew none of the tissue's values. Now the file's tissue is the one
+    simulated, its constants are read-only parameters, and a conflicting tissue:= name is
+    one line naming both."""
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+    from hapticsub_ros.core.config import load_tissue
+    path = os.path.join(os.path.dirname(__file__), '..', 'config', 'tissues',
+                        'stiff_muscle.yaml')
+    expected = load_tissue(path)
+    sim = start([executable('simulation'), '--ros-args', '--params-file', path])
+    tester = rclpy.create_node('param_getter', context=ros_context)
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(tester)
+    spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
+    try:
+        assert 'tissue stiff_muscle' in ''.join(wait_ready(sim))
+        got = _call(tester, spin, GetParameters, '/simulation/get_parameters',
+                    GetParameters.Request(names=['tissue.name', 'tissue.home_stiffness',
+                                                 'tissue.mesh_stiffness']))
+        assert got.values[0].string_value == 'stiff_muscle'
+        assert got.values[1].double_value == expected.home_stiffness
+        assert got.values[2].double_value == expected.mesh_stiffness
+        results = _set_parameters(tester, spin, '/simulation', **{'tissue.home_stiffness': 1.0})
+        assert not results[0].successful   # read-only: change the file instead
+    finally:
+        code, _out, err = stop(sim)
+        executor.shutdown()
+        tester.destroy_node()
+    assert code == 0, err
+    both = subprocess.run([executable('simulation'), '--ros-args', '--params-file', path,
+                           '-p', 'tissue:=soft_fat'], capture_output=True, text=True,
+                          timeout=120)
+    assert both.returncode == 1 and 'soft_fat' in both.stderr and path in both.stderr
+    assert 'Traceback' not in both.stderr

@@ -3,7 +3,8 @@ from hapticsub_ros.nodes.runner import run
 
 DOC = ("Calibrates K'h(x), K'm(x) of the subdivided area for a tissue on a scene and writes\n"
        'the tissue parameter file; exits 0 when the file is written, 1 with a message if not.')
-PARAMS = """  tissue           tissue name or path (default paper_default)
+PARAMS = """  tissue           tissue name or path (default paper_default; a tissue file given with
+                   --params-file is used when this is '')
   scene            scene name or path (default flat_patch)
   output           parameter file to write (default: the tissue file itself)
   report_dir       also write CSV tables and figures there (default: none)
@@ -23,7 +24,13 @@ def make_node():
         def __init__(self):
             super().__init__('calibration')
             ro = dict(read_only=True)
-            self.tissue = declare(self, 'tissue', 'paper_default', 'tissue name or file', **ro)
+            import sys
+            from hapticsub_ros.core.config import load_tissue
+            from hapticsub_ros.nodes.params import declare_tissue, resolve_tissue
+            name = declare(self, 'tissue', '', "tissue name or file ('' = paper_default, "
+                           'or the tissue file given with --params-file)', **ro)
+            self.tissue = resolve_tissue(self, name, sys.argv) or 'paper_default'
+            declare_tissue(self, load_tissue(self.tissue))
             self.scene = declare(self, 'scene', 'flat_patch', 'scene name or file', **ro)
             self.output = declare(self, 'output', '', 'parameter file to write', **ro)
             self.report_dir = declare(self, 'report_dir', '', 'report folder', **ro)
@@ -37,15 +44,14 @@ def make_node():
 
         def _run_once(self):
             self._timer.cancel()
-            from hapticsub_ros.calibration_job import CalibrationError, calibrate_tissue
-            from hapticsub_ros.core.config import ConfigError
-            from hapticsub_ros.core.mesh import MeshError
+            from hapticsub_ros.calibration_job import calibrate_tissue
+            from hapticsub_ros.core.errors import HapticsubError
             try:
                 calibrate_tissue(self.tissue, self.scene, output=self.output,
                                  report_dir=self.report_dir, rings=tuple(self.rings),
                                  points=int(self.points), ratio=self.ratio,
                                  log=self.get_logger().info)
-            except (ConfigError, MeshError, CalibrationError) as exc:
+            except HapticsubError as exc:
                 self.get_logger().error(str(exc))
                 self.exit_code = 1
             self.finished = True

@@ -64,7 +64,11 @@ def declare(node, name, default, description, *, low=None, high=None, read_only=
     try:
         value = node.declare_parameter(name, default, desc).value
     except Exception as exc:  # noqa: BLE001 - rclpy's type and range errors at start-up
-        raise SystemExit(f"parameter '{name}': {exc}") from None
+        # Our own line for the value given (rclpy's names the parameter three times).
+        given = getattr(node, '_parameter_overrides', {}).get(name)
+        ok, reason, _ = (True, '', None) if given is None else \
+            check_value(name, given.value, spec)
+        raise SystemExit(reason if not ok else f"parameter '{name}': {exc}") from None
     ok, reason, value = check_value(name, value, spec)
     if not ok:
         raise SystemExit(reason)
@@ -133,3 +137,67 @@ def check_runtime_change(name, value, in_contact):
             not (low <= float(value) <= high):
         return False, f"'{name}' must be a number in [{low:g}, {high:g}], got {value!r}"
     return True, ''
+
+
+def params_files(argv):
+    """The `--params-file PATH` arguments inside the --ros-args blocks of `argv`."""
+    out, in_ros = [], False
+    for i, arg in enumerate(argv):
+        if arg == '--ros-args':
+            in_ros = True
+        elif arg == '--':
+            in_ros = False
+        elif in_ros and arg == '--params-file' and i + 1 < len(argv):
+            out.append(argv[i + 1])
+    return out
+
+
+def tissue_from_params_files(argv):
+    """The last --params-file that is a tissue file (it holds tissue.home_stiffness under
+    some node key), or ''. Its constants arrive as parameter overrides; the node loads the
+    same file to get its tables too."""
+    import yaml
+    found = ''
+    for path in params_files(argv):
+        try:
+            with open(path, encoding='utf-8') as fh:
+                doc = yaml.safe_load(fh)
+        except (OSError, yaml.YAMLError):
+            continue   # rcl has already refused a file it cannot read
+        for entry in (doc or {}).values() if isinstance(doc, dict) else ():
+            params = entry.get('ros__parameters', {}) if isinstance(entry, dict) else {}
+            if isinstance(params, dict) and isinstance(params.get('tissue'), dict) and \
+                    'home_stiffness' in params['tissue']:
+                found = path
+    return found
+
+
+TISSUE_CONSTANTS = (('name', 'tissue name'), ('home_stiffness', 'Kh [N/m]'),
+                    ('mesh_stiffness', 'Km [N/m]'), ('node_mass', 'node mass m [kg]'),
+                    ('damping', 'velocity damping D [N s/m]'))
+
+
+def resolve_tissue(node, name, argv):
+    """The tissue to load: the `tissue` parameter's name or path, or a tissue file given
+    with --params-file; both naming different tissues is an error naming the two."""
+    import os
+    from hapticsub_ros.core.config import resolve
+    from_file = tissue_from_params_files(argv)
+    if from_file and name and os.path.abspath(resolve('tissue', name)) != \
+            os.path.abspath(from_file):
+        raise SystemExit(f"parameter 'tissue' is {name!r} but --params-file {from_file} is "
+                         'another tissue file: give one of the two')
+    return from_file or name
+
+
+def declare_tissue(node, tissue):
+    """The loaded tissue's constants as read-only parameters (`ros2 param get
+    /simulation tissue.home_stiffness`); a -p override that disagrees with the file is an
+    error (the file is the single source of the tissue)."""
+    for key, what in TISSUE_CONSTANTS:
+        value = getattr(tissue, key)
+        got = declare(node, f'tissue.{key}', value, f'{what}, from {tissue.path}',
+                      read_only=True)
+        if got != value:
+            raise SystemExit(f"parameter 'tissue.{key}' = {got!r} disagrees with "
+                             f'{tissue.path} ({value!r}): change the tissue file instead')

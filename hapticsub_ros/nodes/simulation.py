@@ -38,6 +38,8 @@ def load_simulator(node, declare):
     rings = declare(node, 'rings', -1, 'rings to subdivide (-1 = scene)', low=-1, high=6,
                     **ro)
     integrator = declare(node, 'integrator', '', "integrator ('' = scene)", **ro)
+    from hapticsub_ros.nodes.params import declare_tissue, resolve_tissue
+    tissue_name = resolve_tissue(node, tissue_name, sys.argv)
     try:
         scene = load_scene(scene_name)
         tissue = load_tissue(tissue_name or scene.tissue)
@@ -45,6 +47,7 @@ def load_simulator(node, declare):
                               method=integrator or None)
     except (ConfigError, MeshError, ValueError) as exc:
         raise SystemExit(str(exc)) from None
+    declare_tissue(node, tissue)
     factors = getattr(sim.scales, 'by_node', None)
     if sim.rings and factors is not None and sim.rings not in factors:
         node.get_logger().warning(
