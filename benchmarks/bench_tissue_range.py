@@ -7,7 +7,7 @@ mass 1e-6..1 kg, element size 1..100 mm) on the paper's flat patch (127 nodes, 2
 subdivision, per-node factors and 3 sampled nodes, as the shipped scene): the time of
 `hapticsub calibrate` with `--report`, the Newton iterations of its equilibrium solves, the
 largest force error of the written table against the coarse mesh (2 rings, half-way
-between grid points, every 5th, solved afresh), the report's points without a solution, and an offline press session
+between grid points, every 5th, pressed along a loading path), the report's points without a solution, and an offline press session
 (`hapticsub make-session --trajectory press`). The section is written into the stability
 page (replacing an older one).
 """
@@ -42,9 +42,23 @@ class NewtonCounter:
         return result
 
 
+def loaded_force(cal, rings, x_over_l, kh_scale, km_scale, steps=12):
+    """Force of the subdivided mesh with the given scales at x / L [N], pressed there
+    along a loading path (12 depths from x / L = 0.02, each solve starting from the last),
+    as a haptic press gets there. A stiff membrane over soft tissue (Km / Kh = 1e3) has
+    several equilibria at one depth; a solve from rest can land on a buckled one that a
+    press never reaches (there the table looked 20% off when checked from rest)."""
+    area = cal.area(rings)
+    area.set_constants(kh_scale * cal.kh, km_scale * cal.km)
+    area._guess.clear()
+    for x in np.linspace(min(0.02, x_over_l), x_over_l, steps):
+        force = area.force(x * cal.element_size)
+    return force
+
+
 def run_case(case, folder):
     from hapticsub_ros.calibration_job import calibrate_tissue
-    from hapticsub_ros.core.calibration import Calibrator, check_force
+    from hapticsub_ros.core.calibration import Calibrator
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.lut import LookupTable
     from hapticsub_ros.session import make_session
@@ -60,7 +74,7 @@ def run_case(case, folder):
     lut = LookupTable.for_scene(ti, sc.name)
     cal = Calibrator(coarse, sc.contact_node)
     grid = (0.5 * (lut.grid[1:] + lut.grid[:-1]))[::5]   # between grid points: interpolated
-    errors = [abs(check_force(cal, 2, x, *lut(2, x, 6)) / f - 1.0)
+    errors = [abs(loaded_force(cal, 2, x, *lut(2, x, 6)) / f - 1.0)
               for x, f in zip(grid, cal.coarse_force(grid))]
     summary = open(os.path.join(folder, f'{case}_report', 'summary.md')).read()
     nan_points = sum(int(line.split(' at ')[1].split(' point')[0])
@@ -101,7 +115,8 @@ def main():
         'rings, per-node factors, sampled-node checks, then the report\'s eq. 5, K\'h '
         'unchanged, four ratios and the shape study). Newton: equilibrium solves and '
         'iterations per solve (statics.solve_static). Table error: the written 2-ring table '
-        'against the coarse force, solved afresh, half-way between every 5th pair of grid points '
+        'against the coarse force along a loading path (`loaded_force`), half-way between every 5th '
+        'pair of grid points '
         '(where the interpolation is worst). No solution: report '
         'points that are NaN with their reason (eq. 5 at small x/L, where no K\'m reaches '
         'the coarse force). Press: `hapticsub make-session --trajectory press`.', '',

@@ -104,11 +104,25 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log):
     luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
     luts[scene.name] = table
     luts = dict(sorted(luts.items()))
-    path = write_tissue(output or tissue.path, tissue, luts)
+    path = write_tissue(output or default_output(tissue, log), tissue, luts)
     log(f'wrote {path}')
     if report_dir:
         from hapticsub_ros.calibration_report import write_report
         write_report(report_dir, cal, scene, tissue, grid, log=log)
+    return path
+
+
+def default_output(tissue, log=print):
+    """The tissue file itself in a source checkout; from an install space (which the next
+    `colcon build` overwrites) the same name in the user's folder, said in the log."""
+    from hapticsub_ros.core.config import installed, user_dir
+    if not installed() and os.access(tissue.path, os.W_OK):
+        return tissue.path
+    folder = user_dir('tissue')
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, os.path.basename(tissue.path))
+    log(f'{tissue.path} is in the install space: writing the table to {path} (found by the '
+        f'name {tissue.name!r} from now on; pass --output to choose)')
     return path
 
 

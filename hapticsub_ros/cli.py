@@ -27,13 +27,16 @@ def build_parser():
     up.add_argument('--backend', default='scripted', choices=['scripted', 'bag', 'openhaptics'])
     up.add_argument('--bag-path', default='', help='bag to replay with --backend bag')
     up.add_argument('--namespace', default='', help='ROS namespace of the pair (/left ...)')
+    up.add_argument('--params-file', default='',
+                    help='a ROS parameter file for the simulation (a tissue file: its tissue)')
     up.set_defaults(func=_bringup)
 
     cal = sub.add_parser('calibrate', help='calibrate a tissue on a scene, write its table')
     cal.add_argument('--tissue', default='paper_default', help='tissue name or file')
     cal.add_argument('--scene', default='flat_patch', help='scene name or file')
     cal.add_argument('--output', default='',
-                     help='parameter file to write (default: the tissue file itself)')
+                     help='parameter file to write (default: the tissue file itself in a source '
+                          'checkout; from an install space $ROS_HOME/hapticsub_ros/tissues/)')
     cal.add_argument('--report', metavar='DIR', default='',
                      help='also write CSV tables, figures 5-11 and shape errors to DIR')
     cal.add_argument('--rings', type=int, nargs='+', default=[1, 2, 3],
@@ -100,13 +103,19 @@ def _bringup(args):
     from hapticsub_ros.bringup import Bringup
     from hapticsub_ros.core.config import load_scene
     from hapticsub_ros.demo import ensure_calibrated
-    tissue = args.tissue or load_scene(args.scene).tissue
+    from hapticsub_ros.nodes.params import tissue_from_params_files
+    from_file = tissue_from_params_files(['--ros-args', '--params-file', args.params_file]) \
+        if args.params_file else ''
+    tissue = args.tissue or from_file or load_scene(args.scene).tissue
     bringup = Bringup()
     if ensure_calibrated(bringup, tissue, args.scene) != 0:
         return 1
     extra = ['-r', f'__ns:={args.namespace}'] if args.namespace else []
-    sim = bringup.start('simulation', {'scene': args.scene, 'tissue': tissue}, extra=extra,
-                        watch={'ready': 'ready:'})
+    sim_params = {'scene': args.scene}
+    if not from_file or args.tissue:
+        sim_params['tissue'] = tissue
+    sim_extra = extra + (['--params-file', args.params_file] if args.params_file else [])
+    sim = bringup.start('simulation', sim_params, extra=sim_extra, watch={'ready': 'ready:'})
     sim.wait_for('ready', 120.0)
     drv_params = {'scene': args.scene, 'backend': args.backend}
     if args.bag_path:

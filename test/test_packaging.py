@@ -74,9 +74,12 @@ def test_launch_file_parses_and_names_installed_executables():
     import ast
     path = os.path.join(ROOT, 'launch', 'hapticsub.launch.py')
     tree = ast.parse(open(path).read())
-    names = {kw.value.value for node in ast.walk(tree) if isinstance(node, ast.Call)
-             for kw in node.keywords if kw.arg == 'executable'}
-    assert names == {'simulation', 'device_driver'}
+    names = {(pkg.value.value, kw.value.value) for node in ast.walk(tree)
+             if isinstance(node, ast.Call)
+             for kw in node.keywords if kw.arg == 'executable'
+             for pkg in node.keywords if pkg.arg == 'package'}
+    assert names == {('hapticsub_ros', 'simulation'), ('hapticsub_ros', 'device_driver'),
+                     ('rviz2', 'rviz2')}
     assert any(isinstance(n, ast.FunctionDef) and n.name == 'generate_launch_description'
                for n in tree.body)
 
@@ -138,8 +141,9 @@ def test_package_xml_declares_every_third_party_import_and_a_matching_license():
     exec_deps = {e.text for e in root.findall('exec_depend')}
     test_deps = {e.text for e in root.findall('test_depend')} | exec_deps
     local = {'hapticsub_ros', 'benchmarks', 'meshes', 'ros_helpers', 'conftest',
-             'test_executables'}
-    for folder, declared in (('hapticsub_ros', exec_deps), ('test', test_deps)):
+             'test_executables', 'test_nodes'}
+    for folder, declared in (('hapticsub_ros', exec_deps), ('launch', exec_deps),
+                             ('test', test_deps)):
         for module in sorted(_imports(os.path.join(ROOT, folder)) - local - OPTIONAL):
             key = ROSDEP_KEYS.get(module, module)   # ROS packages are their own keys
             assert key in declared, f'{folder}/ imports {module}: package.xml lacks {key}'
@@ -147,3 +151,53 @@ def test_package_xml_declares_every_third_party_import_and_a_matching_license():
     with open(os.path.join(ROOT, 'LICENSE')) as fh:
         text = fh.read()
     assert 'Apache License' in text and 'Version 2.0, January 2004' in text
+
+
+def test_the_launch_file_takes_the_choices_of_bringup_each_described():
+    """Issue 12: launch/hapticsub.launch.py takes namespace, backend, bag_path,
+    params_file, tissue and scene like `hapticsub bringup`, each with a description, the
+    backend with its choices (read from the file: `launch` is no wheel)."""
+    import ast
+    from hapticsub_ros.cli import build_parser
+    with open(os.path.join(ROOT, 'launch', 'hapticsub.launch.py')) as fh:
+        tree = ast.parse(fh.read())
+    arguments = next(ast.literal_eval(n.value) for n in ast.walk(tree)
+                     if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') ==
+                     'ARGUMENTS')
+    by_name = {name: (default, text, choices) for name, default, text, choices in arguments}
+    bringup = next(a for a in build_parser()._subparsers._group_actions[0].choices.values()
+                   if a.prog.endswith('bringup'))
+    options = {a.dest: a for a in bringup._actions if a.dest != 'help'}
+    assert set(options) <= set(by_name), set(options) - set(by_name)
+    for name, (default, text, choices) in by_name.items():
+        assert len(text) > 10, name
+        if name in options and options[name].choices:
+            assert list(choices) == list(options[name].choices), name
+    assert os.path.exists(os.path.join(ROOT, 'config', 'hapticsub.rviz'))
+
+
+def test_calibration_from_an_install_space_writes_to_the_users_folder(colcon_install,
+                                                                      tmp_path):
+    """Issue 12: calibrating from an install space wrote into install/share, which the
+    next `colcon build` overwrites. Now the table goes to $ROS_HOME/hapticsub_ros/tissues/
+    (said in the log), and the tissue's name finds it there from then on."""
+    prefix = colcon_install / 'hapticsub_ros'
+    site = next(prefix.glob('lib/python3*/site-packages'))
+    share_file = prefix / 'share' / 'hapticsub_ros' / 'config' / 'tissues' / 'soft_fat.yaml'
+    before = share_file.read_bytes()
+    scene = tmp_path / 'small_patch.yaml'
+    scene.write_text('scene:\n  name: small_patch\n  geometry: {type: flat_patch, rings: 3, '
+                     'element_size: 0.03}\n  tissue: soft_fat\n  rings: 1\n')
+    env = dict(os.environ, AMENT_PREFIX_PATH=f'{prefix}:{sys.prefix}', PYTHONPATH=str(site),
+               ROS_HOME=str(tmp_path / 'ros_home'))
+    code = ('from hapticsub_ros.calibration_job import calibrate_tissue;'
+            'from hapticsub_ros.core.config import load_tissue;'
+            f"calibrate_tissue('soft_fat', {str(scene)!r}, rings=(1,), points=40);"
+            "print('FOUND', load_tissue('soft_fat').path)")
+    result = subprocess.run([sys.executable, '-c', code], cwd='/', env=env,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    mine = tmp_path / 'ros_home' / 'hapticsub_ros' / 'tissues' / 'soft_fat.yaml'
+    assert mine.is_file() and 'install space' in result.stdout
+    assert f'FOUND {mine}' in result.stdout
+    assert share_file.read_bytes() == before

@@ -49,10 +49,32 @@ def package_root():
         return here
 
 
+def user_dir(kind):
+    """Where calibration writes tables when the package's own files are an install space
+    (the next `colcon build` overwrites install/share): $ROS_HOME/hapticsub_ros/<kind>s
+    (ROS_HOME defaults to ~/.ros)."""
+    home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
+    return os.path.join(home, 'hapticsub_ros', f'{kind}s')
+
+
+def installed():
+    """True when the package runs from an install space, not from its source tree."""
+    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    return not os.path.isdir(os.path.join(here, 'config'))
+
+
 def resolve(kind, name):
-    """Path of a tissue or scene given by name (config/<kind>s/NAME.yaml) or by path."""
+    """Path of a tissue or scene given by name or by path.
+
+    A name is config/<kind>s/NAME.yaml of the package; from an install space a file of that
+    name in `user_dir(kind)` (what the calibration wrote there) comes first.
+    """
     if os.sep in name or name.endswith(('.yaml', '.yml')):
         return os.path.abspath(name)
+    if installed():
+        mine = os.path.join(user_dir(kind), f'{name}.yaml')
+        if os.path.isfile(mine):
+            return mine
     return os.path.join(package_root(), 'config', f'{kind}s', f'{name}.yaml')
 
 

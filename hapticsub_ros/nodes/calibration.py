@@ -1,16 +1,10 @@
 """calibration: writes the look-up table of a tissue as a ROS 2 parameter file."""
+from hapticsub_ros.nodes import interface
 from hapticsub_ros.nodes.runner import run
 
 DOC = ("Calibrates K'h(x), K'm(x) of the subdivided area for a tissue on a scene and writes\n"
        'the tissue parameter file; exits 0 when the file is written, 1 with a message if not.')
-PARAMS = """  tissue           tissue name or path (default paper_default; a tissue file given with
-                   --params-file is used when this is '')
-  scene            scene name or path (default flat_patch)
-  output           parameter file to write (default: the tissue file itself)
-  report_dir       also write CSV tables and figures there (default: none)
-  rings            ring counts to tabulate (default [1, 2, 3])
-  points           x/L grid points, >= 40 (default 50)
-  ratio            K'm/K'h: paper | shape | a number (default paper)"""
+PARAMS = interface.help_text('calibration')
 
 
 def make_node():
@@ -23,21 +17,19 @@ def make_node():
 
         def __init__(self):
             super().__init__('calibration')
-            ro = dict(read_only=True)
+            self.interface = interface.table('calibration')
             import sys
             from hapticsub_ros.core.config import load_tissue
             from hapticsub_ros.nodes.params import declare_tissue, resolve_tissue
-            name = declare(self, 'tissue', '', "tissue name or file ('' = paper_default, "
-                           'or the tissue file given with --params-file)', **ro)
+            name = declare(self, 'tissue')
             self.tissue = resolve_tissue(self, name, sys.argv) or 'paper_default'
             declare_tissue(self, load_tissue(self.tissue))
-            self.scene = declare(self, 'scene', 'flat_patch', 'scene name or file', **ro)
-            self.output = declare(self, 'output', '', 'parameter file to write', **ro)
-            self.report_dir = declare(self, 'report_dir', '', 'report folder', **ro)
-            self.rings = declare(self, 'rings', [1, 2, 3], 'ring counts to tabulate', **ro)
-            self.points = declare(self, 'points', 50, 'x/L grid points (>= 40)', **ro)
-            self.ratio = declare(self, 'ratio', 'paper', "K'm/K'h: paper, shape or a number",
-                                 **ro)
+            self.scene = declare(self, 'scene')
+            self.output = declare(self, 'output')
+            self.report_dir = declare(self, 'report_dir')
+            self.rings = declare(self, 'rings')
+            self.points = declare(self, 'points')
+            self.ratio = declare(self, 'ratio')
             self.finished = False
             self.exit_code = 0
             self._timer = self.create_timer(0.0, self._run_once)

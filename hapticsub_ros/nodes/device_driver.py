@@ -3,41 +3,23 @@ import json
 import math
 import time
 
+from hapticsub_ros.nodes import interface
 from hapticsub_ros.nodes.runner import run
 
 DOC = ('Publishes stylus/pose at rate_hz from the chosen backend (scripted, bag, openhaptics)\n'
        'and commands the device force from tissue/wrench: clamped to max_force_n, rate-limited,\n'
        'and ramped to zero when no wrench arrives within wrench_timeout_s.')
-PARAMS = """  backend            scripted | bag | openhaptics (default scripted)
-  rate_hz            pose rate [Hz] (default 1000)
-  scene              scene whose device section and contact node set the script ('' = none)
-  trajectory         press | sweep | poke | random_walk (scripted; default from the scene)
-  depth              scripted depth below the surface [m]
-  ramp_s, hold_s     scripted ramp and hold durations [s]
-  seed               random-walk seed
-  bag_path, bag_rate bag backend: rosbag2 folder and replay speed factor
-  bag_pace           sequence (every recorded pose once, in order; a late tick delays the
-                     rest: regression replays, the default) | clock (latest pose due; a late
-                     tick skips poses, like a live device)
-  max_force_n        force clamp [N] (default 8)
-  wrench_timeout_s   stale-wrench timeout [s] (default 0.05)
-  ramp_down_s        ramp of the force to zero once stale [s] (default 0.1)
-  wait_subscribers   hold a finite script (scripted, bag) until this many subscribers
-                     of stylus/pose and a tissue/wrench publisher are matched (default 1)
-  wait_timeout_s     give up waiting after this long and start anyway [s] (default 20)
-  stats_file         write round-trip latencies and counts there at exit ('' = no)
-  run_duration_s     stop after this long [s]; 0 = until shut down or the script ends"""
+PARAMS = interface.help_text('device_driver')
 
 
 def make_backend(node, declare):
     """Build the backend chosen by the `backend` parameter (raises SystemExit on failure)."""
     import numpy as np
 
-    backend = declare(node, 'backend', 'scripted', 'stylus backend', read_only=True)
+    backend = declare(node, 'backend')
     if backend == 'scripted':
         from hapticsub_ros.devices.scripted import ScriptedStylus
-        scene_name = declare(node, 'scene', 'flat_patch', 'scene for the script',
-                             read_only=True)
+        scene_name = declare(node, 'scene')
         kw, point, normal, radius = {}, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.0
         if scene_name:
             from hapticsub_ros.core.config import ConfigError, load_scene
@@ -53,15 +35,11 @@ def make_backend(node, declare):
                 radius = float(scene.geometry.get('radius', 0.1))
             kw = {k: scene.device[k] for k in ('trajectory', 'depth', 'ramp_s', 'hold_s')
                   if k in scene.device}
-        trajectory = declare(node, 'trajectory', str(kw.get('trajectory', 'press')),
-                             'scripted trajectory', read_only=True)
-        depth = declare(node, 'depth', float(kw.get('depth', 0.015)), 'depth [m]',
-                        low=0.0, high=1.0, read_only=True)
-        ramp = declare(node, 'ramp_s', float(kw.get('ramp_s', 1.0)), 'ramp [s]',
-                       low=1e-3, high=1e4, read_only=True)
-        hold = declare(node, 'hold_s', float(kw.get('hold_s', 1.0)), 'hold [s]',
-                       low=0.0, high=1e5, read_only=True)
-        seed = declare(node, 'seed', 0, 'random-walk seed', read_only=True)
+        trajectory = declare(node, 'trajectory', str(kw.get('trajectory', 'press')))
+        depth = declare(node, 'depth', float(kw.get('depth', 0.015)))
+        ramp = declare(node, 'ramp_s', float(kw.get('ramp_s', 1.0)))
+        hold = declare(node, 'hold_s', float(kw.get('hold_s', 1.0)))
+        seed = declare(node, 'seed')
         try:
             return ScriptedStylus(trajectory, point=point, normal=normal, depth=depth,
                                   ramp_s=ramp, hold_s=hold, seed=seed, surface_radius=radius,
@@ -70,14 +48,10 @@ def make_backend(node, declare):
             raise SystemExit(str(exc)) from None
     if backend == 'bag':
         from hapticsub_ros.bags import BagError
-        from hapticsub_ros.devices.bag import PACES, BagStylus
-        path = declare(node, 'bag_path', '', 'rosbag2 folder to replay', read_only=True)
-        rate = declare(node, 'bag_rate', 1.0, 'replay speed factor', low=1e-3, high=1e3,
-                       read_only=True)
-        pace = declare(node, 'bag_pace', 'sequence', 'sequence | clock', read_only=True)
-        if pace not in PACES:
-            raise SystemExit(f"parameter 'bag_pace' must be one of {', '.join(PACES)}, got "
-                             f'{pace!r}')
+        from hapticsub_ros.devices.bag import BagStylus
+        path = declare(node, 'bag_path')
+        rate = declare(node, 'bag_rate')
+        pace = declare(node, 'bag_pace')
         try:
             return BagStylus(path, rate=rate, pace=pace)
         except (BagError, ValueError) as exc:
@@ -104,7 +78,7 @@ def make_node():
 
     from hapticsub_ros.devices.base import ForceCommand
     from hapticsub_ros.devices.openhaptics import OpenHapticsStylus as OpenHapticsStylusType
-    from hapticsub_ros.nodes import convert
+    from hapticsub_ros.nodes import convert, interface
     from hapticsub_ros.nodes.params import declare_common, declare
     from hapticsub_ros.stats import RateMeter, Window, health
 
@@ -113,22 +87,15 @@ def make_node():
 
         def __init__(self):
             super().__init__('device_driver')
+            self.interface = interface.table('device_driver')
             self.backend = make_backend(self, declare)
-            self.rate_hz = declare(self, 'rate_hz', 1000.0, 'pose rate [Hz]', low=1.0,
-                                   high=10000.0, read_only=True)
-            self.command = ForceCommand(
-                max_force=declare(self, 'max_force_n', 8.0, 'force clamp [N]', low=0.0,
-                                  high=100.0),
-                timeout_s=declare(self, 'wrench_timeout_s', 0.05, 'stale wrench [s]',
-                                  low=1e-3, high=10.0),
-                ramp_s=declare(self, 'ramp_down_s', 0.1, 'ramp to zero [s]', low=1e-3,
-                               high=10.0))
-            self.stats_file = declare(self, 'stats_file', '', 'latency stats output',
-                                      read_only=True)
-            self.wait_subscribers = declare(self, 'wait_subscribers', 1,
-                                            'subscribers to wait for', read_only=True)
-            self.wait_timeout_s = declare(self, 'wait_timeout_s', 20.0, 'wait limit [s]',
-                                          low=0.0, high=3600.0, read_only=True)
+            self.rate_hz = declare(self, 'rate_hz')
+            self.command = ForceCommand(max_force=declare(self, 'max_force_n'),
+                                        timeout_s=declare(self, 'wrench_timeout_s'),
+                                        ramp_s=declare(self, 'ramp_down_s'))
+            self.stats_file = declare(self, 'stats_file')
+            self.wait_subscribers = declare(self, 'wait_subscribers')
+            self.wait_timeout_s = declare(self, 'wait_timeout_s')
             self.started_ns = time.monotonic_ns()
             self.waiting = not isinstance(self.backend, OpenHapticsStylusType)
             declare_common(self)
@@ -143,8 +110,7 @@ def make_node():
             # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
             self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
                                      best_effort, raw=True)
-            base = declare(self, 'base_frame', convert.FRAME,
-                           'frame of poses, wrenches and buttons (namespaced)', read_only=True)
+            base = declare(self, 'base_frame')
             self.frame = convert.frame_id(self.get_namespace(), base)
             self.pose_out = convert.pose_bytes(self.frame)
             self.force_out = convert.wrench_bytes(self.frame)

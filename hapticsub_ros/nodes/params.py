@@ -23,8 +23,10 @@ def _kind(default):
 
 
 def check_value(name, value, spec):
-    """(ok, reason, value as the node uses it) for `value` of the parameter `name`."""
-    kind, low, high = spec
+    """(ok, reason, value as the node uses it) for `value` of the parameter `name`;
+    `spec` = (kind, low, high[, choices])."""
+    kind, low, high = spec[:3]
+    choices = spec[3] if len(spec) > 3 else ()
     if kind == 'float':
         if isinstance(value, bool) or not isinstance(value, (int, float)) or \
                 not math.isfinite(value):
@@ -37,27 +39,49 @@ def check_value(name, value, spec):
         return False, f"parameter '{name}' must be true or false, got {value!r}", value
     elif kind == 'string' and not isinstance(value, str):
         return False, f"parameter '{name}' must be a string, got {value!r}", value
+    if choices and value not in choices:
+        shown = ', '.join(repr(c) if c == '' else c for c in choices)
+        return False, f"parameter '{name}' must be one of {shown}, got {value!r}", value
     if low is not None and not low <= value <= high:
         return False, f"parameter '{name}' must be in [{low:g}, {high:g}], got {value!r}", value
     return True, '', value
 
 
-def declare(node, name, default, description, *, low=None, high=None, read_only=False):
+_FROM_TABLE = object()
+
+
+def declare(node, name, default=_FROM_TABLE, description=None, *, low=None, high=None,
+            read_only=None):
     """Declare `name` with a ParameterDescriptor and return its checked current value.
 
-    Float parameters are dynamically typed so that an integer literal is accepted (rclpy
-    refuses it otherwise, with a traceback at start-up); their range is then enforced here
-    rather than by rclpy, which checks a float range on floats only. A bad value raises
-    SystemExit with one line naming the parameter and what is allowed.
+    A node with an `interface` table (nodes/interface.py) declares from it: description,
+    unit, range, choices and read-only come from the table, `default` only where the table
+    says it is computed at start-up. Float parameters are dynamically typed so that an
+    integer literal is accepted (rclpy refuses it otherwise, with a traceback at start-up);
+    their range is then enforced here rather than by rclpy, which checks a float range on
+    floats only. A bad value raises SystemExit with one line naming the parameter and what
+    is allowed.
     """
+    entry = getattr(node, 'interface', {}).get(name)
+    choices = ()
+    if entry is not None:
+        default = entry.default if default is _FROM_TABLE else default
+        unit = f' [{entry.unit}]' if entry.unit else ''
+        description = f'{entry.description}{unit}'
+        low, high, choices = entry.low, entry.high, entry.choices
+        read_only = not entry.runtime
+    elif default is _FROM_TABLE:
+        raise KeyError(f'parameter {name!r} is in no interface table and has no default')
     kind = _kind(default)
-    desc = ParameterDescriptor(description=description, read_only=read_only,
+    desc = ParameterDescriptor(description=description or '', read_only=bool(read_only),
                                dynamic_typing=kind == 'float')
+    if choices:
+        desc.additional_constraints = 'one of: ' + ', '.join(repr(c) for c in choices)
     if low is not None and kind == 'float':
         desc.floating_point_range = [FloatingPointRange(from_value=low, to_value=high)]
     elif low is not None and kind == 'int':
         desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
-    spec = (kind, low, high)
+    spec = (kind, low, high, choices)
     if not hasattr(node, 'parameter_specs'):
         node.parameter_specs = {}
     node.parameter_specs[name] = spec
@@ -91,17 +115,10 @@ def check_changes(node, params, in_contact=False):
 
 def declare_common(node):
     """Declare `run_duration_s` (when > 0, the spin ends after that long) and `executor`."""
-    duration = declare(node, 'run_duration_s', 0.0,
-                       'stop after this many seconds [s]; 0 runs until shut down',
-                       low=0.0, high=1e9, read_only=True)
+    duration = declare(node, 'run_duration_s')
     node.finished = False
     node.exit_code = 0
-    node.executor_kind = declare(node, 'executor', 'events',
-                                 'events (EventsExecutor) or single (SingleThreadedExecutor)',
-                                 read_only=True)
-    if node.executor_kind not in ('events', 'single'):
-        raise SystemExit(f"parameter 'executor' must be events or single, got "
-                         f'{node.executor_kind!r}')
+    node.executor_kind = declare(node, 'executor')
     if duration > 0.0:
         def _stop():
             node.finished = True
@@ -109,14 +126,14 @@ def declare_common(node):
     return duration
 
 
-RUNTIME = {
-    # name: (low, high, allowed while in contact)
-    'stale_s': (0.0, 10.0, True),
-    'max_jump_m': (1e-4, 1.0, True),
-    'max_force_n': (0.0, 100.0, True),
-    'wrench_timeout_s': (1e-3, 10.0, True),
-    'ramp_down_s': (1e-3, 10.0, True),
-}
+def _runtime_ranges():
+    from hapticsub_ros.nodes.interface import NODES
+    return {p.name: (p.low, p.high, True) for params, _topics in NODES.values()
+            for p in params if p.runtime}
+
+
+# name: (low, high, allowed while in contact), from the interface tables.
+RUNTIME = _runtime_ranges()
 UNSAFE_IN_CONTACT = ('rings', 'integrator', 'tissue', 'scene')
 
 
@@ -172,11 +189,6 @@ def tissue_from_params_files(argv):
     return found
 
 
-TISSUE_CONSTANTS = (('name', 'tissue name'), ('home_stiffness', 'Kh [N/m]'),
-                    ('mesh_stiffness', 'Km [N/m]'), ('node_mass', 'node mass m [kg]'),
-                    ('damping', 'velocity damping D [N s/m]'))
-
-
 def resolve_tissue(node, name, argv):
     """The tissue to load: the `tissue` parameter's name or path, or a tissue file given
     with --params-file; both naming different tissues is an error naming the two."""
@@ -194,10 +206,9 @@ def declare_tissue(node, tissue):
     """The loaded tissue's constants as read-only parameters (`ros2 param get
     /simulation tissue.home_stiffness`); a -p override that disagrees with the file is an
     error (the file is the single source of the tissue)."""
-    for key, what in TISSUE_CONSTANTS:
+    for key in ('name', 'home_stiffness', 'mesh_stiffness', 'node_mass', 'damping'):
         value = getattr(tissue, key)
-        got = declare(node, f'tissue.{key}', value, f'{what}, from {tissue.path}',
-                      read_only=True)
+        got = declare(node, f'tissue.{key}', value)
         if got != value:
             raise SystemExit(f"parameter 'tissue.{key}' = {got!r} disagrees with "
                              f'{tissue.path} ({value!r}): change the tissue file instead')

@@ -3,27 +3,14 @@ import json
 import sys
 import time
 
+from hapticsub_ros.nodes import interface
 from hapticsub_ros.nodes.runner import run
 
 DOC = ('Loads a scene and a tissue file, runs one haptic step per stylus/pose and publishes\n'
        'tissue/wrench (stamped with the pose it answers), tissue/mesh (only while someone\n'
        'subscribes) and diagnostics. A bad scene or tissue file ends it with a message naming\n'
        'the file and key, before any topic is advertised.')
-PARAMS = """  scene            scene name or path (default flat_patch)
-  tissue           tissue name or path ('' = the scene's tissue)
-  rings            rings to subdivide (-1 = the scene's)
-  integrator       auto | symplectic | implicit ('' = the scene's)
-  mesh_rate_hz     tissue/mesh rate while subscribed [Hz] (default 30)
-  record_bag       record every haptic step (HapticFrame), the live poses and wrenches and
-                   the subdivision events into this new bag folder ('' = no); segments of
-                   1 s, so a crash loses at most the last second
-  record_storage   mcap | sqlite3 (default mcap)
-  max_jump_m       drop a pose that moved more than this since the last one [m] (0.05)
-  stale_s          drop poses older than this [s] (0 = off; needs synced clocks)
-  pose_queue_depth stylus/pose queue (default 5: a late step answers the newest poses;
-                   raise it for a regression replay on a loaded machine, so none is lost)
-  stats_file       write step times, events and counters there at exit ('' = no)
-  run_duration_s   stop after this long [s]; 0 = until shut down"""
+PARAMS = interface.help_text('simulation')
 
 
 def load_simulator(node, declare):
@@ -32,12 +19,10 @@ def load_simulator(node, declare):
     from hapticsub_ros.core.mesh import MeshError
     from hapticsub_ros.core.simulator import build_simulator
 
-    ro = dict(read_only=True)
-    scene_name = declare(node, 'scene', 'flat_patch', 'scene name or file', **ro)
-    tissue_name = declare(node, 'tissue', '', "tissue name or file ('' = scene's)", **ro)
-    rings = declare(node, 'rings', -1, 'rings to subdivide (-1 = scene)', low=-1, high=6,
-                    **ro)
-    integrator = declare(node, 'integrator', '', "integrator ('' = scene)", **ro)
+    scene_name = declare(node, 'scene')
+    tissue_name = declare(node, 'tissue')
+    rings = declare(node, 'rings')
+    integrator = declare(node, 'integrator')
     from hapticsub_ros.nodes.params import declare_tissue, resolve_tissue
     tissue_name = resolve_tissue(node, tissue_name, sys.argv)
     try:
@@ -84,7 +69,7 @@ def make_node():
     from std_srvs.srv import Trigger
     from visualization_msgs.msg import Marker
 
-    from hapticsub_ros.nodes import convert
+    from hapticsub_ros.nodes import convert, interface
     from hapticsub_ros.nodes.params import declare_common, declare
     from hapticsub_ros.stats import RateMeter, Window, health
 
@@ -93,14 +78,13 @@ def make_node():
 
         def __init__(self):
             super().__init__('simulation')
+            self.interface = interface.table('simulation')
             self.scene, self.tissue, self.sim = load_simulator(self, declare)
-            self.mesh_rate = declare(self, 'mesh_rate_hz', 30.0, 'mesh rate [Hz]', low=0.1,
-                                     high=240.0, read_only=True)
-            self.stats_file = declare(self, 'stats_file', '', 'stats output', read_only=True)
+            self.mesh_rate = declare(self, 'mesh_rate_hz')
+            self.stats_file = declare(self, 'stats_file')
             self.recorder = None
-            bag = declare(self, 'record_bag', '', 'session bag to record', read_only=True)
-            storage = declare(self, 'record_storage', 'mcap', 'mcap or sqlite3',
-                              read_only=True)
+            bag = declare(self, 'record_bag')
+            storage = declare(self, 'record_storage')
             if bag:
                 from hapticsub_ros.bags import BagError
                 from hapticsub_ros.session import SessionWriter, record_step
@@ -118,8 +102,7 @@ def make_node():
             best_effort = qos_profile_sensor_data
             self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench',
                                                     best_effort)
-            depth = declare(self, 'pose_queue_depth', 5, 'stylus/pose queue depth', low=1,
-                            high=100_000, read_only=True)
+            depth = declare(self, 'pose_queue_depth')
             pose_qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
                                   durability=DurabilityPolicy.VOLATILE)
             # Raw: the pose is read from its CDR bytes and the wrench published as bytes
@@ -138,8 +121,7 @@ def make_node():
                                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
                 self.mesh_pub = self.create_publisher(Marker, 'tissue/mesh', latched)
                 self.create_timer(1.0 / self.mesh_rate, self.publish_mesh)
-            base = declare(self, 'base_frame', convert.FRAME,
-                           'frame of wrenches and meshes (namespaced)', read_only=True)
+            base = declare(self, 'base_frame')
             self.frame = convert.frame_id(self.get_namespace(), base)
             self.wrench_out = convert.wrench_bytes(self.frame)
             self.create_service(Trigger, '~/reset', self.on_reset)
@@ -148,12 +130,8 @@ def make_node():
             self.malformed = 0
             # Absolute age needs the two hosts' clocks in sync (chrony/PTP): off by default;
             # out-of-order and repeated stamps are always dropped.
-            self.stale_ns = int(declare(self, 'stale_s', 0.0,
-                                        'drop poses older than this [s] (0 = off)',
-                                        low=0.0, high=10.0) * 1e9)
-            self.sim.max_jump = declare(self, 'max_jump_m', 0.05,
-                                        'drop a pose that jumped more than this [m]',
-                                        low=1e-4, high=1.0)
+            self.stale_ns = int(declare(self, 'stale_s') * 1e9)
+            self.sim.max_jump = declare(self, 'max_jump_m')
             self.add_on_set_parameters_callback(self.on_parameters)
             self.step_us = Window(size=1000)
             self.all_steps = [] if self.stats_file else None

@@ -1,0 +1,218 @@
+"""Each node's interface declared once: parameters and topics, with units, ranges, choices,
+QoS, rate and run-time effect.
+
+The tables feed `params.declare` (descriptor, range, choices, read-only), the run-time
+checks, `--help`, and the tables of docs/nodes.md (`python -m hapticsub_ros.nodes.interface
+docs/nodes.md` rewrites them; test_interface.py fails when the page and the code disagree).
+"""
+from dataclasses import dataclass
+import sys
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter. `default` None: computed at start-up, as `default_text` says.
+    `runtime` empty: read-only (refused at run time with the reason); else what a change
+    does while the node runs."""
+
+    name: str
+    default: object
+    description: str
+    unit: str = ''
+    low: float = None
+    high: float = None
+    choices: tuple = ()
+    runtime: str = ''
+    default_text: str = ''
+
+    def shown_default(self):
+        if self.default is None:
+            return self.default_text
+        return repr(self.default) if isinstance(self.default, str) else str(self.default)
+
+    def allowed(self):
+        if self.choices:
+            return ' / '.join(self.choices)
+        if self.low is not None:
+            return f'{self.low:g} .. {self.high:g}'
+        return ''
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic a node publishes (`out`) or subscribes to (`in`)."""
+
+    name: str
+    type: str
+    direction: str
+    qos: str
+    rate: str
+
+
+COMMON = (
+    Param('run_duration_s', 0.0, 'stop after this long; 0 runs until shut down', 's', 0.0, 1e9),
+    Param('executor', 'events', 'EventsExecutor, or SingleThreadedExecutor for comparison',
+          choices=('events', 'single')),
+)
+
+SENSOR = 'best effort, keep last (sensor data QoS)'
+
+DEVICE_DRIVER = (
+    Param('backend', 'scripted', 'stylus backend', choices=('scripted', 'bag', 'openhaptics')),
+    Param('rate_hz', 1000.0, 'pose rate', 'Hz', 1.0, 10000.0),
+    Param('scene', 'flat_patch', "scene whose device section and contact node set the script "
+          "('' = none; scripted)"),
+    Param('trajectory', None, 'scripted trajectory', choices=('press', 'sweep', 'poke',
+                                                              'random_walk'),
+          default_text="the scene's, else 'press'"),
+    Param('depth', None, 'scripted depth below the surface', 'm', 0.0, 1.0,
+          default_text="the scene's, else 0.015"),
+    Param('ramp_s', None, 'scripted ramp duration', 's', 1e-3, 1e4,
+          default_text="the scene's, else 1.0"),
+    Param('hold_s', None, 'scripted hold duration', 's', 0.0, 1e5,
+          default_text="the scene's, else 1.0"),
+    Param('seed', 0, 'random-walk seed (scripted)'),
+    Param('bag_path', '', 'rosbag2 folder to replay (bag)'),
+    Param('bag_rate', 1.0, 'bag replay speed factor', '', 1e-3, 1e3),
+    Param('bag_pace', 'sequence', 'sequence: every recorded pose once, in order (a late tick '
+          'delays the rest); clock: the latest pose due, as a live device', choices=(
+              'sequence', 'clock')),
+    Param('max_force_n', 8.0, 'force clamp', 'N', 0.0, 100.0,
+          runtime='the commanded force respects it at the next tick'),
+    Param('wrench_timeout_s', 0.05, 'a wrench older than this is stale', 's', 1e-3, 10.0,
+          runtime='the next staleness test uses it'),
+    Param('ramp_down_s', 0.1, 'ramp of a stale (or disabled) force to zero', 's', 1e-3, 10.0,
+          runtime='the next ramp uses it'),
+    Param('wait_subscribers', 1, 'hold a finite script until this many stylus/pose '
+          'subscribers and a tissue/wrench publisher are matched', '', 0, 100),
+    Param('wait_timeout_s', 20.0, 'start the script anyway after this long', 's', 0.0, 3600.0),
+    Param('base_frame', 'stylus_base', 'frame of poses, buttons and force commands, under the '
+          "node's namespace (left/stylus_base)"),
+    Param('stats_file', '', "write round-trip latencies and counts there at exit ('' = no)"),
+) + COMMON
+
+DEVICE_DRIVER_TOPICS = (
+    Topic('stylus/pose', 'geometry_msgs/msg/PoseStamped', 'out', SENSOR, 'rate_hz (1 kHz)'),
+    Topic('stylus/buttons', 'sensor_msgs/msg/Joy', 'out', 'reliable, depth 10', 'on change'),
+    Topic('stylus/force_command', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
+          '100 Hz echo of the commanded force'),
+    Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'in', SENSOR, 'one per pose'),
+    Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',
+          '1 Hz'),
+)
+
+SIMULATION = (
+    Param('scene', 'flat_patch', 'scene name or file'),
+    Param('tissue', '', "tissue name or file ('' = the scene's, or the tissue file given "
+          'with --params-file)'),
+    Param('rings', -1, "rings subdivided around the contact (-1 = the scene's)", '', -1, 6),
+    Param('integrator', '', "'' = the scene's", choices=('', 'auto', 'symplectic',
+                                                          'implicit')),
+    Param('mesh_rate_hz', 30.0, 'tissue/mesh rate while subscribed', 'Hz', 0.1, 240.0),
+    Param('record_bag', '', "record every haptic step, pose and wrench into this new bag "
+          "folder ('' = no)"),
+    Param('record_storage', 'mcap', 'bag storage', choices=('mcap', 'sqlite3')),
+    Param('max_jump_m', 0.05, 'a pose further than this from the last accepted one (more '
+          'than 5 m/s allows) is a jump', 'm', 1e-4, 1.0,
+          runtime='the next pose is judged with it'),
+    Param('stale_s', 0.0, 'drop poses older than this (0 = off; needs synced clocks)', 's',
+          0.0, 10.0, runtime='the next pose is judged with it'),
+    Param('pose_queue_depth', 5, 'stylus/pose queue (raise it for a regression replay on a '
+          'loaded machine)', '', 1, 100000),
+    Param('base_frame', 'stylus_base', "frame of wrenches and meshes, under the node's "
+          'namespace'),
+    Param('stats_file', '', "write step times, events and counters there at exit ('' = no)"),
+) + COMMON
+
+SIMULATION_TOPICS = (
+    Topic('stylus/pose', 'geometry_msgs/msg/PoseStamped', 'in', SENSOR + ', pose_queue_depth',
+          '1 kHz'),
+    Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
+          'one per pose, stamped with it'),
+    Topic('tissue/mesh', 'visualization_msgs/msg/Marker', 'out',
+          'reliable, transient local, depth 1', 'mesh_rate_hz, only while subscribed'),
+    Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',
+          '1 Hz'),
+)
+
+TISSUE = tuple(
+    Param(f'tissue.{key}', None, f'{what}, from the tissue file', unit,
+          default_text='the tissue file\'s')
+    for key, what, unit in (('name', 'tissue name', ''), ('home_stiffness', 'Kh', 'N/m'),
+                            ('mesh_stiffness', 'Km', 'N/m'), ('node_mass', 'node mass', 'kg'),
+                            ('damping', 'velocity damping per node', 'N s/m')))
+SIMULATION = SIMULATION + TISSUE
+
+CALIBRATION = (
+    Param('tissue', '', "tissue name or file ('' = paper_default, or the tissue file given "
+          'with --params-file)'),
+    Param('scene', 'flat_patch', 'scene name or file'),
+    Param('output', '', "parameter file to write ('' = the tissue file itself in a source "
+          'checkout; from an install space $ROS_HOME/hapticsub_ros/tissues/, never '
+          'install/share, which the next colcon build overwrites)'),
+    Param('report_dir', '', "also write CSV tables and figures there ('' = no)"),
+    Param('rings', [1, 2, 3], 'ring counts to tabulate'),
+    Param('points', 50, 'x/L grid points', '', 40, 1000),
+    Param('ratio', 'paper', "K'm/K'h: paper (Km/Kh), shape, or a number"),
+) + TISSUE
+
+NODES = {
+    'device_driver': (DEVICE_DRIVER, DEVICE_DRIVER_TOPICS),
+    'simulation': (SIMULATION, SIMULATION_TOPICS),
+    'calibration': (CALIBRATION, ()),
+}
+
+
+def table(node_name):
+    """{name: Param} of a node."""
+    return {p.name: p for p in NODES[node_name][0]}
+
+
+def help_text(node_name):
+    """The parameter lines of `--help`."""
+    import textwrap
+    lines = []
+    for p in NODES[node_name][0]:
+        unit = f' [{p.unit}]' if p.unit else ''
+        allowed = f'; {p.allowed()}' if p.allowed() else ''
+        effect = f'; run time: {p.runtime}' if p.runtime else '; read-only'
+        lines += textwrap.wrap(f'{p.description}{unit} (default {p.shown_default()}'
+                               f'{allowed}{effect})', width=99,
+                               initial_indent=f'  {p.name:<23}', subsequent_indent=' ' * 25)
+    return '\n'.join(lines)
+
+
+def markdown(node_name):
+    """The docs/nodes.md tables of a node (parameters, then topics)."""
+    params, topics = NODES[node_name]
+    out = [f'<!-- generated: {node_name} (hapticsub_ros/nodes/interface.py) -->',
+           '| parameter | default | unit | allowed | at run time | what |',
+           '| --- | --- | --- | --- | --- | --- |']
+    for p in params:
+        out.append(f'| `{p.name}` | {p.shown_default()} | {p.unit} | {p.allowed()} | '
+                   f'{p.runtime or "read-only"} | {p.description} |')
+    if topics:
+        out += ['', '| topic | type | in/out | QoS | rate |', '| --- | --- | --- | --- | --- |']
+        out += [f'| `{t.name}` | {t.type} | {t.direction} | {t.qos} | {t.rate} |'
+                for t in topics]
+    out.append(f'<!-- end: {node_name} -->')
+    return '\n'.join(out)
+
+
+def rewrite(page):
+    """`page` with every generated block replaced by the current tables."""
+    for name in NODES:
+        start, end = f'<!-- generated: {name} ', f'<!-- end: {name} -->'
+        if start in page:
+            a = page.index(start)
+            b = page.index(end) + len(end)
+            page = page[:a] + markdown(name) + page[b:]
+    return page
+
+
+if __name__ == '__main__':
+    path = sys.argv[1] if len(sys.argv) > 1 else 'docs/nodes.md'
+    with open(path) as fh:
+        text = fh.read()
+    with open(path, 'w') as fh:
+        fh.write(rewrite(text))
