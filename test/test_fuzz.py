@@ -138,3 +138,25 @@ def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene):
         load_scene(str(path))
     except ConfigError as exc:
         assert str(path) in str(exc)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.sampled_from([(node, p) for node, (params, _t) in __import__(
+           'hapticsub_ros.nodes.interface', fromlist=['NODES']).NODES.items()
+           for p in params]),
+       st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(),
+                 st.text(max_size=6), st.booleans(), st.none(),
+                 st.lists(st.integers(), max_size=3)))
+def test_every_declared_parameter_of_every_node_judges_any_value(entry, value):
+    """Issue 12: each declared parameter, any value of any type: accepted as its kind and
+    in its range and choices, or refused with one line naming it; never a crash."""
+    from hapticsub_ros.nodes.params import _kind, check_value
+    _node, p = entry
+    default = p.default if p.default is not None else (0.0 if p.unit else '')
+    spec = (_kind(default), p.low, p.high, p.choices)
+    ok, reason, used = check_value(p.name, value, spec)
+    assert ok or (f"'{p.name}'" in reason and '\n' not in reason)
+    if ok and p.choices:
+        assert used in p.choices
+    if ok and p.low is not None:
+        assert p.low <= used <= p.high

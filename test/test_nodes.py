@@ -686,6 +686,19 @@ def test_a_new_force_clamp_set_over_the_parameter_service_holds_at_once(ros_cont
         assert not bad[0].successful and 'max_force_n' in bad[0].reason
         read_only = _set_parameters(listener.node, spin, '/device_driver', rate_hz=500.0)
         assert not read_only[0].successful
+        # A new timeout changes when the ramp starts: 3 s instead of 0.05 s after the
+        # simulation's last wrench, here when it is killed. (The window below outlasts the
+        # 1-1.7 s publish stall Fast DDS sometimes has after a killed peer, docs/safety.md.)
+        results = _set_parameters(listener.node, spin, '/device_driver',
+                                  wrench_timeout_s=3.0)
+        assert results[0].successful, results[0].reason
+        killed = time.time()
+        sim.send_signal(signal.SIGKILL)
+        sim.wait(10)
+        assert listener.spin_until(
+            lambda: listener.commands and listener.commands[-1][1] == 0.0, 10.0)
+        held = [f for t, f in listener.commands if killed + 0.3 < t < killed + 2.5]
+        assert held and min(held) == pytest.approx(1.0), held[:5]
     finally:
         code, _out, err = stop(drv)
         stop(sim)
@@ -846,3 +859,51 @@ def test_a_tissue_params_file_loads_that_tissue_and_its_constants_are_parameters
                           timeout=120)
     assert both.returncode == 1 and 'soft_fat' in both.stderr and path in both.stderr
     assert 'Traceback' not in both.stderr
+
+
+def test_the_simulations_run_time_parameters_take_effect_over_the_parameter_service(
+        ros_context, tmp_path):
+    """Issue 12: every writable parameter works at run time. stale_s := 0.5 drops the poses
+    whose stamps are older (these carry sec = 100); max_jump_m := 1e-4 drops a 1 mm move
+    between poses 1 us apart (the 5 m/s allowance is 5 um there). Counted in the stats."""
+    import json
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    tester = rclpy.create_node('runtime_setter', context=ros_context)
+    pub = tester.create_publisher(PoseStamped, 'stylus/pose', qos_profile_sensor_data)
+    answered = []
+    tester.create_subscription(WrenchStamped, 'tissue/wrench', answered.append,
+                               qos_profile_sensor_data)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(tester)
+    spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
+    stats = tmp_path / 'sim.json'
+    sim = start(node('simulation', stats_file=str(stats), pose_queue_depth=1000))
+    wait_ready(sim)
+    ns = 100 * 1_000_000_000
+    try:
+        assert wait_for(lambda: pub.get_subscription_count() > 0, timeout_s=30, spin=spin)
+        assert wait_for(lambda: tester.count_publishers('tissue/wrench') > 0, timeout_s=30,
+                        spin=spin)
+        far = [(0.1, 0.1, 0.05)] * 20   # above the tissue: answered with zero force
+        _send_poses(pub, spin, far, [ns + 1000 * k for k in range(20)])
+        assert wait_for(lambda: len(answered) >= 10, timeout_s=10, spin=spin)
+        results = _set_parameters(tester, spin, '/simulation', max_jump_m=1e-4)
+        assert results[0].successful, results[0].reason
+        moving = [(0.1 + 1e-3 * k, 0.1, 0.05) for k in range(1, 21)]
+        _send_poses(pub, spin, moving, [ns + 100_000 + 1000 * k for k in range(20)])
+        results = _set_parameters(tester, spin, '/simulation', stale_s=0.5)
+        assert results[0].successful, results[0].reason
+        n = len(answered)
+        _send_poses(pub, spin, far, [ns + 200_000 + 1000 * k for k in range(20)])
+        wait_for(lambda: False, timeout_s=1.0, spin=spin)
+        assert len(answered) == n   # every pose older than 0.5 s: dropped
+    finally:
+        code, _out, err = stop(sim)
+        executor.shutdown()
+        tester.destroy_node()
+    assert code == 0, err
+    data = json.loads(stats.read_text())
+    assert data['jumps'] >= 1 and data['stale_or_reordered_poses'] >= 15, data
