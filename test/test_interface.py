@@ -65,6 +65,12 @@ def test_the_running_nodes_declare_and_publish_what_the_tables_say(ros_context):
             assert wait_for(lambda: {t.name.lstrip('/') for t in topics
                                      if t.direction == 'out'} <= published(),
                             timeout_s=30, spin=spin)
+            if name == 'simulation':  # the "latched" mesh really is transient-local
+                from rclpy.qos import DurabilityPolicy
+                assert wait_for(lambda: probe.get_publishers_info_by_topic('/tissue/mesh'),
+                                timeout_s=30, spin=spin)
+                info = probe.get_publishers_info_by_topic('/tissue/mesh')[0]
+                assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
             pubs = dict(probe.get_publisher_names_and_types_by_node(name, '/'))
             subs = dict(probe.get_subscriber_names_and_types_by_node(name, '/'))
             for t in topics:
