@@ -424,30 +424,54 @@ def test_bringup_stops_all_when_one_node_fails(tmp_path):
     assert "'scene.integrator'" in result.stdout + result.stderr
 
 
+class PoseRig:
+    """A test node that sends stylus poses to a simulation it started and collects its
+    wrenches, with both directions matched before use."""
+
+    def __init__(self, context, name, stats_file, **sim_params):
+        import rclpy
+        from geometry_msgs.msg import PoseStamped, WrenchStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import qos_profile_sensor_data
+        self.node = rclpy.create_node(name, context=context)
+        self.pub = self.node.create_publisher(PoseStamped, 'stylus/pose',
+                                              qos_profile_sensor_data)
+        self.wrenches = []
+        self.node.create_subscription(WrenchStamped, 'tissue/wrench', self.wrenches.append,
+                                      qos_profile_sensor_data)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.sim = start(node('simulation', stats_file=str(stats_file), **sim_params))
+        wait_ready(self.sim)
+
+    def spin(self):
+        self.executor.spin_once(timeout_sec=0.01)
+
+    def wait_matched(self):
+        assert wait_for(lambda: self.pub.get_subscription_count() > 0, timeout_s=30,
+                        spin=self.spin)
+        assert wait_for(lambda: self.node.count_publishers('tissue/wrench') > 0,
+                        timeout_s=30, spin=self.spin)
+
+    def close(self):
+        """Stop the simulation; (exit code, stderr)."""
+        code, _out, err = stop(self.sim)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        return code, err
+
+
 def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_context,
                                                                           tmp_path):
     """NaN, infinite, jumping, reordered and malformed poses sent to a running simulation."""
-    import rclpy
     from builtin_interfaces.msg import Time
-    from geometry_msgs.msg import PoseStamped, WrenchStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import qos_profile_sensor_data
+    from geometry_msgs.msg import PoseStamped
 
-    tester = rclpy.create_node('bad_pose_sender', context=ros_context)
-    pub = tester.create_publisher(PoseStamped, 'stylus/pose', qos_profile_sensor_data)
-    wrenches = []
-    tester.create_subscription(WrenchStamped, 'tissue/wrench', wrenches.append,
-                               qos_profile_sensor_data)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(tester)
     stats = tmp_path / 'sim.json'
-    sim = start(node('simulation', stats_file=str(stats), pose_queue_depth=1000))
-    wait_ready(sim)
-    spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
+    rig = PoseRig(ros_context, 'bad_pose_sender', stats, pose_queue_depth=1000)
+    pub, wrenches, spin = rig.pub, rig.wrenches, rig.spin
     try:
-        assert wait_for(lambda: pub.get_subscription_count() > 0, timeout_s=30, spin=spin)
-        assert wait_for(lambda: tester.count_publishers('tissue/wrench') > 0, timeout_s=30,
-                        spin=spin)
+        rig.wait_matched()
         good = [(0.0, 0.0, 0.001 - 0.0001 * k) for k in range(60)]
         bad = [(float('nan'), 0.0, 0.0), (0.0, float('inf'), 0.0), (0.0, 0.0, -5.0),
                (1e308, -1e308, 0.0)]
@@ -474,9 +498,7 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
         while time.monotonic() < deadline:
             spin()
     finally:
-        code, _out, err = stop(sim)
-        executor.shutdown()
-        tester.destroy_node()
+        code, err = rig.close()
     assert code == 0, err
     import json
     data = json.loads(stats.read_text())
@@ -867,26 +889,12 @@ def test_the_simulations_run_time_parameters_take_effect_over_the_parameter_serv
     whose stamps are older (these carry sec = 100); max_jump_m := 1e-4 drops a 1 mm move
     between poses 1 us apart (the 5 m/s allowance is 5 um there). Counted in the stats."""
     import json
-    import rclpy
-    from geometry_msgs.msg import PoseStamped, WrenchStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import qos_profile_sensor_data
-    tester = rclpy.create_node('runtime_setter', context=ros_context)
-    pub = tester.create_publisher(PoseStamped, 'stylus/pose', qos_profile_sensor_data)
-    answered = []
-    tester.create_subscription(WrenchStamped, 'tissue/wrench', answered.append,
-                               qos_profile_sensor_data)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(tester)
-    spin = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
     stats = tmp_path / 'sim.json'
-    sim = start(node('simulation', stats_file=str(stats), pose_queue_depth=1000))
-    wait_ready(sim)
+    rig = PoseRig(ros_context, 'runtime_setter', stats, pose_queue_depth=1000)
+    tester, pub, answered, spin = rig.node, rig.pub, rig.wrenches, rig.spin
     ns = 100 * 1_000_000_000
     try:
-        assert wait_for(lambda: pub.get_subscription_count() > 0, timeout_s=30, spin=spin)
-        assert wait_for(lambda: tester.count_publishers('tissue/wrench') > 0, timeout_s=30,
-                        spin=spin)
+        rig.wait_matched()
         far = [(0.1, 0.1, 0.05)] * 20   # above the tissue: answered with zero force
         _send_poses(pub, spin, far, [ns + 1000 * k for k in range(20)])
         assert wait_for(lambda: len(answered) >= 10, timeout_s=10, spin=spin)
@@ -901,9 +909,7 @@ def test_the_simulations_run_time_parameters_take_effect_over_the_parameter_serv
         wait_for(lambda: False, timeout_s=1.0, spin=spin)
         assert len(answered) == n   # every pose older than 0.5 s: dropped
     finally:
-        code, _out, err = stop(sim)
-        executor.shutdown()
-        tester.destroy_node()
+        code, err = rig.close()
     assert code == 0, err
     data = json.loads(stats.read_text())
     assert data['jumps'] >= 1 and data['stale_or_reordered_poses'] >= 15, data
