@@ -226,8 +226,10 @@ def solve_static(mesh, fixed, fixed_pos, *, x0=None, rtol=FORCE_RTOL, force_tol=
             raise StaticsError(f'no step lowers the energy or the force imbalance at Newton '
                                f'iteration {it} (force imbalance {state.residual:.3e} N > '
                                f'tolerance {tol:.3e} N; round-off floor {floor:.3e} N)')
-        state = min(steps, key=lambda s: (s.energy, s.residual) if not state.flat(s)
-                    else (0.0, s.residual))
+        # The lower energy wins; where rounding cannot tell the energies apart, the lower
+        # force imbalance.
+        flat = all(state.flat(s) for s in steps)
+        state = min(steps, key=(lambda s: s.residual) if flat else (lambda s: s.energy))
     raise StaticsError(f'no equilibrium after {max_iter} Newton iterations (force imbalance '
                        f'{state.residual:.3e} N > tolerance {tol:.3e} N; round-off floor '
                        f'{floor:.3e} N)')
