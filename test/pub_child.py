@@ -7,22 +7,25 @@ from std_msgs.msg import String
 
 
 def main():
-    rclpy.init()
-    node = rclpy.create_node('pub_child')
-    pub = node.create_publisher(String, sys.argv[1], 10)
-    count = [0]
-
-    def tick():
-        count[0] += 1
-        pub.publish(String(data=f'hello {count[0]}'))
-
-    node.create_timer(0.01, tick)
+    node = None
     try:
+        rclpy.init()
+        node = rclpy.create_node('pub_child')
+        pub = node.create_publisher(String, sys.argv[1], 10)
+        count = [0]
+
+        def tick():
+            count[0] += 1
+            pub.publish(String(data=f'hello {count[0]}'))
+
+        node.create_timer(0.01, tick)
+        print('up', flush=True)   # the parent opens its window from here, not from exec
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
 
 

@@ -64,6 +64,9 @@ def test_other_domain_sees_nothing(ros_context):
         env={**os.environ, 'ROS_DOMAIN_ID': str(env_domain)},
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
+        # The 3 s window opens once the child publishes (a loaded machine can take seconds
+        # to start it; a window that closed before would prove nothing).
+        assert child.stdout.readline().strip() == 'up'
         spin = lambda: executor.spin_once(timeout_sec=0.05)  # noqa: E731
         assert not wait_for(lambda: sub.get_publisher_count() > 0 or got, timeout_s=3.0,
                             spin=spin)
