@@ -119,7 +119,10 @@ def main():
         'pair of grid points '
         '(where the interpolation is worst). No solution: report '
         'points that are NaN with their reason (eq. 5 at small x/L, where no K\'m reaches '
-        'the coarse force). Press: `hapticsub make-session --trajectory press`.', '',
+        'the coarse force). Press: `hapticsub make-session --trajectory press`.'
+        ' At Km/Kh = 1e3 the membrane buckles and has several equilibria at one depth: '
+        'solved from rest instead of along the path, the same table looked 10-23% off at '
+        'some depths, the distance to a buckled branch a press never reaches.', '',
         '| case | Kh [N/m] | Km [N/m] | m [kg] | L [mm] | time [s] | solves | Newton its '
         '| table force error (relative) | no solution | press finite |',
         '| --- ' * 11 + '|', *rows, ''])
