@@ -96,3 +96,20 @@ def test_subdivided_flat_patch_response_is_symmetric_under_sixty_degree_rotation
     rot, perm = _rotation_permutation(fine.node_rest, np.pi / 3)
     np.testing.assert_allclose(u[perm], u @ rot.T, atol=1e-12)
     assert np.abs(u[ref.area_nodes[1:]]).max() > 1e-4
+
+
+def test_a_tolerance_below_the_round_off_floor_ends_at_the_floor_not_in_an_exception():
+    """Issue 11: the old stopping rule sat at the round-off floor, which moves with the
+    CPU: one machine converged, the next raised 'no equilibrium'. Asked for an imbalance no
+    float64 sum can reach (1e-30 N), the solve stops at the floor, reports it, succeeds."""
+    from hapticsub_ros.core.statics import FLOOR_FACTOR, residual_floor
+    m = patch(4)
+    target = m.node_rest[0] + [0.0, 0.0, -0.5 * L]
+    result = solve_static(m, [0], target[None, :], force_tol=1e-30)
+    assert result.floor == pytest.approx(residual_floor(m, result.pos))
+    assert result.residual <= FLOOR_FACTOR * result.floor
+    assert result.tolerance == pytest.approx(FLOOR_FACTOR * result.floor)
+    exact = solve_static(m, [0], target[None, :])
+    expected = node_force(m, exact.pos, 0)
+    np.testing.assert_allclose(node_force(m, result.pos, 0), expected, rtol=1e-9,
+                               atol=1e-9 * np.linalg.norm(expected))
