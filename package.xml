@@ -12,8 +12,8 @@
   <license>Apache-2.0</license>
 
   <!-- One exec_depend per import of the package (rosdep keys); test/test_packaging.py reads
-       the imports and fails on one that is not declared. pyOpenHaptics is optional (the
-       openhaptics backend only) and has no rosdep key: `pip install pyOpenHaptics==1.0.1`. -->
+       the imports and fails on one that is not declared. The openhaptics backend needs the
+       device vendor's OpenHaptics runtime (libHD.so), which has no rosdep key. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

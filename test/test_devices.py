@@ -141,8 +141,8 @@ def test_orientation_of_an_identity_device_pose_is_the_frame_change():
 
 
 def test_missing_runtime_says_what_is_missing():
-    with pytest.raises(OpenHapticsMissing, match='pyOpenHaptics'):
-        OpenHapticsStylus()
+    with pytest.raises(OpenHapticsMissing, match='OpenHaptics runtime .libHD-not-here.so'):
+        OpenHapticsStylus(library='libHD-not-here.so')
 
 
 def test_bag_backend_replays_recorded_poses_at_the_recorded_pace():

@@ -9,7 +9,8 @@ from hapticsub_ros.nodes import interface
 from ros_helpers import ROOT, executable, start, stop, wait_for
 
 # Declared only with the backend that uses them (the driver below runs `scripted`).
-CONDITIONAL = {'device_driver': {'bag_path', 'bag_rate', 'bag_pace'}, 'simulation': set()}
+CONDITIONAL = {'device_driver': {'bag_path', 'bag_rate', 'bag_pace', 'device_name'},
+               'simulation': set()}
 
 
 def test_docs_tables_are_the_declarations():

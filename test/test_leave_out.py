@@ -1,5 +1,4 @@
 """What a scene does not need is not built, imported, compiled or published."""
-import os
 import subprocess
 import sys
 import time
@@ -11,7 +10,6 @@ from hapticsub_ros.core.integrators import Stepper
 from meshes import patch
 from ros_helpers import executable, start, stop, wait_for
 
-HERE = os.path.dirname(os.path.abspath(__file__))
 
 COMPILED = """
 import numpy as np
@@ -46,25 +44,6 @@ def test_no_damping_term_when_damping_is_zero():
     for _ in range(2000):
         st.step()
     assert sum(mesh_energy(m)) == pytest.approx(e0, rel=0.05)
-
-
-@pytest.mark.dds
-@pytest.mark.parametrize('backend, imported', [('scripted', False), ('openhaptics', True)])
-def test_openhaptics_is_imported_only_for_its_backend(tmp_path, backend, imported):
-    marker = tmp_path / 'imported'
-    env = dict(os.environ, HAPTICSUB_FAKE_OPENHAPTICS_MARKER=str(marker),
-               PYTHONPATH=os.pathsep.join([os.path.join(HERE, 'fake_openhaptics'),
-                                           os.environ.get('PYTHONPATH', '')]))
-    result = subprocess.run([executable('device_driver'), '--ros-args', '-p',
-                             f'backend:={backend}', '-p', 'run_duration_s:=0.3', '-p',
-                             'wait_timeout_s:=0.1'], env=env, capture_output=True, text=True,
-                            timeout=120)
-    assert marker.exists() == imported
-    if backend == 'openhaptics':
-        assert result.returncode != 0
-        assert 'pyOpenHaptics' in result.stderr and 'OpenHaptics runtime' in result.stderr
-    else:
-        assert result.returncode == 0, result.stderr
 
 
 @pytest.mark.dds

@@ -114,7 +114,7 @@ ROSDEP_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'scipy': 'pytho
                'numba': 'python3-numba', 'matplotlib': 'python3-matplotlib',
                'mpl_toolkits': 'python3-matplotlib', 'rosbags': 'python3-rosbags-pip',
                'pytest': 'python3-pytest', 'hypothesis': 'python3-hypothesis'}
-OPTIONAL = {'pyOpenHaptics'}   # the openhaptics backend only; pip, no rosdep key (package.xml)
+OPTIONAL = set()   # imports that need no rosdep key (none now: libHD is loaded by ctypes)
 
 
 def _imports(folder):

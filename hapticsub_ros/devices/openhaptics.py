@@ -1,4 +1,5 @@
-"""PHANTOM / Touch devices through pyOpenHaptics (optional; imported only for this backend).
+"""PHANTOM / Touch devices through the vendor's OpenHaptics runtime (libHD, loaded through
+ctypes only for this backend).
 
 Frames: OpenHaptics reports the tip in millimetres in the device frame (x right, y up,
 z toward the user). stylus_base has z up (the tissue's outward normal) and y away from the
@@ -20,7 +21,7 @@ DEVICE_TO_BASE = np.array([[1.0, 0.0, 0.0],
 
 
 class OpenHapticsMissing(HapticsubError, RuntimeError):
-    """pyOpenHaptics or the OpenHaptics runtime (libHD) is not installed."""
+    """The OpenHaptics runtime (libHD) is not installed, or the device did not initialise."""
 
 
 def device_to_base(position_mm, offset_m=(0.0, 0.0, 0.0)):
@@ -54,38 +55,162 @@ def sample_from_transform(transform, buttons, stamp_ns, offset_m=(0.0, 0.0, 0.0)
     return StylusSample(stamp_ns, position, orientation, (bits & 1, (bits >> 1) & 1))
 
 
+# The HD API's codes (OpenHaptics reference), mapped here: pyOpenHaptics 1.0.1's table lacked
+# warm motors, exceeded force and the device faults, and raised KeyError in the servo loop.
+HD_ERRORS = {
+    0x0100: 'invalid enum', 0x0101: 'invalid value', 0x0103: 'invalid operation',
+    0x0104: 'bad handle', 0x0200: 'warm motors', 0x0201: 'exceeded max force',
+    0x0202: 'exceeded max force impulse', 0x0203: 'exceeded max velocity',
+    0x0204: 'force error', 0x0300: 'device fault', 0x0301: 'device already initiated',
+    0x0302: 'communication error', 0x0303: 'communication configuration error',
+    0x0304: 'timer error', 0x0400: 'illegal begin', 0x0401: 'illegal end',
+}
+HD_INVALID_HANDLE = 0xFFFFFFFF
+HD_CALLBACK_CONTINUE = 1
+HD_CURRENT_BUTTONS, HD_CURRENT_TRANSFORM, HD_CURRENT_FORCE = 0x2000, 0x2052, 0x2700
+HD_NOMINAL_MAX_FORCE, HD_NOMINAL_MAX_CONTINUOUS_FORCE = 0x2603, 0x2604
+HD_FORCE_OUTPUT, HD_MAX_FORCE_CLAMPING = 0x4000, 0x4001
+HD_MAX_SCHEDULER_PRIORITY = (1 << 16) - 1
+
+
+def hd_error_text(code):
+    """'device fault (0x300)' for an HD error code, known or not."""
+    return f'{HD_ERRORS.get(code, "unknown HD error")} (0x{code:x})'
+
+
+class HDRuntime:
+    """The few libHD calls the backend needs, through ctypes (libHD is the vendor's C
+    runtime; this wraps its documented API, as pyOpenHaptics does, without the parts of
+    that wrapper that crashed on the real library: a callback nothing kept alive, an error
+    table missing codes, frames left open by an exception)."""
+
+    def __init__(self, library='libHD.so'):
+        import ctypes
+        try:
+            self.lib = ctypes.CDLL(library)
+        except OSError as exc:
+            raise OpenHapticsMissing(
+                f'the openhaptics backend needs the OpenHaptics runtime ({library} from the '
+                f'device vendor, on LD_LIBRARY_PATH): {exc}') from None
+
+        class ErrorInfo(ctypes.Structure):
+            _fields_ = [('errorCode', ctypes.c_uint), ('internalErrorCode', ctypes.c_int),
+                        ('hHD', ctypes.c_uint)]
+        lib, c = self.lib, ctypes
+        lib.hdInitDevice.argtypes, lib.hdInitDevice.restype = [c.c_char_p], c.c_uint
+        lib.hdGetError.restype = ErrorInfo
+        for name in ('hdBeginFrame', 'hdEndFrame', 'hdDisableDevice', 'hdMakeCurrentDevice'):
+            getattr(lib, name).argtypes = [c.c_uint]
+        for name in ('hdEnable', 'hdDisable'):
+            getattr(lib, name).argtypes = [c.c_uint]
+        lib.hdGetDoublev.argtypes = [c.c_uint, c.POINTER(c.c_double)]
+        lib.hdSetDoublev.argtypes = [c.c_uint, c.POINTER(c.c_double)]
+        lib.hdGetIntegerv.argtypes = [c.c_uint, c.POINTER(c.c_int)]
+        lib.hdGetString.argtypes, lib.hdGetString.restype = [c.c_uint], c.c_char_p
+        self.callback_type = c.CFUNCTYPE(c.c_uint, c.c_void_p)
+        lib.hdScheduleAsynchronous.argtypes = [self.callback_type, c.c_void_p, c.c_ushort]
+        lib.hdScheduleAsynchronous.restype = c.c_ulong
+        self.ctypes = c
+
+    def error(self):
+        """The pending HD error code (0: none)."""
+        return int(self.lib.hdGetError().errorCode)
+
+    def doubles(self, what, n):
+        out = (self.ctypes.c_double * n)()
+        self.lib.hdGetDoublev(what, out)
+        return list(out)
+
+    def set_force(self, force):
+        self.lib.hdSetDoublev(HD_CURRENT_FORCE, (self.ctypes.c_double * 3)(*force))
+
+    def buttons(self):
+        out = self.ctypes.c_int(0)
+        self.lib.hdGetIntegerv(HD_CURRENT_BUTTONS, out)
+        return out.value
+
+
 class OpenHapticsStylus:
-    """A StylusBackend on a real device; `hd` is the pyOpenHaptics module (or a fake)."""
+    """A StylusBackend on a real device: libHD's 1 kHz servo loop reads the tip and renders
+    the commanded force, clamped to the device's nominal peak force and, averaged over a
+    second, to its continuous one.
+
+    `hd` and `device_factory` replace the device by a fake in tests (`hd` then provides
+    get_transform, get_buttons, set_force; the factory gets the servo function).
+    """
 
     def __init__(self, *, device_name='Default Device', offset_m=(0.0, 0.0, 0.0), hd=None,
-                 device_factory=None):
-        if hd is None:
-            try:
-                import pyOpenHaptics.hd as hd  # noqa: PLC0415
-                from pyOpenHaptics.hd_callback import hd_callback
-                from pyOpenHaptics.hd_device import HapticDevice
-            except (ImportError, OSError) as exc:
-                raise OpenHapticsMissing(
-                    'the openhaptics backend needs pyOpenHaptics and the OpenHaptics runtime '
-                    f'(libHD.so from the device vendor): {exc}') from None
-            device_factory = lambda cb: HapticDevice(device_name=device_name,  # noqa: E731
-                                                     callback=hd_callback(cb),
-                                                     scheduler_type='async')
-        self.hd = hd
+                 device_factory=None, library='libHD.so'):
         self.offset_m = np.asarray(offset_m, dtype=np.float64)
         self._lock = threading.Lock()
         self._sample = None
         self._force = np.zeros(3)
-        self._device = device_factory(self._servo) if device_factory else None
+        self._zero_frames = 0
+        self.servo_errors = 0          # exceptions caught inside the servo callback
+        self.device_errors = {}        # HD error text: count
+        self.peak_force_n = self.continuous_force_n = float('inf')
+        self._mean_force = 0.0          # |F| averaged over ~1 s (continuous limit)
+        self.runtime = self._device = self._callback = None
+        self.hd = hd
+        if hd is not None:
+            self._device = device_factory(self._servo) if device_factory else None
+            return
+        hd = self.runtime = HDRuntime(library)
+        self.handle = hd.lib.hdInitDevice(device_name.encode())
+        code = hd.error()
+        if self.handle == HD_INVALID_HANDLE or code:
+            raise OpenHapticsMissing(f'OpenHaptics device {device_name!r} did not initialise: '
+                                     f'{hd_error_text(code or 0x0104)}')
+        self.peak_force_n = hd.doubles(HD_NOMINAL_MAX_FORCE, 1)[0]
+        self.continuous_force_n = hd.doubles(HD_NOMINAL_MAX_CONTINUOUS_FORCE, 1)[0]
+        hd.lib.hdEnable(HD_FORCE_OUTPUT)
+        hd.lib.hdEnable(HD_MAX_FORCE_CLAMPING)     # the device's own clamp as well
+        # ctypes calls into a callback object only while Python holds it: kept here for the
+        # device's life (a temporary one segfaulted the servo thread).
+        self._callback = hd.callback_type(self._hd_servo)
+        hd.lib.hdStartScheduler()
+        hd.lib.hdScheduleAsynchronous(self._callback, None, HD_MAX_SCHEDULER_PRIORITY)
+
+    def _hd_servo(self, _data):
+        """libHD's servo callback: one frame, always closed, never an exception out."""
+        hd = self.runtime
+        hd.lib.hdBeginFrame(self.handle)
+        try:
+            t = hd.doubles(HD_CURRENT_TRANSFORM, 16)
+            self._step(t, hd.buttons(), hd.set_force)
+        except Exception:  # noqa: BLE001 - nothing may leave the servo thread
+            self.servo_errors += 1
+            try:
+                hd.set_force((0.0, 0.0, 0.0))
+            except Exception:  # noqa: BLE001
+                pass
+        finally:
+            hd.lib.hdEndFrame(self.handle)
+        code = hd.error()
+        if code:
+            text = hd_error_text(code)
+            self.device_errors[text] = self.device_errors.get(text, 0) + 1
+        return HD_CALLBACK_CONTINUE
 
     def _servo(self):
-        """Runs in the device's servo loop: read the state, render the last force."""
-        sample = sample_from_transform(self.hd.get_transform(), self.hd.get_buttons(),
-                                       time.monotonic_ns(), self.offset_m)
+        """One servo step on the fake device of the tests."""
+        self._step(self.hd.get_transform(), self.hd.get_buttons(), self.hd.set_force)
+
+    def _step(self, transform, buttons, set_force):
+        sample = sample_from_transform(transform, buttons, time.monotonic_ns(), self.offset_m)
         with self._lock:
             self._sample = sample
             force = self._force
-        self.hd.set_force(base_to_device_force(force).tolist())
+        norm = float(np.linalg.norm(force))
+        limit = self.peak_force_n
+        if self._mean_force > self.continuous_force_n:   # too much for too long: back off
+            limit = min(limit, self.continuous_force_n)
+        if norm > limit:
+            force, norm = force * (limit / norm), limit
+        self._mean_force += (norm - self._mean_force) * 1e-3   # 1 s time constant at 1 kHz
+        set_force(base_to_device_force(force).tolist())
+        if norm == 0.0:
+            self._zero_frames += 1
 
     def read(self, now_ns):
         """Latest servo-loop sample (None before the first one)."""
@@ -96,13 +221,22 @@ class OpenHapticsStylus:
         """Force for the servo loop to render [N, stylus_base]."""
         with self._lock:
             self._force = np.asarray(force, dtype=np.float64).copy()
+            if self._force.any():
+                self._zero_frames = 0
 
     def finished(self):
         """A device never runs out."""
         return False
 
     def close(self):
-        """Zero the force, then release the device."""
+        """Zero the force, let the servo loop render it for a frame or more, then stop the
+        scheduler and release the device."""
         self.command_force(np.zeros(3))
-        if self._device is not None:
+        if self.runtime is not None:
+            deadline = time.monotonic() + 0.1
+            while self._zero_frames < 2 and time.monotonic() < deadline:
+                time.sleep(0.001)
+            self.runtime.lib.hdStopScheduler()
+            self.runtime.lib.hdDisableDevice(self.handle)
+        elif self._device is not None:
             self._device.close()

@@ -59,7 +59,7 @@ def make_backend(node, declare):
     if backend == 'openhaptics':
         from hapticsub_ros.devices.openhaptics import OpenHapticsMissing, OpenHapticsStylus
         try:
-            return OpenHapticsStylus()
+            return OpenHapticsStylus(device_name=declare(node, 'device_name'))
         except OpenHapticsMissing as exc:
             raise SystemExit(str(exc)) from None
     raise SystemExit(f"parameter 'backend' must be scripted, bag or openhaptics, got "
@@ -90,9 +90,12 @@ def make_node():
             self.interface = interface.table('device_driver')
             self.backend = make_backend(self, declare)
             self.rate_hz = declare(self, 'rate_hz')
-            self.command = ForceCommand(max_force=declare(self, 'max_force_n'),
-                                        timeout_s=declare(self, 'wrench_timeout_s'),
-                                        ramp_s=declare(self, 'ramp_down_s'))
+            # The device's nominal peak force wins over a larger max_force_n.
+            self.device_peak = getattr(self.backend, 'peak_force_n', math.inf)
+            self.command = ForceCommand(
+                max_force=min(declare(self, 'max_force_n'), self.device_peak),
+                timeout_s=declare(self, 'wrench_timeout_s'),
+                ramp_s=declare(self, 'ramp_down_s'))
             self.stats_file = declare(self, 'stats_file')
             self.wait_subscribers = declare(self, 'wait_subscribers')
             self.wait_timeout_s = declare(self, 'wait_timeout_s')
@@ -153,8 +156,10 @@ def make_node():
                 return SetParametersResult(successful=False, reason=reason)
             keys = {'max_force_n': 'max_force', 'wrench_timeout_s': 'timeout_s',
                     'ramp_down_s': 'ramp_s'}
-            self.command.configure(**{keys[p.name]: float(p.value) for p in params
-                                      if p.name in keys})
+            values = {keys[p.name]: float(p.value) for p in params if p.name in keys}
+            if 'max_force' in values:
+                values['max_force'] = min(values['max_force'], self.device_peak)
+            self.command.configure(**values)
             return SetParametersResult(successful=True)
 
         def ready(self):
@@ -239,6 +244,11 @@ def make_node():
                       'loop_stalls_over_100ms': self.stalls,
                       'longest_stall_ms': self.longest_stall_ms,
                       'dropped_wrenches': self.command.dropped}
+            for key in ('peak_force_n', 'continuous_force_n', 'servo_errors'):
+                if hasattr(self.backend, key):
+                    values[f'device_{key}'] = getattr(self.backend, key)
+            for text, count in getattr(self.backend, 'device_errors', {}).items():
+                values[f'device_error: {text}'] = count
             stale = self.command.last_wrench_ns is not None and \
                 self.command.stale_since_ns is not None
             stall = self.longest_stall_ms if self.stalls > self.stalls_reported else 0.0

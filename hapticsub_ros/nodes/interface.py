@@ -72,12 +72,14 @@ DEVICE_DRIVER = (
     Param('hold_s', None, 'scripted hold duration', 's', 0.0, 1e5,
           default_text="the scene's, else 1.0"),
     Param('seed', 0, 'random-walk seed (scripted)'),
+    Param('device_name', 'Default Device', 'OpenHaptics device to open (openhaptics)'),
     Param('bag_path', '', 'rosbag2 folder to replay (bag)'),
     Param('bag_rate', 1.0, 'bag replay speed factor', '', 1e-3, 1e3),
     Param('bag_pace', 'sequence', 'sequence: every recorded pose once, in order (a late tick '
           'delays the rest); clock: the latest pose due, as a live device', choices=(
               'sequence', 'clock')),
-    Param('max_force_n', 8.0, 'force clamp', 'N', 0.0, 100.0,
+    Param('max_force_n', 8.0, "force clamp (with openhaptics: at most the device's nominal peak "
+          'force)', 'N', 0.0, 100.0,
           runtime='the commanded force respects it at the next tick'),
     Param('wrench_timeout_s', 0.05, 'a wrench older than this is stale', 's', 1e-3, 10.0,
           runtime='the next staleness test uses it'),
