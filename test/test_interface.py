@@ -9,7 +9,8 @@ from hapticsub_ros.nodes import interface
 from ros_helpers import ROOT, executable, start, stop, wait_for
 
 # Declared only with the backend that uses them (the driver below runs `scripted`).
-CONDITIONAL = {'device_driver': {'bag_path', 'bag_rate', 'bag_pace', 'device_name'},
+CONDITIONAL = {'device_driver': {'bag_path', 'bag_rate', 'bag_pace', 'device_name',
+                                  'device_offset_m', 'workspace_scale'},
                'simulation': set()}
 
 

@@ -168,8 +168,50 @@ def test_the_whole_chain_presses_the_tissue_and_the_force_reaches_the_device(lib
                      SetBool.Request(data=False)).success
         listener.spin(0.5)
         assert forces(log.read_text().splitlines())[-1][1:] == (0.0, 0.0, 0.0)
+        assert _call(listener.node, spin, SetBool, '/device_driver/enable_force',
+                     SetBool.Request(data=True)).success
+        listener.spin(0.5)
+        assert forces(log.read_text().splitlines())[-1][2] == pytest.approx(wrench, rel=0.02)
+        # The simulation dies: the stale ramp runs in the device's servo loop, and the
+        # device's last frames render zero while the driver goes on.
+        sim.kill()
+        sim.wait(10)
+        assert wait_for(lambda: forces(log.read_text().splitlines())[-1][1:] == (0.0, 0.0, 0.0),
+                        timeout_s=10, period_s=0.05)
+        assert drv.poll() is None
     finally:
         code, _out, err = stop(drv)
         stop(sim)
         listener.close()
     assert code == 0, err
+
+
+def test_a_device_that_needs_calibration_is_warned_about_and_offset_and_scale_apply(libhd,
+                                                                                    tmp_path):
+    """hdCheckCalibration at start; the device-to-stylus_base offset and the workspace
+    scale move the reported tip (device (10, 20, 30) mm, scale 2, offset (0, 0, 0.1) m)."""
+    code = ('import sys, time; from hapticsub_ros.devices.openhaptics import '
+            'OpenHapticsStylus; s = OpenHapticsStylus(library=sys.argv[1], '
+            'offset_m=(0.0, 0.0, 0.1), scale=2.0); time.sleep(0.05); '
+            'print(s.calibration); print(*s.read(0).position); s.close()')
+    result = subprocess.run([sys.executable, '-c', code, str(libhd)], capture_output=True,
+                            text=True, timeout=120,
+                            env=dict(os.environ, HDSTANDIN_TIP='10 20 30',
+                                     HDSTANDIN_CALIBRATION='5001'))
+    assert result.returncode == 0, result.stderr[-2000:]
+    calibration, position = result.stdout.splitlines()[-2:]
+    assert calibration.startswith('needs update')
+    assert [float(v) for v in position.split()] == pytest.approx([0.02, -0.06, 0.14])
+
+
+@pytest.mark.dds
+def test_the_driver_takes_integer_device_offsets_and_warns_about_calibration(libhd):
+    from ros_helpers import executable
+    env = dict(os.environ, HDSTANDIN_CALIBRATION='5002',
+               LD_LIBRARY_PATH=f"{libhd.parent}:{os.environ.get('LD_LIBRARY_PATH', '')}")
+    result = subprocess.run([executable('device_driver'), '--ros-args', '-p',
+                             'backend:=openhaptics', '-p', 'device_offset_m:=[0, 0, 1]', '-p',
+                             'run_duration_s:=0.5'], env=env, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert 'OpenHaptics calibration: needs manual input' in result.stderr

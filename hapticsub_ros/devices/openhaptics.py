@@ -24,9 +24,10 @@ class OpenHapticsMissing(HapticsubError, RuntimeError):
     """The OpenHaptics runtime (libHD) is not installed, or the device did not initialise."""
 
 
-def device_to_base(position_mm, offset_m=(0.0, 0.0, 0.0)):
-    """Tip position: device frame [mm] -> stylus_base [m]."""
-    return DEVICE_TO_BASE @ (np.asarray(position_mm, dtype=np.float64) * 1e-3) + \
+def device_to_base(position_mm, offset_m=(0.0, 0.0, 0.0), scale=1.0):
+    """Tip position: device frame [mm] -> stylus_base [m], the device's motion scaled by
+    `scale` (workspace scaling: position only, forces are rendered as computed)."""
+    return DEVICE_TO_BASE @ (np.asarray(position_mm, dtype=np.float64) * (1e-3 * scale)) + \
         np.asarray(offset_m, dtype=np.float64)
 
 
@@ -46,10 +47,10 @@ def rotation_to_quaternion(rot):
     return q / np.linalg.norm(q)
 
 
-def sample_from_transform(transform, buttons, stamp_ns, offset_m=(0.0, 0.0, 0.0)):
+def sample_from_transform(transform, buttons, stamp_ns, offset_m=(0.0, 0.0, 0.0), scale=1.0):
     """A StylusSample from OpenHaptics' column-major 4x4 transform (mm) and button bits."""
     t = np.asarray(transform, dtype=np.float64).reshape(4, 4)
-    position = device_to_base(t[3, :3], offset_m)
+    position = device_to_base(t[3, :3], offset_m, scale)
     orientation = rotation_to_quaternion(DEVICE_TO_BASE @ t[:3, :3].T)
     bits = int(buttons)
     return StylusSample(stamp_ns, position, orientation, (bits & 1, (bits >> 1) & 1))
@@ -65,6 +66,9 @@ HD_ERRORS = {
     0x0302: 'communication error', 0x0303: 'communication configuration error',
     0x0304: 'timer error', 0x0400: 'illegal begin', 0x0401: 'illegal end',
 }
+HD_CALIBRATION = {0x5000: 'ok', 0x5001: 'needs update (move the stylus through the workspace)',
+                  0x5002: 'needs manual input (put the stylus in its inkwell or run the '
+                          "vendor's calibration)"}
 HD_INVALID_HANDLE = 0xFFFFFFFF
 HD_CALLBACK_CONTINUE = 1
 HD_CURRENT_BUTTONS, HD_CURRENT_TRANSFORM, HD_CURRENT_FORCE = 0x2000, 0x2052, 0x2700
@@ -107,6 +111,7 @@ class HDRuntime:
         lib.hdSetDoublev.argtypes = [c.c_uint, c.POINTER(c.c_double)]
         lib.hdGetIntegerv.argtypes = [c.c_uint, c.POINTER(c.c_int)]
         lib.hdGetString.argtypes, lib.hdGetString.restype = [c.c_uint], c.c_char_p
+        lib.hdCheckCalibration.restype = c.c_uint
         self.callback_type = c.CFUNCTYPE(c.c_uint, c.c_void_p)
         lib.hdScheduleAsynchronous.argtypes = [self.callback_type, c.c_void_p, c.c_ushort]
         lib.hdScheduleAsynchronous.restype = c.c_ulong
@@ -139,13 +144,16 @@ class OpenHapticsStylus:
     get_transform, get_buttons, set_force; the factory gets the servo function).
     """
 
-    def __init__(self, *, device_name='Default Device', offset_m=(0.0, 0.0, 0.0), hd=None,
-                 device_factory=None, library='libHD.so'):
+    def __init__(self, *, device_name='Default Device', offset_m=(0.0, 0.0, 0.0), scale=1.0,
+                 hd=None, device_factory=None, library='libHD.so'):
         self.offset_m = np.asarray(offset_m, dtype=np.float64)
+        self.scale = float(scale)
+        self.calibration = 'ok'
         self._lock = threading.Lock()
         self._sample = None
         self._force = np.zeros(3)
         self._zero_frames = 0
+        self._source = None             # ForceCommand.update, run in the servo loop
         self.servo_errors = 0          # exceptions caught inside the servo callback
         self.device_errors = {}        # HD error text: count
         self.peak_force_n = self.continuous_force_n = float('inf')
@@ -161,6 +169,8 @@ class OpenHapticsStylus:
         if self.handle == HD_INVALID_HANDLE or code:
             raise OpenHapticsMissing(f'OpenHaptics device {device_name!r} did not initialise: '
                                      f'{hd_error_text(code or 0x0104)}')
+        status = int(hd.lib.hdCheckCalibration())
+        self.calibration = HD_CALIBRATION.get(status, f'unknown calibration status 0x{status:x}')
         self.peak_force_n = hd.doubles(HD_NOMINAL_MAX_FORCE, 1)[0]
         self.continuous_force_n = hd.doubles(HD_NOMINAL_MAX_CONTINUOUS_FORCE, 1)[0]
         hd.lib.hdEnable(HD_FORCE_OUTPUT)
@@ -197,10 +207,15 @@ class OpenHapticsStylus:
         self._step(self.hd.get_transform(), self.hd.get_buttons(), self.hd.set_force)
 
     def _step(self, transform, buttons, set_force):
-        sample = sample_from_transform(transform, buttons, time.monotonic_ns(), self.offset_m)
+        sample = sample_from_transform(transform, buttons, time.monotonic_ns(), self.offset_m,
+                                       self.scale)
         with self._lock:
             self._sample = sample
             force = self._force
+            source = self._source
+        if source is not None:
+            # The node's ROS clock is the system clock: the same ns its wrenches carry.
+            force = source(time.time_ns())
         norm = float(np.linalg.norm(force))
         limit = self.peak_force_n
         if self._mean_force > self.continuous_force_n:   # too much for too long: back off
@@ -211,6 +226,15 @@ class OpenHapticsStylus:
         set_force(base_to_device_force(force).tolist())
         if norm == 0.0:
             self._zero_frames += 1
+
+    def set_force_source(self, source):
+        """Run `source(now_ns) -> force [N, stylus_base]` in every servo frame instead of
+        rendering the last `command_force` (None: back to that). The device then applies
+        the clamp, the stale ramp and enable_force at its own rate, whatever the node's
+        timer does; the servo loop never waits on DDS (`source` only reads state the node
+        sets)."""
+        with self._lock:
+            self._source = source
 
     def read(self, now_ns):
         """Latest servo-loop sample (None before the first one)."""
@@ -231,6 +255,7 @@ class OpenHapticsStylus:
     def close(self):
         """Zero the force, let the servo loop render it for a frame or more, then stop the
         scheduler and release the device."""
+        self.set_force_source(None)
         self.command_force(np.zeros(3))
         if self.runtime is not None:
             deadline = time.monotonic() + 0.1

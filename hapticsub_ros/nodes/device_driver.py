@@ -58,8 +58,15 @@ def make_backend(node, declare):
             raise SystemExit(str(exc)) from None
     if backend == 'openhaptics':
         from hapticsub_ros.devices.openhaptics import OpenHapticsMissing, OpenHapticsStylus
+        offset = declare(node, 'device_offset_m')
+        if len(offset) != 3:
+            raise SystemExit(f"parameter 'device_offset_m' must be 3 numbers [m], got {offset}")
         try:
-            return OpenHapticsStylus(device_name=declare(node, 'device_name'))
+            stylus = OpenHapticsStylus(device_name=declare(node, 'device_name'),
+                                       offset_m=offset, scale=declare(node, 'workspace_scale'))
+            if stylus.calibration != 'ok':
+                node.get_logger().warning(f'OpenHaptics calibration: {stylus.calibration}')
+            return stylus
         except OpenHapticsMissing as exc:
             raise SystemExit(str(exc)) from None
     raise SystemExit(f"parameter 'backend' must be scripted, bag or openhaptics, got "
@@ -96,6 +103,12 @@ def make_node():
                 max_force=min(declare(self, 'max_force_n'), self.device_peak),
                 timeout_s=declare(self, 'wrench_timeout_s'),
                 ramp_s=declare(self, 'ramp_down_s'))
+            # A device with a servo loop of its own (openhaptics) runs the force command
+            # there, at the device's rate: the clamp, the stale ramp and enable_force hold
+            # even when this node's timer is late. The timer then only echoes the force.
+            self.servo_driven = hasattr(self.backend, 'set_force_source')
+            if self.servo_driven:
+                self.backend.set_force_source(self.command.update)
             self.stats_file = declare(self, 'stats_file')
             self.wait_subscribers = declare(self, 'wait_subscribers')
             self.wait_timeout_s = declare(self, 'wait_timeout_s')
@@ -208,8 +221,11 @@ def make_node():
                     joy.header.frame_id = self.frame
                     joy.buttons = [int(b) for b in sample.buttons]
                     self.joy_pub.publish(joy)
-            force = self.command.update(now_ns)
-            self.backend.command_force(force)
+            if self.servo_driven:
+                force = self.command.output
+            else:
+                force = self.command.update(now_ns)
+                self.backend.command_force(force)
             self.ticks += 1
             if self.ticks % self.force_every == 0:
                 sec, nanosec = divmod(now_ns, 1_000_000_000)

@@ -73,6 +73,11 @@ DEVICE_DRIVER = (
           default_text="the scene's, else 1.0"),
     Param('seed', 0, 'random-walk seed (scripted)'),
     Param('device_name', 'Default Device', 'OpenHaptics device to open (openhaptics)'),
+    Param('device_offset_m', [0.0, 0.0, 0.0], "where the device's origin (the centre of its "
+          'workspace) lies in base_frame (openhaptics; default: on the tissue surface at the '
+          "patch's centre, as in the paper's set-up)", 'm'),
+    Param('workspace_scale', 1.0, 'device motion to stylus motion (openhaptics; position '
+          'only, forces are rendered as computed)', '', 0.01, 100.0),
     Param('bag_path', '', 'rosbag2 folder to replay (bag)'),
     Param('bag_rate', 1.0, 'bag replay speed factor', '', 1e-3, 1e3),
     Param('bag_pace', 'sequence', 'sequence: every recorded pose once, in order (a late tick '

@@ -19,6 +19,8 @@ def _kind(default):
         return 'float'
     if isinstance(default, str):
         return 'string'
+    if default and all(isinstance(v, float) for v in default):
+        return 'floats'
     return 'list'
 
 
@@ -32,6 +34,13 @@ def check_value(name, value, spec):
                 not math.isfinite(value):
             return False, f"parameter '{name}' must be a finite number, got {value!r}", value
         value = float(value)
+    elif kind == 'floats':
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__') or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in value):
+            return False, f"parameter '{name}' must be a list of finite numbers, got " \
+                f'{value!r}', value
+        value = [float(v) for v in value]
     elif kind == 'int':
         if isinstance(value, bool) or not isinstance(value, int):
             return False, f"parameter '{name}' must be an integer, got {value!r}", value
@@ -74,7 +83,7 @@ def declare(node, name, default=_FROM_TABLE, description=None, *, low=None, high
         raise KeyError(f'parameter {name!r} is in no interface table and has no default')
     kind = _kind(default)
     desc = ParameterDescriptor(description=description or '', read_only=bool(read_only),
-                               dynamic_typing=kind == 'float')
+                               dynamic_typing=kind in ('float', 'floats'))
     if choices:
         desc.additional_constraints = 'one of: ' + ', '.join(repr(c) for c in choices)
     if low is not None and kind == 'float':

@@ -83,7 +83,11 @@ void hdMakeCurrentDevice(HHD h) { (void)h; }
 void hdEnable(HDenum cap) { (void)cap; }
 void hdDisable(HDenum cap) { (void)cap; }
 void hdDisableDevice(HHD h) { (void)h; if (log_file) { fprintf(log_file, "disabled\n"); fflush(log_file); } }
-int hdCheckCalibration(void) { return HD_CALIBRATION_OK; }
+/* HDSTANDIN_CALIBRATION=5001 (needs update) or 5002 (needs manual input), in hex. */
+unsigned int hdCheckCalibration(void) {
+    const char *env = getenv("HDSTANDIN_CALIBRATION");
+    return env ? (unsigned int)strtoul(env, NULL, 16) : HD_CALIBRATION_OK;
+}
 
 void hdBeginFrame(HHD h) { (void)h; in_frame = 1; if (log_file) fprintf(log_file, "begin\n"); }
 void hdEndFrame(HHD h) { (void)h; in_frame = 0; if (log_file) { fprintf(log_file, "end\n"); fflush(log_file); } }
