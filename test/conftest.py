@@ -5,6 +5,7 @@ start time so that parallel runs on one machine differ, and discovery stays on l
 Child processes started by tests inherit both through os.environ.
 """
 import os
+import signal
 import sys
 import time
 
@@ -24,6 +25,13 @@ if 'HAPTICSUB_TEST_DOMAIN' not in os.environ:
 os.environ['ROS_DOMAIN_ID'] = os.environ['HAPTICSUB_TEST_DOMAIN']
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
+
+# The tests send SIGINT to the nodes as a user's Ctrl-C reaches a foreground program. A
+# suite started in the background (`cmd &` without job control, nohup) inherits SIGINT
+# ignored, and so would every node it starts: a node then rightly ignores an early Ctrl-C.
+# Restore Python's handler here, so that children start with the default disposition.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 try:
