@@ -59,30 +59,24 @@ def check_value(name, value, spec):
 _FROM_TABLE = object()
 
 
-def declare(node, name, default=_FROM_TABLE, description=None, *, low=None, high=None,
-            read_only=None):
+def declare(node, name, default=_FROM_TABLE):
     """Declare `name` with a ParameterDescriptor and return its checked current value.
 
-    A node with an `interface` table (nodes/interface.py) declares from it: description,
-    unit, range, choices and read-only come from the table, `default` only where the table
-    says it is computed at start-up. Float parameters are dynamically typed so that an
+    Everything comes from the node's `interface` table (nodes/interface.py): description,
+    unit, range, choices and read-only; `default` is given only where the table says it is
+    computed at start-up. Float parameters are dynamically typed so that an
     integer literal is accepted (rclpy refuses it otherwise, with a traceback at start-up);
     their range is then enforced here rather than by rclpy, which checks a float range on
     floats only. A bad value raises SystemExit with one line naming the parameter and what
     is allowed.
     """
-    entry = getattr(node, 'interface', {}).get(name)
-    choices = ()
-    if entry is not None:
-        default = entry.default if default is _FROM_TABLE else default
-        unit = f' [{entry.unit}]' if entry.unit else ''
-        description = f'{entry.description}{unit}'
-        low, high, choices = entry.low, entry.high, entry.choices
-        read_only = not entry.runtime
-    elif default is _FROM_TABLE:
-        raise KeyError(f'parameter {name!r} is in no interface table and has no default')
+    entry = node.interface[name]   # KeyError: a parameter missing from the table
+    default = entry.default if default is _FROM_TABLE else default
+    unit = f' [{entry.unit}]' if entry.unit else ''
+    low, high, choices = entry.low, entry.high, entry.choices
     kind = _kind(default)
-    desc = ParameterDescriptor(description=description or '', read_only=bool(read_only),
+    desc = ParameterDescriptor(description=f'{entry.description}{unit}',
+                               read_only=not entry.runtime,
                                dynamic_typing=kind in ('float', 'floats'))
     if choices:
         desc.additional_constraints = 'one of: ' + ', '.join(repr(c) for c in choices)
