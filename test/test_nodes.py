@@ -477,6 +477,20 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
     pub, wrenches, spin = rig.pub, rig.wrenches, rig.spin
     try:
         rig.wait_matched()
+        # Until one is answered, good poses (sec = 99): under load the first poses can be
+        # lost, and the first pose the simulation gets is its anchor. Those answers are
+        # set aside; the checks below are on the poses of sec = 100.
+        warm = PoseStamped()
+        warm.header.stamp = Time(sec=99, nanosec=0)
+        warm.pose.position.z = 0.001
+        for n in range(3000):
+            if wrenches:
+                break
+            warm.header.stamp = Time(sec=99, nanosec=n)
+            pub.publish(warm)
+            time.sleep(0.002)
+            spin()
+        assert wrenches, 'the simulation answered no pose'
         good = [(0.0, 0.0, 0.001 - 0.0001 * k) for k in range(60)]
         bad = [(float('nan'), 0.0, 0.0), (0.0, float('inf'), 0.0), (0.0, 0.0, -5.0),
                (1e308, -1e308, 0.0)]
@@ -510,6 +524,7 @@ def test_bad_poses_over_dds_are_dropped_and_nothing_non_finite_is_published(ros_
     # 60 good poses were sent; best effort may lose some on either way under load (a
     # quarter of the answers were lost once with a shallow queue): what matters here is
     # that what arrives is finite and answers good poses only.
+    wrenches = [w for w in wrenches if w.header.stamp.sec == 100]
     assert data['steps'] > 30 and len(wrenches) > 30
     for w in wrenches:
         f = w.wrench.force
