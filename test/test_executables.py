@@ -79,9 +79,10 @@ def test_ctrl_c_at_any_moment_of_start_up_ends_the_process(node):
         # The 60 s allow for a loaded machine's shutdown; a lost signal never ends.
         code, _out, err = stop(proc, timeout_s=60.0)
         assert code != -signal.SIGKILL, f'Ctrl-C at {delay} s was lost: {err[-2000:]}'
-        # A traceback through a function of the package means our code let it through
-        # (one that ends in a module's import, before main() runs, is Python's default).
-        ours = re.search(r'hapticsub_ros/[^"]*", line \d+, in (?!<module>)', err) is not None
+        # A traceback through the node's main() means our code let it through; one from the
+        # console script's import of the module (before main() is called, whatever functions
+        # that import runs) is Python's default.
+        ours = re.search(r'hapticsub_ros/nodes/\w+\.py", line \d+, in main\b', err) is not None
         before_ours = code == -signal.SIGINT or (code == 1 and 'KeyboardInterrupt' in err)
         assert code == 0 or (before_ours and not ours), (delay, code, err[-2000:])
         assert 'Traceback' not in err or not ours, (delay, err[-2000:])

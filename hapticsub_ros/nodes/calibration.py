@@ -4,7 +4,6 @@ from hapticsub_ros.nodes.runner import run
 
 DOC = ("Calibrates K'h(x), K'm(x) of the subdivided area for a tissue on a scene and writes\n"
        'the tissue parameter file; exits 0 when the file is written, 1 with a message if not.')
-PARAMS = interface.help_text('calibration')
 
 
 def make_node():
@@ -52,4 +51,4 @@ def make_node():
 
 
 def main(args=None):
-    raise SystemExit(run(make_node, name='calibration', doc=DOC, params=PARAMS, args=args))
+    raise SystemExit(run(make_node, name='calibration', doc=DOC, args=args))

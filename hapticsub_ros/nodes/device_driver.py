@@ -9,7 +9,6 @@ from hapticsub_ros.nodes.runner import run
 DOC = ('Publishes stylus/pose at rate_hz from the chosen backend (scripted, bag, openhaptics)\n'
        'and commands the device force from tissue/wrench: clamped to max_force_n, rate-limited,\n'
        'and ramped to zero when no wrench arrives within wrench_timeout_s.')
-PARAMS = interface.help_text('device_driver')
 
 
 def make_backend(node, declare):
@@ -297,4 +296,4 @@ def make_node():
 
 
 def main(args=None):
-    raise SystemExit(run(make_node, name='device_driver', doc=DOC, params=PARAMS, args=args))
+    raise SystemExit(run(make_node, name='device_driver', doc=DOC, args=args))

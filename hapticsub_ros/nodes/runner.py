@@ -41,7 +41,7 @@ def wants_debug(argv):
     return '--debug' in user or os.environ.get('HAPTICSUB_DEBUG') == '1'
 
 
-def run(node_factory, *, name, doc, params, args=None):
+def run(node_factory, *, name, doc, args=None):
     """Initialise rclpy, spin the node built by `node_factory(context)` and shut down cleanly.
 
     Parameters
@@ -49,12 +49,15 @@ def run(node_factory, *, name, doc, params, args=None):
     node_factory : callable
         Builds the node; it may raise SystemExit with a message for a configuration error,
         which is printed and turns into a non-zero exit before anything is advertised.
-    name, doc, params : str
-        Executable name, one-paragraph description and the parameter lines for --help.
+    name, doc : str
+        Executable name and one-paragraph description for --help; the parameter lines come
+        from the node's interface table, built only when --help asks (nothing of ours runs
+        while the console script imports the module, so a Ctrl-C then is Python's default).
     """
     argv = sys.argv if args is None else args
     if wants_help(argv):
-        print(USAGE.format(name=name, doc=doc, params=params))
+        from .interface import help_text
+        print(USAGE.format(name=name, doc=doc, params=help_text(name)))
         return 0
     interrupts = _Interrupts()
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:

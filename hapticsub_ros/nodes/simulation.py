@@ -10,7 +10,6 @@ DOC = ('Loads a scene and a tissue file, runs one haptic step per stylus/pose an
        'tissue/wrench (stamped with the pose it answers), tissue/mesh (only while someone\n'
        'subscribes) and diagnostics. A bad scene or tissue file ends it with a message naming\n'
        'the file and key, before any topic is advertised.')
-PARAMS = interface.help_text('simulation')
 
 
 def load_simulator(node, declare):
@@ -260,4 +259,4 @@ def make_node():
 
 
 def main(args=None):
-    raise SystemExit(run(make_node, name='simulation', doc=DOC, params=PARAMS, args=args))
+    raise SystemExit(run(make_node, name='simulation', doc=DOC, args=args))
