@@ -20,7 +20,8 @@ from hapticsub_ros.devices.scripted import ScriptedStylus
 TOPICS = {'haptic/frame': 'hapticsub_ros/msg/HapticFrame',
           'haptic/event': 'hapticsub_ros/msg/SubdivisionEvent',
           'stylus/pose': 'geometry_msgs/msg/PoseStamped',
-          'tissue/wrench': 'geometry_msgs/msg/WrenchStamped'}
+          'tissue/wrench': 'geometry_msgs/msg/WrenchStamped',
+          'tissue/contact_model': 'std_msgs/msg/Float64MultiArray'}
 
 
 def _read(path):
@@ -63,6 +64,20 @@ class SessionWriter:
                                TOPICS['haptic/event'])
         self._ts.serialize_cdr(self._pose_msg(0, np.zeros(3)), TOPICS['stylus/pose'])
         self._ts.serialize_cdr(self._wrench_msg(0, np.zeros(3)), TOPICS['tissue/wrench'])
+        self._ts.serialize_cdr(self._model_msg([0.0] * 16), TOPICS['tissue/contact_model'])
+
+    def _model_msg(self, values):
+        from hapticsub_ros.core.local_model import LABEL
+        t = self._types
+        dim = t['std_msgs/msg/MultiArrayDimension'](label=LABEL, size=len(values),
+                                                    stride=len(values))
+        return t['std_msgs/msg/Float64MultiArray'](
+            layout=t['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0),
+            data=np.asarray(values, dtype=np.float64))
+
+    def model(self, log_ns, values):
+        """Record the contact model sent with a step's wrench."""
+        self.bag.write_message('tissue/contact_model', log_ns, self._model_msg(values))
 
     def _header(self, stamp_ns):
         Time = self._types['builtin_interfaces/msg/Time']
@@ -146,6 +161,8 @@ def make_session(path, scene_name, *, tissue_name='', trajectory=None, depth=Non
         frequency_hz=frequency_hz, cycles=cycles,
         sweep_length=0.06 if radius else 0.04)
     writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0)
+    from hapticsub_ros.core.local_model import ForceCurve, model_of
+    curve = ForceCurve.of_node(sim.coarse, scene.contact_node)
     t0 = 1_700_000_000_000_000_000
     k = 0
     try:
@@ -159,6 +176,7 @@ def make_session(path, scene_name, *, tissue_name='', trajectory=None, depth=Non
             step_us = (time.perf_counter_ns() - start) * 1e-3
             if force is not None:
                 record_step(writer, sim, now, now, sample.position, force, step_us)
+                writer.model(now, model_of(sim, curve, sample.position, force, now).to_list())
             k += 1
     finally:
         writer.close()
@@ -210,17 +228,36 @@ def replay(path, *, tolerance=None, sim_override=None):
     reanchored = {int(m.stamp.sec) * 1_000_000_000 + int(m.stamp.nanosec)
                   for _, m in (read_topic(path, 'haptic/event') if 'haptic/event' in topics
                                else []) if m.event == 'reanchor'}
+    # The contact models, where recorded: each recomputed from the replayed step.
+    models = {}
+    if 'tissue/contact_model' in topics:
+        from hapticsub_ros.core.local_model import ForceCurve, model_of
+        curve = ForceCurve.of_node(sim.coarse, scene.contact_node)
+        for _, m in read_topic(path, 'tissue/contact_model'):
+            values = np.asarray(m.data, dtype=np.float64)
+            models[int(values[0]) * 1_000_000_000 + int(values[1])] = values
+    model_errors = []
     for i, tip in enumerate(frames['stylus']):
         stamp = int(frames['stamp_ns'][i])
         force = sim.step(tip, stamp * 1e-9, reanchor=stamp in reanchored)
         produced[i] = np.full(3, np.nan) if force is None else force
         errors[i] = np.linalg.norm(produced[i] - recorded[i]) if force is not None else np.inf
+        if force is not None and stamp in models:
+            again = np.array(model_of(sim, curve, tip, force, stamp).to_list())
+            # Relative to each field's size: forces, metres, N/m side by side.
+            model_errors.append(float(np.max(np.abs(again - models[stamp])
+                                             / (1.0 + np.abs(models[stamp])))))
     bad = np.flatnonzero(errors > tol)
     worst = int(np.argmax(errors))
+    model_tol = 1e-6
     return {'steps': len(errors), 'max_error': float(errors[worst]), 'max_at': worst,
             'first_bad': int(bad[0]) if len(bad) else None,
             'first_bad_values': (recorded[bad[0]].tolist(), produced[bad[0]].tolist())
-            if len(bad) else None, 'tolerance': tol, 'peak_force': peak}
+            if len(bad) else None, 'tolerance': tol, 'peak_force': peak,
+            'models': len(model_errors),
+            'model_max_error': max(model_errors) if model_errors else 0.0,
+            'model_tolerance': model_tol,
+            'models_ok': not model_errors or max(model_errors) <= model_tol}
 
 
 def summarise_bag(path, *, plot=''):

@@ -198,6 +198,12 @@ class Simulator:
         """The current (possibly subdivided) mesh state."""
         return self.config.mesh
 
+    @property
+    def armed(self):
+        """False after a re-anchor (or a reset from outside) until the tip has been outside
+        the tissue: no contact can start meanwhile."""
+        return self._armed
+
     # -- contact --------------------------------------------------------------------------
     def nearest_node(self, tip):
         """Coarse node whose rest position is nearest to `tip`, and its distance [m]."""

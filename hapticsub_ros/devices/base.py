@@ -105,11 +105,22 @@ class ForceCommand:
 
     def set_wrench(self, force, now_ns):
         """A new wrench from the simulation; non-finite ones are dropped and counted."""
+        if self.set_target(force):
+            self.fresh(now_ns)
+
+    def set_target(self, force):
+        """The force to follow, without making it fresh (the local force model sets one
+        every tick; its age is the model's, `fresh`). False when non-finite (dropped and
+        counted)."""
         fx, fy, fz = (float(v) for v in force)
         if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
             self.dropped += 1
-            return
+            return False
         self._target = self._clamp(fx, fy, fz)
+        return True
+
+    def fresh(self, now_ns):
+        """New input from the simulation arrived at `now_ns` (it ends a stale ramp)."""
         self.last_wrench_ns = now_ns
         if self.enabled:
             self.stale_since_ns = None

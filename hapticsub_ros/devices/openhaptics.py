@@ -153,7 +153,7 @@ class OpenHapticsStylus:
         self._sample = None
         self._force = np.zeros(3)
         self._zero_frames = 0
-        self._source = None             # ForceCommand.update, run in the servo loop
+        self._source = None             # HandForce.update, run in the servo loop
         self.servo_errors = 0          # exceptions caught inside the servo callback
         self.device_errors = {}        # HD error text: count
         self.peak_force_n = self.continuous_force_n = float('inf')
@@ -215,7 +215,7 @@ class OpenHapticsStylus:
             source = self._source
         if source is not None:
             # The node's ROS clock is the system clock: the same ns its wrenches carry.
-            force = source(time.time_ns())
+            force = source(time.time_ns(), sample.position)
         norm = float(np.linalg.norm(force))
         limit = self.peak_force_n
         if self._mean_force > self.continuous_force_n:   # too much for too long: back off
@@ -228,7 +228,8 @@ class OpenHapticsStylus:
             self._zero_frames += 1
 
     def set_force_source(self, source):
-        """Run `source(now_ns) -> force [N, stylus_base]` in every servo frame instead of
+        """Run `source(now_ns, position) -> force [N, stylus_base]` in every servo frame
+        (the device's position [m] in stylus_base, read in that frame) instead of
         rendering the last `command_force` (None: back to that). The device then applies
         the clamp, the stale ramp and enable_force at its own rate, whatever the node's
         timer does; the servo loop never waits on DDS (`source` only reads state the node

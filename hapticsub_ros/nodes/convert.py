@@ -167,3 +167,41 @@ def status(name, hardware_id, values, *, level=0, message='ok'):
     st.values = [KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
                  for k, v in values.items()]
     return st
+
+
+class ModelBytes:
+    """A tissue/contact_model message (std_msgs/Float64MultiArray, one dimension labelled
+    core/local_model.LABEL, FIELDS in order) kept serialised: a render packs the values in
+    place of the data."""
+
+    def __init__(self):
+        from rclpy.serialization import serialize_message
+        from hapticsub_ros.core.local_model import SIZE
+        probe = [1e300 / (k + 7.0) for k in range(SIZE)]
+        raw = bytearray(serialize_message(model_message(probe)))
+        self.offset = raw.find(struct.pack(f'<{SIZE}d', *probe))
+        if self.offset < 0 or raw[0:2] != b'\x00\x01':
+            raise RuntimeError('unexpected Float64MultiArray serialisation')
+        self.template = raw
+        self._pack = struct.Struct(f'<{SIZE}d').pack_into
+
+    def render(self, values):
+        out = bytearray(self.template)
+        self._pack(out, self.offset, *values)
+        return bytes(out)
+
+
+def model_message(values):
+    """A std_msgs/Float64MultiArray contact model (docs/nodes.md, tissue/contact_model)."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    from hapticsub_ros.core.local_model import LABEL
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=LABEL, size=len(values), stride=len(values))]
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def read_model(msg):
+    """(label, values) of a received contact model message."""
+    label = msg.layout.dim[0].label if len(msg.layout.dim) == 1 else ''
+    return label, list(msg.data)

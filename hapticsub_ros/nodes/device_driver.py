@@ -3,21 +3,24 @@ import json
 import math
 import time
 
-from hapticsub_ros.nodes import interface
 from hapticsub_ros.nodes.runner import run
 
 DOC = ('Publishes stylus/pose at rate_hz from the chosen backend (scripted, bag, openhaptics)\n'
-       'and commands the device force from tissue/wrench: clamped to max_force_n, rate-limited,\n'
-       'and ramped to zero when no wrench arrives within wrench_timeout_s.')
+       'and commands the device force: by default each tick renders the last\n'
+       'tissue/contact_model at the device position now (force_model local; echo renders\n'
+       'tissue/wrench as it came), clamped to max_force_n, rate-limited, passivity-controlled,\n'
+       'and ramped to zero when nothing new arrives within wrench_timeout_s. The force loop\n'
+       'runs in a process of its own, which no DDS call can stall.')
 
 
-def make_backend(node, declare):
-    """Build the backend chosen by the `backend` parameter (raises SystemExit on failure)."""
+def backend_spec(node, declare):
+    """The backend chosen by the `backend` parameter, as (kind, keyword arguments): the
+    force loop's process builds it (devices/force_process.py). Raises SystemExit with the
+    reason for a bad parameter."""
     import numpy as np
 
     backend = declare(node, 'backend')
     if backend == 'scripted':
-        from hapticsub_ros.devices.scripted import ScriptedStylus
         scene_name = declare(node, 'scene')
         kw, point, normal, radius = {}, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.0
         if scene_name:
@@ -39,35 +42,33 @@ def make_backend(node, declare):
         ramp = declare(node, 'ramp_s', float(kw.get('ramp_s', 1.0)))
         hold = declare(node, 'hold_s', float(kw.get('hold_s', 1.0)))
         seed = declare(node, 'seed')
+        args = dict(trajectory=trajectory, point=np.asarray(point).tolist(),
+                    normal=np.asarray(normal).tolist(), depth=depth, ramp_s=ramp,
+                    hold_s=hold, seed=seed, surface_radius=radius,
+                    sweep_length=float(np.clip(4 * depth + 0.04, 0.0, 0.1)))
+        from hapticsub_ros.devices.scripted import ScriptedStylus
         try:
-            return ScriptedStylus(trajectory, point=point, normal=normal, depth=depth,
-                                  ramp_s=ramp, hold_s=hold, seed=seed, surface_radius=radius,
-                                  sweep_length=float(np.clip(4 * depth + 0.04, 0.0, 0.1)))
+            ScriptedStylus(**args)   # a bad trajectory is refused here, before the loop starts
         except ValueError as exc:
             raise SystemExit(str(exc)) from None
+        return 'scripted', args
     if backend == 'bag':
         from hapticsub_ros.bags import BagError
         from hapticsub_ros.devices.bag import BagStylus
-        path = declare(node, 'bag_path')
-        rate = declare(node, 'bag_rate')
-        pace = declare(node, 'bag_pace')
+        args = dict(path=declare(node, 'bag_path'), rate=declare(node, 'bag_rate'),
+                    pace=declare(node, 'bag_pace'))
         try:
-            return BagStylus(path, rate=rate, pace=pace)
+            BagStylus(**args)
         except (BagError, ValueError) as exc:
             raise SystemExit(str(exc)) from None
+        return 'bag', args
     if backend == 'openhaptics':
-        from hapticsub_ros.devices.openhaptics import OpenHapticsMissing, OpenHapticsStylus
         offset = declare(node, 'device_offset_m')
         if len(offset) != 3:
             raise SystemExit(f"parameter 'device_offset_m' must be 3 numbers [m], got {offset}")
-        try:
-            stylus = OpenHapticsStylus(device_name=declare(node, 'device_name'),
-                                       offset_m=offset, scale=declare(node, 'workspace_scale'))
-            if stylus.calibration != 'ok':
-                node.get_logger().warning(f'OpenHaptics calibration: {stylus.calibration}')
-            return stylus
-        except OpenHapticsMissing as exc:
-            raise SystemExit(str(exc)) from None
+        # Opened once, in the loop's process (a second open of a device fails).
+        return 'openhaptics', dict(device_name=declare(node, 'device_name'),
+                                   offset_m=list(offset), scale=declare(node, 'workspace_scale'))
     raise SystemExit(f"parameter 'backend' must be scripted, bag or openhaptics, got "
                      f'{backend!r}')
 
@@ -75,44 +76,48 @@ def make_backend(node, declare):
 def make_node():
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import WrenchStamped
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Joy
+    from std_msgs.msg import Float64MultiArray
     from std_srvs.srv import SetBool
-    from geometry_msgs.msg import PoseStamped
 
-    from hapticsub_ros.devices.base import ForceCommand
-    from hapticsub_ros.devices.openhaptics import OpenHapticsStylus as OpenHapticsStylusType
+    from hapticsub_ros.core.local_model import LABEL
+    from hapticsub_ros.devices import force_process as fp
     from hapticsub_ros.nodes import convert, interface
     from hapticsub_ros.nodes.params import declare_common, declare
     from hapticsub_ros.stats import RateMeter, Window, health
 
     class DeviceDriver(Node):
-        """Stylus poses out at rate_hz, wrenches in, a safe force to the device."""
+        """Stylus poses out, wrenches and contact models in; the hand's force loop runs in
+        a process of its own (devices/force_process.py), which this node feeds."""
 
         def __init__(self):
             super().__init__('device_driver')
             self.interface = interface.table('device_driver')
-            self.backend = make_backend(self, declare)
+            self.loop = None
+            spec = backend_spec(self, declare)
             self.rate_hz = declare(self, 'rate_hz')
+            self.max_force = declare(self, 'max_force_n')
+            self.force_model = declare(self, 'force_model')
+            self.loop = fp.ForceProcess(
+                spec, rate_hz=self.rate_hz, mode=self.force_model,
+                passivity=declare(self, 'passivity'),
+                max_damping=declare(self, 'passivity_max_damping'),
+                max_force=self.max_force, timeout_s=declare(self, 'wrench_timeout_s'),
+                ramp_s=declare(self, 'ramp_down_s'), force_log=declare(self, 'force_log'))
             # The device's nominal peak force wins over a larger max_force_n.
-            self.device_peak = getattr(self.backend, 'peak_force_n', math.inf)
-            self.command = ForceCommand(
-                max_force=min(declare(self, 'max_force_n'), self.device_peak),
-                timeout_s=declare(self, 'wrench_timeout_s'),
-                ramp_s=declare(self, 'ramp_down_s'))
-            # A device with a servo loop of its own (openhaptics) runs the force command
-            # there, at the device's rate: the clamp, the stale ramp and enable_force hold
-            # even when this node's timer is late. The timer then only echoes the force.
-            self.servo_driven = hasattr(self.backend, 'set_force_source')
-            if self.servo_driven:
-                self.backend.set_force_source(self.command.update)
+            self.device_peak = self.loop.info.get('peak_force_n', math.inf)
+            self.loop.configure(max_force=min(self.max_force, self.device_peak))
+            calibration = self.loop.info.get('calibration', 'ok')
+            if calibration != 'ok':
+                self.get_logger().warning(f'OpenHaptics calibration: {calibration}')
             self.stats_file = declare(self, 'stats_file')
             self.wait_subscribers = declare(self, 'wait_subscribers')
             self.wait_timeout_s = declare(self, 'wait_timeout_s')
             self.started_ns = time.monotonic_ns()
-            self.waiting = not isinstance(self.backend, OpenHapticsStylusType)
+            self.waiting = spec[0] != 'openhaptics'
             declare_common(self)
             best_effort = qos_profile_sensor_data
             self.pose_pub = self.create_publisher(PoseStamped, 'stylus/pose', best_effort)
@@ -125,6 +130,8 @@ def make_node():
             # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
             self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
                                      best_effort, raw=True)
+            self.create_subscription(Float64MultiArray, 'tissue/contact_model', self.on_model,
+                                     best_effort)
             base = declare(self, 'base_frame')
             self.frame = convert.frame_id(self.get_namespace(), base)
             self.pose_out = convert.pose_bytes(self.frame)
@@ -141,6 +148,8 @@ def make_node():
             self.sent = {}
             self.buttons = None
             self.peak_wrench = 0.0
+            self.bad_models = 0
+            self.last_model_ns = None
             self.last_tick_ns = None
             self.stalls, self.longest_stall_ms = 0, 0.0
             self.stalls_reported = 0
@@ -150,8 +159,8 @@ def make_node():
 
         def on_enable_force(self, request, response):
             """std_srvs/SetBool: false ramps the force to zero over ramp_down_s and holds it
-            there; true follows the wrenches again."""
-            self.command.set_enabled(request.data, self.get_clock().now().nanoseconds)
+            there; true follows the simulation again."""
+            self.loop.set_enabled(request.data)
             response.success = True
             response.message = 'force enabled' if request.data else \
                 'force disabled: ramping to zero'
@@ -159,8 +168,8 @@ def make_node():
             return response
 
         def on_parameters(self, params):
-            """The safety values take effect at the next tick (docs/safety.md); read-only
-            parameters are refused by rclpy with the reason."""
+            """The safety values take effect at the force loop's next tick (docs/safety.md);
+            read-only parameters are refused by rclpy with the reason."""
             from rcl_interfaces.msg import SetParametersResult
             from hapticsub_ros.nodes.params import check_changes
             ok, reason = check_changes(self, params)
@@ -171,15 +180,19 @@ def make_node():
             values = {keys[p.name]: float(p.value) for p in params if p.name in keys}
             if 'max_force' in values:
                 values['max_force'] = min(values['max_force'], self.device_peak)
-            self.command.configure(**values)
+            self.loop.configure(**values)
             return SetParametersResult(successful=True)
 
         def ready(self):
             """A finite script starts once the simulation (and recorders) are matched, so
             that discovery delays (up to seconds, MEASURED.md) do not eat its beginning."""
             if self.waiting:
+                # In local mode the models must be matched too: a press whose first models
+                # are lost renders nothing, then gives the release back (energy created).
+                answer = 'tissue/contact_model' if self.force_model == 'local' else \
+                    'tissue/wrench'
                 matched = (self.pose_pub.get_subscription_count() >= self.wait_subscribers
-                           and self.count_publishers('tissue/wrench') > 0)
+                           and self.count_publishers(answer) > 0)
                 late = time.monotonic_ns() - self.started_ns > self.wait_timeout_s * 1e9
                 if matched or late:
                     self.waiting = False
@@ -188,53 +201,56 @@ def make_node():
             return not self.waiting
 
         def tick(self):
-            now = self.get_clock().now()
-            now_ns = now.nanoseconds
             started = time.monotonic_ns()
             if self.last_tick_ns is not None and started - self.last_tick_ns > 100_000_000:
-                # Nothing ran here meanwhile, the force command included (docs/safety.md:
-                # a publish can block inside Fast DDS when a peer is killed).
+                # Nothing of this process ran meanwhile (docs/safety.md: a publish can block
+                # inside Fast DDS when a peer is killed); the force loop's process went on.
                 gap_ms = (started - self.last_tick_ns) * 1e-6
                 self.stalls += 1
                 self.longest_stall_ms = max(self.longest_stall_ms, gap_ms)
-                self.get_logger().warning(f'the 1 kHz loop stalled for {gap_ms:.0f} ms: the '
-                                          'commanded force was held meanwhile')
+                self.get_logger().warning(
+                    f'the ROS loop stalled for {gap_ms:.0f} ms (the force loop runs in its own '
+                    'process and ramps a stale model out on its own)')
             self.last_tick_ns = started
-            sample = self.backend.read(time.monotonic_ns()) if self.ready() else None
-            if sample is None and self.backend.finished():
+            if not self.loop.alive():
+                self.get_logger().error('the force loop process ended: stopping')
+                self.exit_code = 1
                 self.finished = True
-            if sample is not None and np.isfinite(sample.position).all():
-                sec, nanosec = divmod(now_ns, 1_000_000_000)
+                return
+            if self.ready():
+                self.loop.go()
+            samples = self.loop.samples()
+            if not samples and self.loop.finished():
+                self.finished = True
+            for sample in samples:
+                stamp = sample.stamp_ns
+                sec, nanosec = divmod(stamp, 1_000_000_000)
                 p, q = sample.position, sample.orientation
                 self.pose_pub.publish(self.pose_out.render(
                     sec, nanosec, float(p[0]), float(p[1]), float(p[2]), float(q[0]),
                     float(q[1]), float(q[2]), float(q[3])))
-                self.sent[now_ns] = time.monotonic_ns()
+                self.sent[stamp] = time.monotonic_ns()
                 if len(self.sent) > 2000:
                     self.sent.pop(next(iter(self.sent)))
                 self.poses.tick()
                 if sample.buttons != self.buttons:
                     self.buttons = sample.buttons
                     joy = Joy()
-                    joy.header.stamp = now.to_msg()
+                    joy.header.stamp.sec, joy.header.stamp.nanosec = sec, nanosec
                     joy.header.frame_id = self.frame
                     joy.buttons = [int(b) for b in sample.buttons]
                     self.joy_pub.publish(joy)
-            if self.servo_driven:
-                force = self.command.output
-            else:
-                force = self.command.update(now_ns)
-                self.backend.command_force(force)
             self.ticks += 1
             if self.ticks % self.force_every == 0:
-                sec, nanosec = divmod(now_ns, 1_000_000_000)
+                force = self.loop.output
+                sec, nanosec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
                 self.force_pub.publish(self.force_out.render(sec, nanosec, float(force[0]),
                                                              float(force[1]), float(force[2])))
 
         def on_wrench(self, data):
             parsed = convert.read_wrench(data)
             if parsed is None:  # malformed bytes from a broken peer: dropped, counted
-                self.command.dropped += 1
+                self.bad_models += 1
                 return
             sec, nanosec, force = parsed
             sent = self.sent.pop(sec * 1_000_000_000 + nanosec, None)
@@ -246,26 +262,49 @@ def make_node():
             self.wrenches.tick()
             self.peak_wrench = max(self.peak_wrench, math.sqrt(
                 force[0] * force[0] + force[1] * force[1] + force[2] * force[2]))
-            self.command.set_wrench(force, self.get_clock().now().nanoseconds)
+            self.loop.set_wrench(force, self.get_clock().now().nanoseconds)
+
+        def on_model(self, msg):
+            label, values = convert.read_model(msg)
+            if label != LABEL or len(values) != 16:
+                self.bad_models += 1   # the loop checks the values themselves
+                return
+            self.last_model_ns = self.get_clock().now().nanoseconds
+            self.loop.set_model(values, self.last_model_ns)
+
+        def counts(self):
+            loop = self.loop
+            return {'clamped': loop.counter(fp.CLAMPED),
+                    'dropped': loop.counter(fp.DROPPED) + self.bad_models,
+                    'passivity_steps': loop.counter(fp.PASSIVE_STEPS),
+                    'energy_to_hand_j': loop.energy,
+                    'force_loop_ticks': loop.counter(fp.TICKS),
+                    'force_loop_longest_gap_ms': loop.longest_gap_ms}
 
         def publish_diagnostics(self):
             now_ns = self.get_clock().now().nanoseconds
+            c = self.counts()
             values = {'pose_rate_hz': self.poses.rate(now_ns),
                       'wrench_rate_hz': self.wrenches.rate(now_ns),
                       'round_trip_p50_us': self.latency.percentile(50),
                       'round_trip_p99_us': self.latency.percentile(99),
-                      'commanded_force_n': float(np.linalg.norm(self.command.output)),
-                      'clamped_wrenches': self.command.clamped,
+                      'force_model': self.force_model,
+                      'commanded_force_n': float(np.linalg.norm(self.loop.output)),
+                      'clamped_ticks': c['clamped'],
                       'loop_stalls_over_100ms': self.stalls,
                       'longest_stall_ms': self.longest_stall_ms,
-                      'dropped_wrenches': self.command.dropped}
-            for key in ('peak_force_n', 'continuous_force_n', 'servo_errors'):
-                if hasattr(self.backend, key):
-                    values[f'device_{key}'] = getattr(self.backend, key)
-            for text, count in getattr(self.backend, 'device_errors', {}).items():
-                values[f'device_error: {text}'] = count
-            stale = self.command.last_wrench_ns is not None and \
-                self.command.stale_since_ns is not None
+                      'dropped_wrenches_or_models': c['dropped'],
+                      'energy_to_hand_j': c['energy_to_hand_j'],
+                      'passivity_active_ticks': c['passivity_steps'],
+                      'force_loop_longest_gap_ms': c['force_loop_longest_gap_ms']}
+            for key in ('peak_force_n', 'continuous_force_n'):
+                if key in self.loop.info:
+                    values[f'device_{key}'] = self.loop.info[key]
+            if self.loop.info:
+                values['device_servo_errors'] = self.loop.counter(fp.SERVO_ERRORS)
+            last = self.loop.counter(fp.WRENCH_NS) if self.force_model == 'echo' else \
+                (self.last_model_ns or 0)
+            stale = last > 0 and now_ns - last > self.loop.floats[fp.F_TIMEOUT] * 1e9
             stall = self.longest_stall_ms if self.stalls > self.stalls_reported else 0.0
             self.stalls_reported = self.stalls
             level, message = health(pose_rate_hz=values['pose_rate_hz'],
@@ -279,17 +318,18 @@ def make_node():
             self.diag_pub.publish(msg)
 
         def destroy_node(self):
-            self.backend.command_force(np.zeros(3))
-            self.backend.close()
-            if self.stats_file:
-                with open(self.stats_file, 'w') as fh:
-                    json.dump({'round_trip_us': self.all_latencies,
-                               'answered': self.latency.count,
-                               'poses': self.poses.count, 'wrenches': self.wrenches.count,
-                               'clamped': self.command.clamped,
-                               'peak_wrench_n': self.peak_wrench, 'stalls': self.stalls,
-                               'longest_stall_ms': self.longest_stall_ms,
-                               'dropped': self.command.dropped}, fh)
+            if self.loop is not None:
+                c = self.counts()
+                self.loop.close()     # the loop zeroes the force and closes the device
+                if self.stats_file:
+                    with open(self.stats_file, 'w') as fh:
+                        json.dump({'round_trip_us': self.all_latencies,
+                                   'answered': self.latency.count,
+                                   'poses': self.poses.count, 'wrenches': self.wrenches.count,
+                                   'peak_wrench_n': self.peak_wrench, 'stalls': self.stalls,
+                                   'longest_stall_ms': self.longest_stall_ms,
+                                   'force_model': self.force_model,
+                                   'lost_samples': self.loop.lost_samples, **c}, fh)
             return super().destroy_node()
 
     return DeviceDriver()

@@ -90,6 +90,15 @@ DEVICE_DRIVER = (
           runtime='the next staleness test uses it'),
     Param('ramp_down_s', 0.1, 'ramp of a stale (or disabled) force to zero', 's', 1e-3, 10.0,
           runtime='the next ramp uses it'),
+    Param('force_model', 'local', 'local: each tick renders the last contact model at the '
+          "device's position now (no round trip in the loop); echo: the last wrench as it "
+          'came', choices=('local', 'echo')),
+    Param('passivity', True, 'passivity observer and controller on the hand (the energy given '
+          'to the hand never exceeds what it put in)'),
+    Param('passivity_max_damping', 5.0, "the passivity controller's damping bound", 'N s/m',
+          0.0, 100.0),
+    Param('force_log', '', "append every tick's time [ns], position [m] and commanded force "
+          "[N] there, 7 little-endian values (int64, 6 float64) ('' = no)"),
     Param('wait_subscribers', 1, 'hold a finite script until this many stylus/pose '
           'subscribers and a tissue/wrench publisher are matched', '', 0, 100),
     Param('wait_timeout_s', 20.0, 'start the script anyway after this long', 's', 0.0, 3600.0),
@@ -104,6 +113,8 @@ DEVICE_DRIVER_TOPICS = (
     Topic('stylus/force_command', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           '100 Hz echo of the commanded force'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'in', SENSOR, 'one per pose'),
+    Topic('tissue/contact_model', 'std_msgs/msg/Float64MultiArray', 'in', SENSOR,
+          'one per pose'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',
           '1 Hz'),
 )
@@ -136,6 +147,8 @@ SIMULATION_TOPICS = (
           '1 kHz'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           'one per pose, stamped with it'),
+    Topic('tissue/contact_model', 'std_msgs/msg/Float64MultiArray', 'out', SENSOR,
+          'one per pose, with its wrench (layout: below)'),
     Topic('tissue/mesh', 'visualization_msgs/msg/Marker', 'out',
           'reliable, transient local, depth 1', 'mesh_rate_hz, only while subscribed'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',

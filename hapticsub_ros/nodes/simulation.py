@@ -98,9 +98,21 @@ def make_node():
                 except BagError as exc:
                     raise SystemExit(str(exc)) from None
             declare_common(self)
+            # The device's local force model (core/local_model.py): with every wrench, the
+            # force, the pose, the surface and the static stiffness there. Computed before
+            # any endpoint exists, so that the driver sees them all at once.
+            from std_msgs.msg import Float64MultiArray
+            from hapticsub_ros.core.local_model import ForceCurve, model_of
+            started = time.perf_counter()
+            self.curve = ForceCurve.of_node(self.sim.coarse, self.scene.contact_node)
+            self.model_of = model_of
+            curve_s = time.perf_counter() - started
             best_effort = qos_profile_sensor_data
             self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench',
                                                     best_effort)
+            self.model_pub = self.create_publisher(Float64MultiArray, 'tissue/contact_model',
+                                                   best_effort)
+            self.model_out = convert.ModelBytes()
             depth = declare(self, 'pose_queue_depth')
             pose_qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
                                   durability=DurabilityPolicy.VOLATILE)
@@ -140,7 +152,8 @@ def make_node():
             self.get_logger().info(
                 f'ready: scene {self.scene.name}, tissue {self.tissue.name}, '
                 f'{self.sim.coarse.n_nodes} nodes, rings {self.sim.rings}, '
-                f'integrator {self.sim.config.stepper.method}')
+                f'integrator {self.sim.config.stepper.method}; force curve for the local '
+                f'model in {curve_s:.2f} s')
 
         def on_pose(self, data):
             t0 = time.perf_counter_ns()
@@ -165,9 +178,12 @@ def make_node():
                     f'released (re-anchor {self.sim.counters.reanchors})')
             wrench = self.wrench_out.render(sec, nanosec, force[0], force[1], force[2])
             self.wrench_pub.publish(wrench)
+            model = self.model_out.render(
+                self.model_of(self.sim, self.curve, tip, force, stamp).to_list())
+            self.model_pub.publish(model)
             dt_us = (time.perf_counter_ns() - t0) * 1e-3
             if self.recorder is not None:
-                self.record(data, stamp, tip, wrench, force, dt_us)
+                self.record(data, stamp, tip, wrench, force, dt_us, model)
             self.step_us.add(dt_us)
             if self.all_steps is not None:
                 self.all_steps.append(dt_us)
@@ -196,13 +212,15 @@ def make_node():
             self.get_logger().info(response.message)
             return response
 
-        def record(self, pose, stamp, tip, wrench, force, dt_us):
-            """`pose` and `wrench` are the serialised messages as received and sent."""
+        def record(self, pose, stamp, tip, wrench, force, dt_us, model):
+            """`pose`, `wrench` and `model` are the serialised messages as received and
+            sent."""
             now = self.get_clock().now().nanoseconds
             self.record_step(self.recorder, self.sim, now, stamp, tip, force, dt_us,
                              live=False)
             self.recorder.bag.write('stylus/pose', now, pose)
             self.recorder.bag.write('tissue/wrench', now, wrench)
+            self.recorder.bag.write('tissue/contact_model', now, model)
 
         def publish_mesh(self):
             if self.mesh_pub.get_subscription_count() == 0:

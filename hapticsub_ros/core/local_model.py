@@ -1,0 +1,249 @@
+"""The local force model of the hand's loop, and its passivity controller (issue 14).
+
+The simulation answers each pose with a contact model: the force it computed at that pose,
+the pose it belongs to, the surface there and the tissue's normal stiffness at that depth.
+The device's loop evaluates the model at its own position every tick, so the hand feels
+the tissue where the hand is now, not where it was a round trip ago (Adachi et al. 1995,
+"intermediate representation"; Mark et al. 1996). Leaving the surface ends the force at
+once: the model knows where the surface is.
+
+    F(x) = F0 + k (d(x) - d0) n    for d(x) > 0,    0 otherwise,
+    d(x) = n . (s - x)             the depth of x below the surface point s (outward n),
+
+with d0 = max(d(p0), 0), the normal part of F never pulling the hand in. Out of contact the
+simulation sends F0 = 0 at the nearest surface node, so the first touch is felt before the
+simulation has seen it.
+
+The stiffness k = dFc/dd is the slope of the coarse mesh's static force curve (the curve the
+calibration matches, paper section 3.2.1), computed once per scene: a linear model with the
+static tangent stiffness tracked the static force 10-50x better under delay than a secant
+F0/d0 or a slope fitted to the simulation's recent answers (docs/benchmarks/latency.md).
+
+Nothing here imports ROS: the nodes carry `ContactModel.to_list()` in a
+std_msgs/Float64MultiArray (layout in docs/nodes.md) and rebuild it with `from_list`.
+"""
+import math
+
+import numpy as np
+
+from hapticsub_ros.core.errors import InputError
+
+#: Float64MultiArray label of the layout below; a model with another label is refused.
+LABEL = 'hapticsub_contact_model_v1'
+
+#: The layout of the array, one float64 each (docs/nodes.md).
+FIELDS = ('stamp_sec', 'stamp_nanosec',       # the pose this model answers
+          'px', 'py', 'pz',                    # that pose's tip position p0 [m]
+          'fx', 'fy', 'fz',                    # the simulation's force at p0, F0 [N]
+          'sx', 'sy', 'sz',                    # surface point s: the contact node at rest [m]
+          'nx', 'ny', 'nz',                    # outward unit normal n there
+          'stiffness',                         # k = dFc/dd at d0 [N/m]
+          'active')                            # 1: render the model; 0: render zero
+SIZE = len(FIELDS)
+
+
+class ContactModel:
+    """One contact model (see the module text). All plain floats: evaluated at 1 kHz."""
+
+    __slots__ = ('stamp_ns', 'p', 'force', 's', 'n', 'stiffness', 'active', 'depth0')
+
+    def __init__(self, stamp_ns, p, force, s, n, stiffness, active=True):
+        self.stamp_ns = int(stamp_ns)
+        self.p = tuple(float(v) for v in p)
+        self.force = tuple(float(v) for v in force)
+        self.s = tuple(float(v) for v in s)
+        self.n = tuple(float(v) for v in n)
+        self.stiffness = float(stiffness)
+        self.active = bool(active)
+        self.depth0 = max(0.0, self.depth(*self.p))
+
+    def depth(self, x, y, z):
+        """Depth of (x, y, z) below the surface plane at s [m] (negative: outside)."""
+        s, n = self.s, self.n
+        return (s[0] - x) * n[0] + (s[1] - y) * n[1] + (s[2] - z) * n[2]
+
+    def force_at(self, x, y, z):
+        """The model's force on the hand at (x, y, z) [N]: (fx, fy, fz)."""
+        if not self.active:
+            return 0.0, 0.0, 0.0
+        d = self.depth(x, y, z)
+        if d <= 0.0:
+            return 0.0, 0.0, 0.0
+        n, f = self.n, self.force
+        extra = self.stiffness * (d - self.depth0)
+        fx, fy, fz = f[0] + extra * n[0], f[1] + extra * n[1], f[2] + extra * n[2]
+        # Unilateral: the tissue pushes the hand out, it never pulls it in.
+        pull = fx * n[0] + fy * n[1] + fz * n[2]
+        if pull < 0.0:
+            fx, fy, fz = fx - pull * n[0], fy - pull * n[1], fz - pull * n[2]
+        return fx, fy, fz
+
+    def to_list(self):
+        """The Float64MultiArray data (FIELDS order)."""
+        sec, nanosec = divmod(self.stamp_ns, 1_000_000_000)
+        return [float(sec), float(nanosec), *self.p, *self.force, *self.s, *self.n,
+                self.stiffness, 1.0 if self.active else 0.0]
+
+    @classmethod
+    def from_list(cls, values, label=LABEL):
+        """A model from Float64MultiArray data; InputError naming what is wrong (a wrong
+        label or length, a non-finite value, a normal that is not a unit vector, a
+        negative stiffness): the caller drops it and counts it."""
+        if label != LABEL:
+            raise InputError(f'contact model label {label!r}, expected {LABEL!r}')
+        if len(values) != SIZE:
+            raise InputError(f'contact model of {len(values)} values, expected {SIZE}')
+        v = [float(x) for x in values]
+        for name, x in zip(FIELDS, v):
+            if not math.isfinite(x):
+                raise InputError(f'contact model field {name!r} is {x}')
+        n = v[11:14]
+        if abs(math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) - 1.0) > 1e-6:
+            raise InputError(f'contact model normal {n} is not a unit vector')
+        if v[14] < 0.0:
+            raise InputError(f'contact model stiffness {v[14]} is negative')
+        if v[0] < 0 or not 0 <= v[1] < 1e9:
+            raise InputError(f'contact model stamp {v[0]}, {v[1]} is not a time')
+        return cls(int(v[0]) * 1_000_000_000 + int(v[1]), v[2:5], v[5:8], v[8:11], n, v[14],
+                   v[15] != 0.0)
+
+
+class ForceCurve:
+    """The static force against depth of one contact node, Fc(d), and its slope.
+
+    Built from samples (depth [m], force [N]) with Fc(0) = 0; the slope comes from a cubic
+    spline through them, tabulated on a fine grid so that a lookup is a few float
+    operations. Beyond the last sample the last slope holds.
+    """
+
+    def __init__(self, depths, forces, *, points=2001):
+        from scipy.interpolate import CubicSpline
+        d = np.concatenate([[0.0], np.asarray(depths, dtype=np.float64)])
+        f = np.concatenate([[0.0], np.asarray(forces, dtype=np.float64)])
+        if np.any(np.diff(d) <= 0) or not np.isfinite(f).all():
+            raise ValueError('force curve samples must have increasing depths and finite '
+                             'forces')
+        spline = CubicSpline(d, f)
+        self.depth_max = float(d[-1])
+        self.grid = np.linspace(0.0, self.depth_max, points)
+        self.forces = spline(self.grid)
+        self.slopes = spline(self.grid, 1)
+        self._step = self.depth_max / (points - 1)
+        self._slopes = self.slopes.tolist()
+        self._forces = self.forces.tolist()
+
+    def slope(self, depth):
+        """dFc/dd at `depth` [N/m] (depth <= 0: the slope at the surface)."""
+        if depth <= 0.0:
+            return self._slopes[0]
+        u = depth / self._step
+        i = int(u)
+        if i >= len(self._slopes) - 1:
+            return self._slopes[-1]
+        w = u - i
+        return self._slopes[i] * (1.0 - w) + self._slopes[i + 1] * w
+
+    def force(self, depth):
+        """Fc(depth) [N]: the static force (0 outside; linear beyond the last sample)."""
+        if depth <= 0.0:
+            return 0.0
+        u = depth / self._step
+        i = int(u)
+        if i >= len(self._forces) - 1:
+            return self._forces[-1] + self._slopes[-1] * (depth - self.depth_max)
+        w = u - i
+        return self._forces[i] * (1.0 - w) + self._forces[i + 1] * w
+
+    @classmethod
+    def of_node(cls, coarse, node, *, samples=25):
+        """The coarse mesh's curve at `node`, pressed along its inward normal to one
+        element size (statics; about 0.3 s on the shipped scenes)."""
+        from hapticsub_ros.core.calibration import Calibrator
+        grid = np.linspace(0.0, 1.0, samples + 1)[1:]
+        calibrator = Calibrator(coarse, node)
+        return cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
+
+
+class Passivity:
+    """A passivity observer and controller (Hannaford and Ryu 2002) on the hand's port.
+
+    The observer sums the energy the device gave the hand, W = sum F_k . (x_{k+1} - x_k),
+    with the force that was actually commanded. A passive environment never gives more than
+    it took: W <= 0. When W > 0 the controller adds damping on the next force, F - b v with
+    b = W / (|v|^2 dt) (bounded by `max_damping`), which takes the excess back within the
+    step if the hand keeps its velocity. It only lowers a contact force, down to zero along
+    its direction, never reverses it (a contact does not pull); what it could not take is
+    still owed, so W returns to zero or below as the hand moves.
+
+    Parameters
+    ----------
+    max_damping : float
+        Largest damping the controller adds [N s/m] (a real device's limit of stable
+        damping; a PHANTOM Omni's is about 5-10 N s/m at 1 kHz).
+    """
+
+    def __init__(self, *, max_damping=5.0):
+        self.max_damping = float(max_damping)
+        self.energy = 0.0          # W: energy given to the hand so far [J]
+        self.active_steps = 0
+        self._x = None
+        self._t = None
+        self._f = (0.0, 0.0, 0.0)
+        self._v = (0.0, 0.0, 0.0)
+
+    def reset(self):
+        """Forget the port's history (a new session)."""
+        self.__init__(max_damping=self.max_damping)
+
+    def observe(self, t_s, x, y, z):
+        """Take the device position at t_s [s]: adds the last force's work to W."""
+        if self._x is not None:
+            dx, dy, dz = x - self._x[0], y - self._x[1], z - self._x[2]
+            f = self._f
+            self.energy += f[0] * dx + f[1] * dy + f[2] * dz
+            dt = t_s - self._t
+            self._v = (dx / dt, dy / dt, dz / dt) if dt > 0.0 else (0.0, 0.0, 0.0)
+        self._x = (x, y, z)
+        self._t = t_s
+
+    def control(self, fx, fy, fz, dt):
+        """The force to command given the model's (fx, fy, fz) and the step dt [s]."""
+        if self.energy <= 0.0:
+            return fx, fy, fz
+        vx, vy, vz = self._v
+        v2 = vx * vx + vy * vy + vz * vz
+        if v2 <= 0.0 or dt <= 0.0:
+            return fx, fy, fz
+        f2 = fx * fx + fy * fy + fz * fz
+        if f2 == 0.0:
+            return fx, fy, fz      # free space renders nothing: nothing to take back there
+        b = min(self.energy / (v2 * dt), self.max_damping)
+        self.active_steps += 1
+        gx, gy, gz = fx - b * vx, fy - b * vy, fz - b * vz
+        # A contact pushes, it never pulls: the damping may take the force down to zero
+        # along its direction, not reverse it (what it could not take stays owed).
+        along = (gx * fx + gy * fy + gz * fz) / f2
+        if along < 0.0:
+            gx, gy, gz = gx - along * fx, gy - along * fy, gz - along * fz
+        return gx, gy, gz
+
+    def commanded(self, fx, fy, fz):
+        """The force that was actually sent (after the clamp and the rate limit)."""
+        self._f = (fx, fy, fz)
+
+
+def model_of(sim, curve, tip, force, stamp_ns):
+    """The contact model of a simulator's answer `force` to the pose `tip` stamped
+    `stamp_ns`: at its contact node, or out of contact at the nearest node where a contact
+    could start (within its contact range, armed); inactive elsewhere."""
+    node = sim.contact
+    if node < 0:
+        near, dist = sim.nearest_node(tip)
+        if not sim.armed or dist > sim.contact_range * sim.element_size:
+            return ContactModel(stamp_ns, tip, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                (0.0, 0.0, 1.0), 0.0, active=False)
+        node, force = near, (0.0, 0.0, 0.0)
+    s = sim.coarse.node_rest[node]
+    n = sim.coarse_normals[node]
+    depth = sim.depth_at(node, tip, coarse=True)
+    return ContactModel(stamp_ns, tip, force, s, n, curve.slope(depth))

@@ -1,0 +1,122 @@
+"""The hand's force loop: from what the simulation sent to the force the device renders.
+
+`HandForce.update(now_ns, position)` runs once per device tick (the node's timer, or the
+device's own servo loop). It never waits on the network: it reads the last model (or
+wrench) the node handed over, evaluates it, and passes the result through the passivity
+controller and the safety chain of `ForceCommand` (clamp, rate limit, stale ramp,
+enable_force).
+
+- `local` (default): the force of the last contact model at the device's position now
+  (core/local_model.py). The model's age is what counts as stale: a model older than the
+  timeout ramps out like a stale wrench.
+- `echo`: the last wrench as it came (the behaviour before issue 14, kept for comparison).
+"""
+import math
+import threading
+
+from hapticsub_ros.core.local_model import Passivity
+
+MODES = ('local', 'echo')
+
+
+class HandForce:
+    """The force loop of one device.
+
+    Parameters
+    ----------
+    command : ForceCommand
+        The safety chain (clamp, rate limit, stale ramp, enable_force).
+    mode : str
+        'local' or 'echo'.
+    passivity : bool
+        Run the passivity observer and controller (core/local_model.Passivity).
+    max_damping : float
+        Its damping bound [N s/m].
+    """
+
+    def __init__(self, command, *, mode='local', passivity=True, max_damping=5.0):
+        if mode not in MODES:
+            raise ValueError(f"force_model must be one of {', '.join(MODES)}, got {mode!r}")
+        self.command = command
+        self.mode = mode
+        self.passivity = Passivity(max_damping=max_damping) if passivity else None
+        self.model = None
+        self.wrench = (0.0, 0.0, 0.0)
+        self.models = 0
+        self.bad_models = 0
+        self._lock = threading.Lock()   # the servo thread reads what the node's thread sets
+        self._last_ns = None
+        self._t0_ns = 0
+        self._x = None
+
+    def set_model(self, model, now_ns):
+        """A contact model arrived at `now_ns` (used in `local` mode)."""
+        self.models += 1
+        if self.mode != 'local':
+            return
+        with self._lock:
+            self.model = model
+            self.command.fresh(now_ns)
+
+    def set_wrench(self, force, now_ns):
+        """A wrench arrived at `now_ns` (rendered in `echo` mode; `local` renders models)."""
+        if self.mode != 'echo':
+            return
+        fx, fy, fz = (float(v) for v in force)
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+            self.command.dropped += 1
+            return
+        with self._lock:
+            self.wrench = (fx, fy, fz)
+            self.command.fresh(now_ns)
+
+    def update(self, now_ns, position):
+        """The force to render now [N] (3,), for the device at `position` [m]."""
+        x, y, z = float(position[0]), float(position[1]), float(position[2])
+        if self._last_ns is None:
+            self._t0_ns = now_ns
+        dt = 0.0 if self._last_ns is None else (now_ns - self._last_ns) * 1e-9
+        t = (now_ns - self._t0_ns) * 1e-9   # from the first tick: ns resolution kept
+        self._last_ns = now_ns
+        pc = self.passivity
+        if pc is not None:
+            pc.observe(t, x, y, z)
+        last, self._x = self._x, (x, y, z)
+        with self._lock:
+            if self.mode == 'local':
+                model = self.model
+                f = (0.0, 0.0, 0.0) if model is None else model.force_at(x, y, z)
+                if last is not None and dt > 0.0 and model is not None and any(f):
+                    # A spring held over a tick (zero-order hold) gives the hand about
+                    # k dt v^2 / 2 a second more than it took: the damping k dt (Colgate's
+                    # bound b > k T / 2 with a margin of 2) makes the rendered spring itself
+                    # passive, so the controller below only meets what delay and loss do.
+                    # With v = dx / dt the damping force k dt v is k dx.
+                    k = model.stiffness
+                    f = _damped(f, k * (x - last[0]), k * (y - last[1]), k * (z - last[2]))
+            else:
+                f = self.wrench
+            if pc is not None:
+                f = pc.control(f[0], f[1], f[2], dt)
+            self.command.set_target(f)
+            out = self.command.update(now_ns)
+        if pc is not None:
+            pc.commanded(float(out[0]), float(out[1]), float(out[2]))
+        return out
+
+    @property
+    def energy(self):
+        """Energy given to the hand so far [J] (passivity observer; nan without it)."""
+        return self.passivity.energy if self.passivity is not None else float('nan')
+
+
+
+def _damped(f, dx, dy, dz):
+    """f minus (dx, dy, dz), lowered at most to zero along f (a contact never pulls)."""
+    fx, fy, fz = f
+    gx, gy, gz = fx - dx, fy - dy, fz - dz
+    f2 = fx * fx + fy * fy + fz * fz
+    along = (gx * fx + gy * fy + gz * fz) / f2
+    if along < 0.0:
+        gx, gy, gz = gx - along * fx, gy - along * fy, gz - along * fz
+    return gx, gy, gz
