@@ -43,6 +43,16 @@ def test_node_short_run_exits_zero(node):
     assert result.returncode == 0, result.stderr
 
 
+@pytest.mark.parametrize('node', ['device_driver', 'simulation'])
+def test_malformed_ros_args_are_one_line_not_a_traceback(node):
+    """`-p scene:=` (no value) is refused by rcl; the node says so in one line, exit 1."""
+    result = _run([executable(node), '--ros-args', '-p', 'scene:='])
+    assert result.returncode == 1, result.stderr
+    assert f"{node}: failed to initialize rcl: Couldn't parse parameter override rule" \
+        in result.stderr
+    assert 'Traceback' not in result.stderr
+
+
 def wait_in_graph(context, names, timeout_s=90.0):
     """Wait until every node name in `names` is in the ROS graph (a loaded machine can take
     seconds to get there; a fixed sleep would signal it before its main() runs)."""

@@ -189,42 +189,45 @@ def test_simulation_records_every_step_and_its_bag_replays(press_session):
     assert result['first_bad'] is None, result
 
 
-def test_killing_the_simulation_ramps_the_commanded_force_to_zero(ros_context):
+def test_killing_the_simulation_ramps_the_commanded_force_to_zero(ros_context, tmp_path):
+    """SIGKILL of the real simulation while it presses: the force at the hand (the force
+    loop's own log, every tick) is zero from timeout + ramp + 50 ms on, also when the
+    driver's ROS process stalls inside Fast DDS after the kill (docs/safety.md; the loop
+    runs in a process of its own). test_hand_dds.py repeats this 100 times."""
+    import numpy as np
     timeout_s, ramp_s = 0.05, 0.1
+    log = tmp_path / 'force.bin'
+    dtype = np.dtype([('t', '<i8'), ('v', '<f8', 6)])
+
+    def records():
+        raw = log.read_bytes() if log.exists() else b''
+        return np.frombuffer(raw[:len(raw) - len(raw) % dtype.itemsize], dtype)
+
     listener = Listener(ros_context)
     sim = start(node('simulation'))
     wait_ready(sim)
     drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.3, hold_s=30.0,
-                     wrench_timeout_s=timeout_s, ramp_down_s=ramp_s))
+                     wrench_timeout_s=timeout_s, ramp_down_s=ramp_s, force_log=str(log)))
     try:
-        assert listener.spin_until(
-            lambda: listener.commands and listener.commands[-1][1] > 0.5, 30.0)
-        killed = time.time()  # the driver stamps its force echo with the same clock
+        assert wait_for(lambda: len(records()) and records()['v'][-1, 5] > 0.5,
+                        timeout_s=60.0)
+        killed = time.time_ns()  # the force loop stamps its log with the same clock
         sim.send_signal(signal.SIGKILL)
         sim.wait(10)
-        assert listener.spin_until(
-            lambda: listener.commands and listener.commands[-1][1] == 0.0
-            and listener.commands[-1][0] > killed, 5.0)
-        zero_at = next(t for t, f in listener.commands if t > killed and f == 0.0)
-        # The echo is stamped when the driver computed the force. Once the last wrench is
-        # surely stale (timeout + 50 ms after the kill, for one in flight and a late tick)
-        # the force only falls; the first zero comes within timeout + ramp, plus the 10 ms
-        # echo period and slack for a late timer on a loaded machine. (The ramp's shape is
-        # test_devices.py's.) Known limitation (docs/safety.md): in about 1 kill in 10-25 the
-        # driver's pose publish blocks 1-1.7 s inside Fast DDS, holding the GIL, and the
-        # ramp starts after it: that case is allowed here, and reported by the driver.
-        after = [f for t, f in listener.commands if t > killed + timeout_s + 0.05]
-        assert all(b <= a + 1e-12 for a, b in zip(after, after[1:]))
-        late = zero_at - killed >= timeout_s + ramp_s + 0.1
-        assert zero_at - killed < timeout_s + ramp_s + (1.8 if late else 0.1)
+        bound = killed + int((timeout_s + ramp_s + 0.05) * 1e9)
+        assert wait_for(lambda: records()['t'][-1] > bound + 100_000_000, timeout_s=30.0)
+        rec = records()
+        after = rec[rec['t'] > bound]
+        assert np.all(after['v'][:, 3:] == 0.0), after['v'][:5]
+        # From the last wrench's staleness on, the force only falls.
+        falling = rec[rec['t'] > killed + int((timeout_s + 0.01) * 1e9)]['v'][:, 5]
+        assert np.all(np.diff(falling) <= 1e-12)
         assert drv.poll() is None  # the driver itself keeps running, force zero
     finally:
-        code, _out, err = stop(drv)
+        code, _out, err = stop(drv, timeout_s=60.0)
         stop(sim)
         listener.close()
     assert code == 0, err
-    if late:  # only with the stall, and then the driver said so
-        assert 'the 1 kHz loop stalled for' in err, err[-3000:]
 
 
 def test_bad_tissue_file_ends_the_simulation_before_any_topic(tmp_path, ros_context):

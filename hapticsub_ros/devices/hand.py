@@ -8,7 +8,8 @@ enable_force).
 
 - `local` (default): the force of the last contact model at the device's position now
   (core/local_model.py). The model's age is what counts as stale: a model older than the
-  timeout ramps out like a stale wrench.
+  timeout ramps out like a stale wrench. Until the first model arrives, wrenches are
+  rendered as in `echo` (a simulation that sends no models still works).
 - `echo`: the last wrench as it came (the behaviour before issue 14, kept for comparison).
 """
 import math
@@ -59,16 +60,17 @@ class HandForce:
             self.command.fresh(now_ns)
 
     def set_wrench(self, force, now_ns):
-        """A wrench arrived at `now_ns` (rendered in `echo` mode; `local` renders models)."""
-        if self.mode != 'echo':
-            return
+        """A wrench arrived at `now_ns`: rendered in `echo` mode, and in `local` mode as long
+        as no contact model has come (a simulation that sends none: the wrench as it
+        came, rather than nothing)."""
         fx, fy, fz = (float(v) for v in force)
         if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
             self.command.dropped += 1
             return
         with self._lock:
             self.wrench = (fx, fy, fz)
-            self.command.fresh(now_ns)
+            if self.mode == 'echo' or self.model is None:
+                self.command.fresh(now_ns)
 
     def update(self, now_ns, position):
         """The force to render now [N] (3,), for the device at `position` [m]."""
@@ -85,7 +87,7 @@ class HandForce:
         with self._lock:
             if self.mode == 'local':
                 model = self.model
-                f = (0.0, 0.0, 0.0) if model is None else model.force_at(x, y, z)
+                f = self.wrench if model is None else model.force_at(x, y, z)
                 if last is not None and dt > 0.0 and model is not None and any(f):
                     # A spring held over a tick (zero-order hold) gives the hand about
                     # k dt v^2 / 2 a second more than it took: the damping k dt (Colgate's

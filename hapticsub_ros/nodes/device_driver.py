@@ -189,10 +189,12 @@ def make_node():
             if self.waiting:
                 # In local mode the models must be matched too: a press whose first models
                 # are lost renders nothing, then gives the release back (energy created).
-                answer = 'tissue/contact_model' if self.force_model == 'local' else \
-                    'tissue/wrench'
-                matched = (self.pose_pub.get_subscription_count() >= self.wait_subscribers
-                           and self.count_publishers(answer) > 0)
+                answers = self.count_publishers('tissue/wrench') > 0 and (
+                    self.force_model == 'echo'
+                    or self.count_publishers('tissue/contact_model') > 0)
+                matched = self.wait_subscribers == 0 or (
+                    self.pose_pub.get_subscription_count() >= self.wait_subscribers
+                    and answers)
                 late = time.monotonic_ns() - self.started_ns > self.wait_timeout_s * 1e9
                 if matched or late:
                     self.waiting = False
@@ -302,8 +304,8 @@ def make_node():
                     values[f'device_{key}'] = self.loop.info[key]
             if self.loop.info:
                 values['device_servo_errors'] = self.loop.counter(fp.SERVO_ERRORS)
-            last = self.loop.counter(fp.WRENCH_NS) if self.force_model == 'echo' else \
-                (self.last_model_ns or 0)
+            last = self.loop.counter(fp.WRENCH_NS) if self.force_model == 'echo' or \
+                self.last_model_ns is None else self.last_model_ns
             stale = last > 0 and now_ns - last > self.loop.floats[fp.F_TIMEOUT] * 1e9
             stall = self.longest_stall_ms if self.stalls > self.stalls_reported else 0.0
             self.stalls_reported = self.stalls

@@ -100,7 +100,8 @@ DEVICE_DRIVER = (
     Param('force_log', '', "append every tick's time [ns], position [m] and commanded force "
           "[N] there, 7 little-endian values (int64, 6 float64) ('' = no)"),
     Param('wait_subscribers', 1, 'hold a finite script until this many stylus/pose '
-          'subscribers and a tissue/wrench publisher are matched', '', 0, 100),
+          'subscribers and a tissue/wrench publisher (with force_model local: and a '
+          'tissue/contact_model one) are matched; 0: no hold', '', 0, 100),
     Param('wait_timeout_s', 20.0, 'start the script anyway after this long', 's', 0.0, 3600.0),
     Param('base_frame', 'stylus_base', 'frame of poses, buttons and force commands, under the '
           "node's namespace (left/stylus_base)"),

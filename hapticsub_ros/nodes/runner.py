@@ -71,6 +71,11 @@ def run(node_factory, *, name, doc, args=None):
         rclpy.init(args=argv)
     except KeyboardInterrupt:  # Ctrl-C before anything started: nothing to clean up
         return 0
+    except Exception as exc:  # noqa: BLE001 - rclpy's RCLError: bad --ros-args
+        if wants_debug(argv) or type(exc).__name__ != 'RCLError':
+            raise
+        print(f'{name}: {exc}'.split(', at ')[0], file=sys.stderr)
+        return 1
     if interrupts.count:
         rclpy.try_shutdown()
         return 0

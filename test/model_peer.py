@@ -1,0 +1,40 @@
+"""A stand-in simulation for the kill test: answers every stylus pose with a contact model
+of a 1 N contact at that pose. It starts rclpy at once but creates its endpoints only when
+a line arrives on stdin, so the test can have the next peer ready while it kills this one."""
+import sys
+
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import qos_profile_sensor_data
+from std_msgs.msg import Float64MultiArray
+
+from hapticsub_ros.core.local_model import ContactModel
+from hapticsub_ros.nodes import convert
+
+
+def main():
+    rclpy.init()
+    node = rclpy.create_node('model_peer')
+    print('up', flush=True)
+    sys.stdin.readline()
+    pub = node.create_publisher(Float64MultiArray, 'tissue/contact_model',
+                                qos_profile_sensor_data)
+    out = convert.ModelBytes()
+
+    def on_pose(data):
+        parsed = convert.read_pose(data)
+        if parsed is None:
+            return
+        sec, nanosec, (x, y, z) = parsed
+        model = ContactModel(sec * 1_000_000_000 + nanosec, (x, y, z), (0.0, 0.0, 1.0),
+                             (x, y, z + 0.01), (0.0, 0.0, 1.0), 0.0)
+        pub.publish(out.render(model.to_list()))
+
+    node.create_subscription(PoseStamped, 'stylus/pose', on_pose, qos_profile_sensor_data,
+                             raw=True)
+    print('answering', flush=True)
+    rclpy.spin(node)
+
+
+if __name__ == '__main__':
+    main()
