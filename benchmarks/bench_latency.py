@@ -143,7 +143,15 @@ def main():
               '(`convert.StampedBytes`, `parse_stamped`), the bare ping-pong as rclpy message '
               'objects (about 6 us a publish and 4 us a take more, on each side): so the '
               "nodes' round trip, a haptic step included, can come out shorter."]
-    emit('\n'.join(lines) + '\n', args.out)
+    text = '\n'.join(lines) + '\n'
+    # The page's section on network delay is bench_delay.py's: kept as it is.
+    from benchmarks.bench_delay import TITLE
+    if args.out and os.path.exists(args.out):
+        with open(args.out) as fh:
+            page = fh.read()
+        if TITLE in page:
+            text += '\n' + TITLE + page.split(TITLE, 1)[1]
+    emit(text, args.out)
 
 
 if __name__ == '__main__':

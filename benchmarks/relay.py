@@ -1,0 +1,167 @@
+"""A network with a one-way delay between the device driver and the simulation, over DDS:
+a relay joining two ROS domains (benchmarks/bench_delay.py, test/test_hand_dds.py).
+
+The driver runs in domain A, the simulation in domain B; the relay carries the driver's poses
+to B and the simulation's wrenches and contact models back to A, each message `delay_s`
+after it arrived (raw bytes, released by a 1 kHz timer per domain; the relay's own jitter,
+a millisecond or two under load, comes on top).
+"""
+import os
+import subprocess
+import threading
+import time
+
+import numpy as np
+
+BIN = os.path.dirname(__import__('sys').executable)
+
+
+def wait_for(predicate, *, timeout_s=10.0, period_s=0.01):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period_s)
+    return bool(predicate())
+
+
+def node(name, **params):
+    argv = [os.path.join(BIN, name), '--ros-args']
+    for key, value in params.items():
+        argv += ['-p', f'{key}:={value}']
+    return argv
+
+
+LOG = np.dtype([('t', '<i8'), ('v', '<f8', 6)])
+
+
+def read_log(path):
+    """The force log's whole records so far."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        return np.zeros(0, LOG)
+    return np.frombuffer(raw[:len(raw) - len(raw) % LOG.itemsize], LOG)
+
+
+class Relay:
+    """Carries the driver's poses (domain A) to the simulation (domain B) and its wrenches
+    and contact models back, each message `delay_s` later: a network with that one-way
+    delay. Raw bytes, released by a 1 kHz timer in each domain."""
+
+    def __init__(self, domain_a, domain_b, delay_s, *, loss=0.0, seed=0):
+        import rclpy
+        from geometry_msgs.msg import PoseStamped, WrenchStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Float64MultiArray
+
+        self.delay_ns = int(delay_s * 1e9)
+        self.loss = float(loss)
+        self.rng = np.random.default_rng(seed)
+        self.contexts, self.executors, self.nodes = [], [], []
+        qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                         history=HistoryPolicy.KEEP_LAST, depth=1000)
+        for side, domain in (('a', domain_a), ('b', domain_b)):
+            ctx = rclpy.Context()
+            rclpy.init(context=ctx, domain_id=domain)
+            n = rclpy.create_node(f'relay_{side}', context=ctx)
+            ex = SingleThreadedExecutor(context=ctx)
+            ex.add_node(n)
+            self.contexts.append(ctx)
+            self.executors.append(ex)
+            self.nodes.append(n)
+        a, b = self.nodes
+        self.queues = {}
+        self.routes = [('stylus/pose', PoseStamped, a, b),
+                       ('tissue/wrench', WrenchStamped, b, a),
+                       ('tissue/contact_model', Float64MultiArray, b, a)]
+        for topic, kind, src, dst in self.routes:
+            pub = dst.create_publisher(kind, topic, qos)
+            queue = []
+            self.queues[topic] = (queue, pub)
+            src.create_subscription(
+                kind, topic, lambda data, q=queue: self._take(q, data), qos, raw=True)
+        for n in self.nodes:
+            n.create_timer(0.001, self.release)
+        self.running = True
+        self.threads = [threading.Thread(target=self._spin, args=(ex,), daemon=True)
+                        for ex in self.executors]
+        for t in self.threads:
+            t.start()
+
+    def _take(self, queue, data):
+        if self.loss and self.rng.random() < self.loss:
+            return
+        queue.append((time.monotonic_ns(), data))
+
+    def simulation_matched(self):
+        """The simulation (domain B) takes the relayed poses and answers into the relay."""
+        _, pose_pub = self.queues['stylus/pose']
+        b = self.nodes[1]
+        return pose_pub.get_subscription_count() > 0 and \
+            b.count_publishers('tissue/contact_model') > 0 and \
+            b.count_publishers('tissue/wrench') > 0
+
+    def _spin(self, ex):
+        while self.running:
+            ex.spin_once(timeout_sec=0.01)
+
+    def release(self):
+        now = time.monotonic_ns()
+        for queue, pub in self.queues.values():
+            while queue and now - queue[0][0] >= self.delay_ns:
+                pub.publish(queue.pop(0)[1])
+
+    def close(self):
+        import rclpy
+        self.running = False
+        for t in self.threads:
+            t.join(5)
+        for ex, n, ctx in zip(self.executors, self.nodes, self.contexts):
+            ex.shutdown()
+            n.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+
+
+def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', loss=0.0):
+    """A press (or sweep) through the relay; returns the driver's force log (records of
+    t [ns], position [m], commanded force [N])."""
+    import pathlib
+    log = pathlib.Path(folder) / f'{mode}_{trajectory}_{delay_s * 1e3:g}ms.bin'
+    env_a = dict(os.environ, ROS_DOMAIN_ID=str(domain_a))
+    env_b = dict(os.environ, ROS_DOMAIN_ID=str(domain_b))
+    relay = Relay(domain_a, domain_b, delay_s, loss=loss)
+    sim = subprocess.Popen(node('simulation', run_duration_s=60.0), env=env_b,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    # The relay's endpoints in domain A stand for the simulation: the driver would start
+    # its script at once. So the simulation must be matched across the relay first.
+    assert wait_for(relay.simulation_matched, timeout_s=90.0), 'simulation not matched'
+    drv = subprocess.Popen(node('device_driver', force_model=mode, force_log=str(log),
+                                trajectory=trajectory, ramp_s=0.5, hold_s=0.3 if trajectory ==
+                                'press' else 1.0, wait_timeout_s=60.0, wrench_timeout_s=0.2),
+                           env=env_a, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _out, err = drv.communicate(timeout=120)
+        assert drv.returncode == 0, err[-3000:]
+    finally:
+        if drv.poll() is None:
+            drv.kill()
+        sim.send_signal(2)
+        sim.wait(30)
+        relay.close()
+    return read_log(log)
+
+
+def static_reference(positions):
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.local_model import ForceCurve
+    scene = load_scene('flat_patch')
+    coarse = scene.build_mesh(load_tissue(scene.tissue))
+    node_ = scene.contact_node
+    curve = ForceCurve.of_node(coarse, node_)
+    n = coarse.vertex_normals()[node_]
+    depth = (coarse.node_rest[node_] - positions) @ n
+    return np.array([curve.force(d) for d in depth]), depth
+
+
