@@ -244,3 +244,21 @@ def test_recorded_area_constants_are_the_table_values_at_the_recorded_depth(tmp_
         assert frames['km_area'][i] == pytest.approx(km * tissue.mesh_stiffness, rel=1e-9)
     idle = frames['contact'] < 0
     np.testing.assert_allclose(frames['kh_area'][idle], tissue.home_stiffness)
+
+
+def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, monkeypatch):
+    """Issue 14: the local force model sent with each wrench is recorded (one per step) and
+    `replay --check` recomputes it; a change that leaves the forces alone but alters the
+    model (here its stiffness) fails the check."""
+    from hapticsub_ros.cli import main as cli
+    from hapticsub_ros.core import local_model
+    bag = tmp_path / 'press'
+    steps = make_session(str(bag), 'flat_patch', trajectory='press', ramp_s=0.2, hold_s=0.1)
+    r = replay(str(bag))
+    assert r['models'] == steps and r['models_ok'] and r['model_max_error'] == 0.0
+    slope = local_model.ForceCurve.slope
+    monkeypatch.setattr(local_model.ForceCurve, 'slope',
+                        lambda self, depth: 1.001 * slope(self, depth))
+    r = replay(str(bag))
+    assert r['first_bad'] is None and not r['models_ok']
+    assert cli(['replay', str(bag), '--check']) == 1

@@ -79,7 +79,7 @@ def run(node_factory, *, name, doc, args=None):
     if interrupts.count:
         rclpy.try_shutdown()
         return 0
-    node = None
+    node = executor = None
     code = 0
     try:
         node = node_factory()
@@ -123,7 +123,19 @@ def run(node_factory, *, name, doc, args=None):
         # A second Ctrl-C (or a relayed SIGINT) must not cut the clean-up short: the device
         # driver zeroes the force and files are closed here.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if executor is not None:
+            # Take the node out of the executor before its entities go: an event that
+            # Fast DDS delivers late (a killed peer's lease running out during shutdown)
+            # then finds no handler, where it segfaulted in EventHandler.__exit__ (about 1
+            # driver shutdown in 10 after a kill, CI).
+            try:
+                if node is not None:
+                    executor.remove_node(node)
+                executor.shutdown(timeout_sec=1.0)
+            except Exception:  # noqa: BLE001 - the context may be gone already (Ctrl-C)
+                pass
         if node is not None:
             node.destroy_node()
+        executor = None
         rclpy.try_shutdown()
     return code
