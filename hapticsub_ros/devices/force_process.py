@@ -18,6 +18,7 @@ dies, the loop zeroes the force and exits.
 import math
 import multiprocessing
 import os
+import struct
 import time
 from multiprocessing import shared_memory
 
@@ -51,6 +52,13 @@ def _layout(buf):
 
 
 _SIZE = 8 * (_INTS + _FLOATS + RING + RING * _SAMPLE)
+_FLOAT0 = 8 * _INTS                      # byte offsets of the float slots, the ring
+_RING_NS0 = 8 * (_INTS + _FLOATS)
+_RING0 = 8 * (_INTS + _FLOATS + RING)
+_INT = struct.Struct('<q')
+_VEC = struct.Struct('<3d')
+_MODEL = struct.Struct('<16d')
+_SAMPLE_STRUCT = struct.Struct(f'<{_SAMPLE}d')
 
 
 def make_backend(spec):
@@ -143,16 +151,18 @@ class ForceProcess:
 
     def set_model(self, values, now_ns):
         """Contact model data (core/local_model.FIELDS) that arrived at `now_ns`."""
-        def write():
-            self.floats[F_MODEL:F_MODEL + 16] = values
-            self.ints[MODEL_NS] = now_ns
-        self._write(MODEL_SEQ, write)
+        ints, buf = self.ints, self.shm.buf
+        ints[MODEL_SEQ] += 1
+        _MODEL.pack_into(buf, _FLOAT0 + 8 * F_MODEL, *values)
+        _INT.pack_into(buf, 8 * MODEL_NS, now_ns)
+        ints[MODEL_SEQ] += 1
 
     def set_wrench(self, force, now_ns):
-        def write():
-            self.floats[F_WRENCH:F_WRENCH + 3] = force
-            self.ints[WRENCH_NS] = now_ns
-        self._write(WRENCH_SEQ, write)
+        ints, buf = self.ints, self.shm.buf
+        ints[WRENCH_SEQ] += 1
+        _VEC.pack_into(buf, _FLOAT0 + 8 * F_WRENCH, *force)
+        _INT.pack_into(buf, 8 * WRENCH_NS, now_ns)
+        ints[WRENCH_SEQ] += 1
 
     def go(self):
         """Start reading the backend (a finite script starts now)."""
@@ -167,11 +177,13 @@ class ForceProcess:
             self.lost_samples += head - start - RING
             start = head - RING
         out = []
+        buf = self.shm.buf
         for k in range(start, head):
             i = k % RING
-            v = self.ring[i].tolist()
-            out.append(StylusSample(int(self.ring_ns[i]), np.array(v[0:3]), np.array(v[3:7]),
-                                    (int(v[7]), int(v[8]))))
+            v = _SAMPLE_STRUCT.unpack_from(buf, _RING0 + 8 * _SAMPLE * i)
+            stamp = _INT.unpack_from(buf, _RING_NS0 + 8 * i)[0]
+            # Plain tuples: the ROS side only reads them (1 kHz, no numpy per sample).
+            out.append(StylusSample(stamp, v[0:3], v[3:7], (int(v[7]), int(v[8]))))
         self.read_index = head
         return out
 

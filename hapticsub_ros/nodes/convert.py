@@ -184,11 +184,27 @@ class ModelBytes:
             raise RuntimeError('unexpected Float64MultiArray serialisation')
         self.template = raw
         self._pack = struct.Struct(f'<{SIZE}d').pack_into
+        self._unpack = struct.Struct(f'<{SIZE}d').unpack_from
 
     def render(self, values):
         out = bytearray(self.template)
         self._pack(out, self.offset, *values)
         return bytes(out)
+
+    def parse(self, data):
+        """(label, values) of received model bytes: read in place when they have this
+        layout (the same label, so the same offsets), else rclpy's deserialiser; None when
+        they are no Float64MultiArray at all."""
+        if len(data) == len(self.template) and data[:self.offset] == self.template[:self.offset]:
+            from hapticsub_ros.core.local_model import LABEL
+            return LABEL, list(self._unpack(data, self.offset))
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import Float64MultiArray
+        try:
+            msg = deserialize_message(data, Float64MultiArray)
+        except Exception:  # noqa: BLE001 - rclpy raises several types for malformed bytes
+            return None
+        return read_model(msg)
 
 
 def model_message(values):

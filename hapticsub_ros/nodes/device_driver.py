@@ -130,8 +130,9 @@ def make_node():
             # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
             self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
                                      best_effort, raw=True)
+            self.model_in = convert.ModelBytes()
             self.create_subscription(Float64MultiArray, 'tissue/contact_model', self.on_model,
-                                     best_effort)
+                                     best_effort, raw=True)
             base = declare(self, 'base_frame')
             self.frame = convert.frame_id(self.get_namespace(), base)
             self.pose_out = convert.pose_bytes(self.frame)
@@ -214,7 +215,8 @@ def make_node():
                     f'the ROS loop stalled for {gap_ms:.0f} ms (the force loop runs in its own '
                     'process and ramps a stale model out on its own)')
             self.last_tick_ns = started
-            if not self.loop.alive():
+            self.ticks += 1
+            if self.ticks % 100 == 0 and not self.loop.alive():   # a waitpid: not every tick
                 self.get_logger().error('the force loop process ended: stopping')
                 self.exit_code = 1
                 self.finished = True
@@ -242,7 +244,6 @@ def make_node():
                     joy.header.frame_id = self.frame
                     joy.buttons = [int(b) for b in sample.buttons]
                     self.joy_pub.publish(joy)
-            self.ticks += 1
             if self.ticks % self.force_every == 0:
                 force = self.loop.output
                 sec, nanosec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
@@ -266,8 +267,9 @@ def make_node():
                 force[0] * force[0] + force[1] * force[1] + force[2] * force[2]))
             self.loop.set_wrench(force, self.get_clock().now().nanoseconds)
 
-        def on_model(self, msg):
-            label, values = convert.read_model(msg)
+        def on_model(self, data):
+            parsed = self.model_in.parse(data)
+            label, values = parsed if parsed is not None else ('', ())
             if label != LABEL or len(values) != 16:
                 self.bad_models += 1   # the loop checks the values themselves
                 return
