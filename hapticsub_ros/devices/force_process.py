@@ -149,20 +149,22 @@ class ForceProcess:
             self.floats[F_ENABLED] = 1.0 if enabled else 0.0
         self._write(ENABLE_SEQ, write)
 
+    def _stamped(self, seq_slot, layout, slot, values, ns_slot, now_ns):
+        """Write `values` at float slot `slot` and `now_ns` at int slot `ns_slot`, under
+        the seqlock `seq_slot` (struct, not numpy: this runs for every message)."""
+        ints, buf = self.ints, self.shm.buf
+        ints[seq_slot] += 1
+        layout.pack_into(buf, _FLOAT0 + 8 * slot, *values)
+        _INT.pack_into(buf, 8 * ns_slot, now_ns)
+        ints[seq_slot] += 1
+
     def set_model(self, values, now_ns):
         """Contact model data (core/local_model.FIELDS) that arrived at `now_ns`."""
-        ints, buf = self.ints, self.shm.buf
-        ints[MODEL_SEQ] += 1
-        _MODEL.pack_into(buf, _FLOAT0 + 8 * F_MODEL, *values)
-        _INT.pack_into(buf, 8 * MODEL_NS, now_ns)
-        ints[MODEL_SEQ] += 1
+        self._stamped(MODEL_SEQ, _MODEL, F_MODEL, values, MODEL_NS, now_ns)
 
     def set_wrench(self, force, now_ns):
-        ints, buf = self.ints, self.shm.buf
-        ints[WRENCH_SEQ] += 1
-        _VEC.pack_into(buf, _FLOAT0 + 8 * F_WRENCH, *force)
-        _INT.pack_into(buf, 8 * WRENCH_NS, now_ns)
-        ints[WRENCH_SEQ] += 1
+        """A wrench (fx, fy, fz) that arrived at `now_ns`."""
+        self._stamped(WRENCH_SEQ, _VEC, F_WRENCH, force, WRENCH_NS, now_ns)
 
     def go(self):
         """Start reading the backend (a finite script starts now)."""
