@@ -23,11 +23,14 @@ from benchmarks.relay import node, read_log, run_pair, static_reference  # noqa:
 @pytest.mark.dds
 def test_with_a_20_ms_network_local_tracks_the_force_and_echo_lags(tmp_path):
     """Driver and simulation in two domains joined by a relay that delays every message
-    20 ms each way. `local` renders the static force at the device's position now (within
-    2% of the peak here, the relay's own jitter included); `echo` renders it 40 ms late,
-    several times further off, and higher on the way in than on the way out of the press."""
+    20 ms each way. `local` renders the static force at the device's position now; `echo`
+    renders it 40 ms late: below it while the hand presses in, above it on the way out, and
+    several times further off overall (local's mean error in each phase is under half of
+    echo's). (Idle here: local 0.6-0.7% RMS of the peak, echo
+    9-10%; with both cores busy the relay's own jitter, a Python process, raises both:
+    local 1-5%, echo 13-22%. The figures are docs/benchmarks/latency.md's.)"""
     base = int(os.environ['ROS_DOMAIN_ID'])
-    errors = {}
+    errors, lag = {}, {}
     for mode in ('local', 'echo'):
         log = run_pair(tmp_path, mode, 0.02, base, base + 110)
         fz = log['v'][:, 5]
@@ -35,10 +38,17 @@ def test_with_a_20_ms_network_local_tracks_the_force_and_echo_lags(tmp_path):
         touching = depth > 0.002
         assert touching.sum() > 300, f'{mode}: the press never reached the tissue'
         assert fz[touching].max() > 0.5 * ref.max(), f'{mode}: no force came back'
-        errors[mode] = float(np.sqrt(np.mean((fz - ref)[touching] ** 2))) / ref.max()
-    print('RMS error / peak through a 20 ms relay:', errors)
-    assert errors['local'] < 0.02, errors
+        err = (fz - ref) / ref.max()
+        errors[mode] = float(np.sqrt(np.mean(err[touching] ** 2)))
+        going = np.gradient(depth)
+        lag[mode] = (float(np.mean(err[touching & (going > 0)])),
+                     float(np.mean(err[touching & (going < 0)])))
+    print('RMS error / peak through a 20 ms relay:', errors, 'mean in, out:', lag)
+    assert errors['local'] < 0.1, errors
     assert errors['echo'] > 3 * errors['local'], errors
+    assert lag['echo'][0] < -0.02 and lag['echo'][1] > 0.02, lag
+    assert abs(lag['local'][0]) < abs(lag['echo'][0]) / 2, lag
+    assert abs(lag['local'][1]) < abs(lag['echo'][1]) / 2, lag
 
 
 @pytest.mark.dds

@@ -128,11 +128,11 @@ def make_node():
             # Absolute: aggregators listen on /diagnostics, whatever the node's namespace.
             self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
             # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
-            self.create_subscription(WrenchStamped, 'tissue/wrench', self.on_wrench,
-                                     best_effort, raw=True)
+            self.wrench_sub = self.create_subscription(WrenchStamped, 'tissue/wrench',
+                                                       self.on_wrench, best_effort, raw=True)
             self.model_in = convert.ModelBytes()
-            self.create_subscription(Float64MultiArray, 'tissue/contact_model', self.on_model,
-                                     best_effort, raw=True)
+            self.model_sub = self.create_subscription(Float64MultiArray, 'tissue/contact_model',
+                                                      self.on_model, best_effort, raw=True)
             base = declare(self, 'base_frame')
             self.frame = convert.frame_id(self.get_namespace(), base)
             self.pose_out = convert.pose_bytes(self.frame)
@@ -190,9 +190,11 @@ def make_node():
             if self.waiting:
                 # In local mode the models must be matched too: a press whose first models
                 # are lost renders nothing, then gives the release back (energy created).
-                answers = self.count_publishers('tissue/wrench') > 0 and (
-                    self.force_model == 'echo'
-                    or self.count_publishers('tissue/contact_model') > 0)
+                # Matched to this node's own subscriptions, not only seen in the graph: under
+                # load the match can come seconds after discovery, and a press run meanwhile
+                # gets no answer at all.
+                answers = self.wrench_sub.get_publisher_count() > 0 and (
+                    self.force_model == 'echo' or self.model_sub.get_publisher_count() > 0)
                 matched = self.wait_subscribers == 0 or (
                     self.pose_pub.get_subscription_count() >= self.wait_subscribers
                     and answers)
