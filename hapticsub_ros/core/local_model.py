@@ -15,9 +15,10 @@ simulation sends F0 = 0 at the nearest surface node, so the first touch is felt 
 simulation has seen it.
 
 The stiffness k = dFc/dd is the slope of the coarse mesh's static force curve (the curve the
-calibration matches, paper section 3.2.1), computed once per scene: a linear model with the
-static tangent stiffness tracked the static force 10-50x better under delay than a secant
-F0/d0 or a slope fitted to the simulation's recent answers (docs/benchmarks/latency.md).
+calibration matches, paper section 3.2.1), computed once per scene: in an exploratory press
+at 20 ms one way, a linear model with the static tangent stiffness tracked the static force
+4-10x better than a secant F0/d0 or a slope fitted to the simulation's recent answers (the
+final loop's figures: docs/benchmarks/latency.md).
 
 Nothing here imports ROS: the nodes carry `ContactModel.to_list()` in a
 std_msgs/Float64MultiArray (layout in docs/nodes.md) and rebuild it with `from_list`.
