@@ -56,7 +56,10 @@ def dds_rows(delays=(0, 20)):
     with tempfile.TemporaryDirectory() as tmp:
         for delay in delays:
             for mode in ('echo', 'local'):
-                log = run_pair(tmp, mode, delay * 1e-3, base, base + 41)
+                for _attempt in range(3):     # a run a starved process disturbed: again
+                    log, info = run_pair(tmp, mode, delay * 1e-3, base, base + 41)
+                    if not info['disturbed']:
+                        break
                 fz = log['v'][:, 5]
                 ref, depth = static_reference(log['v'][:, :3])
                 err = fz - ref

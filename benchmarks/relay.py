@@ -73,6 +73,7 @@ class Relay:
             self.nodes.append(n)
         a, b = self.nodes
         self.queues = {}
+        self.last_arrival, self.max_gap_ns, self.max_late_ns = {}, {}, 0
         self.routes = [('stylus/pose', PoseStamped, a, b),
                        ('tissue/wrench', WrenchStamped, b, a),
                        ('tissue/contact_model', Float64MultiArray, b, a)]
@@ -81,7 +82,8 @@ class Relay:
             queue = []
             self.queues[topic] = (queue, pub)
             src.create_subscription(
-                kind, topic, lambda data, q=queue: self._take(q, data), qos, raw=True)
+                kind, topic, lambda data, q=queue, t=topic: self._take(t, q, data), qos,
+                raw=True)
         for n in self.nodes:
             n.create_timer(0.001, self.release)
         self.running = True
@@ -90,10 +92,26 @@ class Relay:
         for t in self.threads:
             t.start()
 
-    def _take(self, queue, data):
+    def _take(self, topic, queue, data):
+        now = time.monotonic_ns()
+        last = self.last_arrival.get(topic)
+        if last is not None:
+            self.max_gap_ns[topic] = max(self.max_gap_ns.get(topic, 0), now - last)
+        self.last_arrival[topic] = now
         if self.loss and self.rng.random() < self.loss:
             return
-        queue.append((time.monotonic_ns(), data))
+        queue.append((now, data))
+
+    def disturbed(self, limit_s=0.1):
+        """True when a stream paused, or the relay released late, by more than `limit_s`
+        during the run: a process was starved or stalled (the measurement is then of the
+        machine, not of the force model)."""
+        worst = max([self.max_late_ns, *self.max_gap_ns.values()], default=0)
+        return worst > limit_s * 1e9
+
+    def stats(self):
+        return {'max_gap_ms': {k: v * 1e-6 for k, v in self.max_gap_ns.items()},
+                'max_release_late_ms': self.max_late_ns * 1e-6}
 
     def simulation_matched(self):
         """The simulation (domain B) takes the relayed poses and answers into the relay."""
@@ -111,6 +129,7 @@ class Relay:
         now = time.monotonic_ns()
         for queue, pub in self.queues.values():
             while queue and now - queue[0][0] >= self.delay_ns:
+                self.max_late_ns = max(self.max_late_ns, now - queue[0][0] - self.delay_ns)
                 pub.publish(queue.pop(0)[1])
 
     def close(self):
@@ -126,7 +145,8 @@ class Relay:
 
 def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', loss=0.0):
     """A press (or sweep) through the relay; returns the driver's force log (records of
-    t [ns], position [m], commanded force [N])."""
+    t [ns], position [m], commanded force [N]) and what disturbed the run (a stream that
+    paused or a relay that released late by over 100 ms, a driver that reported a stall)."""
     import pathlib
     log = pathlib.Path(folder) / f'{mode}_{trajectory}_{delay_s * 1e3:g}ms.bin'
     env_a = dict(os.environ, ROS_DOMAIN_ID=str(domain_a))
@@ -150,7 +170,9 @@ def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', l
         sim.send_signal(2)
         sim.wait(30)
         relay.close()
-    return read_log(log)
+    return read_log(log), {'driver_stalled': 'the ROS loop stalled' in err,
+                           'disturbed': relay.disturbed() or 'the ROS loop stalled' in err,
+                           **relay.stats(), 'driver_err': err[-2000:]}
 
 
 def static_reference(positions):
