@@ -74,6 +74,7 @@ class Relay:
         a, b = self.nodes
         self.queues = {}
         self.last_arrival, self.max_gap_ns, self.max_late_ns = {}, {}, 0
+        self.first_arrival = {}
         self.routes = [('stylus/pose', PoseStamped, a, b),
                        ('tissue/wrench', WrenchStamped, b, a),
                        ('tissue/contact_model', Float64MultiArray, b, a)]
@@ -95,6 +96,7 @@ class Relay:
     def _take(self, topic, queue, data):
         now = time.monotonic_ns()
         last = self.last_arrival.get(topic)
+        self.first_arrival.setdefault(topic, now)
         if last is not None:
             self.max_gap_ns[topic] = max(self.max_gap_ns.get(topic, 0), now - last)
         self.last_arrival[topic] = now
@@ -107,6 +109,14 @@ class Relay:
         during the run: a process was starved or stalled (the measurement is then of the
         machine, not of the force model)."""
         worst = max([self.max_late_ns, *self.max_gap_ns.values()], default=0)
+        # The first answer must follow the first pose within the round trip: a simulation
+        # that was starved at the start leaves the first part of the press unanswered.
+        first = self.first_arrival
+        if 'stylus/pose' in first and 'tissue/contact_model' in first:
+            worst = max(worst, first['tissue/contact_model'] - first['stylus/pose']
+                        - self.delay_ns)
+        else:
+            worst = max(worst, 10 ** 10)
         return worst > limit_s * 1e9
 
     def stats(self):
@@ -143,7 +153,8 @@ class Relay:
             rclpy.try_shutdown(context=ctx)
 
 
-def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', loss=0.0):
+def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', loss=0.0,
+             passivity=True):
     """A press (or sweep) through the relay; returns the driver's force log (records of
     t [ns], position [m], commanded force [N]) and what disturbed the run (a stream that
     paused or a relay that released late by over 100 ms, a driver that reported a stall)."""
@@ -159,7 +170,8 @@ def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', l
     assert wait_for(relay.simulation_matched, timeout_s=90.0), 'simulation not matched'
     drv = subprocess.Popen(node('device_driver', force_model=mode, force_log=str(log),
                                 trajectory=trajectory, ramp_s=0.5, hold_s=0.3 if trajectory ==
-                                'press' else 1.0, wait_timeout_s=60.0, wrench_timeout_s=0.2),
+                                'press' else 1.0, wait_timeout_s=60.0, wrench_timeout_s=0.2,
+                                passivity=passivity),
                            env=env_a, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _out, err = drv.communicate(timeout=120)

@@ -93,7 +93,10 @@ def test_ctrl_c_at_any_moment_of_start_up_ends_the_process(node):
         # console script's import of the module (before main() is called, whatever functions
         # that import runs) is Python's default.
         ours = re.search(r'hapticsub_ros/nodes/\w+\.py", line \d+, in main\b', err) is not None
-        before_ours = code == -signal.SIGINT or (code == 1 and 'KeyboardInterrupt' in err)
+        # Python's start-up interrupted: KeyboardInterrupt, or a failed init stage
+        # ('Fatal Python error: init_sys_streams: ...', seen once under load).
+        before_ours = code == -signal.SIGINT or (code == 1 and (
+            'KeyboardInterrupt' in err or 'Fatal Python error: init_' in err))
         assert code == 0 or (before_ours and not ours), (delay, code, err[-2000:])
         assert 'Traceback' not in err or not ours, (delay, err[-2000:])
 

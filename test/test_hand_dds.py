@@ -38,7 +38,8 @@ def test_with_a_20_ms_network_local_tracks_the_force_and_echo_lags(tmp_path):
         # the model: it is repeated, up to four runs.
         runs = []
         for _attempt in range(4):
-            log, info = run_pair(tmp_path, mode, 0.02, base + 110, base + 120)
+            log, info = run_pair(tmp_path, mode, 0.02, base + 110, base + 120,
+                                 passivity=False)
             runs.append({k: v for k, v in info.items() if k != 'driver_err'})
             if not info['disturbed']:
                 break
@@ -55,11 +56,12 @@ def test_with_a_20_ms_network_local_tracks_the_force_and_echo_lags(tmp_path):
         lag[mode] = (float(np.mean(err[touching & (going > 0)])),
                      float(np.mean(err[touching & (going < 0)])))
     print('RMS error / peak through a 20 ms relay:', errors, 'mean in, out:', lag)
-    # Margins for a loaded machine (two busy processes, CI): there `local`'s RMS error rose to
-    # 5-10% in 2 of 4 runs (its passivity controller damps the release when the jitter of
-    # the starved processes reads as energy created), against 0.6-0.7% idle; echo's lag
-    # while pressing in stayed at -13% to -15% of the peak, local's at -0.4% to -7%.
-    assert errors['local'] < errors['echo'], errors
+    # The passivity controller is off here: it is tested offline, where ticks are exact.
+    # With both cores busy it made `local`'s RMS error 5-10% in 2 of 4 runs (it damps the
+    # release when the jitter of starved processes reads as energy created), against
+    # 0.6-0.7% idle. Margins for a loaded machine: echo's lag while pressing in stayed at
+    # -13% to -15% of the peak, local's under -7%.
+    assert errors['local'] < errors['echo'] / 2, errors
     assert lag['echo'][0] < -0.05 and lag['echo'][1] > 0.0, lag
     assert abs(lag['local'][0]) < abs(lag['echo'][0]) / 2, lag
 

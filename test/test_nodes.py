@@ -857,9 +857,15 @@ def test_enable_force_and_reset_services_over_dds(ros_context):
                        Trigger.Request())
         assert result.success
         n = len(listener.wrenches)
+        # Wrenches sent before the reset can still be queued on a loaded machine: from the
+        # first zero one on, every one is zero.
+        assert listener.spin_until(lambda: any(
+            np.linalg.norm(w[2]) < 1e-9 for w in listener.wrenches[n:]), 30.0)
+        first = next(i for i in range(n, len(listener.wrenches))
+                     if np.linalg.norm(listener.wrenches[i][2]) < 1e-9)
         listener.spin(0.3)
-        after = [np.linalg.norm(w[2]) for w in listener.wrenches[n + 5:]]
-        assert after and max(after) < 1e-9, after[:5]
+        after = [np.linalg.norm(w[2]) for w in listener.wrenches[first:]]
+        assert len(after) > 5 and max(after) < 1e-9, after[:5]
     finally:
         code, _out, err = stop(drv)
         stop(sim)
