@@ -160,6 +160,7 @@ def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', l
     paused or a relay that released late by over 100 ms, a driver that reported a stall)."""
     import pathlib
     log = pathlib.Path(folder) / f'{mode}_{trajectory}_{delay_s * 1e3:g}ms.bin'
+    log.unlink(missing_ok=True)   # the driver appends: a repeated run starts afresh
     env_a = dict(os.environ, ROS_DOMAIN_ID=str(domain_a))
     env_b = dict(os.environ, ROS_DOMAIN_ID=str(domain_b))
     relay = Relay(domain_a, domain_b, delay_s, loss=loss)
