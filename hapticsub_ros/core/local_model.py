@@ -165,6 +165,17 @@ class ForceCurve:
         return cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
 
 
+def lowered(f, dx, dy, dz):
+    """f minus (dx, dy, dz), lowered at most to zero along f: a contact pushes, it never
+    pulls, so damping may take its force down, not reverse it. `f` must not be zero."""
+    fx, fy, fz = f
+    gx, gy, gz = fx - dx, fy - dy, fz - dz
+    along = (gx * fx + gy * fy + gz * fz) / (fx * fx + fy * fy + fz * fz)
+    if along < 0.0:
+        gx, gy, gz = gx - along * fx, gy - along * fy, gz - along * fz
+    return gx, gy, gz
+
+
 class Passivity:
     """A passivity observer and controller (Hannaford and Ryu 2002) on the hand's port.
 
@@ -220,13 +231,8 @@ class Passivity:
             return fx, fy, fz      # free space renders nothing: nothing to take back there
         b = min(self.energy / (v2 * dt), self.max_damping)
         self.active_steps += 1
-        gx, gy, gz = fx - b * vx, fy - b * vy, fz - b * vz
-        # A contact pushes, it never pulls: the damping may take the force down to zero
-        # along its direction, not reverse it (what it could not take stays owed).
-        along = (gx * fx + gy * fy + gz * fz) / f2
-        if along < 0.0:
-            gx, gy, gz = gx - along * fx, gy - along * fy, gz - along * fz
-        return gx, gy, gz
+        # What it could not take (a contact force lowered only to zero) stays owed.
+        return lowered((fx, fy, fz), b * vx, b * vy, b * vz)
 
     def commanded(self, fx, fy, fz):
         """The force that was actually sent (after the clamp and the rate limit)."""

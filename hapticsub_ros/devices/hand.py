@@ -15,7 +15,7 @@ enable_force).
 import math
 import threading
 
-from hapticsub_ros.core.local_model import Passivity
+from hapticsub_ros.core.local_model import Passivity, lowered
 
 MODES = ('local', 'echo')
 
@@ -95,7 +95,7 @@ class HandForce:
                     # passive, so the controller below only meets what delay and loss do.
                     # With v = dx / dt the damping force k dt v is k dx.
                     k = model.stiffness
-                    f = _damped(f, k * (x - last[0]), k * (y - last[1]), k * (z - last[2]))
+                    f = lowered(f, k * (x - last[0]), k * (y - last[1]), k * (z - last[2]))
             else:
                 f = self.wrench
             if pc is not None:
@@ -112,13 +112,3 @@ class HandForce:
         return self.passivity.energy if self.passivity is not None else float('nan')
 
 
-
-def _damped(f, dx, dy, dz):
-    """f minus (dx, dy, dz), lowered at most to zero along f (a contact never pulls)."""
-    fx, fy, fz = f
-    gx, gy, gz = fx - dx, fy - dy, fz - dz
-    f2 = fx * fx + fy * fy + fz * fz
-    along = (gx * fx + gy * fy + gz * fz) / f2
-    if along < 0.0:
-        gx, gy, gz = gx - along * fx, gy - along * fy, gz - along * fz
-    return gx, gy, gz
