@@ -89,7 +89,13 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
     def peer():
         p = subprocess.Popen(peer_cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                              stderr=subprocess.DEVNULL, text=True, env=env)
-        assert p.stdout.readline().strip() == 'up'
+        # Fast DDS writes its own log lines to stdout (a shared-memory port it could not
+        # lock, seen in CI): the peer is ready at its 'up' line, whatever comes before it.
+        lines = []
+        while not lines or lines[-1] != 'up':
+            line = p.stdout.readline()
+            assert line, f'the peer ended before it was up: {lines}'
+            lines.append(line.strip())
         return p
 
     late, silent = [], []
