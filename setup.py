@@ -38,7 +38,7 @@ setup(
             'device_driver = hapticsub_ros.nodes.device_driver:main',
             'simulation = hapticsub_ros.nodes.simulation:main',
             'calibration = hapticsub_ros.nodes.calibration:main',
-            'hapticsub = hapticsub_ros.cli:main',
+            'hapticsub = hapticsub_ros.tools.cli:main',
         ],
     },
 )

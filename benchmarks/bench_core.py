@@ -99,7 +99,7 @@ def bench_paced(quick):
     import tempfile
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.simulator import build_simulator
-    from hapticsub_ros.session import SessionWriter, record_step
+    from hapticsub_ros.recording.session import SessionWriter, record_step
     scene = load_scene('flat_patch')
     tissue = load_tissue(scene.tissue)
     n = 1500 if quick else 6000

@@ -5,7 +5,7 @@ Run:  .venv/bin/python benchmarks/bench_delay.py [--dds] [--out docs/benchmarks/
 Two measurements, both against the static force at the device's current position (the
 coarse mesh's force curve at the hand's depth now, core/local_model.ForceCurve):
 
-- offline (hapticsub_ros/teleop.py): the whole chain in exact 1 ms ticks, one-way delays of
+- offline (hapticsub_ros/tools/teleop.py): the whole chain in exact 1 ms ticks, one-way delays of
   0, 2, 5, 10, 20 and 50 ms, and 1% loss both ways at 20 ms; a press (15 mm in 0.5 s,
   0.5 s hold, out in 0.5 s) and a sweep (4 cm along the surface at 15 mm) on flat_patch.
   "energy" is the energy the device gave the hand over the cycle (<= 0: passive).
@@ -26,7 +26,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 from benchmarks.common import machine  # noqa: E402
-from hapticsub_ros.teleop import run_chain  # noqa: E402
+from hapticsub_ros.tools.teleop import run_chain  # noqa: E402
 
 TITLE = '## Force at the hand under network delay'
 DELAYS = (0, 2, 5, 10, 20, 50)
@@ -101,7 +101,7 @@ def section(rows, dds, plot_name, command):
            'over the cycle (mJ, <= 0 is passive). `echo` renders the last wrench as it came '
            '(passivity controller off, as before issue 14); `local` renders the last contact '
            'model at the position now, with the passivity controller on.', '',
-           'Offline chain (hapticsub_ros/teleop.py: exact 1 ms ticks, the same simulator, '
+           'Offline chain (hapticsub_ros/tools/teleop.py: exact 1 ms ticks, the same simulator, '
            'model and force loop as the nodes):', '',
            '| trajectory | one-way delay | model | RMS error | max error | energy |',
            '| --- | --- | --- | --- | --- | --- |']

@@ -57,11 +57,12 @@ def loaded_force(cal, rings, x_over_l, kh_scale, km_scale, steps=12):
 
 
 def run_case(case, folder):
-    from hapticsub_ros.calibration_job import calibrate_tissue
+    from hapticsub_ros.calibration.job import calibrate_tissue
     from hapticsub_ros.core.calibration import Calibrator
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.lut import LookupTable
-    from hapticsub_ros.session import make_session
+    from hapticsub_ros.devices.scripted import ScriptedStylus
+    from hapticsub_ros.recording.session import make_session
     tissue, scene = write_case(folder, case)
     counter = NewtonCounter()
     t0 = time.perf_counter()
@@ -80,8 +81,9 @@ def run_case(case, folder):
     nan_points = sum(int(line.split(' at ')[1].split(' point')[0])
                      for line in summary.splitlines() if line.startswith('- no solution'))
     bag = os.path.join(folder, f'{case}_press')
-    steps = make_session(bag, scene, trajectory='press')
-    from hapticsub_ros.bags import read_frames
+    steps = make_session(bag, scene, ScriptedStylus.for_scene(
+        scene, trajectory='press', ramp_s=0.6, hold_s=0.4))
+    from hapticsub_ros.recording.bags import read_frames
     forces = np.linalg.norm(read_frames(bag)['force'], axis=1)
     return {'seconds': seconds, 'solves': counter.solves, 'iterations': counter.iterations,
             'max_error': max(errors), 'nan_points': nan_points, 'steps': steps,

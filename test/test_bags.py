@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import yaml
 
-from hapticsub_ros.bags import BagError, BagRecorder, pack_haptic_frame, read_frames, \
+from hapticsub_ros.recording.bags import BagError, BagRecorder, pack_haptic_frame, read_frames, \
     read_topic, typestore
-from hapticsub_ros.session import make_session, replay
+from hapticsub_ros.recording.session import make_session, replay
+from hapticsub_ros.devices.scripted import ScriptedStylus
 
 from ros_helpers import ROOT, executable
 
@@ -34,6 +35,41 @@ def test_regression_session_replays_within_tolerance(name):
                              '--check'], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     assert 'replay matches' in result.stdout
+
+
+def _recipes():
+    """{bag: argv} of the `made with` column of bags/README.md."""
+    out = {}
+    with open(os.path.join(BAGS, 'README.md'), encoding='utf-8') as fh:
+        for line in fh:
+            cells = [c.strip().strip('`') for c in line.split('|')]
+            if len(cells) > 2 and cells[2].startswith('hapticsub make-session'):
+                out[cells[1]] = cells[2].split()[1:]
+    return out
+
+
+@pytest.mark.parametrize('name', SESSIONS)
+def test_the_readme_command_re_makes_the_session_with_the_same_input_and_forces(name,
+                                                                                 tmp_path):
+    """The scripted stylus is built once (ScriptedStylus.for_scene) for the driver, the
+    sessions and the demo: the commands in bags/README.md still make the shipped bags'
+    input exactly, and, with the tissue file the bag embeds (its table may be older than
+    config/tissues/), the same forces."""
+    from hapticsub_ros.tools.cli import main as cli
+    from hapticsub_ros.recording.bags import bag_info
+    argv = _recipes()[name]
+    argv[1] = str(tmp_path / name)
+    tissue = tmp_path / 'tissue.yaml'
+    tissue.write_text(bag_info(os.path.join(BAGS, name))[1]['hapticsub.tissue'])
+    if '--tissue' in argv:
+        argv[argv.index('--tissue') + 1] = str(tissue)
+    else:
+        argv += ['--tissue', str(tissue)]
+    assert cli(argv) == 0
+    made, shipped = read_frames(argv[1]), read_frames(os.path.join(BAGS, name))
+    assert np.array_equal(made['stylus'], shipped['stylus'])
+    peak = np.abs(shipped['force']).max()
+    np.testing.assert_allclose(made['force'], shipped['force'], rtol=0, atol=1e-12 * peak)
 
 
 def test_sweep_session_moves_the_contact():
@@ -83,8 +119,9 @@ def test_haptic_frame_packing_is_byte_identical_to_rosbags():
 
 def test_sqlite3_session_round_trips(tmp_path):
     bag = tmp_path / 'sq'
-    steps = make_session(str(bag), 'flat_patch', trajectory='poke', depth=0.005,
-                         frequency_hz=5.0, cycles=1, storage='sqlite3')
+    steps = make_session(str(bag), 'flat_patch', ScriptedStylus.for_scene(
+        'flat_patch', trajectory='poke', depth=0.005, frequency_hz=5.0, cycles=1),
+        storage='sqlite3')
     assert any(f.endswith('.db3') for f in os.listdir(bag))
     r = replay(str(bag))
     assert r['steps'] == steps and r['first_bad'] is None
@@ -92,8 +129,8 @@ def test_sqlite3_session_round_trips(tmp_path):
 
 def test_a_mesh_file_scene_session_carries_its_mesh(tmp_path):
     bag = tmp_path / 'organ'
-    make_session(str(bag), 'organ_cap', trajectory='poke', depth=0.004, frequency_hz=5.0,
-                 cycles=1)
+    make_session(str(bag), 'organ_cap', ScriptedStylus.for_scene(
+        'organ_cap', trajectory='poke', depth=0.004, frequency_hz=5.0, cycles=1))
     r = replay(str(bag))
     assert r['first_bad'] is None and r['peak_force'] > 0.1
 
@@ -152,7 +189,7 @@ def test_background_recorder_failure_reaches_the_caller(tmp_path):
 
 CRASHER = """
 import sys, time
-from hapticsub_ros.bags import BagRecorder, pack_haptic_frame
+from hapticsub_ros.recording.bags import BagRecorder, pack_haptic_frame
 rec = BagRecorder(sys.argv[1], segment_s=0.25)
 rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
 k = 0
@@ -231,8 +268,8 @@ def test_a_bag_is_never_overwritten(tmp_path):
 def test_recorded_area_constants_are_the_table_values_at_the_recorded_depth(tmp_path):
     from hapticsub_ros.core.config import load_tissue
     from hapticsub_ros.core.lut import LookupTable
-    make_session(str(tmp_path / 'p'), 'flat_patch', trajectory='press', ramp_s=0.3,
-                 hold_s=0.1)
+    make_session(str(tmp_path / 'p'), 'flat_patch', ScriptedStylus.for_scene(
+        'flat_patch', trajectory='press', ramp_s=0.3, hold_s=0.1))
     frames = read_frames(str(tmp_path / 'p'))
     tissue = load_tissue('paper_default')
     lut = LookupTable.for_scene(tissue, 'flat_patch')
@@ -250,10 +287,11 @@ def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, 
     """Issue 14: the local force model sent with each wrench is recorded (one per step) and
     `replay --check` recomputes it; a change that leaves the forces alone but alters the
     model (here its stiffness) fails the check."""
-    from hapticsub_ros.cli import main as cli
+    from hapticsub_ros.tools.cli import main as cli
     from hapticsub_ros.core import local_model
     bag = tmp_path / 'press'
-    steps = make_session(str(bag), 'flat_patch', trajectory='press', ramp_s=0.2, hold_s=0.1)
+    steps = make_session(str(bag), 'flat_patch', ScriptedStylus.for_scene(
+        'flat_patch', trajectory='press', ramp_s=0.2, hold_s=0.1))
     r = replay(str(bag))
     assert r['models'] == steps and r['models_ok'] and r['model_max_error'] == 0.0
     slope = local_model.ForceCurve.slope

@@ -101,7 +101,7 @@ def test_node_factors_hold_the_force_between_their_depths_at_a_curved_node():
 
 
 def test_sampled_nodes_are_spread_and_off_the_boundary():
-    from hapticsub_ros.calibration_job import sample_nodes
+    from hapticsub_ros.calibration.tables import sample_nodes
     from hapticsub_ros.core.subdivision import Topology
     scene = load_scene('organ_cap')
     coarse = scene.build_mesh(load_tissue('paper_default'))
@@ -294,8 +294,8 @@ def test_valence_tables_reproduce_the_force_at_nodes_of_that_valence():
 def test_missing_table_is_calibrated_by_the_calibration_node_before_bring_up(tmp_path):
     """What `./run demo` and `hapticsub bringup` do on a tissue without a table."""
     import io
-    from hapticsub_ros.bringup import Bringup
-    from hapticsub_ros.demo import ensure_calibrated
+    from hapticsub_ros.tools.bringup import Bringup
+    from hapticsub_ros.tools.demo import ensure_calibrated
     scene = tmp_path / 'small_patch.yaml'
     scene.write_text(SMALL_SCENE)
     tissue = tmp_path / 'fresh.yaml'
@@ -368,7 +368,7 @@ def test_node_factor_applies_at_its_node_only_and_round_trips(tmp_path):
 
 def test_symmetric_nodes_share_a_class_and_get_the_same_constants():
     """One calibration serves a class: check it against separate calibrations."""
-    from hapticsub_ros.calibration_job import symmetry_classes
+    from hapticsub_ros.calibration.tables import symmetry_classes
     coarse = patch(3)
     groups = symmetry_classes(coarse, range(coarse.n_nodes))
     assert sorted(len(g) for g in groups) == [1, 6, 6, 6, 6, 12]  # hexagon of 37 nodes

@@ -147,7 +147,7 @@ def test_missing_runtime_says_what_is_missing():
 
 def test_bag_backend_replays_recorded_poses_at_the_recorded_pace():
     import os
-    from hapticsub_ros.bags import read_poses
+    from hapticsub_ros.recording.bags import read_poses
     from hapticsub_ros.devices.bag import BagStylus
     bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
     log, _stamps, positions = read_poses(bag)
@@ -172,7 +172,7 @@ def test_bag_backend_after_a_late_read(pace):
     """A 5 ms stall: the sequence pace still plays every pose in order (and lags), the
     clock pace jumps to the pose due and skips the ones in between."""
     import os
-    from hapticsub_ros.bags import read_poses
+    from hapticsub_ros.recording.bags import read_poses
     from hapticsub_ros.devices.bag import BagStylus
     bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
     _log, _stamps, positions = read_poses(bag)
@@ -204,7 +204,7 @@ def test_bag_backend_rejects_an_unknown_pace():
 
 
 def test_bag_backend_names_a_missing_bag():
-    from hapticsub_ros.bags import BagError
+    from hapticsub_ros.recording.bags import BagError
     from hapticsub_ros.devices.bag import BagStylus
     with pytest.raises(BagError, match='no such bag folder'):
         BagStylus('/nonexistent/bag')
@@ -232,7 +232,7 @@ def test_a_lowered_clamp_holds_at_the_next_update_not_only_for_the_next_wrench()
 
 
 def test_health_levels_come_from_the_thresholds():
-    from hapticsub_ros.stats import ERROR, OK, WARN, health
+    from hapticsub_ros.nodes.stats import ERROR, OK, WARN, health
     assert health(pose_rate_hz=995.0, expected_hz=1000.0) == (OK, 'ok')
     assert health(pose_rate_hz=850.0, expected_hz=1000.0)[0] == WARN
     assert health(pose_rate_hz=400.0, expected_hz=1000.0)[0] == ERROR

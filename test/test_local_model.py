@@ -12,7 +12,7 @@ from hapticsub_ros.core.local_model import ContactModel, ForceCurve, LABEL, Pass
 from hapticsub_ros.core.statics import press_force
 from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.devices.hand import HandForce
-from hapticsub_ros.teleop import energy_to_hand, run_chain
+from hapticsub_ros.tools.teleop import energy_to_hand, run_chain
 
 N = (0.0, 0.0, 1.0)
 

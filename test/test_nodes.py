@@ -143,7 +143,7 @@ def test_each_wrench_carries_the_stamp_of_a_pose(press_session):
     """Every wrench answers a pose the simulation stepped on (its bag), and the whole press
     was played: counts are relative to what the driver sent (a loaded machine runs the
     1 kHz timer slower; that is no failure of the stamps)."""
-    from hapticsub_ros.bags import read_frames
+    from hapticsub_ros.recording.bags import read_frames
     listener, _graph, _codes, bag = press_session
     frames = read_frames(str(bag))
     stepped = {int(t) for t in frames['stamp_ns']}
@@ -157,7 +157,7 @@ def test_press_wrenches_are_what_the_offline_core_computes(press_session):
     """Every wrench on the wire equals the offline core's force for the pose it answers,
     the core stepped on exactly the poses the simulation stepped on (its bag, in order): a
     pose or wrench lost on the way changes nothing here."""
-    from hapticsub_ros.bags import read_frames
+    from hapticsub_ros.recording.bags import read_frames
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.simulator import build_simulator
 
@@ -179,8 +179,8 @@ def test_press_wrenches_are_what_the_offline_core_computes(press_session):
 
 
 def test_simulation_records_every_step_and_its_bag_replays(press_session):
-    from hapticsub_ros.bags import read_frames
-    from hapticsub_ros.session import replay
+    from hapticsub_ros.recording.bags import read_frames
+    from hapticsub_ros.recording.session import replay
     listener, _graph, _codes, bag = press_session
     frames = read_frames(str(bag))
     assert len(frames['stamp_ns']) >= len(listener.wrenches)
@@ -545,8 +545,8 @@ def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_co
     what the core computes offline on exactly the poses the simulation received, and that
     sequence is the recorded one, at most missing what the best-effort link dropped (then
     the forces equal the recorded ones exactly until the first drop and stay close after)."""
-    from hapticsub_ros.bags import read_frames
-    from hapticsub_ros.session import replay
+    from hapticsub_ros.recording.bags import read_frames
+    from hapticsub_ros.recording.session import replay
     bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
     original = read_frames(bag)
     live_bag = tmp_path / 'live'

@@ -98,7 +98,7 @@ def test_installed_package_finds_its_share_files(colcon_install):
     env = dict(os.environ, AMENT_PREFIX_PATH=f'{prefix}:{sys.prefix}', PYTHONPATH=str(site))
     code = ('import hapticsub_ros, os;'
             'from hapticsub_ros.core.config import load_scene, load_tissue, package_root;'
-            'from hapticsub_ros.bags import typestore;'
+            'from hapticsub_ros.recording.bags import typestore;'
             "s = load_scene('organ_cap'); t = load_tissue(s.tissue); s.build_mesh(t);"
             "assert 'hapticsub_ros/msg/HapticFrame' in typestore().types;"
             'print(os.path.dirname(hapticsub_ros.__file__)); print(package_root())')
@@ -158,7 +158,7 @@ def test_the_launch_file_takes_the_choices_of_bringup_each_described():
     params_file, tissue and scene like `hapticsub bringup`, each with a description, the
     backend with its choices (read from the file: `launch` is no wheel)."""
     import ast
-    from hapticsub_ros.cli import build_parser
+    from hapticsub_ros.tools.cli import build_parser
     with open(os.path.join(ROOT, 'launch', 'hapticsub.launch.py')) as fh:
         tree = ast.parse(fh.read())
     arguments = next(ast.literal_eval(n.value) for n in ast.walk(tree)
@@ -190,7 +190,7 @@ def test_calibration_from_an_install_space_writes_to_the_users_folder(colcon_ins
                      'element_size: 0.03}\n  tissue: soft_fat\n  rings: 1\n')
     env = dict(os.environ, AMENT_PREFIX_PATH=f'{prefix}:{sys.prefix}', PYTHONPATH=str(site),
                ROS_HOME=str(tmp_path / 'ros_home'))
-    code = ('from hapticsub_ros.calibration_job import calibrate_tissue;'
+    code = ('from hapticsub_ros.calibration.job import calibrate_tissue;'
             'from hapticsub_ros.core.config import load_tissue;'
             f"calibrate_tissue('soft_fat', {str(scene)!r}, rings=(1,), points=40);"
             "print('FOUND', load_tissue('soft_fat').path)")

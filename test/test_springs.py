@@ -2,7 +2,7 @@
 import numpy as np
 
 from hapticsub_ros.core.springs import add_mesh_forces, edge_stiffness, internal_forces, \
-    potential_energy, stiffness_matvec
+    node_force, potential_energy, stiffness_matvec
 
 from meshes import dome, patch, perturbed
 
@@ -37,13 +37,12 @@ def test_forces_are_minus_the_energy_gradient():
 
 def test_stiffness_product_is_the_force_jacobian():
     m = perturbed(dome(1), 0.01, seed=3)
-    a = np.zeros(m.n_edges)
-    b = np.zeros((m.n_edges, 3))
-    edge_stiffness(m.node_pos, m.edge_nodes, m.edge_rest_length, m.edge_km, False, a, b)
+    a, g, d = np.zeros(m.n_edges), np.zeros(m.n_edges), np.zeros((m.n_edges, 3))
+    edge_stiffness(m.node_pos, m.edge_nodes, m.edge_rest_length, m.edge_km, False, a, g, d)
     rng = np.random.default_rng(4)
     x = rng.standard_normal(m.node_pos.shape)
     kx = np.zeros_like(x)
-    stiffness_matvec(x, m.node_kh, m.edge_nodes, a, b, kx)
+    stiffness_matvec(x, m.node_kh, m.edge_nodes, a, g, d, kx)
     eps = 1e-6
     def forces(p):
         mm = m.copy()
@@ -56,16 +55,34 @@ def test_stiffness_product_is_the_force_jacobian():
 def test_clamped_stiffness_is_positive_semidefinite_under_compression():
     m = patch(1)
     m.node_pos *= 0.7  # every spring compressed
-    a = np.zeros(m.n_edges)
-    b = np.zeros((m.n_edges, 3))
-    edge_stiffness(m.node_pos, m.edge_nodes, m.edge_rest_length, m.edge_km, False, a, b)
+    a, g, d = np.zeros(m.n_edges), np.zeros(m.n_edges), np.zeros((m.n_edges, 3))
+    edge_stiffness(m.node_pos, m.edge_nodes, m.edge_rest_length, m.edge_km, False, a, g, d)
     assert (a < 0).all()
-    edge_stiffness(m.node_pos, m.edge_nodes, m.edge_rest_length, m.edge_km, True, a, b)
+    edge_stiffness(m.node_pos, m.edge_nodes, m.edge_rest_length, m.edge_km, True, a, g, d)
     assert (a >= 0).all()
     rng = np.random.default_rng(5)
     kh0 = np.zeros(m.n_nodes)
     for _ in range(20):
         x = rng.standard_normal(m.node_pos.shape)
         kx = np.zeros_like(x)
-        stiffness_matvec(x, kh0, m.edge_nodes, a, b, kx)
+        stiffness_matvec(x, kh0, m.edge_nodes, a, g, d, kx)
         assert np.sum(x * kx) >= -1e-12
+
+
+def test_the_reaction_is_the_sum_of_the_node_s_spring_forces_computed_independently():
+    """springs.node_force (the kernel the integrators and statics share) against the
+    equation written out in numpy: -Kh (x - x0) + sum over the node's edges of
+    Km (l - r) (x_j - x_i) / l; and the whole force field's row of that node."""
+    m = perturbed(dome(2), 0.01, seed=6)
+    for node in (0, 5, m.n_nodes - 1):
+        f = -m.node_kh[node] * (m.node_pos[node] - m.node_rest[node])
+        for e, (i, j) in enumerate(m.edge_nodes):
+            if node in (i, j):
+                other = j if i == node else i
+                d = m.node_pos[other] - m.node_pos[node]
+                length = np.linalg.norm(d)
+                f = f + m.edge_km[e] * (length - m.edge_rest_length[e]) * d / length
+        got = node_force(m, m.node_pos, node)
+        np.testing.assert_allclose(got, f, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(got, internal_forces(m, damping=False)[node], rtol=1e-12,
+                                   atol=1e-15)

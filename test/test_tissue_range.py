@@ -13,6 +13,7 @@ import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..'))
 from benchmarks.tissue_range import CASES, write_case  # noqa: E402
+from hapticsub_ros.devices.scripted import ScriptedStylus  # noqa: E402
 
 from ros_helpers import executable  # noqa: E402
 
@@ -21,16 +22,17 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.parametrize('case', [c for c in CASES if c != 'paper_default'])
 def test_calibration_and_a_press_session_complete_across_the_tissue_range(case, tmp_path):
-    from hapticsub_ros.bags import read_frames
-    from hapticsub_ros.calibration_job import calibrate_tissue
+    from hapticsub_ros.recording.bags import read_frames
+    from hapticsub_ros.calibration.job import calibrate_tissue
     from hapticsub_ros.core.config import load_tissue
-    from hapticsub_ros.session import make_session
+    from hapticsub_ros.recording.session import make_session
     tissue, scene = write_case(str(tmp_path), case, patch_rings=3, rings=1, samples=1)
     calibrate_tissue(tissue, scene, rings=(1,), points=40, log=lambda *_: None)
     table = load_tissue(tissue).lut[f'{case}_patch']
     assert np.isfinite(table.kh_scale[1]).all() and (table.kh_scale[1] > 0).all()
     bag = str(tmp_path / 'press')
-    assert make_session(bag, scene, trajectory='press') > 0
+    assert make_session(bag, scene, ScriptedStylus.for_scene(
+        scene, trajectory='press', ramp_s=0.6, hold_s=0.4)) > 0
     forces = np.linalg.norm(read_frames(bag)['force'], axis=1)
     assert np.isfinite(forces).all() and forces.max() > 0
 
@@ -61,8 +63,8 @@ def test_a_failed_solve_is_one_line_naming_tissue_scene_rings_and_depth(monkeypa
     the tissue, scene, ring count, x/L and what did not converge; --debug shows the
     traceback."""
     import hapticsub_ros.core.calibration as calibration
-    from hapticsub_ros import cli
-    from hapticsub_ros.calibration_job import CalibrationError
+    from hapticsub_ros.tools import cli
+    from hapticsub_ros.calibration.job import CalibrationError
     from hapticsub_ros.core.statics import StaticsError
     real = calibration.solve_static
 

@@ -4,12 +4,14 @@
   (v <- (v + h f/m) / (1 + h D/m)), so damping never limits the step.
 - `implicit`: linearised backward Euler (Baraff & Witkin 1998), one Newton step solved by
   Jacobi-preconditioned conjugate gradients, matrix-free with per-edge stiffness blocks
-  K_e = a I + b b^T (see `springs.edge_stiffness`), warm-started from the previous step.
+  K_e = a I + g d d^T (`springs.spring_terms`, clamped: a = max(0, c)), warm-started from
+  the previous step.
 - `auto`: from a bound on the highest natural frequency, symplectic sub-steps when few
   suffice, the implicit step otherwise (`choose_method`).
 
 The contacted node C is held at its prescribed position (a Dirichlet condition). The step
-returns the reaction force: the sum of all spring forces on C (DESIGN.md).
+returns the reaction force: the sum of all spring forces on C, its home spring included
+(`springs.node_spring_force`).
 """
 import math
 
@@ -18,7 +20,7 @@ import numpy as np
 
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.springs import JIT, add_pair, incidence_csr, node_spring_force, \
-    spring_pull
+    spring_pull, spring_terms, stiffness_block
 
 METHODS = ('symplectic', 'implicit', 'auto')
 
@@ -145,16 +147,6 @@ def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, 
                 pos[contact, d] = goal
 
 
-@nb.njit(inline='always', **FAST)
-def _block(a, g, dx, dy, dz, y, i, j):
-    """K_e (y_i - y_j) with K_e = a I + g d d^T (an edge's stiffness block)."""
-    wx = y[i, 0] - y[j, 0]
-    wy = y[i, 1] - y[j, 1]
-    wz = y[i, 2] - y[j, 2]
-    s = g * (dx * wx + dy * wy + dz * wz)
-    return a * wx + s * dx, a * wy + s * dy, a * wz + s * dz
-
-
 @nb.njit(**FAST)
 def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
               force, coef_a, coef_g, edge_vec, kv, kdv, diag, nodes, n_nodes, elist, n_edges):
@@ -183,11 +175,8 @@ def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
             coef_a[e] = 0.0
             coef_g[e] = 0.0
             continue
-        inv_l = 1.0 / np.sqrt(l2)
-        ratio = rest_len[e] * inv_l
-        c = km[e] * (1.0 - ratio)
+        c, g = spring_terms(l2, rest_len[e], km[e])
         a = c if c > 0.0 else 0.0
-        g = km[e] * ratio * inv_l * inv_l
         coef_a[e] = a
         coef_g[e] = g
         edge_vec[e, 0] = dx
@@ -195,9 +184,9 @@ def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
         edge_vec[e, 2] = dz
         add_pair(force, i, j, c * dx, c * dy, c * dz)
         # K_e applied to (y_i - y_j) for y = v and y = dv.
-        kx, ky, kz = _block(a, g, dx, dy, dz, vel, i, j)
+        kx, ky, kz = stiffness_block(a, g, dx, dy, dz, vel, i, j)
         add_pair(kv, i, j, kx, ky, kz)
-        kx, ky, kz = _block(a, g, dx, dy, dz, dv, i, j)
+        kx, ky, kz = stiffness_block(a, g, dx, dy, dz, dv, i, j)
         add_pair(kdv, i, j, kx, ky, kz)
         w = h2 * (a + g * dx * dx)
         diag[i, 0] += w
@@ -223,8 +212,8 @@ def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, ou
     for ee in range(n_edges):
         e = elist[ee]
         i, j = edges[e, 0], edges[e, 1]
-        gx, gy, gz = _block(h2 * coef_a[e], h2 * coef_g[e], edge_vec[e, 0], edge_vec[e, 1],
-                            edge_vec[e, 2], p, i, j)
+        gx, gy, gz = stiffness_block(h2 * coef_a[e], h2 * coef_g[e], edge_vec[e, 0],
+                                     edge_vec[e, 1], edge_vec[e, 2], p, i, j)
         add_pair(out, i, j, gx, gy, gz)
     if contact >= 0:
         for c in range(3):

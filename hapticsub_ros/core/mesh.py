@@ -117,6 +117,20 @@ def edges_of(faces):
     return np.unique(e, axis=0).astype(np.int32)
 
 
+class EdgeIndex:
+    """Edge ids of undirected node pairs, for the sorted unique edges of `edges_of`."""
+
+    def __init__(self, edges, n_nodes):
+        self.n_nodes = int(n_nodes)
+        self.code = np.asarray(edges[:, 0], dtype=np.int64) * self.n_nodes + edges[:, 1]
+
+    def __call__(self, a, b):
+        """Ids of the edges (a, b), in either order (arrays or ints)."""
+        a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        return np.searchsorted(self.code, lo * self.n_nodes + hi)
+
+
 def adjacency_csr(n_nodes, edge_nodes):
     """CSR adjacency `(offsets, nodes)` of an undirected edge list."""
     e = np.asarray(edge_nodes, dtype=np.int64)
@@ -282,8 +296,9 @@ def icosphere(subdivisions=2, radius=1.0):
         edges = edges_of(f).astype(np.int64)
         mid = v[edges[:, 0]] + v[edges[:, 1]]
         mid /= np.linalg.norm(mid, axis=1, keepdims=True)
-        eid = _edge_lookup(edges, len(v))
-        ab, bc, ca = eid(f[:, 0], f[:, 1]), eid(f[:, 1], f[:, 2]), eid(f[:, 2], f[:, 0])
+        lookup = EdgeIndex(edges, len(v))
+        ab, bc, ca = (lookup(f[:, 0], f[:, 1]), lookup(f[:, 1], f[:, 2]),
+                      lookup(f[:, 2], f[:, 0]))
         n = len(v)
         v = np.vstack([v, mid])
         f = np.concatenate([np.column_stack([f[:, 0], ab + n, ca + n]),
@@ -324,16 +339,6 @@ def _rotation_to_z(d):
     k = axis / s
     kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     return np.eye(3) + s * kx + (1 - c) * kx @ kx
-
-
-def _edge_lookup(edges, n):
-    """Return f(a, b) -> index into sorted unique `edges` for undirected pairs."""
-    code = edges[:, 0] * n + edges[:, 1]
-
-    def find(a, b):
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
-        return np.searchsorted(code, lo * n + hi)
-    return find
 
 
 def load_mesh(path, *, scale=1.0):

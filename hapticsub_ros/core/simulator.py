@@ -300,6 +300,35 @@ class Simulator:
         that `reanchor_after` poses confirm re-anchors (event 'reanchor'), so a session
         always goes on.
         """
+        accepted = self._accept(tip, t, reanchor)
+        if accepted is None:
+            return None
+        tip, reanchor = accepted
+        event = self._update_contact(tip)
+        if reanchor:
+            event = 'reanchor'
+        info = StepInfo(contact=self.contact, event=event,
+                        rings=self.rings if self.contact >= 0 else 0)
+        cfg = self.config
+        force = self._contact_step(cfg, info, tip) if self.contact >= 0 else \
+            cfg.stepper.step(-1)
+        info.cg_iterations = cfg.stepper.last_cg_iterations
+        self.counters.steps += 1
+        if event:
+            self.counters.events.append((self.counters.steps, event, self.contact))
+        if not (math.isfinite(force[0]) and math.isfinite(force[1])
+                and math.isfinite(force[2])) or (
+                self.counters.steps % self._check_every == 0 and self.diverged()):
+            self.reset()
+            self.counters.resets += 1
+            info.event = 'reset'
+            force = np.zeros(3)
+        self.info = info
+        return force
+
+    def _accept(self, tip, t, reanchor):
+        """The input checks of `step`: (tip as a float array, whether it re-anchors), or
+        None for a dropped input (counted)."""
         # Checks on plain floats: numpy's per-call overhead on 3-vectors was a third of the
         # step's own time (the step's cost after a sleep grows with what it touches).
         tip = np.asarray(tip, dtype=np.float64)
@@ -322,50 +351,34 @@ class Simulator:
         self._jump = None
         self._last_tip = (x, y, z)
         self._last_time = t
-        event = self._update_contact(tip)
-        if reanchor:
-            event = 'reanchor'
-        cfg = self.config
-        info = StepInfo(contact=self.contact, event=event,
-                        rings=self.rings if self.contact >= 0 else 0)
-        if self.contact >= 0:
-            info.depth = max(0.0, self.depth_at(self.contact, tip))
-            if self.rings:
-                scales = self.scales(self.rings, info.depth / self.element_size,
-                                     int(self.valence[self.contact]), node=self.contact)
-                info.kh_scale, info.km_scale = scales
-                if scales != cfg.applied_scales:
-                    cfg.refinement.scale_area(*scales)
-                    cfg.applied_scales = scales
-            # The held node goes to the tip's projection on its normal line (DESIGN.md:
-            # frictionless point contact): holding it at the tip itself would drag it
-            # sideways by up to L / sqrt(3) when the contact starts off-centre.
-            rest = cfg.mesh.node_rest[self.contact]
-            normal = self.coarse_normals[self.contact]
-            rx, ry, rz = float(rest[0]), float(rest[1]), float(rest[2])
-            nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
-            along = (x - rx) * nx + (y - ry) * ny + (z - rz) * nz
-            target = np.array((rx + along * nx, ry + along * ny, rz + along * nz))
-            force = cfg.stepper.step(self.contact, target)
-            # Unilateral point contact: the tissue pushes the stylus out, it never pulls it
-            # in (between the coarse and the smoothed rest surface the node sits above rest).
-            pull = float(force[0]) * nx + float(force[1]) * ny + float(force[2]) * nz
-            if pull < 0.0:
-                force = force - pull * normal
-        else:
-            force = cfg.stepper.step(-1)
-        info.cg_iterations = cfg.stepper.last_cg_iterations
-        self.counters.steps += 1
-        if event:
-            self.counters.events.append((self.counters.steps, event, self.contact))
-        if not (math.isfinite(force[0]) and math.isfinite(force[1])
-                and math.isfinite(force[2])) or (
-                self.counters.steps % self._check_every == 0 and self.diverged()):
-            self.reset()
-            self.counters.resets += 1
-            info.event = 'reset'
-            force = np.zeros(3)
-        self.info = info
+        return tip, reanchor
+
+    def _contact_step(self, cfg, info, tip):
+        """One step holding the contact node under `tip`; fills `info`; the force [N]."""
+        info.depth = max(0.0, self.depth_at(self.contact, tip))
+        if self.rings:
+            scales = self.scales(self.rings, info.depth / self.element_size,
+                                 int(self.valence[self.contact]), node=self.contact)
+            info.kh_scale, info.km_scale = scales
+            if scales != cfg.applied_scales:
+                cfg.refinement.scale_area(*scales)
+                cfg.applied_scales = scales
+        # The held node goes to the tip's projection on its normal line (frictionless point
+        # contact): holding it at the tip itself would drag it sideways by up to L / sqrt(3)
+        # when the contact starts off-centre.
+        x, y, z = float(tip[0]), float(tip[1]), float(tip[2])
+        rest = cfg.mesh.node_rest[self.contact]
+        normal = self.coarse_normals[self.contact]
+        rx, ry, rz = float(rest[0]), float(rest[1]), float(rest[2])
+        nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
+        along = (x - rx) * nx + (y - ry) * ny + (z - rz) * nz
+        target = np.array((rx + along * nx, ry + along * ny, rz + along * nz))
+        force = cfg.stepper.step(self.contact, target)
+        # Unilateral point contact: the tissue pushes the stylus out, it never pulls it in
+        # (between the coarse and the smoothed rest surface the node sits above rest).
+        pull = float(force[0]) * nx + float(force[1]) * ny + float(force[2]) * nz
+        if pull < 0.0:
+            force = force - pull * normal
         return force
 
     def diverged(self):
@@ -397,6 +410,52 @@ class Simulator:
     def energy(self):
         """(potential, kinetic) energy of the current state [J]."""
         return mesh_energy(self.config.mesh)
+
+    def warm_up(self, *, precompute_up_to=2000):
+        """Compile (or load from cache) every kernel a session runs and build the contact
+        configurations (all of them up to `precompute_up_to` coarse nodes), so that the
+        first contact never stalls the haptic loop; then back to rest with zero counters."""
+        if self.coarse.n_nodes <= precompute_up_to:
+            self.precompute()
+        node = int(np.argmax(self.coarse.node_rest[:, 2]))
+        tip = self.coarse.node_rest[node] - 1e-4 * self.coarse_normals[node]
+        for target in (tip, tip + 1e-3 * self.coarse_normals[node]):
+            for _ in range(3):
+                self.step(target)
+                self.energy()  # recorded with every step when recording
+        self.reset()
+        self.counters = Counters()
+
+    def missing_node_factors(self):
+        """The ring counts the table has node factors for, when it has some but not for
+        this simulator's rings (away from the calibrated nodes the force may then be off by
+        1-7%, docs/calibration.md); None when nothing is missing."""
+        factors = getattr(self.scales, 'by_node', None)
+        if self.rings and factors is not None and self.rings not in factors:
+            return sorted(factors)
+        return None
+
+
+class StampGate:
+    """Poses in stamp order: a stamp not after the last admitted one, or (with `max_age_ns`
+    > 0) older than that when it arrives, is refused and counted in `refused`.
+
+    Absolute age needs the two hosts' clocks in sync (chrony/PTP), so it is off by default;
+    out-of-order and repeated stamps are always refused (never integrated).
+    """
+
+    def __init__(self, max_age_ns=0):
+        self.max_age_ns = int(max_age_ns)
+        self.last = -1
+        self.refused = 0
+
+    def admit(self, stamp_ns, now_ns=0):
+        """True for a pose to step; `now_ns` is read only when `max_age_ns` is set."""
+        if stamp_ns <= self.last or (self.max_age_ns and now_ns - stamp_ns > self.max_age_ns):
+            self.refused += 1
+            return False
+        self.last = stamp_ns
+        return True
 
 
 def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):

@@ -21,6 +21,24 @@ def add_home_forces(pos, rest, kh, out):
 
 
 @nb.njit(inline='always', **JIT)
+def spring_terms(l2, rest_len, km):
+    """The one definition of a mesh spring's force and stiffness, for squared length
+    l2 > 0 [m^2]: (c, g) with
+
+    - c = Km (1 - r/l): the force on node i is c (x_j - x_i) = Km (l - r) (x_j - x_i)/l
+      (eq. 2), and c is also the transverse part of its stiffness;
+    - g = Km r / l^3: its stiffness block (the Hessian of Km (l - r)^2 / 2) is
+      K_e = c I + g d d^T with d = x_j - x_i, which needs no second square root.
+
+    Inlined: where a caller uses c alone, g is never computed.
+    """
+    length = np.sqrt(l2)
+    inv_l = 1.0 / length
+    ratio = rest_len / length
+    return km * (1.0 - ratio), km * ratio * inv_l * inv_l
+
+
+@nb.njit(inline='always', **JIT)
 def spring_pull(pos, i, j, rest_len, km):
     """Km (l - r) (x_j - x_i) / l: the pull of the spring ij on node i [N] (eq. 2)."""
     dx = pos[j, 0] - pos[i, 0]
@@ -29,8 +47,19 @@ def spring_pull(pos, i, j, rest_len, km):
     l2 = dx * dx + dy * dy + dz * dz
     if l2 <= 0.0:
         return 0.0, 0.0, 0.0
-    c = km * (1.0 - rest_len / np.sqrt(l2))
+    c, _g = spring_terms(l2, rest_len, km)
     return c * dx, c * dy, c * dz
+
+
+@nb.njit(inline='always', **JIT)
+def stiffness_block(a, g, dx, dy, dz, y, i, j):
+    """K_e (y_i - y_j) with K_e = a I + g d d^T (an edge's stiffness block, d = (dx, dy,
+    dz))."""
+    wx = y[i, 0] - y[j, 0]
+    wy = y[i, 1] - y[j, 1]
+    wz = y[i, 2] - y[j, 2]
+    s = g * (dx * wx + dy * wy + dz * wz)
+    return a * wx + s * dx, a * wy + s * dy, a * wz + s * dz
 
 
 @nb.njit(inline='always', **JIT)
@@ -91,49 +120,42 @@ def kinetic_energy(vel, mass):
 
 
 @nb.njit(**JIT)
-def edge_stiffness(pos, edges, rest_len, km, clamp, coef_a, coef_b):
-    """Per-edge stiffness block K_e = a I + b b^T (Hessian of Km (l - r)^2 / 2).
+def edge_stiffness(pos, edges, rest_len, km, clamp, coef_a, coef_g, edge_vec):
+    """Per-edge stiffness blocks K_e = a I + g d d^T at `pos` (`spring_terms`): fills
+    `coef_a` (E,), `coef_g` (E,) and the edge vectors d = x_j - x_i `edge_vec` (E, 3).
 
-    K_e = Km [(1 - r/l) I + (r/l) u u^T] with u the unit edge vector, so a = Km (1 - r/l)
-    and b = sqrt(Km r / l) u. With `clamp` the transverse part a is floored at 0, which keeps
-    K positive semi-definite under compression (Baraff-Witkin style; Choi & Ko 2002).
+    With `clamp` the transverse part a is floored at 0, which keeps K positive
+    semi-definite under compression (Baraff-Witkin style; Choi & Ko 2002).
     """
     for e in range(edges.shape[0]):
         i, j = edges[e, 0], edges[e, 1]
         dx = pos[j, 0] - pos[i, 0]
         dy = pos[j, 1] - pos[i, 1]
         dz = pos[j, 2] - pos[i, 2]
-        length = np.sqrt(dx * dx + dy * dy + dz * dz)
-        if length <= 0.0:
+        edge_vec[e, 0] = dx
+        edge_vec[e, 1] = dy
+        edge_vec[e, 2] = dz
+        l2 = dx * dx + dy * dy + dz * dz
+        if l2 <= 0.0:
             coef_a[e] = 0.0
-            coef_b[e, 0] = coef_b[e, 1] = coef_b[e, 2] = 0.0
+            coef_g[e] = 0.0
             continue
-        ratio = rest_len[e] / length
-        a = km[e] * (1.0 - ratio)
-        if clamp and a < 0.0:
-            a = 0.0
-        coef_a[e] = a
-        s = np.sqrt(km[e] * ratio) / length
-        coef_b[e, 0] = s * dx
-        coef_b[e, 1] = s * dy
-        coef_b[e, 2] = s * dz
+        a, g = spring_terms(l2, rest_len[e], km[e])
+        coef_a[e] = 0.0 if clamp and a < 0.0 else a
+        coef_g[e] = g
 
 
 @nb.njit(**JIT)
-def stiffness_matvec(x, kh, edges, coef_a, coef_b, out):
+def stiffness_matvec(x, kh, edges, coef_a, coef_g, edge_vec, out):
     """out = K x with K = diag(Kh) + sum_e K_e (x_i - x_j) assembled (matrix-free)."""
     for i in range(x.shape[0]):
         for d in range(3):
             out[i, d] = kh[i] * x[i, d]
     for e in range(edges.shape[0]):
         i, j = edges[e, 0], edges[e, 1]
-        rx = x[i, 0] - x[j, 0]
-        ry = x[i, 1] - x[j, 1]
-        rz = x[i, 2] - x[j, 2]
-        dot = coef_b[e, 0] * rx + coef_b[e, 1] * ry + coef_b[e, 2] * rz
-        a = coef_a[e]
-        add_pair(out, i, j, a * rx + dot * coef_b[e, 0], a * ry + dot * coef_b[e, 1],
-                 a * rz + dot * coef_b[e, 2])
+        fx, fy, fz = stiffness_block(coef_a[e], coef_g[e], edge_vec[e, 0], edge_vec[e, 1],
+                                     edge_vec[e, 2], x, i, j)
+        add_pair(out, i, j, fx, fy, fz)
 
 
 @nb.njit(**JIT)
@@ -168,18 +190,36 @@ def incidence_csr(n_nodes, edge_nodes):
     return offsets, ids[order].astype(np.int32)
 
 
-def internal_forces(mesh, *, damping=True):
-    """(N, 3) total internal force of a `Mesh` state: home + mesh springs (+ damping) [N]."""
-    out = np.zeros_like(mesh.node_pos)
-    add_home_forces(mesh.node_pos, mesh.node_rest, mesh.node_kh, out)
-    add_mesh_forces(mesh.node_pos, mesh.edge_nodes, mesh.edge_rest_length, mesh.edge_km, out)
+def internal_forces(mesh, pos=None, *, damping=True):
+    """(N, 3) total internal force of a `Mesh` at `pos` (default: its own positions): home
+    and mesh springs, and with `damping` the velocity damping of its own velocities [N]."""
+    pos = mesh.node_pos if pos is None else pos
+    out = np.zeros_like(pos)
+    add_home_forces(pos, mesh.node_rest, mesh.node_kh, out)
+    add_mesh_forces(pos, mesh.edge_nodes, mesh.edge_rest_length, mesh.edge_km, out)
     if damping:
         add_damping_forces(mesh.node_vel, mesh.node_damping, out)
     return out
 
 
+def node_force(mesh, pos, node):
+    """Sum of all spring forces on `node` of a `Mesh` at positions `pos` [N]: the reaction
+    force of a held contact node (`node_spring_force` over the node's own edges)."""
+    e = mesh.edge_nodes
+    incident = np.flatnonzero((e[:, 0] == node) | (e[:, 1] == node)).astype(np.int32)
+    offsets = np.zeros(mesh.n_nodes + 1, dtype=np.int64)
+    offsets[node + 1:] = len(incident)
+    return node_spring_force(int(node), np.ascontiguousarray(pos, dtype=np.float64),
+                             mesh.node_rest, mesh.node_kh, e, mesh.edge_rest_length,
+                             mesh.edge_km, offsets, incident)
+
+
+def potential(mesh, pos=None):
+    """Potential energy of a `Mesh` at `pos` (default: its own positions) [J]."""
+    return potential_energy(mesh.node_pos if pos is None else pos, mesh.node_rest,
+                            mesh.node_kh, mesh.edge_nodes, mesh.edge_rest_length, mesh.edge_km)
+
+
 def mesh_energy(mesh):
     """(potential, kinetic) energy of a `Mesh` state [J]."""
-    u = potential_energy(mesh.node_pos, mesh.node_rest, mesh.node_kh, mesh.edge_nodes,
-                         mesh.edge_rest_length, mesh.edge_km)
-    return u, kinetic_energy(mesh.node_vel, mesh.node_mass)
+    return potential(mesh), kinetic_energy(mesh.node_vel, mesh.node_mass)

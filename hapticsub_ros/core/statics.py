@@ -3,7 +3,8 @@
 Damped Newton's method (a Levenberg-Marquardt trust region) on the total potential energy
 U(x) = sum_i Kh_i |x_i - x0_i|^2 / 2 + sum_e Km_e (l_e - r_e)^2 / 2, with some nodes held at
 prescribed positions. The Hessian is assembled sparse (scipy.sparse) from the per-edge
-blocks of `springs.edge_stiffness`. The stopping rule is relative to the forces present and
+blocks of `springs.edge_stiffness`; forces, energy and the reaction come from `springs`
+(one definition each, shared with the integrators). `node_force` is re-exported here. The stopping rule is relative to the forces present and
 never below the round-off floor of the force sums, so that a solve converges on every
 machine, whatever its rounding.
 """
@@ -15,8 +16,7 @@ import scipy.sparse.linalg as spla
 
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.integrators import Stepper
-from hapticsub_ros.core.springs import add_home_forces, add_mesh_forces, edge_stiffness, \
-    potential_energy
+from hapticsub_ros.core.springs import edge_stiffness, internal_forces, node_force, potential
 
 
 class StaticsError(HapticsubError, RuntimeError):
@@ -58,18 +58,6 @@ FLOOR_FACTOR = 100.0
 # A Newton step that cannot lower the imbalance any more, within this many floors, is a
 # solve that has reached the floor (a success); above it, the solve failed.
 STAGNATION_FACTOR = 1e4
-
-
-def _forces(mesh, pos):
-    out = np.zeros_like(pos)
-    add_home_forces(pos, mesh.node_rest, mesh.node_kh, out)
-    add_mesh_forces(pos, mesh.edge_nodes, mesh.edge_rest_length, mesh.edge_km, out)
-    return out
-
-
-def _energy(mesh, pos):
-    return potential_energy(pos, mesh.node_rest, mesh.node_kh, mesh.edge_nodes,
-                            mesh.edge_rest_length, mesh.edge_km)
 
 
 def residual_floor(mesh, pos):
@@ -140,10 +128,12 @@ class HessianPattern:
     def matrix(self, mesh, pos, *, clamp=False):
         """(n_free, n_free) CSC Hessian of U at `pos` [N/m] (`clamp`: transverse parts of
         compressed springs floored at 0, positive semi-definite)."""
-        a = np.zeros(self.n_edges)
-        b = np.zeros((self.n_edges, 3))
-        edge_stiffness(pos, mesh.edge_nodes, mesh.edge_rest_length, mesh.edge_km, clamp, a, b)
-        blocks = (a[:, None, None] * np.eye(3) + b[:, :, None] * b[:, None, :]).ravel()
+        a, g = np.zeros(self.n_edges), np.zeros(self.n_edges)
+        d = np.zeros((self.n_edges, 3))
+        edge_stiffness(pos, mesh.edge_nodes, mesh.edge_rest_length, mesh.edge_km, clamp, a, g,
+                       d)
+        blocks = (a[:, None, None] * np.eye(3)
+                  + g[:, None, None] * d[:, :, None] * d[:, None, :]).ravel()
         values = np.concatenate([blocks, blocks, -blocks, -blocks, np.repeat(mesh.node_kh, 3)])
         data = np.bincount(self.slot, values[self.keep], minlength=len(self.indices))
         return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
@@ -241,8 +231,8 @@ class _State:
     def __init__(self, mesh, pos, dof):
         self.pos = pos
         self.dof = dof
-        self.energy = _energy(mesh, pos)
-        self.grad = -_forces(mesh, pos).ravel()[dof]
+        self.energy = potential(mesh, pos)
+        self.grad = -internal_forces(mesh, pos, damping=False).ravel()[dof]
         self.residual = float(np.abs(self.grad).max()) if self.grad.size else 0.0
 
     def moved(self, mesh, step):
@@ -311,20 +301,6 @@ def _clamped_newton(mesh, state, pattern):
             return trial
         alpha *= 0.5
     return None
-
-
-def node_force(mesh, pos, node):
-    """Sum of all spring forces on `node` at positions `pos` [N] (the reaction force)."""
-    f = -mesh.node_kh[node] * (pos[node] - mesh.node_rest[node])
-    e = mesh.edge_nodes
-    for col, sign in ((0, 1.0), (1, -1.0)):
-        sel = np.flatnonzero(e[:, col] == node)
-        if len(sel):
-            d = pos[e[sel, 1]] - pos[e[sel, 0]]
-            length = np.linalg.norm(d, axis=1)
-            s = mesh.edge_km[sel] * (length - mesh.edge_rest_length[sel]) / length
-            f = f + sign * (s[:, None] * d).sum(axis=0)
-    return f
 
 
 def press_force(mesh, node, depth, *, direction=None, x0=None):

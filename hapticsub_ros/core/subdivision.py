@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from hapticsub_ros.core.mesh import Mesh, adjacency_csr, edges_of
+from hapticsub_ros.core.mesh import EdgeIndex, Mesh, adjacency_csr, edges_of
 
 
 def loop_beta(valence):
@@ -59,8 +59,7 @@ class Topology:
         self.n_nodes = n
         self.faces = faces
         self.edges = edges_of(faces)
-        code = self.edges[:, 0].astype(np.int64) * n + self.edges[:, 1]
-        self._code = code
+        self.edge_id = EdgeIndex(self.edges, n)   # edge_id(a, b): ids of pairs (a, b)
         sides = [(0, 1, 2), (1, 2, 0), (2, 0, 1)]
         self.tri_edges = np.column_stack([self.edge_id(faces[:, a], faces[:, b])
                                           for a, b, _ in sides])
@@ -83,12 +82,6 @@ class Topology:
         self.offsets, self.adjacent = adjacency_csr(n, self.edges)
         self.vertex_stencil = self._vertex_stencil(n)
         self.edge_stencil = self._edge_stencil(n)
-
-    def edge_id(self, a, b):
-        """Edge ids of the undirected pairs (a, b)."""
-        a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
-        return np.searchsorted(self._code, lo * self.n_nodes + hi)
 
     def _edge_stencil(self, n):
         e = len(self.edges)

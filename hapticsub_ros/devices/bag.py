@@ -1,7 +1,7 @@
 """Bag replay stylus: plays stylus/pose from a rosbag2 file at the recorded pace."""
 import numpy as np
 
-from hapticsub_ros.bags import read_poses
+from hapticsub_ros.recording.bags import read_poses
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.devices.base import StylusSample
 

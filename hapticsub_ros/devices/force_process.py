@@ -24,6 +24,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
+from hapticsub_ros.devices.backends import make_backend
 from hapticsub_ros.devices.base import StylusSample
 
 RING = 1024                    # stylus samples kept for the ROS side (1 s at 1 kHz)
@@ -59,22 +60,6 @@ _INT = struct.Struct('<q')
 _VEC = struct.Struct('<3d')
 _MODEL = struct.Struct('<16d')
 _SAMPLE_STRUCT = struct.Struct(f'<{_SAMPLE}d')
-
-
-def make_backend(spec):
-    """Build a backend from its spec (kind, keyword arguments): done in the loop's process,
-    which owns the device."""
-    kind, kwargs = spec
-    if kind == 'scripted':
-        from hapticsub_ros.devices.scripted import ScriptedStylus
-        return ScriptedStylus(**kwargs)
-    if kind == 'bag':
-        from hapticsub_ros.devices.bag import BagStylus
-        return BagStylus(**kwargs)
-    if kind == 'openhaptics':
-        from hapticsub_ros.devices.openhaptics import OpenHapticsStylus
-        return OpenHapticsStylus(**kwargs)
-    raise ValueError(f'unknown backend {kind!r}')
 
 
 class ForceProcess:

@@ -18,6 +18,35 @@ from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.devices.base import StylusSample
 
 TRAJECTORIES = ('press', 'sweep', 'poke', 'random_walk')
+# What a scene's `device` block may set, and the values where it does not: the same for the
+# device driver, offline sessions and the demo (ScriptedStylus.for_scene).
+SCENE_DEFAULTS = {'trajectory': 'press', 'depth': 0.015, 'ramp_s': 1.0, 'hold_s': 1.0}
+
+
+def scene_defaults(scene):
+    """`trajectory`, `depth` [m], `ramp_s`, `hold_s` [s] of `scene`'s scripted stylus: its
+    `device` block's values, the package's defaults elsewhere (`scene` None: all defaults)."""
+    device = scene.device if scene is not None else {}
+    return {k: type(v)(device.get(k, v)) for k, v in SCENE_DEFAULTS.items()}
+
+
+def scene_arguments(scene, **overrides):
+    """Keyword arguments of `scene`'s ScriptedStylus, JSON-able (the force loop's process
+    builds the stylus from them): at the contact node, along its outward normal, over the
+    hemisphere's sphere when the scene is one; `overrides` whose value is None are not given.
+    `scene` None: at the origin with normal +z, on a plane."""
+    from hapticsub_ros.core.mesh import vertex_normals
+    args = scene_defaults(scene)
+    args.update({k: v for k, v in overrides.items() if v is not None})
+    point, normal, radius = np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0
+    if scene is not None:
+        v, f = scene.build_vertices_faces()
+        point, normal = v[scene.contact_node], vertex_normals(v, f)[scene.contact_node]
+        if scene.geometry['type'] == 'hemisphere':
+            radius = float(scene.geometry.get('radius', 0.1))
+    args.setdefault('sweep_length', float(np.clip(4 * args['depth'] + 0.04, 0.0, 0.1)))
+    return dict(args, point=np.asarray(point, dtype=float).tolist(),
+                normal=np.asarray(normal, dtype=float).tolist(), surface_radius=radius)
 
 
 def _unit(v):
@@ -52,6 +81,15 @@ class ScriptedStylus:
         self._done = False
         self._walk = None
         self.forces = []
+
+    @classmethod
+    def for_scene(cls, scene, **overrides):
+        """The scripted stylus of `scene` (a Scene, or a name or path to load), with
+        `overrides` of its keyword arguments (None: not given); see `scene_arguments`."""
+        if isinstance(scene, str):
+            from hapticsub_ros.core.config import load_scene
+            scene = load_scene(scene)
+        return cls(**scene_arguments(scene, **overrides))
 
     def _duration(self, duration_s):
         if self.trajectory == 'poke':

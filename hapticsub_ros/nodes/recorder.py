@@ -1,7 +1,7 @@
 """A recorder node: the package's topics from the network into a rosbag2 (via rosbags)."""
 import threading
 
-from hapticsub_ros.bags import BagRecorder
+from hapticsub_ros.recording.bags import BagRecorder
 
 TOPICS = {
     'stylus/pose': 'geometry_msgs/msg/PoseStamped',

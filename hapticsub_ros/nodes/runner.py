@@ -42,7 +42,7 @@ def wants_debug(argv):
 
 
 def run(node_factory, *, name, doc, args=None):
-    """Initialise rclpy, spin the node built by `node_factory(context)` and shut down cleanly.
+    """Initialise rclpy, spin the node built by `node_factory()` and shut down cleanly.
 
     Parameters
     ----------
@@ -62,10 +62,23 @@ def run(node_factory, *, name, doc, args=None):
     interrupts = _Interrupts()
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, interrupts)
+    started = _init(name, argv)
+    if started is not True:
+        return started
+    import rclpy
+    if interrupts.count:
+        rclpy.try_shutdown()
+        return 0
+    return _spin(node_factory, name, argv, interrupts)
+
+
+def _init(name, argv):
+    """rclpy.init: True once it ran, else the exit code (0 after a Ctrl-C, 1 for bad
+    --ros-args, said in one line)."""
     try:
         import rclpy
-        from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-        from rclpy.experimental import EventsExecutor
+        import rclpy.executors  # noqa: F401 - imported here, under the Ctrl-C guard
+        import rclpy.experimental  # noqa: F401
 
         # rclpy's own handler (installed here) calls the one above before it shuts down.
         rclpy.init(args=argv)
@@ -76,9 +89,14 @@ def run(node_factory, *, name, doc, args=None):
             raise
         print(f'{name}: {exc}'.split(', at ')[0], file=sys.stderr)
         return 1
-    if interrupts.count:
-        rclpy.try_shutdown()
-        return 0
+    return True
+
+
+def _spin(node_factory, name, argv, interrupts):
+    """Build the node, spin it until it finishes or a Ctrl-C, clean up; the exit code."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
     node = executor = None
     code = 0
     try:
@@ -120,22 +138,27 @@ def run(node_factory, *, name, doc, args=None):
         # it, and its next rclpy call failed. An interrupted start-up, not a crash.
         print(f'{name}: interrupted during start-up', file=sys.stderr)
     finally:
-        # A second Ctrl-C (or a relayed SIGINT) must not cut the clean-up short: the device
-        # driver zeroes the force and files are closed here.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        if executor is not None:
-            # Take the node out of the executor before its entities go: an event that
-            # Fast DDS delivers late (a killed peer's lease running out during shutdown)
-            # then finds no handler, where it segfaulted in EventHandler.__exit__ (about 1
-            # driver shutdown in 10 after a kill, CI).
-            try:
-                if node is not None:
-                    executor.remove_node(node)
-                executor.shutdown(timeout_sec=1.0)
-            except Exception:  # noqa: BLE001 - the context may be gone already (Ctrl-C)
-                pass
-        if node is not None:
-            node.destroy_node()
-        executor = None
-        rclpy.try_shutdown()
+        _shut_down(node, executor)
     return code
+
+
+def _shut_down(node, executor):
+    """Destroy the node and shut rclpy down; a second Ctrl-C cannot cut it short."""
+    import rclpy
+    # A second Ctrl-C (or a relayed SIGINT) must not cut the clean-up short: the device
+    # driver zeroes the force and files are closed here.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if executor is not None:
+        # Take the node out of the executor before its entities go: an event that Fast DDS
+        # delivers late (a killed peer's lease running out during shutdown) then finds no
+        # handler, where it segfaulted in EventHandler.__exit__ (about 1 driver shutdown in
+        # 10 after a kill, CI).
+        try:
+            if node is not None:
+                executor.remove_node(node)
+            executor.shutdown(timeout_sec=1.0)
+        except Exception:  # noqa: BLE001 - the context may be gone already (Ctrl-C)
+            pass
+    if node is not None:
+        node.destroy_node()
+    rclpy.try_shutdown()

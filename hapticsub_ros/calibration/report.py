@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 
-from hapticsub_ros.calibration_job import PAPER_RATIOS, SHAPE_CANDIDATES, flat_table_error, \
+from hapticsub_ros.calibration.tables import PAPER_RATIOS, SHAPE_CANDIDATES, flat_table_error, \
     shape_table
 
 FIGURES = {

@@ -11,11 +11,10 @@ import time
 
 import numpy as np
 
-from hapticsub_ros.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
+from hapticsub_ros.recording.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
     read_frames, read_topic
 from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.simulator import build_simulator
-from hapticsub_ros.devices.scripted import ScriptedStylus
 
 TOPICS = {'haptic/frame': 'hapticsub_ros/msg/HapticFrame',
           'haptic/event': 'hapticsub_ros/msg/SubdivisionEvent',
@@ -141,25 +140,17 @@ def record_step(writer, sim, log_ns, stamp_ns, tip, force, step_us, live=True):
                      sim.counters.steps)
 
 
-def make_session(path, scene_name, *, tissue_name='', trajectory=None, depth=None,
-                 ramp_s=None, hold_s=None, frequency_hz=2.0, cycles=3, storage='mcap'):
-    """Simulate a scripted session offline (exact 1 ms steps) and write it as a bag."""
+def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap'):
+    """Simulate a session offline (exact 1 ms steps) and write it as a bag; return the
+    number of steps.
+
+    `stylus` is a stylus backend (devices/base.py's protocol: `read(now_ns)` returns a
+    sample, None once finished), for instance `ScriptedStylus.for_scene(scene)`: recording
+    plays what it is given and builds no device itself.
+    """
     scene = load_scene(scene_name)
     tissue = load_tissue(tissue_name or scene.tissue)
     sim = build_simulator(scene, tissue)
-    v, f = scene.build_vertices_faces()
-    from hapticsub_ros.core.mesh import vertex_normals
-    dev = dict(scene.device)
-    radius = float(scene.geometry.get('radius', 0.1)) if scene.geometry['type'] == \
-        'hemisphere' else 0.0
-    stylus = ScriptedStylus(
-        trajectory or dev.get('trajectory', 'press'), point=v[scene.contact_node],
-        normal=vertex_normals(v, f)[scene.contact_node],
-        depth=depth if depth is not None else float(dev.get('depth', 0.015)),
-        ramp_s=ramp_s if ramp_s is not None else 0.6,
-        hold_s=hold_s if hold_s is not None else 0.4, surface_radius=radius,
-        frequency_hz=frequency_hz, cycles=cycles,
-        sweep_length=0.06 if radius else 0.04)
     writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0)
     from hapticsub_ros.core.local_model import ForceCurve, model_of
     curve = ForceCurve.of_node(sim.coarse, scene.contact_node)
@@ -262,7 +253,7 @@ def replay(path, *, tolerance=None, sim_override=None):
 
 def summarise_bag(path, *, plot=''):
     """A text summary of a session bag (and optionally a PNG of force and depth)."""
-    from hapticsub_ros.bags import read_topic
+    from hapticsub_ros.recording.bags import read_topic
     topics, custom = bag_info(path)
     frames = read_frames(path)
     n = len(frames['stamp_ns'])

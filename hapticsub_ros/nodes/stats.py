@@ -74,3 +74,46 @@ def health(*, pose_rate_hz=None, expected_hz=None, missed=0, steps=0, wrench_sta
         level = max(level, ERROR)
         reasons.append(f'loop stalled for {stall_ms:.0f} ms')
     return level, '; '.join(reasons) or 'ok'
+
+
+class RoundTrips:
+    """Pose-to-wrench round trips [us]: when each pose (by its stamp) was sent, and the time
+    until the wrench carrying that stamp came back.
+
+    At most `pending` unanswered stamps are kept (a lost answer never grows the table);
+    percentiles are over the last `window` round trips (a percentile of more would stall a
+    1 kHz loop for milliseconds), and with `keep_all` every one is kept for a stats file.
+    """
+
+    def __init__(self, *, window=1000, pending=2000, keep_all=False):
+        self.pending = int(pending)
+        self.sent_ns = {}
+        self.window = Window(size=window)
+        self.all = [] if keep_all else None
+
+    def sent(self, stamp, now_ns):
+        """The pose stamped `stamp` left at `now_ns` (a monotonic clock)."""
+        self.sent_ns[stamp] = now_ns
+        if len(self.sent_ns) > self.pending:
+            self.sent_ns.pop(next(iter(self.sent_ns)))
+
+    def answered(self, stamp, now_ns):
+        """A wrench stamped `stamp` arrived at `now_ns`: its round trip [us], or None for a
+        stamp not (or no longer) pending."""
+        sent = self.sent_ns.pop(stamp, None)
+        if sent is None:
+            return None
+        rtt = (now_ns - sent) * 1e-3
+        self.window.add(rtt)
+        if self.all is not None:
+            self.all.append(rtt)
+        return rtt
+
+    @property
+    def count(self):
+        """Round trips measured so far."""
+        return self.window.count
+
+    def percentile(self, q):
+        """The q-th percentile of the last `window` round trips [us] (NaN before any)."""
+        return self.window.percentile(q)

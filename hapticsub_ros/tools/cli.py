@@ -13,7 +13,13 @@ def build_parser():
     parser.add_argument('--debug', action='store_true',
                         help="show the full traceback of the package's own errors too")
     sub = parser.add_subparsers(dest='command', required=True)
+    _live_commands(sub)
+    _offline_commands(sub)
+    return parser
 
+
+def _live_commands(sub):
+    """demo, bringup, calibrate, record: the commands that start nodes or talk DDS."""
     demo = sub.add_parser('demo', help='run the main job on the embedded default scene')
     demo.add_argument('--out', default='out/demo', help='folder for the summary and figures')
     demo.add_argument('--scene', default='flat_patch', help='scene name or file')
@@ -47,6 +53,17 @@ def build_parser():
                           'deformation shape) or a number')
     cal.set_defaults(func=_calibrate)
 
+    rec = sub.add_parser('record', help="record the package's topics from the network "
+                         'into a bag until Ctrl-C')
+    rec.add_argument('out', help='bag folder to create')
+    rec.add_argument('--storage', default='mcap', choices=['mcap', 'sqlite3'])
+    rec.add_argument('--namespace', default='')
+    rec.add_argument('--seconds', type=float, default=0.0, help='stop after this long')
+    rec.set_defaults(func=_record)
+
+
+def _offline_commands(sub):
+    """replay, make-session, bench, report: the commands on files alone."""
     rep = sub.add_parser('replay', help='replay a session bag through the core and compare '
                          'the wrenches with the recorded ones')
     rep.add_argument('bag', help='rosbag2 folder holding haptic/frame')
@@ -64,20 +81,16 @@ def build_parser():
     mk.add_argument('--trajectory', default=None, choices=['press', 'sweep', 'poke',
                                                            'random_walk'])
     mk.add_argument('--depth', type=float, default=None, help='[m]')
-    mk.add_argument('--ramp-s', type=float, default=None)
-    mk.add_argument('--hold-s', type=float, default=None)
-    mk.add_argument('--frequency-hz', type=float, default=2.0)
-    mk.add_argument('--cycles', type=int, default=3)
+    mk.add_argument('--ramp-s', type=float, default=None,
+                    help="[s] (default: the scene's device.ramp_s, else 1.0)")
+    mk.add_argument('--hold-s', type=float, default=None,
+                    help="[s] (default: the scene's device.hold_s, else 1.0)")
+    mk.add_argument('--sweep-length', type=float, default=None,
+                    help='[m] (default: 4 depth + 0.04, at most 0.1, as the device driver)')
+    mk.add_argument('--frequency-hz', type=float, default=None, help='poke (default 1.0)')
+    mk.add_argument('--cycles', type=int, default=None, help='poke (default 3)')
     mk.add_argument('--storage', default='mcap', choices=['mcap', 'sqlite3'])
     mk.set_defaults(func=_make_session)
-
-    rec = sub.add_parser('record', help="record the package's topics from the network "
-                         'into a bag until Ctrl-C')
-    rec.add_argument('out', help='bag folder to create')
-    rec.add_argument('--storage', default='mcap', choices=['mcap', 'sqlite3'])
-    rec.add_argument('--namespace', default='')
-    rec.add_argument('--seconds', type=float, default=0.0, help='stop after this long')
-    rec.set_defaults(func=_record)
 
     bench = sub.add_parser('bench', help='time the haptic step and subdivision events')
     bench.add_argument('--quick', action='store_true', help='fewer repetitions')
@@ -89,20 +102,19 @@ def build_parser():
     report.add_argument('--plot', metavar='PNG', default='',
                         help='also draw force and depth against time')
     report.set_defaults(func=_report)
-    return parser
 
 
 def _calibrate(args):
-    from hapticsub_ros.calibration_job import calibrate_tissue
+    from hapticsub_ros.calibration.job import calibrate_tissue
     calibrate_tissue(args.tissue, args.scene, output=args.output, report_dir=args.report,
                      rings=tuple(args.rings), points=args.points, ratio=args.ratio)
     return 0
 
 
 def _bringup(args):
-    from hapticsub_ros.bringup import Bringup
+    from hapticsub_ros.tools.bringup import Bringup
     from hapticsub_ros.core.config import load_scene
-    from hapticsub_ros.demo import ensure_calibrated
+    from hapticsub_ros.tools.demo import ensure_calibrated
     from hapticsub_ros.nodes.params import tissue_from_params_files
     from_file = tissue_from_params_files(['--ros-args', '--params-file', args.params_file]) \
         if args.params_file else ''
@@ -131,13 +143,13 @@ def _bringup(args):
 
 
 def _report(args):
-    from hapticsub_ros.session import summarise_bag
+    from hapticsub_ros.recording.session import summarise_bag
     print(summarise_bag(args.bag, plot=args.plot))
     return 0
 
 
 def _replay(args):
-    from hapticsub_ros.session import replay
+    from hapticsub_ros.recording.session import replay
     r = replay(args.bag, tolerance=args.tolerance)
     print(f"{args.bag}: {r['steps']} steps, max force error {r['max_error']:.3e} N at step "
           f"{r['max_at']} (tolerance {r['tolerance']:.3e} N, peak {r['peak_force']:.4f} N)")
@@ -158,11 +170,14 @@ def _replay(args):
 
 
 def _make_session(args):
-    from hapticsub_ros.session import make_session
-    steps = make_session(args.out, args.scene, tissue_name=args.tissue,
-                         trajectory=args.trajectory, depth=args.depth, ramp_s=args.ramp_s,
-                         hold_s=args.hold_s, frequency_hz=args.frequency_hz,
-                         cycles=args.cycles, storage=args.storage)
+    from hapticsub_ros.devices.scripted import ScriptedStylus
+    from hapticsub_ros.recording.session import make_session
+    stylus = ScriptedStylus.for_scene(args.scene, trajectory=args.trajectory, depth=args.depth,
+                                      ramp_s=args.ramp_s, hold_s=args.hold_s,
+                                      sweep_length=args.sweep_length,
+                                      frequency_hz=args.frequency_hz, cycles=args.cycles)
+    steps = make_session(args.out, args.scene, stylus, tissue_name=args.tissue,
+                         storage=args.storage)
     print(f'wrote {args.out}: {steps} haptic steps')
     return 0
 
@@ -186,12 +201,12 @@ def _record(args):
 
 
 def _demo(args):
-    from hapticsub_ros.demo import run_demo
+    from hapticsub_ros.tools.demo import run_demo
     return run_demo(args)
 
 
 def _bench(args):
-    from hapticsub_ros.demo import run_bench
+    from hapticsub_ros.tools.demo import run_bench
     return run_bench(args)
 
 

@@ -15,7 +15,6 @@ import numpy as np
 
 from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
-from hapticsub_ros.core.mesh import vertex_normals
 from hapticsub_ros.core.simulator import build_simulator
 from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.devices.hand import HandForce
@@ -60,14 +59,10 @@ def run_chain(*, scene='flat_patch', tissue='', trajectory='press', delay_ms=0.0
     coarse = sim.coarse
     node = sc.contact_node
     curve = ForceCurve.of_node(coarse, node)
-    v, f = sc.build_vertices_faces()
-    point, normal = v[node], vertex_normals(v, f)[node]
-    radius = float(sc.geometry.get('radius', 0.1)) if sc.geometry['type'] == 'hemisphere' \
-        else 0.0
-    script = ScriptedStylus(trajectory, point=point, normal=normal, depth=depth,
-                            ramp_s=ramp_s, hold_s=hold_s, surface_radius=radius,
-                            frequency_hz=1.0 / (2 * ramp_s + hold_s), cycles=cycles,
-                            sweep_length=sweep_length)
+    script = ScriptedStylus.for_scene(sc, trajectory=trajectory, depth=depth, ramp_s=ramp_s,
+                                      hold_s=hold_s, frequency_hz=1.0 / (2 * ramp_s + hold_s),
+                                      cycles=cycles, sweep_length=sweep_length)
+    point, normal, radius = script.point, script.normal, script.surface_radius
     hand = HandForce(ForceCommand(max_force=max_force, timeout_s=timeout_s,
                                   ramp_s=ramp_down_s), mode=mode, passivity=passivity)
     rng = np.random.default_rng(seed)

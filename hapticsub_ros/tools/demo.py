@@ -36,7 +36,7 @@ def ensure_calibrated(bringup, tissue_name, scene_name, log=print):
 
 def run_demo(args):
     """`hapticsub demo`: see the module docstring. Returns the exit code."""
-    from hapticsub_ros.bringup import Bringup
+    from hapticsub_ros.tools.bringup import Bringup
     from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 
     t_start = time.monotonic()
@@ -88,10 +88,10 @@ def run_demo(args):
 
 def summarise(out, bag_path, sim_stats, drv_stats, scene, tissue_name, counts, elapsed):
     """Write summary.md, force.png and mesh.png; return the summary text."""
-    from hapticsub_ros.bags import read_topic
+    from hapticsub_ros.recording.bags import read_topic
     from hapticsub_ros.core.calibration import Calibrator
     from hapticsub_ros.core.config import load_tissue
-    from hapticsub_ros.core.mesh import vertex_normals
+    from hapticsub_ros.devices.scripted import ScriptedStylus
 
     with open(sim_stats) as fh:
         sim = json.load(fh)
@@ -99,8 +99,8 @@ def summarise(out, bag_path, sim_stats, drv_stats, scene, tissue_name, counts, e
         drv = json.load(fh)
     poses = read_topic(bag_path, 'stylus/pose')
     wrenches = read_topic(bag_path, 'tissue/wrench')
-    v, f = scene.build_vertices_faces()
-    point, normal = v[scene.contact_node], vertex_normals(v, f)[scene.contact_node]
+    stylus = ScriptedStylus.for_scene(scene)     # where the driver's stylus pressed
+    point, normal = stylus.point, stylus.normal
     pose_by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m for _, m in poses}
     depth, force = [], []
     for _, w in wrenches:
@@ -156,7 +156,7 @@ def _plots(out, bag_path, depth, force, target_depth, target):
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    from hapticsub_ros.bags import BagError, read_topic
+    from hapticsub_ros.recording.bags import BagError, read_topic
 
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(depth * 1e3, force, '.', ms=2, label='simulation (teleoperated press)')

@@ -1,0 +1,1 @@
+"""Recording: rosbag2 bags through rosbags, and offline sessions (make, replay, summarise)."""

@@ -1,0 +1,1 @@
+"""Applications: the hapticsub CLI, the demo (main job), bring-up, the offline teleoperation chain."""
