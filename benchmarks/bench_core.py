@@ -3,7 +3,8 @@
 Run:  .venv/bin/python benchmarks/bench_core.py [--quick] [--out docs/benchmarks/core.md]
 Prints a markdown table and writes it to --out. Timings are medians over repeated steps of
 a press held at 2% of the radius on an icosphere (Kh = Km = 60 N/m, total mass 0.1 kg,
-D = 0.5 N s/m in total, as in shared/MEASURED.md), single thread.
+D = 0.5 N s/m in total, the constants of the plain versions in numpy_baseline.py), single
+thread.
 """
 import argparse
 import os
@@ -235,7 +236,7 @@ def report(quick):
                            f"{r[method][0] / bound:.1f}x |")
     scaling += ['', 'The steps run far above the bandwidth bound: at these sizes the working '
                 'set (24-240 B a node) sits in L2, and the cost is per-edge arithmetic and '
-                'scattered loads, as shared/MEASURED.md found for the plain versions. What '
+                'scattered loads, as for the plain versions (numpy_baseline.py). What '
                 'beats that here is doing less: sleeping nodes at rest (core.md).']
     for n, e, r, nps, npi, auto, n_sub in rows:
         diff = np.linalg.norm(r['implicit_sleep_force'] - r['implicit_force']) / \

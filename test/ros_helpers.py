@@ -38,8 +38,8 @@ def executable(name):
 
 
 def start(args, **kwargs):
-    """Start a process with the whole environment passed through (see MEASURED.md: the
-    wheels' bootstrapper needs LD_LIBRARY_PATH and its guard variable together)."""
+    """Start a process with the whole environment passed through (the ROS wheels'
+    bootstrapper needs LD_LIBRARY_PATH and its guard variable together)."""
     return subprocess.Popen(args, env=dict(os.environ), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kwargs)
 

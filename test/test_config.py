@@ -22,6 +22,19 @@ def test_scene_origin_shifts_the_mesh(tmp_path):
     np.testing.assert_allclose(mesh.node_rest[0], [0.1, 0.0, -0.2])
 
 
+def test_keys_of_older_scene_files_still_load_and_are_not_kept(tmp_path):
+    """outputs.haptic, outputs.record and device.backend were validated and never read;
+    files that carry them (every recorded bag embeds its scene file) still load, and the
+    Scene holds only what the package reads."""
+    path = tmp_path / 's.yaml'
+    path.write_text('scene:\n  geometry: {type: flat_patch, rings: 2}\n  tissue: paper_default\n'
+                    '  outputs: {haptic: true, mesh: false, record: false}\n'
+                    '  device: {backend: scripted, trajectory: sweep}\n')
+    scene = load_scene(str(path))
+    assert scene.outputs == {'mesh': False}
+    assert scene.device == {'trajectory': 'sweep'}
+
+
 BAD_SCENES = {
     'no geometry': ('scene:\n  tissue: paper_default\n', "'scene.geometry' is missing"),
     'bad type': ('scene:\n  geometry: {type: torus}\n  tissue: x\n', "'scene.geometry.type'"),

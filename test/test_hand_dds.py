@@ -66,6 +66,48 @@ def test_with_a_20_ms_network_local_tracks_the_force_and_echo_lags(tmp_path):
     assert abs(lag['local'][0]) < abs(lag['echo'][0]) / 2, lag
 
 
+def _peer(env):
+    """A stand-in simulation (test/model_peer.py), started and ready: rclpy up, silent
+    until told 'go'."""
+    p = subprocess.Popen([sys.executable, os.path.join(ROOT, 'test', 'model_peer.py')],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         stderr=subprocess.DEVNULL, text=True, env=env)
+    # Fast DDS writes its own log lines to stdout (a shared-memory port it could not lock,
+    # seen in CI): the peer is ready at its 'up' line, whatever comes before it.
+    lines = []
+    while not lines or lines[-1] != 'up':
+        line = p.stdout.readline()
+        assert line, f'the peer ended before it was up: {lines}'
+        lines.append(line.strip())
+    return p
+
+
+def _answered(log, within_s):
+    """True once the force log shows the peer's 1 N rendered, within `within_s`."""
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        recent = read_log(log)[-5:]
+        if len(recent) and recent['v'][-1, 5] > 0.99:
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def _left_force(log, killed, bound):
+    """After a kill at `killed` [ns]: None when the force was zero from `bound` on, else
+    how long it took to reach zero [ms] (None inside when it never did)."""
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and (read_log(log)['t'][-1:] < bound + 20e6).all():
+        time.sleep(0.01)
+    rec = read_log(log)
+    after = rec[rec['t'] > bound]
+    assert len(after), 'the force loop wrote nothing after the kill'
+    if not np.any(np.abs(after['v'][:, 3:]) > 0.0):
+        return None
+    zero = rec[(rec['t'] > killed) & (np.abs(rec['v'][:, 5]) == 0.0)]
+    return ((zero['t'][0] - killed) * 1e-6 if len(zero) else None,)
+
+
 @pytest.mark.dds
 def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(tmp_path):
     """SIGKILL of the driver's peer 100 times, while it renders 1 N: each time the force at
@@ -84,40 +126,16 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
              hold_s=100000.0, wait_subscribers=0, wait_timeout_s=0.0,
              wrench_timeout_s=timeout_s, ramp_down_s=ramp_s, force_log=str(log),
              passivity=False), stdout=errfile, stderr=errfile, text=True, env=env)
-    peer_cmd = [sys.executable, os.path.join(ROOT, 'test', 'model_peer.py')]
-
-    def peer():
-        p = subprocess.Popen(peer_cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                             stderr=subprocess.DEVNULL, text=True, env=env)
-        # Fast DDS writes its own log lines to stdout (a shared-memory port it could not
-        # lock, seen in CI): the peer is ready at its 'up' line, whatever comes before it.
-        lines = []
-        while not lines or lines[-1] != 'up':
-            line = p.stdout.readline()
-            assert line, f'the peer ended before it was up: {lines}'
-            lines.append(line.strip())
-        return p
-
     late, silent = [], []
     current = following = None
-
-    def answered(within_s):
-        deadline = time.monotonic() + within_s
-        while time.monotonic() < deadline:
-            recent = read_log(log)[-5:]
-            if len(recent) and recent['v'][-1, 5] > 0.99:
-                return True
-            time.sleep(0.005)
-        return False
-
     try:
-        current = peer()
+        current = _peer(env)
         k = 0
         while k < kills:
             current.stdin.write('go\n')
             current.stdin.flush()
-            following = peer()          # ready (rclpy up), silent until told
-            if not answered(20.0):
+            following = _peer(env)          # ready (rclpy up), silent until told
+            if not _answered(log, 20.0):
                 # Under load the driver's ROS side can stay blocked in Fast DDS for long
                 # after a kill (the force is zero meanwhile: checked below); this peer never
                 # got a pose. Not a kill of a rendering peer: replace it and go on.
@@ -133,16 +151,9 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
             current.send_signal(signal.SIGKILL)
             current.wait(10)
             current = following
-            bound = killed + int((timeout_s + ramp_s + 0.05) * 1e9)
-            deadline = time.monotonic() + 30.0
-            while time.monotonic() < deadline and (read_log(log)['t'][-1:] < bound + 20e6).all():
-                time.sleep(0.01)
-            rec = read_log(log)
-            after = rec[rec['t'] > bound]
-            assert len(after), f'kill {k}: the force loop wrote nothing after the kill'
-            if np.any(np.abs(after['v'][:, 3:]) > 0.0):
-                zero = rec[(rec['t'] > killed) & (np.abs(rec['v'][:, 5]) == 0.0)]
-                late.append((k, (zero['t'][0] - killed) * 1e-6 if len(zero) else None))
+            left = _left_force(log, killed, killed + int((timeout_s + ramp_s + 0.05) * 1e9))
+            if left is not None:
+                late.append((k, left[0]))
             k += 1
         assert not late, f'{len(late)} of {kills} kills left force on the hand: {late[:10]}'
         assert drv.poll() is None

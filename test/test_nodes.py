@@ -672,7 +672,11 @@ def test_a_stylus_jump_over_dds_reanchors_and_the_tissue_answers_again(ros_conte
         executor.shutdown()
         tester.destroy_node()
     assert code == 0, err
-    data = json.loads(stats.read_text())
+    _check_the_jump_session(json.loads(stats.read_text()), err, wrenches, phases)
+
+
+def _check_the_jump_session(data, err, wrenches, phases):
+    """The verdicts of the jump test, from its stats file, log and answered wrenches."""
     assert data['reanchors'] == 1 and data['jumps'] == 2, data
     assert err.count('re-anchored at') == 1, err[-3000:]
     force = lambda stamps: [np.linalg.norm(wrenches[s]) for s in stamps if s in wrenches]  # noqa

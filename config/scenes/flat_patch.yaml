@@ -9,8 +9,7 @@ scene:
   rings: 2                         # 2-ring haptic subdivision
   integrator: auto
   time_step: 0.001                 # [s] 1 kHz haptic rate
-  outputs: {haptic: true, mesh: true, record: false}
+  outputs: {mesh: true}
   device:
-    backend: scripted
     trajectory: press              # press-hold-release at the centre
     depth: 0.015                   # [m] x/L = 0.5

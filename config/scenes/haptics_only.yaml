@@ -7,5 +7,5 @@ scene:
   rings: 0
   integrator: auto
   time_step: 0.001
-  outputs: {haptic: true, mesh: false, record: false}
-  device: {backend: scripted, trajectory: press, depth: 0.015}
+  outputs: {mesh: false}
+  device: {trajectory: press, depth: 0.015}

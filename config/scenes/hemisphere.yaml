@@ -9,8 +9,7 @@ scene:
   rings: 2
   integrator: auto
   time_step: 0.001
-  outputs: {haptic: true, mesh: true, record: false}
+  outputs: {mesh: true}
   device:
-    backend: scripted
     trajectory: sweep              # across the pole: the contact moves
     depth: 0.006

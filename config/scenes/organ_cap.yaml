@@ -11,5 +11,5 @@ scene:
   rings: 2
   integrator: auto
   time_step: 0.001
-  outputs: {haptic: true, mesh: true, record: false}
-  device: {backend: scripted, trajectory: press, depth: 0.006}
+  outputs: {mesh: true}
+  device: {trajectory: press, depth: 0.006}

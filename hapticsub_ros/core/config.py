@@ -19,8 +19,11 @@ with `--ros-args --params-file`:
             ...
             provenance: {...}
 
-Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, outputs).
-Every error names the file and the key.
+Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, outputs,
+device). Every error names the file and the key. `outputs.haptic`, `outputs.record` and
+`device.backend`, which files written before 0.2 carry (recorded bags embed them), are
+accepted and not read: the wrench is always published, a session is recorded with the
+simulation's `record_bag` parameter, and the backend is the device driver's `backend`.
 """
 from dataclasses import dataclass, field
 import math
@@ -138,6 +141,11 @@ def _in_range(path, key, value, low, high, unit):
         raise ConfigError(f"{path}: key '{key}' must be in [{low:g}, {high:g}] {unit}, "
                           f"got {value:g} (SI units: {unit})")
     return value
+
+
+OUTPUTS = ('mesh',)                     # what a scene can switch off
+LEGACY_OUTPUTS = ('haptic', 'record')   # accepted in old files, not read
+LEGACY_DEVICE = ('backend',)
 
 
 @dataclass
@@ -373,10 +381,11 @@ def load_scene(name_or_path):
         raise ConfigError(f"{path}: key 'scene.origin' must be a list of three numbers [m]")
     outputs = _get(path, s, 'outputs', dict, required=False, default={}, where=w)
     for key in outputs:
-        if key not in ('haptic', 'mesh', 'record'):
+        if key not in OUTPUTS + LEGACY_OUTPUTS:
             raise ConfigError(f"{path}: key 'scene.outputs.{key}' is unknown "
-                              "(haptic, mesh, record)")
+                              f"({', '.join(OUTPUTS)})")
         _get(path, outputs, key, bool, where=w + 'outputs.')
+    device = _get(path, s, 'device', dict, required=False, default={}, where=w)
     return Scene(name=_get(path, s, 'name', str, required=False,
                            default=os.path.splitext(os.path.basename(path))[0], where=w),
                  geometry=geometry, tissue=_get(path, s, 'tissue', str, where=w),
@@ -387,8 +396,9 @@ def load_scene(name_or_path):
                  calibration_samples=_samples(path, s),
                  node_corrections=_get(path, s, 'node_corrections', bool, required=False,
                                        default=True, where=w),
-                 outputs={'haptic': True, 'mesh': True, 'record': False, **outputs},
-                 device=_get(path, s, 'device', dict, required=False, default={}, where=w),
+                 outputs={'mesh': True, **{k: v for k, v in outputs.items()
+                                           if k in OUTPUTS}},
+                 device={k: v for k, v in device.items() if k not in LEGACY_DEVICE},
                  path=path)
 
 

@@ -246,7 +246,8 @@ def validate(vertices, faces, *, source='mesh'):
 def flat_patch(rings=6, element_size=0.03):
     """The paper's regular equilateral triangular mesh: a hexagon of `rings` rings.
 
-    Node 0 sits at the origin; the patch lies in z = 0 with outward normal +z (DESIGN.md).
+    Node 0 sits at the origin; the patch lies in z = 0 with outward normal +z (the frame
+    stylus_base of docs/nodes.md, Frames).
     It has 1 + 3 r (r + 1) nodes and 6 r^2 triangles.
 
     Returns
@@ -311,7 +312,8 @@ def icosphere(subdivisions=2, radius=1.0):
 def hemisphere(subdivisions=2, radius=0.1):
     """The upper half of an icosphere, pole at the origin and centre at (0, 0, -radius).
 
-    Triangles whose centroid lies above the equator are kept (DESIGN.md frames).
+    Triangles whose centroid lies above the equator are kept (pole at the origin, centre
+    at (0, 0, -radius): docs/nodes.md, Frames).
     """
     v, f = icosphere(subdivisions, radius)
     keep = v[f].mean(axis=1)[:, 2] > 0.0

@@ -1,6 +1,6 @@
 """numba kernels of the mass-spring model: forces, energy, stiffness (paper eq. 1-2).
 
-Equation of motion of node i (DESIGN.md):
+Equation of motion of node i (the paper's eq. 1-2, in SI units):
     m_i a_i = -D_i v_i - Kh_i (x_i - x0_i)
               + sum_j Km_ij (|x_j - x_i| - r_ij) (x_j - x_i) / |x_j - x_i| + f_ext_i
 
@@ -162,7 +162,7 @@ def stiffness_matvec(x, kh, edges, coef_a, coef_g, edge_vec, out):
 def node_spring_force(node, pos, rest, kh, edges, rest_len, km, inc_offsets, inc_edges):
     """Sum of all spring forces on one node: its home spring and its mesh springs [N].
 
-    This is the reaction force of a held contact node (DESIGN.md, Contact).
+    This is the reaction force of a held contact node: what holding it takes.
     `inc_offsets`, `inc_edges` list the edges incident to each node (CSR).
     """
     f = np.empty(3)

@@ -1,6 +1,6 @@
 """Haptic subdivision: Loop's scheme on the physical mesh, globally or around a contact.
 
-Loop (1987) stencils, evaluated on the coarse mesh (DESIGN.md):
+Loop (1987) stencils with Loop's original beta, evaluated on the coarse mesh:
 
     edge point (type 2)                    vertex point (type 1), valence K
             c 1/8                               b . . . b

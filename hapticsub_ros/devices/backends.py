@@ -2,7 +2,8 @@
 
 The driver chooses the spec from its parameters (`backend_spec`); the force loop's process,
 which owns the device, builds the backend from it (`make_backend`). No ROS here: `param` is
-any callable `param(name, default=None)` that returns a parameter's value.
+any callable `param(name[, default])` that returns a parameter's value (the default
+given where the scene sets it).
 """
 from hapticsub_ros.core.errors import InputError
 

@@ -38,7 +38,7 @@ class DeviceDriver(Node):
         super().__init__('device_driver')
         self.interface = interface.table('device_driver')
         self.loop = None
-        spec = backend_spec(lambda name, default=None: declare(self, name, default))
+        spec = backend_spec(lambda name, *default: declare(self, name, *default))
         self.rate_hz = declare(self, 'rate_hz')
         self.max_force = declare(self, 'max_force_n')
         self.force_model = declare(self, 'force_model')

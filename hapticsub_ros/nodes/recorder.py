@@ -22,7 +22,7 @@ def _msg_class(msgtype):
 class Recorder:
     """Subscribes (raw CDR) to `topics` in its own context and thread, writes a bag.
 
-    The QoS of each subscription matches the publishers of DESIGN.md (best effort for the
+    The QoS of each subscription matches the publishers of docs/nodes.md, Topics (best effort for the
     1 kHz streams, reliable otherwise).
     """
 

@@ -27,7 +27,9 @@ class Process:
     def __init__(self, name, argv, *, out=sys.stdout, watch=None):
         self.name = name
         # The whole environment goes through: the ROS wheels' bootstrapper needs its guard
-        # variable and LD_LIBRARY_PATH together (shared/MEASURED.md).
+        # variable and LD_LIBRARY_PATH together (a child with the guard
+        # `_ROS_WHEELS_BOOTSTRAP_COMPLETE=1` but without LD_LIBRARY_PATH fails with
+        # `ImportError: librcl_action.so`).
         self.proc = subprocess.Popen(argv, env=dict(os.environ), stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True, bufsize=1,
                                      start_new_session=True)

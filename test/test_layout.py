@@ -1,0 +1,240 @@
+"""The package's architecture, checked: layers whose imports point one way, no import cycle,
+short functions, and every path that code and docs cite exists (issue 15).
+
+Layers, from the top: tools -> nodes -> devices -> recording, calibration -> core. A module
+may import its own layer and the layers below it; recording and calibration, side by side,
+import neither each other nor anything above. Only nodes/ and tools/ touch rclpy.
+"""
+import ast
+import os
+import re
+
+import pytest
+
+from ros_helpers import ROOT
+
+PACKAGE = os.path.join(ROOT, 'hapticsub_ros')
+LAYERS = {'core': 0, 'recording': 1, 'calibration': 1, 'devices': 2, 'nodes': 3, 'tools': 4}
+MAX_LINES = 80
+
+
+def modules():
+    """{dotted name: path} of every module of the package."""
+    out = {}
+    for root, _dirs, files in os.walk(PACKAGE):
+        for name in files:
+            if name.endswith('.py'):
+                path = os.path.join(root, name)
+                rel = os.path.relpath(path, ROOT)[:-3].replace(os.sep, '.')
+                out[rel[:-len('.__init__')] if rel.endswith('.__init__') else rel] = path
+    return out
+
+
+def imports(path):
+    """Every module an import statement in `path` names, at module level or inside a
+    function (a lazy import is a dependency too)."""
+    names = []
+    for node in ast.walk(ast.parse(open(path, encoding='utf-8').read())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ''
+            if node.level:   # relative: resolve against the importing package
+                pkg = os.path.relpath(os.path.dirname(path), ROOT).replace(os.sep, '.')
+                base = '.'.join(pkg.split('.')[:len(pkg.split('.')) - node.level + 1]
+                                + ([base] if base else []))
+            names.append(base)
+            names += [f'{base}.{a.name}' for a in node.names]
+    return names
+
+
+def layer(module):
+    parts = module.split('.')
+    return parts[1] if len(parts) > 1 else None   # None: the package's own __init__
+
+
+def own_imports():
+    """{module: set of package modules it imports}."""
+    mods = modules()
+    return {m: {n for n in imports(p) if n in mods} - {m} for m, p in mods.items()}
+
+
+def test_no_module_sits_loose_at_the_package_root():
+    loose = [n for n in os.listdir(PACKAGE) if n.endswith('.py') and n != '__init__.py']
+    assert loose == []
+    assert {layer(m) for m in modules()} - {None} == set(LAYERS)
+
+
+def test_imports_point_one_way_down_the_layers():
+    bad = []
+    for module, targets in own_imports().items():
+        here = layer(module)
+        for target in targets:
+            there = layer(target)
+            if here is None or there is None or here == there:
+                continue
+            if LAYERS[there] >= LAYERS[here]:
+                bad.append(f'{module} ({here}) imports {target} ({there})')
+    assert bad == []
+
+
+def test_no_import_cycle():
+    graph = own_imports()
+    # A package's __init__ imported on the way to a submodule is not an edge of its own.
+    graph = {m: {t for t in ts if t != m.rsplit('.', 1)[0]} for m, ts in graph.items()}
+    state, cycles = {}, []
+
+    def visit(m, stack):
+        state[m] = 'open'
+        for t in sorted(graph.get(m, ())):
+            if state.get(t) == 'open':
+                cycles.append(' -> '.join(stack[stack.index(t):] + [t]))
+            elif t not in state:
+                visit(t, stack + [t])
+        state[m] = 'done'
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert cycles == []
+
+
+def test_only_nodes_and_tools_touch_rclpy():
+    for module, path in modules().items():
+        if layer(module) in ('nodes', 'tools'):
+            continue
+        touched = [n for n in imports(path) if n.split('.')[0] == 'rclpy']
+        assert touched == [], module
+
+
+def _python_files():
+    for folder in ('hapticsub_ros', 'benchmarks', 'test', 'launch'):
+        for root, _dirs, files in os.walk(os.path.join(ROOT, folder)):
+            yield from (os.path.join(root, f) for f in files if f.endswith('.py'))
+    yield os.path.join(ROOT, 'setup.py')
+
+
+def test_no_function_is_longer_than_80_lines():
+    long = []
+    for path in _python_files():
+        for node in ast.walk(ast.parse(open(path, encoding='utf-8').read())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                if length > MAX_LINES:
+                    long.append(f'{os.path.relpath(path, ROOT)}:{node.lineno} {node.name} '
+                                f'({length} lines)')
+    assert long == []
+
+
+# -- cited paths ---------------------------------------------------------------------------
+# A path is a token with a slash whose first part is a folder of the repository (or of the
+# package, cited from inside it), or a bare file name of a document (*.md). Placeholders
+# (<tissue>, {name}, NAME, *) are patterns, not paths; `pkg/msg/Type` is an interface name;
+# `core/local_model.Passivity` cites a module and a name in it.
+FOLDERS = {'hapticsub_ros', 'docs', 'config', 'bags', 'test', 'benchmarks', 'launch', 'msg',
+           'resource', 'core', 'devices', 'nodes', 'recording', 'calibration', 'tools',
+           'shared', 'paper'}
+TOKEN = re.compile(r'(?<![\w/.$<{-])((?:\.\./|\./)*[A-Za-z_][\w.-]*(?:/[\w.<>{}*-]+)+/?'
+                   r'|[A-Za-z_][\w-]*\.md)(?![\w/])')
+GENERATED = {'summary.md'}   # written by the demo and the calibration report, not shipped
+INTERFACE = re.compile(r'^\w+/(msg|srv|action)/\w+$')
+
+
+def _documents():
+    for folder in ('hapticsub_ros', 'benchmarks', 'test', 'launch', 'docs', 'bags', 'config'):
+        for root, _dirs, files in os.walk(os.path.join(ROOT, folder)):
+            if '__pycache__' not in root:
+                yield from (os.path.join(root, f) for f in files
+                            if f.endswith(('.py', '.md', '.yaml'))
+                            and f not in ('metadata.yaml', os.path.basename(__file__)))
+    for name in ('README.md', 'run', 'setup.py', 'setup.cfg', 'package.xml', '.ci/run'):
+        yield os.path.join(ROOT, name)
+
+
+def _resolves(token, where, basenames):
+    if '/' not in token:
+        return token in basenames or token in GENERATED
+    if INTERFACE.match(token):
+        return True
+    bases = (ROOT, os.path.dirname(where), PACKAGE)
+    candidates = [os.path.join(b, token).rstrip('/') for b in bases]
+    head, dot, attr = token.rpartition('.')
+    if dot and attr.isidentifier():   # module.Name
+        candidates += [os.path.join(b, head + '.py') for b in bases]
+    return any(os.path.exists(c) for c in candidates)
+
+
+def cited_paths():
+    """(file, line, token) of every path-like citation in code and docs."""
+    basenames = set()
+    for root, _dirs, files in os.walk(ROOT):
+        if '.git' not in root and '.venv' not in root:
+            basenames.update(files)
+    for path in _documents():
+        text = open(path, encoding='utf-8', errors='replace').read()
+        for match in TOKEN.finditer(text):
+            token = match.group(1).rstrip('.')
+            first = token.lstrip('./').split('/')[0]
+            if ('/' in token and first not in FOLDERS) or re.search(r'[<>{}*$]|\bNAME\b',
+                                                                     token):
+                continue
+            yield path, text.count('\n', 0, match.start()) + 1, token, basenames
+
+
+def test_every_path_cited_in_code_and_docs_exists():
+    missing = [f'{os.path.relpath(p, ROOT)}:{line}: {token}'
+               for p, line, token, names in cited_paths() if not _resolves(token, p, names)]
+    assert missing == []
+
+
+@pytest.mark.parametrize('name', ['DESIGN.md', 'MEASURED.md'])
+def test_no_citation_of_a_page_outside_the_repository(name):
+    """The project's design and measurement notes live outside the repository: code and
+    docs name the fact, or a path of the repository, instead."""
+    cited = [f'{os.path.relpath(p, ROOT)}:{line}' for p, line, token, _ in cited_paths()
+             if token.endswith(name)]
+    assert cited == []
+
+
+def test_the_public_api_keeps_its_names_and_signatures():
+    """The names the README's Python API lists, importable with the parameters it gives."""
+    import inspect
+
+    import numpy as np
+
+    from hapticsub_ros.core.integrators import Stepper
+    from hapticsub_ros.core.mesh import edges_of, flat_patch, icosphere, make_mesh
+    from hapticsub_ros.core.subdivision import loop_subdivide
+    params = inspect.signature(Stepper).parameters
+    assert list(params)[:2] == ['mesh', 'h']
+    assert {'method', 'cg_tol', 'cg_force_tol', 'cg_max_iter', 'active_tol'} <= set(params)
+    v, f = icosphere(1, 0.1)
+    mesh = make_mesh(v, f, kh=60.0, km=60.0, mass=1e-3, damping=1e-2)
+    stepper = Stepper(mesh, 1e-3, method='implicit', cg_tol=1e-8, cg_force_tol=1e-9,
+                      cg_max_iter=50, active_tol=None)
+    force = stepper.step(0, mesh.node_rest[0] * 0.99)
+    assert force.shape == (3,) and isinstance(stepper.last_cg_iterations, int)
+    v2, f2 = loop_subdivide(*flat_patch(2, 0.03))
+    assert len(f2) == 4 * len(flat_patch(2, 0.03)[1]) and len(edges_of(f2)) > 0
+    assert np.isfinite(v2).all()
+
+
+@pytest.mark.parametrize('entry, module, cls', [
+    ('device_driver', 'driver_node', 'DeviceDriver'),
+    ('simulation', 'simulation_node', 'Simulation'),
+    ('calibration', 'calibration_node', 'Calibration')])
+def test_node_entry_points_are_thin_and_their_classes_live_at_module_level(entry, module,
+                                                                           cls):
+    """`nodes/<entry>.py` (the console script) imports no rclpy, so `--help` never starts
+    ROS; the node class is a module-level class of its own small file."""
+    import subprocess
+    import sys
+    code = (f'import sys, hapticsub_ros.nodes.{entry} as m; '
+            "assert 'rclpy' not in sys.modules, 'rclpy imported'; "
+            f'import hapticsub_ros.nodes.{module} as n, rclpy.node; '
+            f'assert issubclass(n.{cls}, rclpy.node.Node)')
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    tree = ast.parse(open(os.path.join(PACKAGE, 'nodes', f'{module}.py')).read())
+    assert cls in [n.name for n in tree.body if isinstance(n, ast.ClassDef)]
