@@ -4,9 +4,9 @@ Damped Newton's method (a Levenberg-Marquardt trust region) on the total potenti
 U(x) = sum_i Kh_i |x_i - x0_i|^2 / 2 + sum_e Km_e (l_e - r_e)^2 / 2, with some nodes held at
 prescribed positions. The Hessian is assembled sparse (scipy.sparse) from the per-edge
 blocks of `springs.edge_stiffness`; forces, energy and the reaction come from `springs`
-(one definition each, shared with the integrators). `node_force` is re-exported here. The stopping rule is relative to the forces present and
-never below the round-off floor of the force sums, so that a solve converges on every
-machine, whatever its rounding.
+(one definition each, shared with the integrators; `node_force` is re-exported here). The
+stopping rule is relative to the forces present and never below the round-off floor of the
+force sums, so that a solve converges on every machine, whatever its rounding.
 """
 from dataclasses import dataclass
 

@@ -22,8 +22,8 @@ def _msg_class(msgtype):
 class Recorder:
     """Subscribes (raw CDR) to `topics` in its own context and thread, writes a bag.
 
-    The QoS of each subscription matches the publishers of docs/nodes.md, Topics (best effort for the
-    1 kHz streams, reliable otherwise).
+    The QoS of each subscription matches its publishers' (docs/nodes.md, Topics): best
+    effort for the 1 kHz streams, reliable otherwise.
     """
 
     def __init__(self, path, *, topics=None, storage='mcap', namespace=''):

@@ -1,1 +1,2 @@
-"""Applications: the hapticsub CLI, the demo (main job), bring-up, the offline teleoperation chain."""
+"""Applications: the hapticsub CLI, the demo (main job), bring-up, the teleoperation chain
+offline."""
