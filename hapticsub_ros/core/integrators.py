@@ -19,8 +19,8 @@ import numba as nb
 import numpy as np
 
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.springs import JIT, add_pair, incidence_csr, node_spring_force, \
-    spring_pull, spring_terms, stiffness_block
+from hapticsub_ros.core.springs import JIT, add_pair, edge_delta, incidence_csr, \
+    node_spring_force, spring_pull, spring_terms, stiffness_block
 
 METHODS = ('symplectic', 'implicit', 'auto')
 
@@ -167,10 +167,7 @@ def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
     for ee in range(n_edges):
         e = elist[ee]
         i, j = edges[e, 0], edges[e, 1]
-        dx = pos[j, 0] - pos[i, 0]
-        dy = pos[j, 1] - pos[i, 1]
-        dz = pos[j, 2] - pos[i, 2]
-        l2 = dx * dx + dy * dy + dz * dz
+        dx, dy, dz, l2 = edge_delta(pos, i, j)
         if l2 <= 0.0:
             coef_a[e] = 0.0
             coef_g[e] = 0.0

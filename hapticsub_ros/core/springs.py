@@ -39,12 +39,18 @@ def spring_terms(l2, rest_len, km):
 
 
 @nb.njit(inline='always', **JIT)
-def spring_pull(pos, i, j, rest_len, km):
-    """Km (l - r) (x_j - x_i) / l: the pull of the spring ij on node i [N] (eq. 2)."""
+def edge_delta(pos, i, j):
+    """d = x_j - x_i of the edge ij and its squared length: (dx, dy, dz, l2)."""
     dx = pos[j, 0] - pos[i, 0]
     dy = pos[j, 1] - pos[i, 1]
     dz = pos[j, 2] - pos[i, 2]
-    l2 = dx * dx + dy * dy + dz * dz
+    return dx, dy, dz, dx * dx + dy * dy + dz * dz
+
+
+@nb.njit(inline='always', **JIT)
+def spring_pull(pos, i, j, rest_len, km):
+    """Km (l - r) (x_j - x_i) / l: the pull of the spring ij on node i [N] (eq. 2)."""
+    dx, dy, dz, l2 = edge_delta(pos, i, j)
     if l2 <= 0.0:
         return 0.0, 0.0, 0.0
     c, _g = spring_terms(l2, rest_len, km)
@@ -128,14 +134,10 @@ def edge_stiffness(pos, edges, rest_len, km, clamp, coef_a, coef_g, edge_vec):
     semi-definite under compression (Baraff-Witkin style; Choi & Ko 2002).
     """
     for e in range(edges.shape[0]):
-        i, j = edges[e, 0], edges[e, 1]
-        dx = pos[j, 0] - pos[i, 0]
-        dy = pos[j, 1] - pos[i, 1]
-        dz = pos[j, 2] - pos[i, 2]
+        dx, dy, dz, l2 = edge_delta(pos, edges[e, 0], edges[e, 1])
         edge_vec[e, 0] = dx
         edge_vec[e, 1] = dy
         edge_vec[e, 2] = dz
-        l2 = dx * dx + dy * dy + dz * dz
         if l2 <= 0.0:
             coef_a[e] = 0.0
             coef_g[e] = 0.0
