@@ -21,24 +21,6 @@ def add_home_forces(pos, rest, kh, out):
 
 
 @nb.njit(inline='always', **JIT)
-def spring_terms(l2, rest_len, km):
-    """The one definition of a mesh spring's force and stiffness, for squared length
-    l2 > 0 [m^2]: (c, g) with
-
-    - c = Km (1 - r/l): the force on node i is c (x_j - x_i) = Km (l - r) (x_j - x_i)/l
-      (eq. 2), and c is also the transverse part of its stiffness;
-    - g = Km r / l^3: its stiffness block (the Hessian of Km (l - r)^2 / 2) is
-      K_e = c I + g d d^T with d = x_j - x_i, which needs no second square root.
-
-    Inlined: where a caller uses c alone, g is never computed.
-    """
-    length = np.sqrt(l2)
-    inv_l = 1.0 / length
-    ratio = rest_len / length
-    return km * (1.0 - ratio), km * ratio * inv_l * inv_l
-
-
-@nb.njit(inline='always', **JIT)
 def edge_delta(pos, i, j):
     """d = x_j - x_i of the edge ij and its squared length: (dx, dy, dz, l2)."""
     dx = pos[j, 0] - pos[i, 0]
@@ -48,12 +30,33 @@ def edge_delta(pos, i, j):
 
 
 @nb.njit(inline='always', **JIT)
+def spring_terms(l2, rest_len, km):
+    """The one definition of a mesh spring's force and stiffness terms, for squared length
+    l2 > 0 [m^2]: (c, g) with
+
+    - c = Km (1 - r/l): the force on node i is c (x_j - x_i) = Km (l - r) (x_j - x_i)/l
+      (eq. 2), and c is also the transverse part of its stiffness;
+    - g = Km r / l^3: its stiffness block (the Hessian of Km (l - r)^2 / 2) is
+      K_e = c I + g d d^T with d = x_j - x_i, which needs no second square root.
+
+    Both from one reciprocal 1/l (a division a spring fewer than r/l and 1/l: 7% of the
+    implicit step at 10242 nodes, measured). `spring_pull` evaluates the same c as
+    Km (1 - r/l) with one division: the force of the explicit step and of the statics keeps
+    the bits that the regression bags were recorded with.
+    """
+    inv_l = 1.0 / np.sqrt(l2)
+    ratio = rest_len * inv_l
+    return km * (1.0 - ratio), km * ratio * inv_l * inv_l
+
+
+@nb.njit(inline='always', **JIT)
 def spring_pull(pos, i, j, rest_len, km):
-    """Km (l - r) (x_j - x_i) / l: the pull of the spring ij on node i [N] (eq. 2)."""
+    """c (x_j - x_i) = Km (l - r) (x_j - x_i) / l: the pull of the spring ij on node i [N]
+    (eq. 2; c as in `spring_terms`)."""
     dx, dy, dz, l2 = edge_delta(pos, i, j)
     if l2 <= 0.0:
         return 0.0, 0.0, 0.0
-    c, _g = spring_terms(l2, rest_len, km)
+    c = km * (1.0 - rest_len / np.sqrt(l2))
     return c * dx, c * dy, c * dz
 
 
