@@ -7,9 +7,9 @@ mass 1e-6..1 kg, element size 1..100 mm) on the paper's flat patch (127 nodes, 2
 subdivision, per-node factors and 3 sampled nodes, as the shipped scene): the time of
 `hapticsub calibrate` with `--report`, the Newton iterations of its equilibrium solves, the
 largest force error of the written table against the coarse mesh (2 rings, half-way
-between grid points, every 5th, pressed along a loading path), the report's points without a solution, and an offline press session
-(`hapticsub make-session --trajectory press`). The section is written into the stability
-page (replacing an older one).
+between grid points, every 5th, pressed along a loading path), the report's points without a
+solution, and an offline press session (`hapticsub make-session --trajectory press --ramp-s
+0.6 --hold-s 0.4`). The section is written into the stability page (replacing an older one).
 """
 import argparse
 import os

@@ -101,7 +101,7 @@ def _left_force(log, killed, bound):
         time.sleep(0.01)
     rec = read_log(log)
     after = rec[rec['t'] > bound]
-    assert len(after), 'the force loop wrote nothing after the kill'
+    assert len(after), f'the force loop wrote nothing after the kill at {killed} ns'
     if not np.any(np.abs(after['v'][:, 3:]) > 0.0):
         return None
     zero = rec[(rec['t'] > killed) & (np.abs(rec['v'][:, 5]) == 0.0)]

@@ -21,7 +21,7 @@ with `--ros-args --params-file`:
 
 Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, outputs,
 device). Every error names the file and the key. `outputs.haptic`, `outputs.record` and
-`device.backend`, which files written before 0.2 carry (recorded bags embed them), are
+`device.backend`, which older files carry (recorded bags embed them), are
 accepted and not read: the wrench is always published, a session is recorded with the
 simulation's `record_bag` parameter, and the backend is the device driver's `backend`.
 """

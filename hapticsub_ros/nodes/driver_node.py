@@ -122,8 +122,8 @@ class DeviceDriver(Node):
 
     def ready(self):
         """A finite script starts once the simulation (and recorders) are matched, so that
-        discovery delays (up to seconds, docs/benchmarks/startup.md) do not eat its
-        beginning."""
+        discovery delays (up to seconds: docs/nodes.md, the hand's force loop) do not eat
+        its beginning."""
         if self.waiting:
             # In local mode the models must be matched too: a press whose first models are
             # lost renders nothing, then gives the release back (energy created). Matched

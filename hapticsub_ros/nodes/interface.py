@@ -8,6 +8,8 @@ docs/nodes.md` rewrites them; test_interface.py fails when the page and the code
 from dataclasses import dataclass
 import sys
 
+from hapticsub_ros.devices.scripted import SCENE_DEFAULTS
+
 
 @dataclass(frozen=True)
 class Param:
@@ -64,13 +66,13 @@ DEVICE_DRIVER = (
           "('' = none; scripted)"),
     Param('trajectory', None, 'scripted trajectory', choices=('press', 'sweep', 'poke',
                                                               'random_walk'),
-          default_text="the scene's, else 'press'"),
+          default_text=f"the scene's, else {SCENE_DEFAULTS['trajectory']!r}"),
     Param('depth', None, 'scripted depth below the surface', 'm', 0.0, 1.0,
-          default_text="the scene's, else 0.015"),
+          default_text=f"the scene's, else {SCENE_DEFAULTS['depth']}"),
     Param('ramp_s', None, 'scripted ramp duration', 's', 1e-3, 1e4,
-          default_text="the scene's, else 1.0"),
+          default_text=f"the scene's, else {SCENE_DEFAULTS['ramp_s']}"),
     Param('hold_s', None, 'scripted hold duration', 's', 0.0, 1e5,
-          default_text="the scene's, else 1.0"),
+          default_text=f"the scene's, else {SCENE_DEFAULTS['hold_s']}"),
     Param('seed', 0, 'random-walk seed (scripted)'),
     Param('device_name', 'Default Device', 'OpenHaptics device to open (openhaptics)'),
     Param('device_offset_m', [0.0, 0.0, 0.0], "where the device's origin (the centre of its "

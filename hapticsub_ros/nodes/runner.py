@@ -47,8 +47,9 @@ def run(node_factory, *, name, doc, args=None):
     Parameters
     ----------
     node_factory : callable
-        Builds the node; it may raise SystemExit with a message for a configuration error,
-        which is printed and turns into a non-zero exit before anything is advertised.
+        Builds the node; it may raise SystemExit with a message, or a HapticsubError, for a
+        configuration error: printed in one line (a HapticsubError with its traceback under
+        --debug), a non-zero exit before anything is advertised.
     name, doc : str
         Executable name and one-paragraph description for --help; the parameter lines come
         from the node's interface table, built only when --help asks (nothing of ours runs

@@ -1,4 +1,5 @@
-"""hapticsub: the offline command-line tool (no DDS needed)."""
+"""hapticsub: the command-line tool: offline work on files (replay, make-session, report,
+bench) and the commands that start nodes (demo, bringup, calibrate, record)."""
 import argparse
 import sys
 
@@ -8,7 +9,8 @@ from hapticsub_ros import __version__
 def build_parser():
     """Return the argument parser with one sub-parser per subcommand."""
     parser = argparse.ArgumentParser(
-        prog='hapticsub', description='Offline tools of hapticsub_ros (no ROS graph needed).')
+        prog='hapticsub', description='Tools of hapticsub_ros: offline work on files, and '
+        'the commands that start its nodes.')
     parser.add_argument('--version', action='version', version=f'hapticsub {__version__}')
     parser.add_argument('--debug', action='store_true',
                         help="show the full traceback of the package's own errors too")

@@ -195,8 +195,8 @@ def _plots(out, bag_path, depth, force, target_depth, target):
 def run_bench(args):
     """`hapticsub bench`: the core benchmark table (see benchmarks/bench_core.py)."""
     import runpy
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    script = os.path.join(root, 'benchmarks', 'bench_core.py')
+    from hapticsub_ros.core.config import package_root
+    script = os.path.join(package_root(), 'benchmarks', 'bench_core.py')
     if not os.path.isfile(script):
         print('hapticsub bench: benchmarks/ is not installed with the package; run it from '
               'a checkout', file=sys.stderr)
