@@ -1,6 +1,6 @@
 """Memory of the cached contact configurations, and how much of it is constants.
 
-Run:  .venv/bin/python benchmarks/bench_memory.py
+Run:  .venv/bin/python benchmarks/bench_memory.py [--out docs/benchmarks/memory.md]
 
 Each configuration (one per contact node, all built ahead of contact on meshes up to 2000
 nodes) owns its mesh: the state (positions, velocities) and the constant arrays (rest
@@ -8,6 +8,7 @@ positions, masses, spring constants, edges, rest lengths, levels). The table say
 split of constants from state (warp.sim's Model/State) could share: only the coarse part
 outside the subdivided area is the same from one configuration to the next.
 """
+import argparse
 import os
 import sys
 import tracemalloc
@@ -15,7 +16,7 @@ import tracemalloc
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from benchmarks.common import machine  # noqa: E402
+from benchmarks.common import emit, machine  # noqa: E402
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
 from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
 
@@ -43,17 +44,29 @@ def row(name):
     shared = 1.0 - cfg.refinement.n_area_fine / mesh.n_nodes
     return (f'| {name} | {coarse} | {count} | {total / 1e6:.1f} | {total / count / 1e3:.0f} | '
             f'{mesh.n_nodes} | {constants / 1e3:.1f} | {state / 1e3:.1f} | '
-            f'{100 * shared:.0f}% |')
+            f'{100 * shared:.0f}% | {100 * shared * constants * count / total:.0f}% |')
 
 
 def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--out', default=None, help='markdown file to write')
+    args = parser.parse_args()
     lines = ['# Memory of the contact configurations', '',
-             'Command: `.venv/bin/python benchmarks/bench_memory.py`', '',
+             'Command: `.venv/bin/python benchmarks/bench_memory.py --out docs/benchmarks/memory.md`',
+             '',
              f'Machine: {machine()}. tracemalloc over `Simulator.precompute()`.', '',
              '| scene | coarse nodes | configurations | MB | kB each | nodes of one | '
-             'its constants kB | its state kB | of its nodes outside the area |', '| --- ' * 9 + '|']
+             'its constants kB | its state kB | of its nodes outside the area | a split '
+             'could save at most |', '| --- ' * 10 + '|']
     lines += [row(name) for name in ('flat_patch', 'organ_cap', 'hemisphere')]
-    print('\n'.join(lines))
+    lines += ['', "A configuration's constants differ from the next one's wherever its "
+              "subdivided area is (new nodes and edges, the area's K'h and K'm); only the "
+              'nodes outside the area hold the coarse constants. Sharing those would take an '
+              'overlay layout and an index indirection in every kernel, which the step has '
+              'none of now, to save at most the last column (the outside nodes\' share of '
+              'the constants, of all the configurations hold): the constants stay in each '
+              'configuration (issue 15).']
+    emit('\n'.join(lines) + '\n', args.out)
 
 
 if __name__ == '__main__':

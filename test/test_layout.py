@@ -99,12 +99,23 @@ def test_no_import_cycle():
     assert cycles == []
 
 
-def test_only_nodes_and_tools_touch_rclpy():
+def _ros(name):
+    top = name.split('.')[0]
+    return top in ('rclpy', 'rcl', 'rosidl_runtime_py') or top.endswith(('_msgs', '_srvs',
+                                                                           '_interfaces'))
+
+
+def test_only_nodes_and_tools_touch_rclpy_or_ros_messages():
     for module, path in modules().items():
         if layer(module) in ('nodes', 'tools'):
             continue
-        touched = [n for n in imports(path) if n.split('.')[0] == 'rclpy']
+        touched = [n for n in imports(path) if _ros(n)]
         assert touched == [], module
+
+
+def test_the_package_root_imports_nothing_of_the_package():
+    """hapticsub_ros/__init__.py holds the version only, so that any layer may read it."""
+    assert own_imports()['hapticsub_ros'] == set()
 
 
 def _python_files():
@@ -128,48 +139,100 @@ def test_no_function_is_longer_than_80_lines():
 
 # -- cited paths ---------------------------------------------------------------------------
 # A path is a token with a slash whose first part is a folder of the repository (or of the
-# package, cited from inside it), or a bare file name of a document (*.md). Placeholders
-# (<tissue>, {name}, NAME, *) are patterns, not paths; `pkg/msg/Type` is an interface name;
-# `core/local_model.Passivity` cites a module and a name in it.
+# package, cited from inside it), a bare file name (*.md, *.py), or a dotted module path
+# (hapticsub_ros.core.mesh). Placeholders (<tissue>, {name}, NAME, *) are patterns, not
+# paths; `pkg/msg/Type` is an interface name. `core/local_model.Passivity` and
+# `hapticsub_ros.core.mesh.icosphere` cite a module and a name defined in it;
+# `test/test_x.py::test_y` a test in a file. Paths resolve against the files git tracks
+# (what a clean clone has), from the repository, the citing file's folder or the package.
 FOLDERS = {'hapticsub_ros', 'docs', 'config', 'bags', 'test', 'benchmarks', 'launch', 'msg',
-           'resource', 'core', 'devices', 'nodes', 'recording', 'calibration', 'tools',
-           'shared', 'paper'}
-TOKEN = re.compile(r'(?<![\w/.$<{-])((?:\.\./|\./)*[A-Za-z_][\w.-]*(?:/[\w.<>{}*-]+)+/?'
-                   r'|[A-Za-z_][\w-]*\.md)(?![\w/])')
+           'resource', 'core', 'devices', 'nodes', 'recording', 'calibration', 'tools'}
+TOKEN = re.compile(r'(?<![\w/.$<{*-])((?:\.\./|\./)*[A-Za-z_][\w.-]*(?:/[\w.<>{}*-]+)+/?'
+                   r'(?:::\w+)?|[A-Za-z_][\w-]*\.(?:md|py)(?:::\w+)?'
+                   r'|hapticsub_ros(?:\.\w+)+)(?![\w/])')
 GENERATED = {'summary.md'}   # written by the demo and the calibration report, not shipped
 INTERFACE = re.compile(r'^\w+/(msg|srv|action)/\w+$')
+OUTSIDE = ('DESIGN.md', 'MEASURED.md')   # the project's notes outside the repository
+
+
+def tracked():
+    """The repository's files (relative paths) as a clean clone has them."""
+    import subprocess
+    try:
+        out = subprocess.run(['git', 'ls-files'], cwd=ROOT, capture_output=True, text=True,
+                             check=True, timeout=60).stdout.split()
+    except (OSError, subprocess.CalledProcessError):   # not a git checkout: every file
+        out = [os.path.relpath(os.path.join(r, f), ROOT) for r, _d, fs in os.walk(ROOT)
+               if '.git' not in r and '.venv' not in r for f in fs]
+    files = set(out)
+    return files | {os.path.dirname(f) for f in files} | {
+        d for f in files for d in _parents(f)}
+
+
+def _parents(path):
+    while os.path.dirname(path):
+        path = os.path.dirname(path)
+        yield path
 
 
 def _documents():
-    for folder in ('hapticsub_ros', 'benchmarks', 'test', 'launch', 'docs', 'bags', 'config'):
-        for root, _dirs, files in os.walk(os.path.join(ROOT, folder)):
-            if '__pycache__' not in root:
-                yield from (os.path.join(root, f) for f in files
-                            if f.endswith(('.py', '.md', '.yaml'))
-                            and f not in ('metadata.yaml', os.path.basename(__file__)))
-    for name in ('README.md', 'run', 'setup.py', 'setup.cfg', 'package.xml', '.ci/run'):
-        yield os.path.join(ROOT, name)
+    for rel in sorted(tracked()):
+        name = os.path.basename(rel)
+        if name in ('metadata.yaml', os.path.basename(__file__)) or not (
+                rel.endswith(('.py', '.md', '.yaml', '.msg', '.cfg', '.xml', '.ini', '.txt'))
+                or rel in ('run', '.ci/run')):
+            continue
+        if os.path.isfile(os.path.join(ROOT, rel)):
+            yield os.path.join(ROOT, rel)
 
 
-def _resolves(token, where, basenames):
+def _defines(module_path, name):
+    """True when `name` is defined anywhere in the module (a def, class or assignment)."""
+    tree = ast.parse(open(module_path, encoding='utf-8').read())
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.AsyncFunctionDef)) and \
+                node.name == name:
+            return True
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            if any(isinstance(t, ast.Name) and t.id == name for t in targets):
+                return True
+        if isinstance(node, (ast.ImportFrom, ast.Import)) and any(
+                (a.asname or a.name) == name for a in node.names):
+            return True
+    return False
+
+
+def _resolves(token, where, files):
+    token, _, test = token.partition('::')
+    basenames = {os.path.basename(f) for f in files}
+    if token.startswith('hapticsub_ros.'):
+        parts = token.split('.')
+        for k in range(len(parts), 0, -1):   # the longest prefix that is a module
+            rel = '/'.join(parts[:k])
+            for candidate in (rel + '.py', rel + '/__init__.py'):
+                if candidate in files:
+                    rest = parts[k:]
+                    return not rest or rest[0].startswith('__') or _defines(
+                        os.path.join(ROOT, candidate), rest[0])
+        return False
     if '/' not in token:
         return token in basenames or token in GENERATED
     if INTERFACE.match(token):
         return True
-    bases = (ROOT, os.path.dirname(where), PACKAGE)
-    candidates = [os.path.join(b, token).rstrip('/') for b in bases]
-    head, dot, attr = token.rpartition('.')
-    if dot and attr.isidentifier():   # module.Name
-        candidates += [os.path.join(b, head + '.py') for b in bases]
-    return any(os.path.exists(c) for c in candidates)
+    here = os.path.relpath(os.path.dirname(where), ROOT)
+    for base in ('', here, 'hapticsub_ros'):
+        rel = os.path.normpath(os.path.join(base, token))
+        if rel in files:
+            return not test or _defines(os.path.join(ROOT, rel), test)
+        head, dot, attr = rel.rpartition('.')
+        if dot and attr.isidentifier() and head + '.py' in files:   # module.Name
+            return _defines(os.path.join(ROOT, head + '.py'), attr)
+    return False
 
 
 def cited_paths():
     """(file, line, token) of every path-like citation in code and docs."""
-    basenames = set()
-    for root, _dirs, files in os.walk(ROOT):
-        if '.git' not in root and '.venv' not in root:
-            basenames.update(files)
     for path in _documents():
         text = open(path, encoding='utf-8', errors='replace').read()
         for match in TOKEN.finditer(text):
@@ -178,22 +241,37 @@ def cited_paths():
             if ('/' in token and first not in FOLDERS) or re.search(r'[<>{}*$]|\bNAME\b',
                                                                      token):
                 continue
-            yield path, text.count('\n', 0, match.start()) + 1, token, basenames
+            yield path, text.count('\n', 0, match.start()) + 1, token
 
 
 def test_every_path_cited_in_code_and_docs_exists():
+    files = tracked()
     missing = [f'{os.path.relpath(p, ROOT)}:{line}: {token}'
-               for p, line, token, names in cited_paths() if not _resolves(token, p, names)]
+               for p, line, token in cited_paths() if not _resolves(token, p, files)]
     assert missing == []
 
 
-@pytest.mark.parametrize('name', ['DESIGN.md', 'MEASURED.md'])
+@pytest.mark.parametrize('name', OUTSIDE)
 def test_no_citation_of_a_page_outside_the_repository(name):
     """The project's design and measurement notes live outside the repository: code and
     docs name the fact, or a path of the repository, instead."""
-    cited = [f'{os.path.relpath(p, ROOT)}:{line}' for p, line, token, _ in cited_paths()
-             if token.endswith(name)]
+    cited = [os.path.relpath(p, ROOT) for p in _documents()
+             if name in open(p, encoding='utf-8', errors='replace').read()]
     assert cited == []
+
+
+def test_the_path_check_catches_what_it_is_for():
+    """A stale citation of each form fails the check; the live ones pass."""
+    files = tracked()
+    where = os.path.join(ROOT, 'README.md')
+    for stale in ('hapticsub_ros/session.py', 'hapticsub_ros.session', 'docs/nope.md',
+                  'core/springs.no_such_kernel', 'hapticsub_ros.core.mesh.no_such_function',
+                  'test/test_layout.py::test_no_such_test', 'calibration_job.py'):
+        assert not _resolves(stale, where, files), stale
+    for live in ('hapticsub_ros/recording/session.py', 'hapticsub_ros.core.mesh.icosphere',
+                 'core/springs.spring_terms', 'test/test_layout.py::test_no_import_cycle',
+                 'numpy_baseline.py', 'hapticsub_ros/msg/HapticFrame'):
+        assert _resolves(live, where, files), live
 
 
 def test_the_public_api_keeps_its_names_and_signatures():
