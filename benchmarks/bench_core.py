@@ -166,6 +166,54 @@ def bench_events(quick):
     return rows
 
 
+def bench_serial_cg(quick):
+    """Issue 16's baseline: the full-mesh implicit step (nothing asleep) against a plain
+    serial numba CG of the same step (serial_cg.py) and a tight solve of the same steps,
+    all three on the same poke.
+
+    Returns rows (nodes, edges, (ours median us, CG its), (plain us, its), ours' and the
+    plain step's largest reaction difference to the tight solve, relative)."""
+    from serial_cg import SerialCG
+    rows = []
+    for sub in ((3, 4, 5) if quick else (3, 4, 5, 6)):
+        base = sphere(sub)
+        n = base.n_nodes
+        target = base.node_rest[0] * 0.98
+        start = base.node_rest[0].copy()
+        ours = Stepper(base.copy(), 1e-3, method='implicit')
+        plain = SerialCG(base.copy(), 1e-3)
+        tight = Stepper(base.copy(), 1e-3, method='implicit', cg_tol=1e-13, cg_force_tol=1e-13,
+                        cg_max_iter=5000)
+        steppers = (ours, plain, tight)
+        # A poke at 5 Hz between rest and 2% of the radius: the state moves every step, so
+        # the solves have work to do (a held press converges in no iteration at all).
+        def goal(k):
+            return start + (target - start) * 0.5 * (1.0 - np.cos(2 * np.pi * 5e-3 * k))
+        for k in range(60):
+            for st in steppers:
+                st.step(0, goal(k))
+        reps = max(10, int((2000 if quick else 8000) / n))
+        times = {id(st): [] for st in steppers[:2]}
+        its = {id(st): [] for st in steppers[:2]}
+        error = [0.0, 0.0]
+        for k in range(60, 60 + reps):
+            forces = []
+            for st in steppers:
+                t0 = time.perf_counter_ns()
+                forces.append(st.step(0, goal(k)))
+                if st is not tight:
+                    times[id(st)].append((time.perf_counter_ns() - t0) / 1e3)
+                    its[id(st)].append(st.last_cg_iterations)
+            ref = np.linalg.norm(forces[2])
+            for k in (0, 1):
+                error[k] = max(error[k], float(np.linalg.norm(forces[k] - forces[2]) / ref))
+        rows.append((n, base.n_edges,
+                     (float(np.median(times[id(ours)])), float(np.median(its[id(ours)]))),
+                     (float(np.median(times[id(plain)])), float(np.median(its[id(plain)]))),
+                     error[0], error[1]))
+    return rows
+
+
 def bandwidth_gbs():
     """Measured copy bandwidth [GB/s] (bytes read + written) of 256 MB arrays."""
     src = np.ones(32_000_000)
@@ -186,6 +234,25 @@ def bytes_per_step(method, n, e, substeps, cg_its):
     if method == 'symplectic':
         return substeps * (n * 120 + e * 24)
     return n * 11 * 24 + e * 64 + cg_its * (e * 48 + n * 7 * 24) + n * 2 * 5 * 24
+
+
+def serial_section(rows):
+    """scaling.md's section of `bench_serial_cg`'s rows."""
+    out = ['', '## Full-mesh implicit step against a plain serial numba CG (issue 16)', '',
+           'Every node stepped, one thread, an icosphere poked at 5 Hz between rest and 2% '
+           'of the radius (timed while it moves). '
+           '"Plain" = `benchmarks/serial_cg.py`: CG from zero each step, no preconditioner, '
+           'the edge geometry recomputed in every product; the same system and stopping '
+           'rule. Reaction error: the largest difference over the timed steps to a tight '
+           'solve of the same steps (CG to 1e-13), relative. Target of issue 16: 10242 '
+           'nodes <= 300 us, 40962 <= 1.5 ms, 2562 <= 80 us, both cores allowed, error '
+           '<= 1e-6.', '',
+           '| nodes | edges | ours us (CG its) | plain us (CG its) | ours vs plain | '
+           'reaction error, ours | reaction error, plain |', '| --- ' * 7 + '|']
+    for n, e, (us, its), (pus, pits), err, perr in rows:
+        out.append(f'| {n} | {e} | {us:.0f} ({its:.0f}) | {pus:.0f} ({pits:.0f}) | '
+                   f'{pus / us:.1f}x | {err:.1e} | {perr:.1e} |')
+    return out
 
 
 def report(quick):
@@ -238,6 +305,7 @@ def report(quick):
                 'set (24-240 B a node) sits in L2, and the cost is per-edge arithmetic and '
                 'scattered loads, as for the plain versions (numpy_baseline.py). What '
                 'beats that here is doing less: sleeping nodes at rest (core.md).']
+    scaling += serial_section(bench_serial_cg(quick))
     for n, e, r, nps, npi, auto, n_sub in rows:
         diff = np.linalg.norm(r['implicit_sleep_force'] - r['implicit_force']) / \
             np.linalg.norm(r['implicit_force'])
