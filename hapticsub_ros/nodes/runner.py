@@ -63,7 +63,7 @@ def run(node_factory, *, name, doc, args=None):
     interrupts = _Interrupts()
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, interrupts)
-    started = _init(name, argv)
+    started = _init(name, argv, interrupts)
     if started is not True:
         return started
     import rclpy
@@ -73,7 +73,7 @@ def run(node_factory, *, name, doc, args=None):
     return _spin(node_factory, name, argv, interrupts)
 
 
-def _init(name, argv):
+def _init(name, argv, interrupts):
     """rclpy.init: True once it ran, else the exit code (0 after a Ctrl-C, 1 for bad
     --ros-args, said in one line)."""
     try:
@@ -86,6 +86,12 @@ def _init(name, argv):
     except KeyboardInterrupt:  # Ctrl-C before anything started: nothing to clean up
         return 0
     except Exception as exc:  # noqa: BLE001 - rclpy's RCLError: bad --ros-args
+        if interrupts.count:
+            # A Ctrl-C inside the import of rclpy's C extension comes out as the ImportError
+            # rclpy wraps every failed load in (seen once under load, CI): an interrupted
+            # start-up, not a crash.
+            print(f'{name}: interrupted during start-up', file=sys.stderr)
+            return 0
         if wants_debug(argv) or type(exc).__name__ != 'RCLError':
             raise
         print(f'{name}: {exc}'.split(', at ')[0], file=sys.stderr)
