@@ -19,6 +19,19 @@ import numpy as np
 JIT = dict(cache=True, nogil=True, fastmath=False, error_model='numpy')
 
 
+@nb.njit(inline='always', **JIT)
+def _edge(pos, rest_len, km, i, j):
+    """Edge ij recomputed from scratch: (d0, d1, d2, c, a, g), d = x_j - x_i, the force
+    coefficient c = Km (l - r) / l, the clamped transverse stiffness a = max(c, 0) and
+    g = Km r / l^3; zero length: all zero."""
+    d0, d1, d2 = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1], pos[j, 2] - pos[i, 2]
+    length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    if length <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    c = km * (length - rest_len) / length
+    return d0, d1, d2, c, max(c, 0.0), km * rest_len / (length * length * length)
+
+
 @nb.njit(**JIT)
 def _force_and_kv(pos, vel, rest, kh, damping, edges, rest_len, km, force, kv):
     """force = f(x, v) (home, mesh springs, damping), kv = K v (clamped K, as the step)."""
@@ -29,13 +42,7 @@ def _force_and_kv(pos, vel, rest, kh, damping, edges, rest_len, km, force, kv):
             kv[i, c] = kh[i] * vel[i, c]
     for e in range(edges.shape[0]):
         i, j = edges[e, 0], edges[e, 1]
-        d0, d1, d2 = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1], pos[j, 2] - pos[i, 2]
-        length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if length <= 0.0:
-            continue
-        c = km[e] * (length - rest_len[e]) / length
-        a = max(c, 0.0)
-        g = km[e] * rest_len[e] / (length * length * length)
+        d0, d1, d2, c, a, g = _edge(pos, rest_len[e], km[e], i, j)
         w0, w1, w2 = vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], vel[i, 2] - vel[j, 2]
         s = g * (d0 * w0 + d1 * w1 + d2 * w2)
         for k, dk, wk in ((0, d0, w0), (1, d1, w1), (2, d2, w2)):
@@ -56,12 +63,7 @@ def _apply(p, pos, mass, kh, damping, edges, rest_len, km, h, contact, out):
             out[i, c] = (mass[i] + h * damping[i] + h2 * kh[i]) * p[i, c]
     for e in range(edges.shape[0]):
         i, j = edges[e, 0], edges[e, 1]
-        d0, d1, d2 = pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1], pos[j, 2] - pos[i, 2]
-        length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        if length <= 0.0:
-            continue
-        a = max(km[e] * (length - rest_len[e]) / length, 0.0)
-        g = km[e] * rest_len[e] / (length * length * length)
+        d0, d1, d2, _c, a, g = _edge(pos, rest_len[e], km[e], i, j)
         w0, w1, w2 = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
         s = g * (d0 * w0 + d1 * w1 + d2 * w2)
         for k, dk, wk in ((0, d0, w0), (1, d1, w1), (2, d2, w2)):

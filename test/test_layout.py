@@ -6,6 +6,7 @@ may import its own layer and the layers below it; recording and calibration, sid
 import neither each other nor anything above. Only nodes/ and tools/ touch rclpy.
 """
 import ast
+import functools
 import os
 import re
 
@@ -155,8 +156,9 @@ INTERFACE = re.compile(r'^\w+/(msg|srv|action)/\w+$')
 OUTSIDE = ('DESIGN.md', 'MEASURED.md')   # the project's notes outside the repository
 
 
+@functools.lru_cache(maxsize=None)
 def tracked():
-    """The repository's files (relative paths) as a clean clone has them."""
+    """The repository's files and folders (relative paths) as a clean clone has them."""
     import subprocess
     try:
         out = subprocess.run(['git', 'ls-files'], cwd=ROOT, capture_output=True, text=True,
@@ -164,9 +166,12 @@ def tracked():
     except (OSError, subprocess.CalledProcessError):   # not a git checkout: every file
         out = [os.path.relpath(os.path.join(r, f), ROOT) for r, _d, fs in os.walk(ROOT)
                if '.git' not in r and '.venv' not in r for f in fs]
-    files = set(out)
-    return files | {os.path.dirname(f) for f in files} | {
-        d for f in files for d in _parents(f)}
+    return frozenset(out) | {d for f in out for d in _parents(f)}
+
+
+@functools.lru_cache(maxsize=None)
+def _basenames(files):
+    return frozenset(os.path.basename(f) for f in files)
 
 
 def _parents(path):
@@ -205,7 +210,6 @@ def _defines(module_path, name):
 
 def _resolves(token, where, files):
     token, _, test = token.partition('::')
-    basenames = {os.path.basename(f) for f in files}
     if token.startswith('hapticsub_ros.'):
         parts = token.split('.')
         for k in range(len(parts), 0, -1):   # the longest prefix that is a module
@@ -217,7 +221,7 @@ def _resolves(token, where, files):
                         os.path.join(ROOT, candidate), rest[0])
         return False
     if '/' not in token:
-        return token in basenames or token in GENERATED
+        return token in _basenames(files) or token in GENERATED
     if INTERFACE.match(token):
         return True
     here = os.path.relpath(os.path.dirname(where), ROOT)
