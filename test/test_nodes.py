@@ -35,9 +35,13 @@ class Listener:
         # nothing while the test does other work.
         qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                          history=HistoryPolicy.KEEP_LAST, depth=5000)
-        self.node.create_subscription(PoseStamped, 'stylus/pose', self._pose, qos)
-        self.node.create_subscription(WrenchStamped, 'tissue/wrench', self._wrench, qos)
-        self.node.create_subscription(WrenchStamped, 'stylus/force_command', self._command, qos)
+        self.subs = {
+            'stylus/pose': self.node.create_subscription(
+                PoseStamped, 'stylus/pose', self._pose, qos),
+            'tissue/wrench': self.node.create_subscription(
+                WrenchStamped, 'tissue/wrench', self._wrench, qos),
+            'stylus/force_command': self.node.create_subscription(
+                WrenchStamped, 'stylus/force_command', self._command, qos)}
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
 
@@ -64,6 +68,13 @@ class Listener:
                 self.executor.spin_once(timeout_sec=0.0)
             if time.monotonic() >= deadline:
                 return
+
+    def wait_matched(self, topic, timeout_s=60.0):
+        """Wait until this listener's own subscription has matched a publisher: a driver's
+        wait_subscribers counts matches from the publisher's side only, and the two sides of
+        one match can be seconds apart on a loaded host."""
+        assert self.spin_until(lambda: self.subs[topic].get_publisher_count() > 0, timeout_s), \
+            f'no publisher matched {topic}'
 
     def spin_until(self, predicate, timeout_s):
         return wait_for(predicate, timeout_s=timeout_s, spin=lambda: self.spin())
@@ -102,6 +113,7 @@ def press_session(tmp_path_factory):
     # A deep pose queue: a loaded machine delays steps but loses no pose to the queue.
     sim = start(node('simulation', record_bag=str(bag), pose_queue_depth=5000))
     wait_ready(sim)
+    listener.wait_matched('tissue/wrench')
     drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.6, hold_s=0.4,
                      stats_file=str(folder / 'driver.json')))
     graph = {}
@@ -301,36 +313,49 @@ def test_two_pairs_in_different_namespaces_do_not_see_each_other(ros_context):
         procs.append(sim)
     for sim in procs:
         wait_ready(sim)
-    drivers = [start(node('device_driver', wait_subscribers=2, ramp_s=0.4, hold_s=0.2)
+    left.wait_matched('tissue/wrench')
+    right.wait_matched('tissue/wrench')
+    # The drivers hold the press until both listeners have what they need: a driver counts
+    # the simulation's and the listener's pose subscriptions before it starts, but the
+    # listener's own match of the simulation's wrench publisher (or of the driver's pose
+    # publisher) can lag by seconds on a loaded host, and a short script could end before it.
+    drivers = [start(node('device_driver', wait_subscribers=2, ramp_s=0.4, hold_s=120.0)
                      + ['-r', f'__ns:=/{ns}']) for ns in ('left', 'right')]
+
+    # stiff_muscle is far stiffer: a cross-talk would mix the two stiffnesses. Force over
+    # depth of the pose each wrench answers (the press is at the origin, along -z), so
+    # that a starved driver skipping part of its script changes nothing.
+    def pressed(listener):
+        depth = {(s, n): -p[2] for s, n, p in listener.poses}
+        return [np.linalg.norm(f) / depth[(s, n)] for s, n, f in listener.wrenches
+                if depth.get((s, n), 0.0) > 0.003]
+
     try:
-        def both_done():
+        def both_pressed():
             left.spin()
             right.spin()
-            return all(d.poll() is not None for d in drivers)
-        assert wait_for(both_done, timeout_s=60)
-        left.spin(0.2)
-        right.spin(0.2)
+            return min(len(pressed(left)), len(pressed(right))) >= 50 or any(
+                d.poll() is not None for d in drivers)
+        wait_for(both_pressed, timeout_s=90)
+        assert all(d.poll() is None for d in drivers)
     finally:
         codes = [stop(p)[0] for p in drivers + procs]
         left.close()
         right.close()
     assert codes == [0, 0, 0, 0]
-    # stiff_muscle is far stiffer: a cross-talk would mix the two stiffnesses. Force over
-    # depth of the pose each wrench answers (the press is at the origin, along -z), so
-    # that a starved driver skipping part of its script changes nothing.
-    def stiffness(listener):
-        depth = {(s, n): -p[2] for s, n, p in listener.poses}
-        return np.median([np.linalg.norm(f) / depth[(s, n)] for s, n, f in listener.wrenches
-                          if depth.get((s, n), 0.0) > 0.003])
-    assert stiffness(right) > 4 * stiffness(left) > 0
+    counts = {name: (len(lr.poses), len(lr.wrenches), len(pressed(lr)))
+              for name, lr in (('left', left), ('right', right))}
+    assert min(c[2] for c in counts.values()) >= 50, counts
+    assert np.median(pressed(right)) > 4 * np.median(pressed(left)) > 0, counts
     left_stamps = {(s, n) for s, n, _ in left.poses}
     right_stamps = {(s, n) for s, n, _ in right.poses}
     # The listeners may drop samples (best effort), but never see the other pair's stamps.
+    # Wrenches answering poses from before the listener's own pose match are not counted.
     for wrenches, own, other in ((left.wrenches, left_stamps, right_stamps),
                                  (right.wrenches, right_stamps, left_stamps)):
         stamps = [(s, n) for s, n, _ in wrenches]
         assert not any(st in other for st in stamps)
+        stamps = [st for st in stamps if st >= min(own)]
         assert sum(st in own for st in stamps) > 0.8 * len(stamps)
 
 
