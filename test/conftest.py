@@ -6,6 +6,7 @@ Child processes started by tests inherit both through os.environ.
 """
 import os
 import signal
+import subprocess
 import sys
 import time
 
@@ -32,6 +33,22 @@ os.environ.pop('ROS_STATIC_PEERS', None)
 # Restore Python's handler here, so that children start with the default disposition.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def clean_fastdds_shm():
+    """Remove Fast DDS shared-memory files that no live process holds (`fastdds shm clean`,
+    the vendor's tool, which checks each file's lock): killed nodes leave theirs in
+    /dev/shm, and the kill tests kill 100 peers a session. Best effort."""
+    tool = os.path.join(os.path.dirname(sys.executable), 'fastdds')
+    if os.path.exists(tool):
+        subprocess.run([tool, 'shm', 'clean'], capture_output=True, timeout=60, check=False)
+
+
+@pytest.fixture(scope='session', autouse=True)
+def _fastdds_shm_clean():
+    clean_fastdds_shm()
+    yield
+    clean_fastdds_shm()
 
 
 try:

@@ -21,10 +21,15 @@ def main():
                                 qos_profile_sensor_data)
     out = convert.ModelBytes()
 
+    first = [True]
+
     def on_pose(data):
         parsed = convert.read_pose(data)
         if parsed is None:
             return
+        if first[0]:  # for the test's diagnosis of a peer that never answered
+            first[0] = False
+            print('pose', flush=True)
         sec, nanosec, (x, y, z) = parsed
         model = ContactModel(sec * 1_000_000_000 + nanosec, (x, y, z), (0.0, 0.0, 1.0),
                              (x, y, z + 0.01), (0.0, 0.0, 1.0), 0.0)

@@ -82,6 +82,22 @@ def _peer(env):
     return p
 
 
+def _got_a_pose(peer):
+    """Whether a peer that never answered got a pose (its 'pose' line): tells a driver that
+    no longer reaches new peers from one that no longer hears them."""
+    import select
+    ready, _, _ = select.select([peer.stdout], [], [], 0.5)
+    return bool(ready) and 'pose' in os.read(peer.stdout.fileno(), 4096).decode()
+
+
+def _tail(errfile, chars=3000):
+    """The last `chars` characters (None: all) a process wrote to `errfile`."""
+    errfile.flush()
+    with open(errfile.name) as f:
+        text = f.read()
+    return text if chars is None else text[-chars:]
+
+
 def _answered(log, within_s):
     """True once the force log shows the peer's 1 N rendered, within `within_s`."""
     deadline = time.monotonic() + within_s
@@ -108,25 +124,58 @@ def _left_force(log, killed, bound):
     return ((zero['t'][0] - killed) * 1e-6 if len(zero) else None,)
 
 
+class _Driver:
+    """The device driver of the kill test, restartable: a driver that no fresh peer reaches
+    any more is replaced by a new process (see the test)."""
+
+    def __init__(self, folder, env, timeout_s, ramp_s):
+        self.folder, self.env, self.params = folder, env, dict(
+            scene="''", trajectory='press', depth=0.0, ramp_s=0.01, hold_s=100000.0,
+            wait_subscribers=0, wait_timeout_s=0.0, wrench_timeout_s=timeout_s,
+            ramp_down_s=ramp_s, passivity=False)
+        self.starts, self.errs = 0, []
+        self._start()
+
+    def _start(self):
+        self.starts += 1
+        self.log = self.folder / f'force{self.starts}.bin'
+        # The driver's output goes to a file: a pipe nobody reads during the kills fills up
+        # (Fast DDS reports every dead peer) and would block the driver on a write.
+        self.errfile = open(self.folder / f'driver{self.starts}.err', 'w+')
+        self.proc = subprocess.Popen(node('device_driver', force_log=str(self.log),
+                                          **self.params),
+                                     stdout=self.errfile, stderr=self.errfile, text=True,
+                                     env=self.env)
+
+    def stop(self):
+        """End the driver (SIGINT) and return its exit code; its output joins `errs`."""
+        code, _out, _err = stop(self.proc, timeout_s=60.0)
+        self.errs.append(_tail(self.errfile, None))
+        self.errfile.close()
+        return code
+
+    def restart(self):
+        code = self.stop()
+        assert code == 0, self.errs[-1][-3000:]
+        self._start()
+
+
 @pytest.mark.dds
 def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(tmp_path):
     """SIGKILL of the driver's peer 100 times, while it renders 1 N: each time the force at
     the hand reaches zero within wrench_timeout_s + ramp_down_s + 50 ms and stays there,
     although the driver's ROS process can stall inside Fast DDS after a kill (it reports
-    that; the force loop runs in its own process)."""
+    that; the force loop runs in its own process).
+
+    Fast DDS 2.14's shared-memory transport (forced on by the LOCALHOST discovery range) can
+    leave a process that saw a peer killed deaf to every later peer (eProsima/Fast-DDS#5469;
+    once in a loaded CI run, after kill 90). The force stays zero then (checked); a driver
+    that three fresh peers in a row never answered is restarted, at most twice."""
     timeout_s, ramp_s, kills = 0.05, 0.1, 100
     # A fresh domain: none of the earlier tests' dead peers in it.
     env = dict(os.environ, ROS_DOMAIN_ID=str(int(os.environ['ROS_DOMAIN_ID']) + 130))
-    log = tmp_path / 'force.bin'
-    # The driver's output goes to a file: a pipe nobody reads during the kills fills up
-    # (Fast DDS reports every dead peer) and would block the driver on a write.
-    errfile = open(tmp_path / 'driver.err', 'w+')
-    drv = subprocess.Popen(
-        node('device_driver', scene="''", trajectory='press', depth=0.0, ramp_s=0.01,
-             hold_s=100000.0, wait_subscribers=0, wait_timeout_s=0.0,
-             wrench_timeout_s=timeout_s, ramp_down_s=ramp_s, force_log=str(log),
-             passivity=False), stdout=errfile, stderr=errfile, text=True, env=env)
-    late, silent = [], []
+    drv = _Driver(tmp_path, env, timeout_s, ramp_s)
+    late, silent, streak = [], [], 0
     current = following = None
     try:
         current = _peer(env)
@@ -135,38 +184,44 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
             current.stdin.write('go\n')
             current.stdin.flush()
             following = _peer(env)          # ready (rclpy up), silent until told
-            if not _answered(log, 20.0):
+            if not _answered(drv.log, 20.0):
                 # Under load the driver's ROS side can stay blocked in Fast DDS for long
                 # after a kill (the force is zero meanwhile: checked below); this peer never
                 # got a pose. Not a kill of a rendering peer: replace it and go on.
-                silent.append(k)
-                assert len(silent) <= 10, f'peers never answered before kills {silent}'
+                silent.append((k, _got_a_pose(current)))
+                assert len(silent) <= 10, (
+                    f'peers never answered before kills (kill, whether the peer got a pose) '
+                    f'{silent}; the driver said: {_tail(drv.errfile)}')
                 current.kill()
                 current.wait(10)
                 current = following
-                rec = read_log(log)
-                assert np.all(rec['v'][-1000:, 5] == 0.0)
+                assert np.all(read_log(drv.log)['v'][-1000:, 5] == 0.0)
+                streak += 1
+                if streak == 3:
+                    assert drv.starts <= 2, f'restarted drivers went deaf too: {silent}'
+                    drv.restart()
+                    streak = 0
                 continue
+            streak = 0
             killed = time.time_ns()
             current.send_signal(signal.SIGKILL)
             current.wait(10)
             current = following
-            left = _left_force(log, killed, killed + int((timeout_s + ramp_s + 0.05) * 1e9))
+            bound = killed + int((timeout_s + ramp_s + 0.05) * 1e9)
+            left = _left_force(drv.log, killed, bound)
             if left is not None:
                 late.append((k, left[0]))
             k += 1
         assert not late, f'{len(late)} of {kills} kills left force on the hand: {late[:10]}'
-        assert drv.poll() is None
+        assert drv.proc.poll() is None
     finally:
         for p in {current, following} - {None}:
             if p.poll() is None:
                 p.kill()
                 p.wait(10)
-        code, _out, _err = stop(drv, timeout_s=60.0)
-        errfile.seek(0)
-        err = errfile.read()
-        errfile.close()
-    assert code == 0, err[-3000:]
-    stalls = err.count('the ROS loop stalled for')
+        code = drv.stop()
+    assert code == 0, drv.errs[-1][-3000:]
+    stalls = sum(err.count('the ROS loop stalled for') for err in drv.errs)
     print(f'{kills} kills, the ROS process stalled {stalls} times (the force never waited); '
-          f'{len(silent)} peers replaced before they answered')
+          f'{len(silent)} peers replaced before they answered (kill, got a pose): {silent}; '
+          f'{drv.starts - 1} driver restarts')
