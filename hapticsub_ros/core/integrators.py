@@ -19,10 +19,14 @@ import numba as nb
 import numpy as np
 
 from hapticsub_ros.core.errors import InputError
+from hapticsub_ros.core.fullstep import FullStep, full_step_threads
 from hapticsub_ros.core.springs import JIT, add_pair, edge_delta, incidence_csr, \
     node_spring_force, spring_pull, spring_terms, stiffness_block
 
 METHODS = ('symplectic', 'implicit', 'auto')
+# Smallest mesh stepped by the whole-mesh implicit path (below it the active-set kernel is
+# as fast: benchmarks/bench_core.py).
+FULL_MIN_NODES = 0
 
 
 @nb.njit(**JIT)
@@ -376,6 +380,10 @@ class Stepper:
             self._mark = np.zeros(n, dtype=np.int64)
             self._gen = 0
             self._old = np.zeros(n, dtype=np.int32)
+        # The whole-mesh implicit path (fullstep.py), built on its first use: taken
+        # whenever every node is in the step and the mesh has at least this many nodes.
+        self.full_min_nodes = FULL_MIN_NODES
+        self._full = None
         if self.method == 'implicit':
             self._a = np.zeros(e)
             self._g = np.zeros(e)
@@ -426,6 +434,8 @@ class Stepper:
                              self.h, self.substeps, contact, start, target, self._force,
                              self._nodes, self.n_active, self._elist, self.n_active_edges,
                              self.damped)
+        elif self.n_active == m.n_nodes and m.n_nodes >= self.full_min_nodes:
+            self.last_cg_iterations = self._full_step(contact, target)
         else:
             dv, res, z, p, q, diag = self._vecs
             self.last_cg_iterations = implicit_step(
@@ -437,6 +447,18 @@ class Stepper:
         if contact < 0:
             return np.zeros(3)
         return self.reaction(contact)
+
+    def _full_step(self, contact, target):
+        """The implicit step on every node, node-parallel (`fullstep.FullStep`)."""
+        if self._full is None:
+            self._full = FullStep(self.mesh)
+        threads = nb.get_num_threads()
+        nb.set_num_threads(full_step_threads(self.mesh.n_nodes))
+        try:
+            return self._full.step(self.mesh, self.h, contact, target, self.cg_tol,
+                                   self.cg_force_tol, self.cg_max_iter, self._vecs[0])
+        finally:
+            nb.set_num_threads(threads)
 
     def reaction(self, contact):
         """Sum of all spring forces on node `contact` in the current state [N]."""
