@@ -166,52 +166,86 @@ def bench_events(quick):
     return rows
 
 
-def bench_serial_cg(quick):
-    """Issue 16's baseline: the full-mesh implicit step (nothing asleep) against a plain
-    serial numba CG of the same step (serial_cg.py) and a tight solve of the same steps,
-    all three on the same poke.
+def _poke_goal(mesh):
+    """A poke of node 0 at 5 Hz between rest and 2% of the radius: the state moves every
+    step, so the solves have work to do (a held press converges in no iteration at all)."""
+    start = mesh.node_rest[0].copy()
+    target = start * 0.98
 
-    Returns rows (nodes, edges, (ours median us, CG its), (plain us, its), ours' and the
-    plain step's largest reaction difference to the tight solve, relative)."""
+    def goal(k):
+        return start + (target - start) * 0.5 * (1.0 - np.cos(2 * np.pi * 5e-3 * k))
+    return goal
+
+
+def _serial_steppers(base):
+    """Issue 16's contenders on copies of one mesh, each a (label, stepper, threads):
+    the whole-mesh path on 2 threads and on 1, the active-set kernel, the plain serial CG,
+    and last a tight solve (the kernel, CG to 1e-13)."""
     from serial_cg import SerialCG
+    full2 = Stepper(base.copy(), 1e-3, method='implicit')
+    full1 = Stepper(base.copy(), 1e-3, method='implicit')
+    for st in (full2, full1):
+        st.full_min_nodes = st.full_min_threads = 0
+    kernel = Stepper(base.copy(), 1e-3, method='implicit')
+    tight = Stepper(base.copy(), 1e-3, method='implicit', cg_tol=1e-13, cg_force_tol=1e-13,
+                    cg_max_iter=5000)
+    for st in (kernel, tight):
+        st.full_min_nodes = 2 ** 62
+    return [('full2', full2, 2), ('full1', full1, 1), ('kernel', kernel, 1),
+            ('plain', SerialCG(base.copy(), 1e-3), 1), ('tight', tight, 1)]
+
+
+def bench_serial_cg(quick):
+    """Issue 16: the full-mesh implicit step (nothing asleep) on its whole-mesh path with 2
+    and 1 numba threads, the active-set kernel, and a plain serial numba CG of the same step
+    (serial_cg.py), against a tight solve of the same steps, all on the same poke,
+    interleaved step by step.
+
+    Returns rows (nodes, edges, {label: (median us, mean CG its)}, {label: largest reaction
+    difference to the tight solve, relative to the peak}, gather floor us)."""
+    import numba as nb
+    threads = nb.get_num_threads()
     rows = []
     for sub in ((3, 4, 5) if quick else (3, 4, 5, 6)):
         base = sphere(sub)
-        n = base.n_nodes
-        target = base.node_rest[0] * 0.98
-        start = base.node_rest[0].copy()
-        ours = Stepper(base.copy(), 1e-3, method='implicit')
-        plain = SerialCG(base.copy(), 1e-3)
-        tight = Stepper(base.copy(), 1e-3, method='implicit', cg_tol=1e-13, cg_force_tol=1e-13,
-                        cg_max_iter=5000)
-        steppers = (ours, plain, tight)
-        # A poke at 5 Hz between rest and 2% of the radius: the state moves every step, so
-        # the solves have work to do (a held press converges in no iteration at all).
-        def goal(k):
-            return start + (target - start) * 0.5 * (1.0 - np.cos(2 * np.pi * 5e-3 * k))
-        for k in range(60):
-            for st in steppers:
-                st.step(0, goal(k))
-        reps = max(10, int((2000 if quick else 8000) / n))
-        times = {id(st): [] for st in steppers[:2]}
-        its = {id(st): [] for st in steppers[:2]}
-        error = [0.0, 0.0]
-        for k in range(60, 60 + reps):
-            forces = []
-            for st in steppers:
+        goal = _poke_goal(base)
+        steppers = _serial_steppers(base)
+        reps = max(10, int((2000 if quick else 8000) / base.n_nodes * 4))
+        times = {label: [] for label, _, _ in steppers}
+        its = {label: [] for label, _, _ in steppers}
+        diff = {label: 0.0 for label, _, _ in steppers}
+        peak = 0.0
+        for k in range(60 + reps):
+            forces = {}
+            for label, st, n_threads in steppers:
+                nb.set_num_threads(min(n_threads, threads))
                 t0 = time.perf_counter_ns()
-                forces.append(st.step(0, goal(k)))
-                if st is not tight:
-                    times[id(st)].append((time.perf_counter_ns() - t0) / 1e3)
-                    its[id(st)].append(st.last_cg_iterations)
-            ref = np.linalg.norm(forces[2])
-            for k in (0, 1):
-                error[k] = max(error[k], float(np.linalg.norm(forces[k] - forces[2]) / ref))
-        rows.append((n, base.n_edges,
-                     (float(np.median(times[id(ours)])), float(np.median(its[id(ours)]))),
-                     (float(np.median(times[id(plain)])), float(np.median(its[id(plain)]))),
-                     error[0], error[1]))
+                forces[label] = st.step(0, goal(k))
+                times[label].append((time.perf_counter_ns() - t0) / 1e3)
+                its[label].append(st.last_cg_iterations)
+            nb.set_num_threads(threads)
+            if k < 60:
+                continue
+            peak = max(peak, float(np.linalg.norm(forces['tight'])))
+            for label in forces:
+                diff[label] = max(diff[label],
+                                  float(np.linalg.norm(forces[label] - forces['tight'])))
+        stats = {label: (float(np.median(times[label][60:])), float(np.mean(its[label][60:])))
+                 for label in times}
+        rows.append((base.n_nodes, base.n_edges, stats,
+                     {label: d / peak for label, d in diff.items()}, _gather_floor(base)))
     return rows
+
+
+def _gather_floor(mesh):
+    """One thread summing one neighbour value per half-edge [us]: what any gathered
+    product pays before its arithmetic (a floor, not a bound)."""
+    from hapticsub_ros.core.fullstep import HalfEdges, gather_sum
+    half = HalfEdges(mesh.n_nodes, mesh.edge_nodes)
+    x = np.random.default_rng(0).random(mesh.n_nodes)
+    out = np.zeros(mesh.n_nodes)
+    gather_sum(x, half.ptr, half.nbr, out)
+    return timed(lambda: gather_sum(x, half.ptr, half.nbr, out), 200)[0]
 
 
 def bandwidth_gbs():
@@ -238,24 +272,46 @@ def bytes_per_step(method, n, e, substeps, cg_its):
 
 def serial_section(rows):
     """scaling.md's section of `bench_serial_cg`'s rows."""
-    out = ['', '## Full-mesh implicit step against a plain serial numba CG (issue 16)', '',
-           'Every node stepped, one thread, an icosphere poked at 5 Hz between rest and 2% '
-           'of the radius (timed while it moves). '
-           '"Plain" = `benchmarks/serial_cg.py`: CG from zero each step, no preconditioner, '
-           'the edge geometry recomputed in every product; the same system and stopping '
-           'rule. Reaction error: the largest difference over the timed steps to a tight '
-           'solve of the same steps (CG to 1e-13), relative. Target of issue 16: 10242 '
-           'nodes <= 300 us, 40962 <= 1.5 ms, 2562 <= 80 us, both cores allowed, error '
-           '<= 1e-6.', '',
-           '| nodes | edges | ours us (CG its) | plain us (CG its) | ours vs plain | '
-           'reaction error, ours | reaction error, plain |', '| --- ' * 7 + '|']
-    for n, e, (us, its), (pus, pits), err, perr in rows:
-        out.append(f'| {n} | {e} | {us:.0f} ({its:.0f}) | {pus:.0f} ({pits:.0f}) | '
-                   f'{pus / us:.1f}x | {err:.1e} | {perr:.1e} |')
+    out = ['', '## Full-mesh implicit step: threads, paths, and a plain serial numba CG '
+           '(issue 16)', '',
+           'Every node stepped, an icosphere poked at 5 Hz between rest and 2% of the radius '
+           '(timed while it moves), all contenders interleaved step by step on the same '
+           'poke. "Whole-mesh path" = `core/fullstep.py` (node-parallel gathers, what '
+           '`Stepper` takes from 2000 nodes on when numba has 2 threads); "kernel" = the '
+           'active-set kernel `integrators.implicit_step` on one thread; "plain" = '
+           '`benchmarks/serial_cg.py`: CG from zero each step, no preconditioner, the edge '
+           'geometry recomputed in every product. Error: the largest reaction difference '
+           'over the timed steps to a tight solve of the same steps (CG to 1e-13), '
+           'relative to the peak. "Gather floor": one thread summing one neighbour value '
+           'per half-edge, what a gathered product pays before any arithmetic. Target of '
+           'issue 16: 10242 nodes <= 300 us, 40962 <= 1.5 ms, 2562 <= 80 us, both cores '
+           'allowed, error <= 1e-6.', '',
+           '| nodes | edges | whole-mesh, 2 threads us (CG its) | whole-mesh, 1 thread us | '
+           'kernel, 1 thread us | plain us (CG its) | best vs plain | error, 2 threads | '
+           'error, kernel | error, plain | gather floor us |', '| --- ' * 11 + '|']
+    for n, e, st, err, floor in rows:
+        best = min(st['full2'][0], st['kernel'][0])
+        out.append(f"| {n} | {e} | {st['full2'][0]:.0f} ({st['full2'][1]:.1f}) | "
+                   f"{st['full1'][0]:.0f} | {st['kernel'][0]:.0f} | {st['plain'][0]:.0f} "
+                   f"({st['plain'][1]:.1f}) | {st['plain'][0] / best:.1f}x | "
+                   f"{err['full2']:.1e} | {err['kernel']:.1e} | {err['plain']:.1e} | "
+                   f"{floor:.0f} |")
+    out += ['', 'Where the time goes: the step is neither memory- nor gather-bound (the gather '
+            'floor is a few percent of it, and renumbering the nodes by reverse Cuthill-McKee '
+            'changed nothing measurable). It is scalar arithmetic: some 40 flops per '
+            'half-edge in the assembly and 15 in each product, with one square root and one '
+            'division per edge on the shared divider, in loops that numba does not vectorise '
+            'because every neighbour is a gather. Two threads share the node loops without '
+            'atomics; what they gain varies from run to run with what else the host runs. '
+            'The remaining gap to issue 16\'s targets is vectorised edge arithmetic and '
+            'fewer CG iterations. Issue 16 stays open on it.']
     return out
 
 
 def report(quick):
+    import numba as nb
+    threads = nb.get_num_threads()
+    nb.set_num_threads(1)   # single thread everywhere but in serial_section
     lines = ['# Core benchmarks', '',
              f'Command: `.venv/bin/python benchmarks/bench_core.py{" --quick" if quick else ""}`',
              f'Machine: {machine()}. Single thread; median (p99) microseconds.', '']
@@ -305,7 +361,9 @@ def report(quick):
                 'set (24-240 B a node) sits in L2, and the cost is per-edge arithmetic and '
                 'scattered loads, as for the plain versions (numpy_baseline.py). What '
                 'beats that here is doing less: sleeping nodes at rest (core.md).']
+    nb.set_num_threads(threads)
     scaling += serial_section(bench_serial_cg(quick))
+    nb.set_num_threads(1)
     for n, e, r, nps, npi, auto, n_sub in rows:
         diff = np.linalg.norm(r['implicit_sleep_force'] - r['implicit_force']) / \
             np.linalg.norm(r['implicit_force'])

@@ -19,33 +19,34 @@ def poke(k, start, target):
     return start + (target - start) * 0.5 * (1.0 - np.cos(2 * np.pi * 5e-3 * k))
 
 
-def test_half_edges_pair_every_edge_with_both_its_ends():
+def test_half_edges_list_every_edge_from_both_its_ends():
     mesh = sphere(2)
     half = fullstep.HalfEdges(mesh.n_nodes, mesh.edge_nodes)
     assert half.n_slots == 2 * mesh.n_edges
     owner = np.repeat(np.arange(mesh.n_nodes), np.diff(half.ptr))
-    for e, (i, j) in enumerate(mesh.edge_nodes):
-        s0, s1 = half.slot[e]
-        assert (owner[s0], half.nbr[s0]) == (i, j)
-        assert (owner[s1], half.nbr[s1]) == (j, i)
-    assert sorted(half.slot.ravel()) == list(range(half.n_slots))
+    got = sorted(zip(owner.tolist(), half.nbr.tolist(), half.edge.tolist()))
+    want = sorted([(int(i), int(j), e) for e, (i, j) in enumerate(mesh.edge_nodes)] +
+                  [(int(j), int(i), e) for e, (i, j) in enumerate(mesh.edge_nodes)])
+    assert got == want
 
 
 def _gathered_operator(mesh, contact, rng):
-    """A = M + h D + h^2 K as the product pass applies it, column by column on random
-    vectors: returns (A x, A y, x, y) with the contact rows of x and y zeroed."""
+    """A = M + h D + h^2 K as the product pass applies it, on random vectors: returns
+    (A x, A y, x, y) with the contact rows of x and y zeroed."""
     fs = fullstep.FullStep(mesh)
-    h = 1e-3
-    fullstep._edge_terms(mesh.node_pos, mesh.edge_nodes, mesh.edge_rest_length, mesh.edge_km,
-                         h * h, fs.half.slot, fs.he_c, fs.he_a, fs.he_g, fs.he_d)
+    h, n = 1e-3, mesh.n_nodes
+    hf = fs.half
+    fullstep._assemble(mesh.node_pos, mesh.node_vel, mesh.node_rest, mesh.node_mass,
+                       mesh.node_kh, mesh.node_damping, mesh.edge_rest_length, mesh.edge_km,
+                       h, np.zeros((n, 3)), contact, hf.ptr, hf.nbr, hf.edge, fs.he_a,
+                       fs.he_g, fs.he_d, fs.res, fs.z, fs.p, fs.diag)
     out = []
-    vecs = [rng.normal(size=(mesh.n_nodes, 3)) for _ in range(2)]
+    vecs = [rng.normal(size=(n, 3)) for _ in range(2)]
     for x in vecs:
         x[contact] = 0.0
         q = np.zeros_like(x)
-        fullstep._product(x, np.zeros_like(x), 0.0, np.zeros_like(x), mesh.node_mass,
-                          mesh.node_kh, mesh.node_damping, h, contact, fs.half.ptr,
-                          fs.half.nbr, fs.he_a, fs.he_g, fs.he_d, q)
+        fullstep._product(x, mesh.node_mass, mesh.node_kh, mesh.node_damping, h, contact,
+                          hf.ptr, hf.nbr, fs.he_a, fs.he_g, fs.he_d, q)
         out.append(q)
     return out[0], out[1], vecs[0], vecs[1]
 
@@ -71,10 +72,11 @@ def test_the_whole_mesh_step_follows_the_active_set_kernel(threads):
     base = sphere(3)
     start, target = base.node_rest[0].copy(), base.node_rest[0] * 0.98
     full = Stepper(base.copy(), 1e-3, method='implicit')
+    full.full_min_nodes = full.full_min_threads = 0   # the whole-mesh path, always
     kernel = Stepper(base.copy(), 1e-3, method='implicit')
     kernel.full_min_nodes = base.n_nodes + 1   # the active-set kernel on every node
-    saved = fullstep.PARALLEL_MIN_NODES
-    fullstep.PARALLEL_MIN_NODES = 0 if threads > 1 else base.n_nodes + 1
+    saved = nb.get_num_threads()
+    nb.set_num_threads(threads)
     try:
         peak, worst, its = 0.0, 0.0, []
         for k in range(200):
@@ -84,7 +86,7 @@ def test_the_whole_mesh_step_follows_the_active_set_kernel(threads):
             peak = max(peak, np.linalg.norm(fb))
             worst = max(worst, np.linalg.norm(fa - fb))
     finally:
-        fullstep.PARALLEL_MIN_NODES = saved
+        nb.set_num_threads(saved)
     assert full._full is not None and kernel._full is None
     a, b = np.array(its).T
     assert np.mean(a == b) > 0.97 and np.abs(a - b).max() <= 1
@@ -99,6 +101,7 @@ def test_the_whole_mesh_path_hands_over_to_the_active_set_and_back():
     base = sphere(3)
     start, target = base.node_rest[0].copy(), base.node_rest[0] * 0.98
     sleepy = Stepper(base.copy(), 1e-3, method='implicit', active_tol=0.0)
+    sleepy.full_min_nodes = sleepy.full_min_threads = 0
     awake = Stepper(base.copy(), 1e-3, method='implicit')
     sizes = []
     for k in range(150):

@@ -19,14 +19,16 @@ import numba as nb
 import numpy as np
 
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.fullstep import FullStep, full_step_threads
+from hapticsub_ros.core.fullstep import FullStep
 from hapticsub_ros.core.springs import JIT, add_pair, edge_delta, incidence_csr, \
     node_spring_force, spring_pull, spring_terms, stiffness_block
 
 METHODS = ('symplectic', 'implicit', 'auto')
-# Smallest mesh stepped by the whole-mesh implicit path (below it the active-set kernel is
-# as fast: benchmarks/bench_core.py).
-FULL_MIN_NODES = 0
+# Smallest mesh stepped by the whole-mesh implicit path, which runs on numba's threads
+# (`numba.set_num_threads`, NUMBA_NUM_THREADS). On one thread it is no faster than the
+# active-set kernel and is not taken; below ~2000 nodes the threads' start and join eat what
+# they share (benchmarks/bench_core.py).
+FULL_MIN_NODES = 2000
 
 
 @nb.njit(**JIT)
@@ -383,6 +385,7 @@ class Stepper:
         # The whole-mesh implicit path (fullstep.py), built on its first use: taken
         # whenever every node is in the step and the mesh has at least this many nodes.
         self.full_min_nodes = FULL_MIN_NODES
+        self.full_min_threads = 2
         self._full = None
         if self.method == 'implicit':
             self._a = np.zeros(e)
@@ -434,7 +437,8 @@ class Stepper:
                              self.h, self.substeps, contact, start, target, self._force,
                              self._nodes, self.n_active, self._elist, self.n_active_edges,
                              self.damped)
-        elif self.n_active == m.n_nodes and m.n_nodes >= self.full_min_nodes:
+        elif self.n_active == m.n_nodes and m.n_nodes >= self.full_min_nodes and \
+                nb.get_num_threads() >= self.full_min_threads:
             self.last_cg_iterations = self._full_step(contact, target)
         else:
             dv, res, z, p, q, diag = self._vecs
@@ -452,13 +456,8 @@ class Stepper:
         """The implicit step on every node, node-parallel (`fullstep.FullStep`)."""
         if self._full is None:
             self._full = FullStep(self.mesh)
-        threads = nb.get_num_threads()
-        nb.set_num_threads(full_step_threads(self.mesh.n_nodes))
-        try:
-            return self._full.step(self.mesh, self.h, contact, target, self.cg_tol,
-                                   self.cg_force_tol, self.cg_max_iter, self._vecs[0])
-        finally:
-            nb.set_num_threads(threads)
+        return self._full.step(self.mesh, self.h, contact, target, self.cg_tol,
+                               self.cg_force_tol, self.cg_max_iter, self._vecs[0])
 
     def reaction(self, contact):
         """Sum of all spring forces on node `contact` in the current state [N]."""
