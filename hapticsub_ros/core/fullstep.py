@@ -43,6 +43,22 @@ class HalfEdges:
 
 
 @nb.njit(inline='always', **FAST)
+def _terms(pos, i, j, rest_len, km, h2):
+    """The half-edge i -> j: d = x_j - x_i, c = Km (1 - r/l), a = h^2 max(c, 0) and
+    g = h^2 Km r / l^3 (`springs.spring_terms`); a zero-length spring gets c = g = 0.
+    Branch-free: near rest the sign of c is noise, and a branch on it mispredicts."""
+    dx = pos[j, 0] - pos[i, 0]
+    dy = pos[j, 1] - pos[i, 1]
+    dz = pos[j, 2] - pos[i, 2]
+    l2 = dx * dx + dy * dy + dz * dz
+    live = 1.0 if l2 > 0.0 else 0.0
+    inv_l = 1.0 / np.sqrt(l2 + (1.0 - live))
+    ratio = rest_len * inv_l
+    c = live * km * (1.0 - ratio)
+    return dx, dy, dz, c, h2 * max(c, 0.0), live * h2 * km * ratio * inv_l * inv_l
+
+
+@nb.njit(inline='always', **FAST)
 def _block(a, g, d, k, wx, wy, wz):
     """K_e w for the half-edge k's block a I + g d d^T (a, g already times h^2)."""
     s = g[k] * (d[k, 0] * wx + d[k, 1] * wy + d[k, 2] * wz)
@@ -73,19 +89,7 @@ def _assemble(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, contact, p
         g0, g1, g2 = base, base, base
         for k in range(ptr[i], ptr[i + 1]):
             j = nbr[k]
-            e = edge[k]
-            dx = pos[j, 0] - pos[i, 0]
-            dy = pos[j, 1] - pos[i, 1]
-            dz = pos[j, 2] - pos[i, 2]
-            l2 = dx * dx + dy * dy + dz * dz
-            # Branch-free (the sign of c near rest is noise: a branch on it mispredicts
-            # half the time): a zero-length spring gets c = g = 0, as in spring_terms' users.
-            live = 1.0 if l2 > 0.0 else 0.0
-            inv_l = 1.0 / np.sqrt(l2 + (1.0 - live))
-            ratio = rest_len[e] * inv_l
-            c = live * km[e] * (1.0 - ratio)
-            g = live * h2 * km[e] * ratio * inv_l * inv_l
-            a = h2 * max(c, 0.0)
+            dx, dy, dz, c, a, g = _terms(pos, i, j, rest_len[edge[k]], km[edge[k]], h2)
             he_a[k] = a
             he_g[k] = g
             he_d[k, 0] = dx
