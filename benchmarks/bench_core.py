@@ -17,7 +17,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import emit, machine  # noqa: E402
 from numpy_baseline import implicit_step as np_implicit, symplectic_step as np_symplectic  # noqa
 
-from hapticsub_ros.core.integrators import Stepper, choose_method, stable_substeps  # noqa: E402
+from hapticsub_ros.core.integrators import FULL_MIN_NODES, Stepper, choose_method, stable_substeps  # noqa: E402,E501
 from hapticsub_ros.core.mesh import flat_patch, icosphere, make_mesh  # noqa: E402
 from hapticsub_ros.core.simulator import Simulator  # noqa: E402
 from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
@@ -195,11 +195,17 @@ def _serial_steppers(base):
             ('plain', SerialCG(base.copy(), 1e-3), 1), ('tight', tight, 1)]
 
 
+BLOCK = 100   # steps a contender of bench_serial_cg takes in a row
+
+
 def bench_serial_cg(quick):
     """Issue 16: the full-mesh implicit step (nothing asleep) on its whole-mesh path with 2
     and 1 numba threads, the active-set kernel, and a plain serial numba CG of the same step
-    (serial_cg.py), against a tight solve of the same steps, all on the same poke,
-    interleaved step by step.
+    (serial_cg.py), against a tight solve of the same steps, all on the same poke.
+
+    Each contender steps its own copy along the same goals, in blocks of BLOCK steps taken in
+    turn (so that host noise falls on all alike), its thread count set once a block: a
+    thread count changed before every step costs the 2-thread path its worker's wake-up.
 
     Returns rows (nodes, edges, {label: (median us, mean CG its)}, {label: largest reaction
     difference to the tight solve, relative to the peak}, gather floor us)."""
@@ -210,30 +216,26 @@ def bench_serial_cg(quick):
         base = sphere(sub)
         goal = _poke_goal(base)
         steppers = _serial_steppers(base)
-        reps = max(10, int((2000 if quick else 8000) / base.n_nodes * 4))
+        blocks = max(2, int((2000 if quick else 8000) / base.n_nodes * 4) // BLOCK)
         times = {label: [] for label, _, _ in steppers}
         its = {label: [] for label, _, _ in steppers}
-        diff = {label: 0.0 for label, _, _ in steppers}
-        peak = 0.0
-        for k in range(60 + reps):
-            forces = {}
+        forces = {label: [] for label, _, _ in steppers}
+        for block in range(1 + blocks):            # the first block untimed
             for label, st, n_threads in steppers:
                 nb.set_num_threads(min(n_threads, threads))
-                t0 = time.perf_counter_ns()
-                forces[label] = st.step(0, goal(k))
-                times[label].append((time.perf_counter_ns() - t0) / 1e3)
-                its[label].append(st.last_cg_iterations)
-            nb.set_num_threads(threads)
-            if k < 60:
-                continue
-            peak = max(peak, float(np.linalg.norm(forces['tight'])))
-            for label in forces:
-                diff[label] = max(diff[label],
-                                  float(np.linalg.norm(forces[label] - forces['tight'])))
-        stats = {label: (float(np.median(times[label][60:])), float(np.mean(its[label][60:])))
-                 for label in times}
-        rows.append((base.n_nodes, base.n_edges, stats,
-                     {label: d / peak for label, d in diff.items()}, _gather_floor(base)))
+                for k in range(BLOCK * block, BLOCK * block + BLOCK):
+                    t0 = time.perf_counter_ns()
+                    forces[label].append(st.step(0, goal(k)))
+                    times[label].append((time.perf_counter_ns() - t0) / 1e3)
+                    its[label].append(st.last_cg_iterations)
+        nb.set_num_threads(threads)
+        ref = np.array(forces['tight'][BLOCK:])
+        peak = float(np.linalg.norm(ref, axis=1).max())
+        stats = {label: (float(np.median(times[label][BLOCK:])),
+                         float(np.mean(its[label][BLOCK:]))) for label in times}
+        diff = {label: float(np.linalg.norm(np.array(f[BLOCK:]) - ref, axis=1).max()) / peak
+                for label, f in forces.items()}
+        rows.append((base.n_nodes, base.n_edges, stats, diff, _gather_floor(base)))
     return rows
 
 
@@ -275,9 +277,10 @@ def serial_section(rows):
     out = ['', '## Full-mesh implicit step: threads, paths, and a plain serial numba CG '
            '(issue 16)', '',
            'Every node stepped, an icosphere poked at 5 Hz between rest and 2% of the radius '
-           '(timed while it moves), all contenders interleaved step by step on the same '
-           'poke. "Whole-mesh path" = `core/fullstep.py` (node-parallel gathers, what '
-           '`Stepper` takes from 2000 nodes on when numba has 2 threads); "kernel" = the '
+           '(timed while it moves), each contender on its own copy along the same goals, in '
+           f'blocks of {BLOCK} steps taken in turn (the first untimed). "Whole-mesh path" = `core/fullstep.py` (node-parallel gathers, what '
+           f'`Stepper` takes from {FULL_MIN_NODES} nodes on when numba has 2 threads); '
+           '"kernel" = the '
            'active-set kernel `integrators.implicit_step` on one thread; "plain" = '
            '`benchmarks/serial_cg.py`: CG from zero each step, no preconditioner, the edge '
            'geometry recomputed in every product. Error: the largest reaction difference '

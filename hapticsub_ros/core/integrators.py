@@ -26,9 +26,9 @@ from hapticsub_ros.core.springs import JIT, add_pair, edge_delta, incidence_csr,
 METHODS = ('symplectic', 'implicit', 'auto')
 # Smallest mesh stepped by the whole-mesh implicit path, which runs on numba's threads
 # (`numba.set_num_threads`, NUMBA_NUM_THREADS). On one thread it is no faster than the
-# active-set kernel and is not taken; below ~2000 nodes the threads' start and join eat what
-# they share (benchmarks/bench_core.py).
-FULL_MIN_NODES = 2000
+# active-set kernel and is not taken. Two threads paid at 10242 nodes and more in every
+# run; at 2562 in some runs only, at 642 never (docs/benchmarks/scaling.md).
+FULL_MIN_NODES = 5000
 
 
 @nb.njit(**JIT)
