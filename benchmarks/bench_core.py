@@ -181,18 +181,18 @@ def _serial_steppers(base):
     """Issue 16's contenders on copies of one mesh, each a (label, stepper, threads):
     the whole-mesh path on 2 threads and on 1, the active-set kernel, the plain serial CG,
     and last a tight solve (the kernel, CG to 1e-13)."""
+    import numba as nb
     from serial_cg import SerialCG
-    full2 = Stepper(base.copy(), 1e-3, method='implicit')
-    full1 = Stepper(base.copy(), 1e-3, method='implicit')
+    full2 = Stepper(base.copy(), 1e-3, method='implicit',
+                    threads=min(2, nb.config.NUMBA_NUM_THREADS))
+    full1 = Stepper(base.copy(), 1e-3, method='implicit', threads=1)
     for st in (full2, full1):
-        st.full_min_nodes = st.full_min_threads = 0
+        st.full_min_nodes = 0
     kernel = Stepper(base.copy(), 1e-3, method='implicit')
     tight = Stepper(base.copy(), 1e-3, method='implicit', cg_tol=1e-13, cg_force_tol=1e-13,
                     cg_max_iter=5000)
-    for st in (kernel, tight):
-        st.full_min_nodes = 2 ** 62
-    return [('full2', full2, 2), ('full1', full1, 1), ('kernel', kernel, 1),
-            ('plain', SerialCG(base.copy(), 1e-3), 1), ('tight', tight, 1)]
+    return [('full2', full2), ('full1', full1), ('kernel', kernel),
+            ('plain', SerialCG(base.copy(), 1e-3)), ('tight', tight)]
 
 
 BLOCK = 100   # steps a contender of bench_serial_cg takes in a row
@@ -204,38 +204,36 @@ def bench_serial_cg(quick):
     (serial_cg.py), against a tight solve of the same steps, all on the same poke.
 
     Each contender steps its own copy along the same goals, in blocks of BLOCK steps taken in
-    turn (so that host noise falls on all alike), its thread count set once a block: a
-    thread count changed before every step costs the 2-thread path its worker's wake-up.
+    turn, so that host noise falls on all alike (a thread count changed before every step,
+    as interleaving single steps would, costs the 2-thread path its worker's wake-up).
 
     Returns rows (nodes, edges, {label: (median us, mean CG its)}, {label: largest reaction
     difference to the tight solve, relative to the peak}, gather floor us)."""
-    import numba as nb
-    threads = nb.get_num_threads()
     rows = []
     for sub in ((3, 4, 5) if quick else (3, 4, 5, 6)):
         base = sphere(sub)
         goal = _poke_goal(base)
         steppers = _serial_steppers(base)
-        blocks = max(2, int((2000 if quick else 8000) / base.n_nodes * 4) // BLOCK)
-        times = {label: [] for label, _, _ in steppers}
-        its = {label: [] for label, _, _ in steppers}
-        forces = {label: [] for label, _, _ in steppers}
+        # Timed steps: 2e6 / nodes (at least two blocks), a quarter of that with --quick.
+        blocks = max(2, int((5e5 if quick else 2e6) / base.n_nodes) // BLOCK)
+        times = {label: [] for label, _ in steppers}
+        its = {label: [] for label, _ in steppers}
+        forces = {label: [] for label, _ in steppers}
         for block in range(1 + blocks):            # the first block untimed
-            for label, st, n_threads in steppers:
-                nb.set_num_threads(min(n_threads, threads))
+            for label, st in steppers:
                 for k in range(BLOCK * block, BLOCK * block + BLOCK):
                     t0 = time.perf_counter_ns()
                     forces[label].append(st.step(0, goal(k)))
                     times[label].append((time.perf_counter_ns() - t0) / 1e3)
                     its[label].append(st.last_cg_iterations)
-        nb.set_num_threads(threads)
         ref = np.array(forces['tight'][BLOCK:])
         peak = float(np.linalg.norm(ref, axis=1).max())
         stats = {label: (float(np.median(times[label][BLOCK:])),
                          float(np.mean(its[label][BLOCK:]))) for label in times}
         diff = {label: float(np.linalg.norm(np.array(f[BLOCK:]) - ref, axis=1).max()) / peak
                 for label, f in forces.items()}
-        rows.append((base.n_nodes, base.n_edges, stats, diff, _gather_floor(base)))
+        rows.append((base.n_nodes, base.n_edges, stats, diff, _gather_floor(base),
+                     steppers[0][1].threads))
     return rows
 
 
@@ -274,47 +272,48 @@ def bytes_per_step(method, n, e, substeps, cg_its):
 
 def serial_section(rows):
     """scaling.md's section of `bench_serial_cg`'s rows."""
+    threads = rows[0][5] if rows else 2
     out = ['', '## Full-mesh implicit step: threads, paths, and a plain serial numba CG '
            '(issue 16)', '',
            'Every node stepped, an icosphere poked at 5 Hz between rest and 2% of the radius '
            '(timed while it moves), each contender on its own copy along the same goals, in '
-           f'blocks of {BLOCK} steps taken in turn (the first untimed). "Whole-mesh path" = `core/fullstep.py` (node-parallel gathers, what '
-           f'`Stepper` takes from {FULL_MIN_NODES} nodes on when numba has 2 threads); '
-           '"kernel" = the '
-           'active-set kernel `integrators.implicit_step` on one thread; "plain" = '
+           f'blocks of {BLOCK} steps taken in turn (the first untimed). "Whole-mesh" = '
+           '`core/fullstep.py`, node-parallel gathers, which `Stepper(threads=k)` opts into '
+           f'from {FULL_MIN_NODES} nodes on (off by default); "kernel" = the active-set '
+           'kernel `integrators.implicit_step`, the default, one thread; "plain" = '
            '`benchmarks/serial_cg.py`: CG from zero each step, no preconditioner, the edge '
-           'geometry recomputed in every product. Error: the largest reaction difference '
-           'over the timed steps to a tight solve of the same steps (CG to 1e-13), '
-           'relative to the peak. "Gather floor": one thread summing one neighbour value '
-           'per half-edge, what a gathered product pays before any arithmetic. Target of '
-           'issue 16: 10242 nodes <= 300 us, 40962 <= 1.5 ms, 2562 <= 80 us, both cores '
-           'allowed, error <= 1e-6.', '',
-           '| nodes | edges | whole-mesh, 2 threads us (CG its) | whole-mesh, 1 thread us | '
-           'kernel, 1 thread us | plain us (CG its) | best vs plain | error, 2 threads | '
-           'error, kernel | error, plain | gather floor us |', '| --- ' * 11 + '|']
-    for n, e, st, err, floor in rows:
+           'geometry recomputed in every product, one thread. "Best vs plain" = plain / the '
+           'faster of our two rows, whatever its threads. Error: the largest reaction '
+           'difference over the timed steps to a tight solve of the same steps (CG to '
+           '1e-13), relative to the peak. "Gather floor": one thread summing one neighbour '
+           'value per half-edge. Target of issue 16: 10242 nodes <= 300 us, 40962 <= 1.5 '
+           'ms, 2562 <= 80 us, both cores allowed, error <= 1e-6.', '',
+           f'| nodes | edges | whole-mesh, {threads} threads us (CG its) | whole-mesh, 1 '
+           'thread us | kernel, 1 thread us | plain us (CG its) | best vs plain | error, '
+           f'{threads} threads | error, kernel | error, plain | gather floor us |',
+           '| --- ' * 11 + '|']
+    for n, e, st, err, floor, _threads in rows:
         best = min(st['full2'][0], st['kernel'][0])
         out.append(f"| {n} | {e} | {st['full2'][0]:.0f} ({st['full2'][1]:.1f}) | "
                    f"{st['full1'][0]:.0f} | {st['kernel'][0]:.0f} | {st['plain'][0]:.0f} "
                    f"({st['plain'][1]:.1f}) | {st['plain'][0] / best:.1f}x | "
                    f"{err['full2']:.1e} | {err['kernel']:.1e} | {err['plain']:.1e} | "
                    f"{floor:.0f} |")
-    out += ['', 'Where the time goes: the step is neither memory- nor gather-bound (the gather '
-            'floor is a few percent of it, and renumbering the nodes by reverse Cuthill-McKee '
-            'changed nothing measurable). It is scalar arithmetic: some 40 flops per '
-            'half-edge in the assembly and 15 in each product, with one square root and one '
-            'division per edge on the shared divider, in loops that numba does not vectorise '
-            'because every neighbour is a gather. Two threads share the node loops without '
-            'atomics; what they gain varies from run to run with what else the host runs. '
-            'The remaining gap to issue 16\'s targets is vectorised edge arithmetic and '
-            'fewer CG iterations. Issue 16 stays open on it.']
+    out += ['', 'Notes from the work on it (one-off measurements, not made by this script): '
+            'renumbering the nodes by reverse Cuthill-McKee changed neither path measurably '
+            'at 10242 and 40962 nodes; an edge pass writing each edge\'s terms into both its '
+            'half-edge slots cost more than the whole assembly that now works them out from '
+            'both ends; a bare one-thread loop of one square root and one division per edge '
+            'took some 3 ns an edge (the two share the divider); and the same default-scene '
+            'step paced by spinning instead of sleeping stayed 3x its hot time (core.md), so '
+            'the paced cost is not the sleep. Two threads share the node loops without '
+            'atomics; what they gain varies from run to run with what else the host runs, '
+            'and on a loaded host they were slower than one. Issue 16 stays open: its '
+            'targets need vectorised edge arithmetic and fewer CG iterations.']
     return out
 
 
 def report(quick):
-    import numba as nb
-    threads = nb.get_num_threads()
-    nb.set_num_threads(1)   # single thread everywhere but in serial_section
     lines = ['# Core benchmarks', '',
              f'Command: `.venv/bin/python benchmarks/bench_core.py{" --quick" if quick else ""}`',
              f'Machine: {machine()}. Single thread; median (p99) microseconds.', '']
@@ -364,9 +363,7 @@ def report(quick):
                 'set (24-240 B a node) sits in L2, and the cost is per-edge arithmetic and '
                 'scattered loads, as for the plain versions (numpy_baseline.py). What '
                 'beats that here is doing less: sleeping nodes at rest (core.md).']
-    nb.set_num_threads(threads)
     scaling += serial_section(bench_serial_cg(quick))
-    nb.set_num_threads(1)
     for n, e, r, nps, npi, auto, n_sub in rows:
         diff = np.linalg.norm(r['implicit_sleep_force'] - r['implicit_force']) / \
             np.linalg.norm(r['implicit_force'])

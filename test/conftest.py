@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import pytest
 
@@ -40,8 +41,13 @@ def clean_fastdds_shm():
     the vendor's tool, which checks each file's lock): killed nodes leave theirs in
     /dev/shm, and the kill tests kill 100 peers a session. Best effort."""
     tool = os.path.join(os.path.dirname(sys.executable), 'fastdds')
-    if os.path.exists(tool):
+    if not os.path.exists(tool):
+        warnings.warn(f'{tool} not found: stale Fast DDS shared-memory files are not cleaned')
+        return
+    try:
         subprocess.run([tool, 'shm', 'clean'], capture_output=True, timeout=60, check=False)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        warnings.warn(f'fastdds shm clean failed: {exc}')
 
 
 @pytest.fixture(scope='session', autouse=True)

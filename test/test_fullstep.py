@@ -51,16 +51,28 @@ def _gathered_operator(mesh, contact, rng):
     return out[0], out[1], vecs[0], vecs[1]
 
 
-def test_the_gathered_operator_is_symmetric_and_positive_definite():
-    """Each edge's block is applied from both its ends: a slot holding the wrong direction or
-    the wrong edge's terms would break y . A x = x . A y."""
+def test_the_gathered_operator_is_symmetric_and_its_stiffness_positive():
+    """Each edge's block is applied from both its ends: a slot holding the wrong edge's terms
+    would break y . A x = x . A y; and with the transverse part clamped, h^2 K = A - M - hD
+    is positive semi-definite even where springs are compressed."""
     rng = np.random.default_rng(3)
     mesh = sphere(2)
     mesh.node_pos += rng.normal(scale=2e-3, size=mesh.node_pos.shape)  # some compressed
     ax, ay, x, y = _gathered_operator(mesh, 5, rng)
     assert np.dot(y.ravel(), ax.ravel()) == pytest.approx(np.dot(x.ravel(), ay.ravel()),
                                                           rel=1e-12)
-    assert np.dot(x.ravel(), ax.ravel()) > 0.0
+    m_hd = (mesh.node_mass + 1e-3 * mesh.node_damping)[:, None]
+    for v, av in ((x, ax), (y, ay)):
+        stiffness = np.dot(v.ravel(), (av - m_hd * v).ravel())
+        assert stiffness > 0.0
+
+
+def _pair(base, threads=2, **kw):
+    """(whole-mesh stepper, active-set-kernel stepper) on copies of `base`."""
+    threads = min(threads, nb.config.NUMBA_NUM_THREADS)
+    full = Stepper(base.copy(), 1e-3, method='implicit', threads=threads, **kw)
+    full.full_min_nodes = 0                    # the whole-mesh path at any size
+    return full, Stepper(base.copy(), 1e-3, method='implicit', **kw)
 
 
 @pytest.mark.parametrize('threads', [1, 2])
@@ -71,12 +83,8 @@ def test_the_whole_mesh_step_follows_the_active_set_kernel(threads):
         pytest.skip('one numba thread here')
     base = sphere(3)
     start, target = base.node_rest[0].copy(), base.node_rest[0] * 0.98
-    full = Stepper(base.copy(), 1e-3, method='implicit')
-    full.full_min_nodes = full.full_min_threads = 0   # the whole-mesh path, always
-    kernel = Stepper(base.copy(), 1e-3, method='implicit')
-    kernel.full_min_nodes = base.n_nodes + 1   # the active-set kernel on every node
+    full, kernel = _pair(base, threads)
     saved = nb.get_num_threads()
-    nb.set_num_threads(threads)
     try:
         peak, worst, its = 0.0, 0.0, []
         for k in range(200):
@@ -86,29 +94,53 @@ def test_the_whole_mesh_step_follows_the_active_set_kernel(threads):
             peak = max(peak, np.linalg.norm(fb))
             worst = max(worst, np.linalg.norm(fa - fb))
     finally:
-        nb.set_num_threads(saved)
+        assert nb.get_num_threads() == saved   # the stepper restored the caller's setting
     assert full._full is not None and kernel._full is None
     a, b = np.array(its).T
-    assert np.mean(a == b) > 0.97 and np.abs(a - b).max() <= 1
+    assert np.array_equal(a, b)
     assert sum(b) > 200                      # the solves had work to do
     assert worst < 1e-9 * peak
     assert np.abs(full.mesh.node_pos - kernel.mesh.node_pos).max() < 1e-12
 
 
 def test_the_whole_mesh_path_hands_over_to_the_active_set_and_back():
-    """Sleeping on: the full path while everything moves, the active-set kernel once nodes
-    rest, and both share one warm start; the state matches a stepper that never sleeps."""
+    """Sleeping on (active_tol 1e-11 m): the whole-mesh path while every node moves, the
+    active-set kernel once some rest, both on one warm start. The state follows a stepper
+    as sleepy that only ever uses the kernel."""
     base = sphere(3)
-    start, target = base.node_rest[0].copy(), base.node_rest[0] * 0.98
-    sleepy = Stepper(base.copy(), 1e-3, method='implicit', active_tol=0.0)
-    sleepy.full_min_nodes = sleepy.full_min_threads = 0
-    awake = Stepper(base.copy(), 1e-3, method='implicit')
-    sizes = []
-    for k in range(150):
+    start, target = base.node_rest[0].copy(), base.node_rest[0] * 0.9
+    full, kernel = _pair(base, active_tol=1e-11)
+    whole = []
+    for k in range(300):
         goal = poke(k, start, target) if k < 100 else start
-        fa = sleepy.step(0, goal)
-        fb = awake.step(0, goal)
-        sizes.append(sleepy.n_active)
-        assert np.linalg.norm(fa - fb) < 1e-6 * max(1e-3, np.linalg.norm(fb))
-    assert sleepy._full is not None
-    assert max(sizes) == base.n_nodes
+        full.step(0, goal)
+        kernel.step(0, goal)
+        whole.append(full.n_active == base.n_nodes)
+        assert np.abs(full.mesh.node_pos - kernel.mesh.node_pos).max() < 1e-12
+    assert True in whole, 'the whole-mesh path was never taken'
+    first = whole.index(True)
+    assert not all(whole[first:]), 'never handed back to the active-set kernel'
+    assert full._full is not None and kernel._full is None
+
+
+def test_free_motion_and_a_zero_length_spring_match_the_kernel():
+    """No contact (-1) after a poke, and a spring squeezed to zero length (its terms zero
+    on both paths): the same iterations and state."""
+    base = sphere(2)
+    i, j = base.edge_nodes[7]
+    base.node_pos[j] = base.node_pos[i]        # edge 7 at zero length, the rest kept
+    full, kernel = _pair(base)
+    start, target = base.node_rest[0].copy(), base.node_rest[0] * 0.98
+    for k in range(120):
+        contact, goal = (0, poke(k, start, target)) if k < 60 else (-1, None)
+        fa, fb = full.step(contact, goal), kernel.step(contact, goal)
+        assert full.last_cg_iterations == kernel.last_cg_iterations
+        assert np.abs(fa - fb).max() < 1e-12
+        assert np.abs(full.mesh.node_pos - kernel.mesh.node_pos).max() < 1e-13
+    assert np.isfinite(full.mesh.node_pos).all()
+
+
+def test_threads_outside_what_numba_has_are_refused():
+    from hapticsub_ros.core.errors import InputError
+    with pytest.raises(InputError, match='threads must be'):
+        Stepper(sphere(1), 1e-3, method='implicit', threads=nb.config.NUMBA_NUM_THREADS + 1)

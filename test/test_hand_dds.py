@@ -148,16 +148,21 @@ class _Driver:
                                      env=self.env)
 
     def stop(self):
-        """End the driver (SIGINT) and return its exit code; its output joins `errs`."""
+        """End the driver (SIGINT) and return its exit code; its output joins `errs`. A
+        second call returns the same code."""
+        if self.errfile.closed:
+            return self.proc.returncode
         code, _out, _err = stop(self.proc, timeout_s=60.0)
         self.errs.append(_tail(self.errfile, None))
         self.errfile.close()
         return code
 
     def restart(self):
+        """Replace a deaf driver; returns the exit code of the one it replaced (recorded,
+        not asserted: a driver in that state is what is being recovered from)."""
         code = self.stop()
-        assert code == 0, self.errs[-1][-3000:]
         self._start()
+        return code
 
 
 @pytest.mark.dds
@@ -175,12 +180,13 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
     # A fresh domain: none of the earlier tests' dead peers in it.
     env = dict(os.environ, ROS_DOMAIN_ID=str(int(os.environ['ROS_DOMAIN_ID']) + 130))
     drv = _Driver(tmp_path, env, timeout_s, ramp_s)
-    late, silent, streak = [], [], 0
+    late, silent, restarts, streak = [], [], [], 0
     current = following = None
     try:
         current = _peer(env)
         k = 0
         while k < kills:
+            told = time.time_ns()               # the force is zero from here until it answers
             current.stdin.write('go\n')
             current.stdin.flush()
             following = _peer(env)          # ready (rclpy up), silent until told
@@ -195,11 +201,12 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
                 current.kill()
                 current.wait(10)
                 current = following
-                assert np.all(read_log(drv.log)['v'][-1000:, 5] == 0.0)
+                rec = read_log(drv.log)
+                assert np.all(rec['v'][rec['t'] > told, 5] == 0.0)
                 streak += 1
                 if streak == 3:
                     assert drv.starts <= 2, f'restarted drivers went deaf too: {silent}'
-                    drv.restart()
+                    restarts.append((k, drv.restart()))
                     streak = 0
                 continue
             streak = 0
@@ -224,4 +231,4 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
     stalls = sum(err.count('the ROS loop stalled for') for err in drv.errs)
     print(f'{kills} kills, the ROS process stalled {stalls} times (the force never waited); '
           f'{len(silent)} peers replaced before they answered (kill, got a pose): {silent}; '
-          f'{drv.starts - 1} driver restarts')
+          f'{len(restarts)} driver restarts (kill, exit code of the deaf driver): {restarts}')

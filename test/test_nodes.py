@@ -112,10 +112,7 @@ def press_session(tmp_path_factory):
     bag = folder / 'session'
     # A deep pose queue: a loaded machine delays steps but loses no pose to the queue.
     sim = start(node('simulation', record_bag=str(bag), pose_queue_depth=5000))
-    wait_ready(sim)
-    listener.wait_matched('tissue/wrench')
-    drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.6, hold_s=0.4,
-                     stats_file=str(folder / 'driver.json')))
+    drv = None
     graph = {}
 
     def running():
@@ -123,10 +120,14 @@ def press_session(tmp_path_factory):
             graph.update(dict(listener.node.get_topic_names_and_types()))
         return drv.poll() is not None
     try:
+        wait_ready(sim)
+        listener.wait_matched('tissue/wrench')
+        drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.6, hold_s=0.4,
+                         stats_file=str(folder / 'driver.json')))
         assert listener.spin_until(running, 60.0), 'driver did not end'
         listener.spin(0.3)
     finally:
-        codes = {'device_driver': stop(drv), 'simulation': stop(sim)}
+        codes = {'device_driver': stop(drv) if drv else None, 'simulation': stop(sim)}
         listener.close()
         rclpy.try_shutdown(context=context)
     import json
@@ -311,16 +312,7 @@ def test_two_pairs_in_different_namespaces_do_not_see_each_other(ros_context):
     for ns, tissue in (('left', 'paper_default'), ('right', 'stiff_muscle')):
         sim = start(node('simulation', tissue=tissue) + ['-r', f'__ns:=/{ns}'])
         procs.append(sim)
-    for sim in procs:
-        wait_ready(sim)
-    left.wait_matched('tissue/wrench')
-    right.wait_matched('tissue/wrench')
-    # The drivers hold the press until both listeners have what they need: a driver counts
-    # the simulation's and the listener's pose subscriptions before it starts, but the
-    # listener's own match of the simulation's wrench publisher (or of the driver's pose
-    # publisher) can lag by seconds on a loaded host, and a short script could end before it.
-    drivers = [start(node('device_driver', wait_subscribers=2, ramp_s=0.4, hold_s=120.0)
-                     + ['-r', f'__ns:=/{ns}']) for ns in ('left', 'right')]
+    drivers = []
 
     # stiff_muscle is far stiffer: a cross-talk would mix the two stiffnesses. Force over
     # depth of the pose each wrench answers (the press is at the origin, along -z), so
@@ -330,12 +322,22 @@ def test_two_pairs_in_different_namespaces_do_not_see_each_other(ros_context):
         return [np.linalg.norm(f) / depth[(s, n)] for s, n, f in listener.wrenches
                 if depth.get((s, n), 0.0) > 0.003]
 
+    def both_pressed():
+        left.spin()
+        right.spin()
+        return min(len(pressed(left)), len(pressed(right))) >= 50 or any(
+            d.poll() is not None for d in drivers)
     try:
-        def both_pressed():
-            left.spin()
-            right.spin()
-            return min(len(pressed(left)), len(pressed(right))) >= 50 or any(
-                d.poll() is not None for d in drivers)
+        for sim in procs:
+            wait_ready(sim)
+        left.wait_matched('tissue/wrench')
+        right.wait_matched('tissue/wrench')
+        # The drivers hold the press until both listeners have what they need: a driver
+        # counts the simulation's and the listener's pose subscriptions before it starts,
+        # but the listener's own match of the simulation's wrench publisher (or of the
+        # driver's pose publisher) can lag by seconds on a loaded host.
+        drivers += [start(node('device_driver', wait_subscribers=2, ramp_s=0.4, hold_s=120.0)
+                          + ['-r', f'__ns:=/{ns}']) for ns in ('left', 'right')]
         wait_for(both_pressed, timeout_s=90)
         assert all(d.poll() is None for d in drivers)
     finally:

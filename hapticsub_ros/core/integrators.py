@@ -24,10 +24,9 @@ from hapticsub_ros.core.springs import JIT, add_pair, edge_delta, incidence_csr,
     node_spring_force, spring_pull, spring_terms, stiffness_block
 
 METHODS = ('symplectic', 'implicit', 'auto')
-# Smallest mesh stepped by the whole-mesh implicit path, which runs on numba's threads
-# (`numba.set_num_threads`, NUMBA_NUM_THREADS). On one thread it is no faster than the
-# active-set kernel and is not taken. Two threads paid at 10242 nodes and more in every
-# run; at 2562 in some runs only, at 642 never (docs/benchmarks/scaling.md).
+# Smallest mesh a Stepper with `threads` steps on the whole-mesh implicit path. On an idle
+# host two threads gained 1.3-1.6x at 10242 nodes and more, less or nothing at 2562, never
+# at 642; on a loaded host they lost several-fold (docs/benchmarks/scaling.md), hence opt-in.
 FULL_MIN_NODES = 5000
 
 
@@ -347,10 +346,17 @@ class Stepper:
         Sleeping threshold [m]: nodes whose displacement and one-step travel stay below it,
         and whose neighbours do too, are left out of the step (see `update_active`). None
         steps every node every time (the reference); 0 leaves out only nodes exactly at rest.
+    threads : int or None
+        Opt-in: numba threads for the whole-mesh implicit path (`fullstep.FullStep`), taken
+        while every node is in the step on meshes of at least `full_min_nodes` nodes
+        (FULL_MIN_NODES). None (the default) always steps with the one-thread active-set
+        kernel. The two paths agree to round-off; with threads the last bits depend on
+        their number. Threads share the cores with the rest of the machine: on a loaded
+        host two threads were slower than one.
     """
 
     def __init__(self, mesh, h=1e-3, *, method='auto', substeps=None, cg_tol=1e-6,
-                 cg_force_tol=1e-7, cg_max_iter=100, active_tol=None):
+                 cg_force_tol=1e-7, cg_max_iter=100, active_tol=None, threads=None):
         if method not in METHODS:
             raise InputError(f"integrator must be one of {METHODS}, got {method!r}")
         self.mesh = mesh
@@ -384,8 +390,11 @@ class Stepper:
             self._old = np.zeros(n, dtype=np.int32)
         # The whole-mesh implicit path (fullstep.py), built on its first use: taken
         # whenever every node is in the step and the mesh has at least this many nodes.
+        if threads is not None and not 1 <= int(threads) <= nb.config.NUMBA_NUM_THREADS:
+            raise InputError(f'threads must be 1-{nb.config.NUMBA_NUM_THREADS} '
+                             f'(NUMBA_NUM_THREADS) or None, got {threads!r}')
+        self.threads = None if threads is None else int(threads)
         self.full_min_nodes = FULL_MIN_NODES
-        self.full_min_threads = 2
         self._full = None
         if self.method == 'implicit':
             self._a = np.zeros(e)
@@ -437,8 +446,8 @@ class Stepper:
                              self.h, self.substeps, contact, start, target, self._force,
                              self._nodes, self.n_active, self._elist, self.n_active_edges,
                              self.damped)
-        elif self.n_active == m.n_nodes and m.n_nodes >= self.full_min_nodes and \
-                nb.get_num_threads() >= self.full_min_threads:
+        elif self.threads is not None and self.n_active == m.n_nodes and \
+                m.n_nodes >= self.full_min_nodes:
             self.last_cg_iterations = self._full_step(contact, target)
         else:
             dv, res, z, p, q, diag = self._vecs
@@ -456,8 +465,15 @@ class Stepper:
         """The implicit step on every node, node-parallel (`fullstep.FullStep`)."""
         if self._full is None:
             self._full = FullStep(self.mesh)
-        return self._full.step(self.mesh, self.h, contact, target, self.cg_tol,
-                               self.cg_force_tol, self.cg_max_iter, self._vecs[0])
+        ambient = nb.get_num_threads()
+        if ambient != self.threads:   # numba's setting is the calling thread's own
+            nb.set_num_threads(self.threads)
+        try:
+            return self._full.step(self.mesh, self.h, contact, target, self.cg_tol,
+                                   self.cg_force_tol, self.cg_max_iter, self._vecs[0])
+        finally:
+            if ambient != self.threads:
+                nb.set_num_threads(ambient)
 
     def reaction(self, contact):
         """Sum of all spring forces on node `contact` in the current state [N]."""
