@@ -388,8 +388,8 @@ class Stepper:
             self._mark = np.zeros(n, dtype=np.int64)
             self._gen = 0
             self._old = np.zeros(n, dtype=np.int32)
-        # The whole-mesh implicit path (fullstep.py), built on its first use: taken
-        # whenever every node is in the step and the mesh has at least this many nodes.
+        # The whole-mesh implicit path (fullstep.py), opted into with `threads` and built on
+        # its first use: taken while every node is in the step, from full_min_nodes nodes.
         if threads is not None and not 1 <= int(threads) <= nb.config.NUMBA_NUM_THREADS:
             raise InputError(f'threads must be 1-{nb.config.NUMBA_NUM_THREADS} '
                              f'(NUMBA_NUM_THREADS) or None, got {threads!r}')
