@@ -11,6 +11,7 @@ import os
 import sys
 import time
 
+import numba as nb
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -19,6 +20,7 @@ from numpy_baseline import implicit_step as np_implicit, symplectic_step as np_s
 
 from hapticsub_ros.core.integrators import FULL_MIN_NODES, Stepper, choose_method, stable_substeps  # noqa: E402,E501
 from hapticsub_ros.core.mesh import flat_patch, icosphere, make_mesh  # noqa: E402
+from hapticsub_ros.core.springs import FAST  # noqa: E402
 from hapticsub_ros.core.simulator import Simulator  # noqa: E402
 from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
 
@@ -181,7 +183,6 @@ def _serial_steppers(base):
     """Issue 16's contenders on copies of one mesh, each a (label, stepper, threads):
     the whole-mesh path on 2 threads and on 1, the active-set kernel, the plain serial CG,
     and last a tight solve (the kernel, CG to 1e-13)."""
-    import numba as nb
     from serial_cg import SerialCG
     full2 = Stepper(base.copy(), 1e-3, method='implicit',
                     threads=min(2, nb.config.NUMBA_NUM_THREADS))
@@ -237,10 +238,20 @@ def bench_serial_cg(quick):
     return rows
 
 
+@nb.njit(**FAST)
+def gather_sum(x, ptr, nbr, out):
+    """out_i = sum of x over node i's neighbours: the bare gather of a product pass."""
+    for i in range(x.shape[0]):
+        t = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            t += x[nbr[k]]
+        out[i] = t
+
+
 def _gather_floor(mesh):
     """One thread summing one neighbour value per half-edge [us]: what any gathered
     product pays before its arithmetic (a floor, not a bound)."""
-    from hapticsub_ros.core.fullstep import HalfEdges, gather_sum
+    from hapticsub_ros.core.fullstep import HalfEdges
     half = HalfEdges(mesh.n_nodes, mesh.edge_nodes)
     x = np.random.default_rng(0).random(mesh.n_nodes)
     out = np.zeros(mesh.n_nodes)

@@ -32,6 +32,14 @@ def _edge(pos, rest_len, km, i, j):
     return d0, d1, d2, c, max(c, 0.0), km * rest_len / (length * length * length)
 
 
+@nb.njit(inline='always', **JIT)
+def _k_times(a, g, d0, d1, d2, y, i, j):
+    """K_e (y_i - y_j) with K_e = a I + g d d^T, component by component."""
+    w0, w1, w2 = y[i, 0] - y[j, 0], y[i, 1] - y[j, 1], y[i, 2] - y[j, 2]
+    s = g * (d0 * w0 + d1 * w1 + d2 * w2)
+    return a * w0 + s * d0, a * w1 + s * d1, a * w2 + s * d2
+
+
 @nb.njit(**JIT)
 def _force_and_kv(pos, vel, rest, kh, damping, edges, rest_len, km, force, kv):
     """force = f(x, v) (home, mesh springs, damping), kv = K v (clamped K, as the step)."""
@@ -43,14 +51,12 @@ def _force_and_kv(pos, vel, rest, kh, damping, edges, rest_len, km, force, kv):
     for e in range(edges.shape[0]):
         i, j = edges[e, 0], edges[e, 1]
         d0, d1, d2, c, a, g = _edge(pos, rest_len[e], km[e], i, j)
-        w0, w1, w2 = vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], vel[i, 2] - vel[j, 2]
-        s = g * (d0 * w0 + d1 * w1 + d2 * w2)
-        for k, dk, wk in ((0, d0, w0), (1, d1, w1), (2, d2, w2)):
+        kw = _k_times(a, g, d0, d1, d2, vel, i, j)
+        for k, dk in ((0, d0), (1, d1), (2, d2)):
             force[i, k] += c * dk
             force[j, k] -= c * dk
-            kw = a * wk + s * dk
-            kv[i, k] += kw
-            kv[j, k] -= kw
+            kv[i, k] += kw[k]
+            kv[j, k] -= kw[k]
 
 
 @nb.njit(**JIT)
@@ -64,12 +70,10 @@ def _apply(p, pos, mass, kh, damping, edges, rest_len, km, h, contact, out):
     for e in range(edges.shape[0]):
         i, j = edges[e, 0], edges[e, 1]
         d0, d1, d2, _c, a, g = _edge(pos, rest_len[e], km[e], i, j)
-        w0, w1, w2 = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
-        s = g * (d0 * w0 + d1 * w1 + d2 * w2)
-        for k, dk, wk in ((0, d0, w0), (1, d1, w1), (2, d2, w2)):
-            kw = h2 * (a * wk + s * dk)
-            out[i, k] += kw
-            out[j, k] -= kw
+        kw = _k_times(a, g, d0, d1, d2, p, i, j)
+        for k in range(3):
+            out[i, k] += h2 * kw[k]
+            out[j, k] -= h2 * kw[k]
     if contact >= 0:
         out[contact, :] = 0.0
     return np.sum(p * out)

@@ -19,27 +19,23 @@ iterations, the same stopping rule (`test_fullstep.py`).
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core.springs import JIT
+from hapticsub_ros.core.springs import FAST, edge_delta, incidence_csr, spring_terms
 
-PAR = dict(JIT, parallel=True, fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
-FAST = dict(JIT, fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
+PAR = dict(FAST, parallel=True)
 
 
 class HalfEdges:
-    """Node-major half-edge lists of a mesh: node i's neighbours are nbr[ptr[i]:ptr[i+1]]."""
+    """Node-major half-edge lists of a mesh: node i's springs are edge[ptr[i]:ptr[i+1]]
+    (`springs.incidence_csr`, or the `incidence` (offsets, edges) already made from it) and
+    their other ends nbr[ptr[i]:ptr[i+1]]."""
 
-    def __init__(self, n_nodes, edge_nodes):
-        e = np.asarray(edge_nodes, dtype=np.int64)
-        ends = np.concatenate([e[:, 0], e[:, 1]])
-        others = np.concatenate([e[:, 1], e[:, 0]])
-        order = np.lexsort((others, ends))
-        self.ptr = np.zeros(n_nodes + 1, dtype=np.int64)
-        np.cumsum(np.bincount(ends, minlength=n_nodes), out=self.ptr[1:])
-        self.nbr = others[order].astype(np.int32)
-        # The rest length and Km of each half-edge's spring, in half-edge order.
-        ids = np.concatenate([np.arange(len(e)), np.arange(len(e))])[order]
-        self.edge = ids.astype(np.int32)
-        self.n_slots = len(order)
+    def __init__(self, n_nodes, edge_nodes, incidence=None):
+        self.ptr, self.edge = incidence if incidence is not None else \
+            incidence_csr(n_nodes, edge_nodes)
+        ends = np.asarray(edge_nodes)[self.edge]
+        owner = np.repeat(np.arange(n_nodes), np.diff(self.ptr))
+        self.nbr = np.where(ends[:, 0] == owner, ends[:, 1], ends[:, 0]).astype(np.int32)
+        self.n_slots = len(self.edge)
 
 
 @nb.njit(inline='always', **FAST)
@@ -47,15 +43,11 @@ def _terms(pos, i, j, rest_len, km, h2):
     """The half-edge i -> j: d = x_j - x_i, c = Km (1 - r/l), a = h^2 max(c, 0) and
     g = h^2 Km r / l^3 (`springs.spring_terms`); a zero-length spring gets c = g = 0.
     Branch-free: near rest the sign of c is noise, and a branch on it mispredicts."""
-    dx = pos[j, 0] - pos[i, 0]
-    dy = pos[j, 1] - pos[i, 1]
-    dz = pos[j, 2] - pos[i, 2]
-    l2 = dx * dx + dy * dy + dz * dz
+    dx, dy, dz, l2 = edge_delta(pos, i, j)
     live = 1.0 if l2 > 0.0 else 0.0
-    inv_l = 1.0 / np.sqrt(l2 + (1.0 - live))
-    ratio = rest_len * inv_l
-    c = live * km * (1.0 - ratio)
-    return dx, dy, dz, c, h2 * max(c, 0.0), live * h2 * km * ratio * inv_l * inv_l
+    c, g = spring_terms(l2 + (1.0 - live), rest_len, km)
+    c *= live
+    return dx, dy, dz, c, h2 * max(c, 0.0), live * h2 * g
 
 
 @nb.njit(inline='always', **FAST)
@@ -186,17 +178,6 @@ def _direction(zvec, beta, pvec):
             pvec[i, c] = zvec[i, c] + beta * pvec[i, c]
 
 
-@nb.njit(**FAST)
-def gather_sum(x, ptr, nbr, out):
-    """out_i = sum of x over node i's neighbours: the bare gather of a product pass (a
-    benchmark floor, benchmarks/bench_core.py)."""
-    for i in range(x.shape[0]):
-        t = 0.0
-        for k in range(ptr[i], ptr[i + 1]):
-            t += x[nbr[k]]
-        out[i] = t
-
-
 @nb.njit(**PAR)
 def _advance(pos, vel, dv, h, contact, target):
     """v += dv, x += h v; the contact node lands exactly on `target`."""
@@ -212,8 +193,8 @@ def _advance(pos, vel, dv, h, contact, target):
 class FullStep:
     """Work arrays of the whole-mesh implicit step of one mesh (see the module docstring)."""
 
-    def __init__(self, mesh):
-        self.half = HalfEdges(mesh.n_nodes, mesh.edge_nodes)
+    def __init__(self, mesh, incidence=None):
+        self.half = HalfEdges(mesh.n_nodes, mesh.edge_nodes, incidence)
         s, n = self.half.n_slots, mesh.n_nodes
         self.he_a, self.he_g, self.he_d = np.zeros(s), np.zeros(s), np.zeros((s, 3))
         self.res, self.z, self.p, self.q, self.diag = (np.zeros((n, 3)) for _ in range(5))

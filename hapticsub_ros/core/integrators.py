@@ -20,7 +20,7 @@ import numpy as np
 
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.fullstep import FullStep
-from hapticsub_ros.core.springs import JIT, add_pair, edge_delta, incidence_csr, \
+from hapticsub_ros.core.springs import FAST, JIT, add_pair, edge_delta, incidence_csr, \
     node_spring_force, spring_pull, spring_terms, stiffness_block
 
 METHODS = ('symplectic', 'implicit', 'auto')
@@ -47,9 +47,6 @@ def omega_max_bound(mass, kh, edges, km):
         if w > worst:
             worst = w
     return np.sqrt(worst)
-
-
-FAST = dict(JIT, fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
 
 
 @nb.njit(**JIT)
@@ -464,7 +461,7 @@ class Stepper:
     def _full_step(self, contact, target):
         """The implicit step on every node, node-parallel (`fullstep.FullStep`)."""
         if self._full is None:
-            self._full = FullStep(self.mesh)
+            self._full = FullStep(self.mesh, (self.inc_offsets, self.inc_edges))
         ambient = nb.get_num_threads()
         if ambient != self.threads:   # numba's setting is the calling thread's own
             nb.set_num_threads(self.threads)

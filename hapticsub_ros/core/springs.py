@@ -10,6 +10,8 @@ import numba as nb
 import numpy as np
 
 JIT = dict(cache=True, nogil=True, fastmath=False, error_model='numpy')
+# The integrators' step kernels: reassociation and contraction allowed, no NaN/inf shortcuts.
+FAST = dict(JIT, fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
 
 
 @nb.njit(**JIT)
