@@ -28,6 +28,8 @@ METHODS = ('symplectic', 'implicit', 'auto')
 # host two threads gained 1.3-1.6x at 10242 nodes and more, less or nothing at 2562, never
 # at 642; on a loaded host they lost several-fold (docs/benchmarks/scaling.md), hence opt-in.
 FULL_MIN_NODES = 5000
+_NO_NODES = np.zeros(0, dtype=np.int64)
+_ONE = np.ones(1)
 
 
 @nb.njit(**JIT)
@@ -50,13 +52,13 @@ def omega_max_bound(mass, kh, edges, km):
 
 
 @nb.njit(**JIT)
-def update_active(pos, rest, vel, h, tol, contact, rings, offsets, adjacent, inc_offsets,
+def update_active(pos, rest, vel, h, tol, held, rings, offsets, adjacent, inc_offsets,
                   inc_edges, edges, mark, gen, nodes, n_nodes, elist):
     """Refresh the active set: the nodes that move, and `rings` rings around them.
 
     A node moves when a displacement or a one-step travel h |v| component exceeds `tol` [m];
-    the contact node always moves. A node outside the set has (up to `tol`) no displacement
-    and no neighbour that moves, so its spring forces are zero: leaving it out of the step is
+    the held nodes (`held`: the contact) always move. A node outside the set has (up to `tol`)
+    no displacement and no neighbour that moves, so its spring forces are zero: leaving it out of the step is
     what a sleeping body is in a rigid-body engine. Nodes leaving the set are frozen where
     they are (velocity, warm start and search direction zeroed). `mark[i] == gen` flags
     membership; returns (generation, node count, edge count); nodes[:n] and elist[:m] hold
@@ -66,7 +68,10 @@ def update_active(pos, rest, vel, h, tol, contact, rings, offsets, adjacent, inc
     count = 0
     for ii in range(n_nodes):
         i = nodes[ii]
-        moving = i == contact
+        moving = False
+        for k in range(held.shape[0]):
+            if i == held[k]:
+                moving = True
         for c in range(3):
             if abs(pos[i, c] - rest[i, c]) > tol or h * abs(vel[i, c]) > tol:
                 moving = True
@@ -74,10 +79,11 @@ def update_active(pos, rest, vel, h, tol, contact, rings, offsets, adjacent, inc
             mark[i] = new_gen
             nodes[count] = i
             count += 1
-    if contact >= 0 and mark[contact] != new_gen:
-        mark[contact] = new_gen
-        nodes[count] = contact
-        count += 1
+    for k in range(held.shape[0]):
+        if mark[held[k]] != new_gen:
+            mark[held[k]] = new_gen
+            nodes[count] = held[k]
+            count += 1
     lo = 0
     for _ in range(rings):
         hi = count
@@ -116,13 +122,17 @@ def freeze_inactive(mark, gen, old_nodes, n_old, vel, dv, pvec):
 
 @nb.njit(**FAST)
 def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, n_sub,
-                     contact, start, target, force, nodes, n_nodes, elist, n_edges, damped):
+                     held, wt, start, target, force, nodes, n_nodes, elist, n_edges, damped):
     """Advance `n_sub` semi-implicit Euler sub-steps of h / n_sub [s], in place.
 
-    Only the active nodes nodes[:n_nodes] move, under the edges elist[:n_edges]. The contact
-    node (index `contact`, -1 for none) moves linearly from `start` to `target`.
+    Only the active nodes nodes[:n_nodes] move, under the edges elist[:n_edges]. The held
+    point y = sum_k wt[k] x[held[k]] (`Stepper.step_point`; one node of weight 1: the
+    contact node; none: free) moves linearly from `start` to `target`: a held node is set
+    there, several get the mass-weighted correction that puts y there (a position
+    projection, the velocity changed with it).
     """
     hs = h / n_sub
+    contact = held[0] if held.shape[0] == 1 else -1
     for s in range(n_sub):
         for ii in range(n_nodes):
             i = nodes[ii]
@@ -147,6 +157,35 @@ def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, 
                 prev = pos[contact, d] - hs * vel[contact, d]
                 vel[contact, d] = (goal - prev) / hs
                 pos[contact, d] = goal
+        elif held.shape[0] > 1:
+            _hold_point(pos, vel, mass, held, wt, start, target, (s + 1.0) / n_sub, hs)
+
+
+@nb.njit(**FAST)
+def held_point(y, held, wt, out):
+    """out = sum_k wt[k] y[held[k]] (3,)."""
+    for d in range(3):
+        out[d] = 0.0
+    for k in range(held.shape[0]):
+        for d in range(3):
+            out[d] += wt[k] * y[held[k], d]
+
+
+@nb.njit(**FAST)
+def _hold_point(pos, vel, mass, held, wt, start, target, t, hs):
+    """Put the held point at start + (target - start) t by the smallest mass-weighted move
+    of its nodes (x_k += wt_k / m_k * delta / sum wt^2 / m), their velocities with it."""
+    y = np.empty(3)
+    held_point(pos, held, wt, y)
+    denom = 0.0
+    for k in range(held.shape[0]):
+        denom += wt[k] * wt[k] / mass[held[k]]
+    for d in range(3):
+        delta = start[d] + (target[d] - start[d]) * t - y[d]
+        for k in range(held.shape[0]):
+            move = wt[k] / mass[held[k]] * delta / denom
+            pos[held[k], d] += move
+            vel[held[k], d] += move / hs
 
 
 @nb.njit(**FAST)
@@ -199,9 +238,40 @@ def _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv,
 
 
 @nb.njit(**FAST)
-def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, out,
+def _project(y, held, wt):
+    """y <- P y on the held nodes, P = I - wt wt^T per component (|wt| = 1): what is left
+    once the held point's part is taken out."""
+    for d in range(3):
+        t = 0.0
+        for k in range(held.shape[0]):
+            t += wt[k] * y[held[k], d]
+        for k in range(held.shape[0]):
+            y[held[k], d] -= wt[k] * t
+
+
+@nb.njit(**FAST)
+def _precondition_held(res, zvec, diag, held, wt):
+    """z = P diag(A)^-1 r on the held nodes (the projected Jacobi preconditioner); returns
+    the change this makes to r . z."""
+    change = 0.0
+    for k in range(held.shape[0]):
+        i = held[k]
+        for c in range(3):
+            zvec[i, c] = res[i, c] / diag[i, c]
+            change -= res[i, c] * zvec[i, c]
+    _project(zvec, held, wt)
+    for k in range(held.shape[0]):
+        i = held[k]
+        for c in range(3):
+            change += res[i, c] * zvec[i, c]
+    return change
+
+
+@nb.njit(**FAST)
+def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, held, wt, out,
            nodes, n_nodes, elist, n_edges):
-    """out = A p with A = M + h D + h^2 K on the active set (contact row zeroed); p . out."""
+    """out = A p with A = M + h D + h^2 K on the active set (contact row zeroed, several held
+    nodes' rows projected); p . out."""
     h2 = h * h
     for ii in range(n_nodes):
         i = nodes[ii]
@@ -217,6 +287,8 @@ def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, ou
     if contact >= 0:
         for c in range(3):
             out[contact, c] = 0.0
+    elif held.shape[0] > 1:
+        _project(out, held, wt)
     dot = 0.0
     for ii in range(n_nodes):
         i = nodes[ii]
@@ -226,7 +298,7 @@ def _apply(p, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, ou
 
 
 @nb.njit(**FAST)
-def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, contact, target,
+def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, held, wt, target,
                   tol, force_tol, max_iter, force, coef_a, coef_g, edge_vec, dv, res, zvec,
                   pvec, qvec, diag, nodes, n_nodes, elist, n_edges):
     """One linearised backward-Euler step of h [s] on the active set; returns CG iterations.
@@ -236,11 +308,26 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, con
     outside the set held (dv = 0); then v += dv, x += h v. `dv` holds the previous solution
     on entry (warm start). Jacobi-preconditioned CG stops when the residual, an impulse, is
     below tol |rhs| or h * force_tol [N s], whichever is larger, so rest costs nothing.
+
+    The contact: one node in `held` is held at `target`. Several (a point contact,
+    `Stepper.step_point`) hold their point y = sum_k wt[k] x[held[k]] (|wt| = 1) at
+    `target`: dv starts with the held point's part fixed, and CG runs projected, P = I -
+    wt wt^T on the held nodes, so it moves only what keeps y where it is.
     """
     h2 = h * h
+    contact = held[0] if held.shape[0] == 1 else -1
+    several = held.shape[0] > 1
     if contact >= 0:
         for c in range(3):
             dv[contact, c] = (target[c] - pos[contact, c]) / h - vel[contact, c]
+    elif several:
+        y, yv, yd = np.empty(3), np.empty(3), np.empty(3)
+        held_point(pos, held, wt, y)
+        held_point(vel, held, wt, yv)
+        held_point(dv, held, wt, yd)
+        for k in range(held.shape[0]):
+            for c in range(3):
+                dv[held[k], c] += wt[k] * ((target[c] - y[c]) / h - yv[c] - yd[c])
     # force <- f, qvec <- K v, zvec <- K dv, in one pass.
     _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv, force, coef_a,
               coef_g, edge_vec, qvec, zvec, diag, nodes, n_nodes, elist, n_edges)
@@ -262,11 +349,22 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, con
             pvec[i, c] = z
             rz += r * z
             rr += r * r
+    if several:
+        _project(res, held, wt)
+        _precondition_held(res, zvec, diag, held, wt)
+        rz = 0.0
+        rr = 0.0
+        for ii in range(n_nodes):
+            i = nodes[ii]
+            for c in range(3):
+                pvec[i, c] = zvec[i, c]
+                rz += res[i, c] * zvec[i, c]
+                rr += res[i, c] * res[i, c]
     threshold = max(tol * np.sqrt(bnorm), h * force_tol)
     it = 0
     while it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
-        pq = _apply(pvec, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, qvec,
-                    nodes, n_nodes, elist, n_edges)
+        pq = _apply(pvec, mass, kh, damping, h, edges, coef_a, coef_g, edge_vec, contact, held,
+                    wt, qvec, nodes, n_nodes, elist, n_edges)
         if pq <= 0.0:
             break
         alpha = rz / pq
@@ -282,6 +380,8 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, con
                 zvec[i, c] = z
                 rz_new += r * z
                 rr += r * r
+        if several:
+            rz_new += _precondition_held(res, zvec, diag, held, wt)
         beta = rz_new / rz
         rz = rz_new
         for ii in range(n_nodes):
@@ -297,6 +397,12 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, con
     if contact >= 0:
         for c in range(3):
             pos[contact, c] = target[c]
+    elif several:   # the round-off left: y exactly on target
+        y = np.empty(3)
+        held_point(pos, held, wt, y)
+        for k in range(held.shape[0]):
+            for c in range(3):
+                pos[held[k], c] += wt[k] * (target[c] - y[c])
     return it
 
 
@@ -405,9 +511,9 @@ class Stepper:
         self._nodes[:] = np.arange(n, dtype=np.int32)
         self.n_active = n
         if self.active_tol is not None:
-            self._refresh(-1)
+            self._refresh(_NO_NODES)
 
-    def _refresh(self, contact):
+    def _refresh(self, held):
         m = self.mesh
         n_old = self.n_active
         self._old[:n_old] = self._nodes[:n_old]
@@ -416,7 +522,7 @@ class Stepper:
         # ~1e-9 of the full solve at contact onset (test_integrators).
         rings = self.substeps if self.method == 'symplectic' else 3
         self._gen, self.n_active, self.n_active_edges = update_active(
-            m.node_pos, m.node_rest, m.node_vel, self.h, self.active_tol, contact, rings,
+            m.node_pos, m.node_rest, m.node_vel, self.h, self.active_tol, held, rings,
             self._offsets, self._adjacent, self.inc_offsets, self.inc_edges, m.edge_nodes,
             self._mark, self._gen, self._nodes, n_old, self._elist)
         # The symplectic path keeps no warm start: its force buffer stands in (harmless).
@@ -432,31 +538,63 @@ class Stepper:
         m = self.mesh
         if contact >= 0:
             target = np.asarray(target, dtype=np.float64)
-            start = m.node_pos[contact].copy()
+            held = np.array([contact], dtype=np.int64)
         else:
-            target = start = np.zeros(3)
+            target, held = np.zeros(3), _NO_NODES
+        self._advance(held, _ONE, target)
+        if contact < 0:
+            return np.zeros(3)
+        return self.reaction(contact)
+
+    def step_point(self, nodes, weights, offset):
+        """Advance one haptic step holding a point between nodes (issue 17): the nodes'
+        weighted displacement sum_k w_k (x_k - x0_k), w = weights / |weights|, at `offset`
+        (3,) [m]. Returns the reaction sum_k w_k f_k [N] (f_k: all spring forces on node k).
+
+        One node of weight 1 is `step(node, x0 + offset)`, bit for bit. With barycentric
+        weights of a point in a triangle the point's dimple moves with it; normalised by
+        |weights| the three nodes share the press so that a tissue whose nodes stand on
+        their home springs takes the same force at a node and between nodes (docs/contact.md).
+        """
+        held = np.asarray(nodes, dtype=np.int64)
+        w = np.asarray(weights, dtype=np.float64)
+        if len(held) == 1:
+            w = _ONE
+        else:
+            w = w / math.sqrt(float(np.dot(w, w)))
+        m = self.mesh
+        offset = np.asarray(offset, dtype=np.float64)
+        target = np.empty(3)
+        held_point(m.node_rest, held, w, target)
+        target += offset
+        if len(held) == 1:
+            target = m.node_rest[held[0]] + offset
+        self._advance(held, w, target)
+        return self.reaction_point(held, w)
+
+    def _advance(self, held, wt, target):
+        m = self.mesh
+        start = np.empty(3)
+        held_point(m.node_pos, held, wt, start)
         if self.active_tol is not None:
-            self._refresh(contact)
+            self._refresh(held)
         if self.method == 'symplectic':
             symplectic_steps(m.node_pos, m.node_vel, m.node_rest, m.node_mass, m.node_kh,
                              m.node_damping, m.edge_nodes, m.edge_rest_length, m.edge_km,
-                             self.h, self.substeps, contact, start, target, self._force,
+                             self.h, self.substeps, held, wt, start, target, self._force,
                              self._nodes, self.n_active, self._elist, self.n_active_edges,
                              self.damped)
         elif self.threads is not None and self.n_active == m.n_nodes and \
-                m.n_nodes >= self.full_min_nodes:
-            self.last_cg_iterations = self._full_step(contact, target)
+                m.n_nodes >= self.full_min_nodes and len(held) <= 1:
+            self.last_cg_iterations = self._full_step(held[0] if len(held) else -1, target)
         else:
             dv, res, z, p, q, diag = self._vecs
             self.last_cg_iterations = implicit_step(
                 m.node_pos, m.node_vel, m.node_rest, m.node_mass, m.node_kh, m.node_damping,
-                m.edge_nodes, m.edge_rest_length, m.edge_km, self.h, contact, target,
+                m.edge_nodes, m.edge_rest_length, m.edge_km, self.h, held, wt, target,
                 self.cg_tol, self.cg_force_tol, self.cg_max_iter, self._force, self._a,
                 self._g, self._d, dv, res, z, p, q, diag, self._nodes, self.n_active,
                 self._elist, self.n_active_edges)
-        if contact < 0:
-            return np.zeros(3)
-        return self.reaction(contact)
 
     def _full_step(self, contact, target):
         """The implicit step on every node, node-parallel (`fullstep.FullStep`)."""
@@ -471,6 +609,14 @@ class Stepper:
         finally:
             if ambient != self.threads:
                 nb.set_num_threads(ambient)
+
+    def reaction_point(self, nodes, weights):
+        """sum_k weights[k] f_k over `nodes`, f_k all spring forces on node k [N]: the
+        reaction of a held point (`step_point`; weights already normalised)."""
+        f = np.zeros(3)
+        for k, w in zip(nodes, weights):
+            f += w * self.reaction(int(k))
+        return f
 
     def reaction(self, contact):
         """Sum of all spring forces on node `contact` in the current state [N]."""

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
+from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.integrators import Stepper
 from hapticsub_ros.core.springs import JIT, mesh_energy
 from hapticsub_ros.core.subdivision import Topology, coarse_refinement, \
@@ -30,6 +31,60 @@ def nearest_rest_node(rest, tip, current):
         if i == current:
             cur_d2 = d2
     return best, np.sqrt(best_d2), np.sqrt(cur_d2)
+
+
+@nb.njit(**JIT)
+def closest_on_triangle(p, a, b, c):
+    """Barycentric weights (u, v, w) of the point of triangle abc closest to p (Ericson,
+    Real-Time Collision Detection, 5.1.5): exact zeros outside the nearest feature."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.dot(ab, ap), np.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return 1.0, 0.0, 0.0
+    bp = p - b
+    d3, d4 = np.dot(ab, bp), np.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return 1.0 - v, v, 0.0
+    cp = p - c
+    d5, d6 = np.dot(ab, cp), np.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return 1.0 - w, 0.0, w
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return 0.0, 1.0 - w, w
+    denom = 1.0 / (va + vb + vc)
+    v, w = vb * denom, vc * denom
+    return 1.0 - v - w, v, w
+
+
+@nb.njit(**JIT)
+def contact_point(rest, tris, candidates, tip, weights):
+    """The point of the rest surface closest to `tip` over the triangles `candidates`:
+    returns its triangle (an index into tris) and writes its barycentric weights (3,)."""
+    best, best_d2 = -1, np.inf
+    for t in candidates:
+        a, b, c = rest[tris[t, 0]], rest[tris[t, 1]], rest[tris[t, 2]]
+        u, v, w = closest_on_triangle(tip, a, b, c)
+        d2 = 0.0
+        for d in range(3):
+            e = u * a[d] + v * b[d] + w * c[d] - tip[d]
+            d2 += e * e
+        if d2 < best_d2:
+            best, best_d2 = t, d2
+            weights[0], weights[1], weights[2] = u, v, w
+    return best
+
+
+CONTACT_MODELS = ('point', 'node')
 
 
 def unchanged_scales(_rings, _x_over_l, _valence=None, node=None):
@@ -121,6 +176,16 @@ class Simulator:
     contact_range : float
         A contact starts only when the tip is within this many element sizes of the
         nearest rest node (and below the surface).
+    contact_model : str
+        'point' (the default): the point of the (subdivided) rest surface under the tip is
+        held, shared by its triangle's nodes (`Stepper.step_point`), so the force stays
+        continuous while the stylus slides (issue 17). 'node' (the default): the paper's
+        nodal contact, the nearest node held on its normal line (a slide is felt as bumps
+        where the nearest node changes).
+    point_exponent : float or callable
+        The point contact's spread exponent gamma, or gamma(x / L)
+        (`point_contact.point_exponents` calibrates it; `build_simulator` does so for a
+        'point' simulator unless one is given).
     energy_limit : float or None
         Divergence guard [J]: above it the simulator resets to rest. Default: the energy
         of every node displaced by 10 element sizes, sum(Kh) (10 L)^2 / 2.
@@ -129,7 +194,8 @@ class Simulator:
     def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
                  scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
                  sleep_min_nodes=1000, max_jump=0.05, max_speed=5.0, reanchor_after=3,
-                 energy_limit=None, contact_range=1.0):
+                 energy_limit=None, contact_range=1.0, contact_model='node',
+                 point_exponent=0.25):
         self.coarse = coarse
         self.h = float(h)
         self.rings = int(rings)
@@ -153,6 +219,15 @@ class Simulator:
         self.reanchor_after = int(reanchor_after)
         self.contact_range = float(contact_range)
         self.energy_limit = energy_limit
+        if contact_model not in CONTACT_MODELS:
+            raise InputError(f'contact_model must be one of {CONTACT_MODELS}, '
+                             f'got {contact_model!r}')
+        self.contact_model = contact_model
+        self.point_exponent = point_exponent if callable(point_exponent) \
+            else float(point_exponent)
+        self._surfaces = {}      # contact node -> (candidate triangles, rest normals)
+        self._weights = np.zeros(3)
+        self.held = (np.zeros(0, dtype=np.int64), np.zeros(0))
         self._last_tip = None
         self._last_time = None
         self._jump = None        # (x, y, z, count): the place a run of jumped poses agrees on
@@ -353,9 +428,24 @@ class Simulator:
         self._last_time = t
         return tip, reanchor
 
-    def _contact_step(self, cfg, info, tip):
-        """One step holding the contact node under `tip`; fills `info`; the force [N]."""
-        info.depth = max(0.0, self.depth_at(self.contact, tip))
+    def _surface(self, node, cfg):
+        """(triangles of the configuration's mesh around coarse `node`, within the longest
+        coarse edge at it: where a point contact at `node` can lie; the rest normals)."""
+        got = self._surfaces.get(node)
+        if got is None:
+            mesh = cfg.mesh
+            edges = self.coarse.edge_nodes
+            at = (edges[:, 0] == node) | (edges[:, 1] == node)
+            reach = float(self.coarse.edge_rest_length[at].max())
+            near = np.linalg.norm(mesh.node_rest - self.coarse.node_rest[node], axis=1) <= \
+                reach * (1.0 + 1e-9)
+            tris = np.nonzero(near[mesh.tri_nodes].any(axis=1))[0].astype(np.int64)
+            got = (tris, mesh.vertex_normals())
+            self._surfaces[node] = got
+        return got
+
+    def _scale_area(self, cfg, info):
+        """The table's K'h, K'm for the contact's depth onto the subdivided area."""
         if self.rings:
             scales = self.scales(self.rings, info.depth / self.element_size,
                                  int(self.valence[self.contact]), node=self.contact)
@@ -363,6 +453,39 @@ class Simulator:
             if scales != cfg.applied_scales:
                 cfg.refinement.scale_area(*scales)
                 cfg.applied_scales = scales
+
+    def _point_step(self, cfg, info, tip):
+        """One step holding the surface point under `tip` (contact_model 'point')."""
+        tris, normals = self._surface(self.contact, cfg)
+        rest = cfg.mesh.node_rest
+        w = self._weights
+        t = contact_point(rest, cfg.mesh.tri_nodes, tris, tip, w)
+        corners = cfg.mesh.tri_nodes[t]
+        keep = w > 0.0
+        nodes, weights = corners[keep].astype(np.int64), w[keep].copy()
+        point = weights @ rest[nodes]
+        normal = weights @ normals[nodes]
+        normal /= math.sqrt(float(normal @ normal))
+        along = float((tip - point) @ normal)
+        info.depth = max(0.0, -along)
+        self._scale_area(cfg, info)
+        gamma = self.point_exponent
+        if callable(gamma):
+            gamma = gamma(info.depth / self.element_size)
+        spread = float(weights @ weights) ** (-0.5 * gamma)
+        force = cfg.stepper.step_point(nodes, weights, spread * along * normal)
+        self.held = (nodes, weights)
+        pull = float(force @ normal)
+        if pull < 0.0:
+            force = force - pull * normal
+        return force
+
+    def _contact_step(self, cfg, info, tip):
+        """One step holding the contact under `tip`; fills `info`; the force [N]."""
+        if self.contact_model == 'point':
+            return self._point_step(cfg, info, np.asarray(tip, dtype=np.float64))
+        info.depth = max(0.0, self.depth_at(self.contact, tip))
+        self._scale_area(cfg, info)
         # The held node goes to the tip's projection on its normal line (frictionless point
         # contact): holding it at the tip itself would drag it sideways by up to L / sqrt(3)
         # when the contact starts off-centre.
@@ -477,6 +600,15 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
                               f'missing (the scene asks for {rings} rings)')
         lut.check_mesh(coarse)
         scales, bound = lut, lut.bound(rings)
-    return Simulator(coarse, h=scene.time_step, rings=rings,
-                     method=scene.integrator if method is None else method, scales=scales,
-                     scale_bound=bound, **kwargs)
+    def make(contact_model='node', point_exponent=0.0):
+        return Simulator(coarse, h=scene.time_step, rings=rings,
+                         method=scene.integrator if method is None else method,
+                         scales=scales, scale_bound=bound, **dict(
+                             kwargs, contact_model=contact_model,
+                             point_exponent=point_exponent))
+    model = kwargs.pop('contact_model', 'node')
+    exponent = kwargs.pop('point_exponent', None)
+    if model == 'point' and exponent is None:
+        from hapticsub_ros.core.point_contact import point_exponents
+        exponent = point_exponents(make, scene.contact_node)
+    return make(model, 0.0 if exponent is None else exponent)

@@ -1,0 +1,101 @@
+"""Point contact (issue 17): a held point between nodes, and a slide without bumps."""
+import numpy as np
+import pytest
+
+from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.simulator import build_simulator
+
+from meshes import patch
+
+METHODS = ['symplectic', 'implicit']
+
+
+def _tri(mesh):
+    """A triangle at the patch's centre node 0 and barycentric weights inside it."""
+    tri = mesh.tri_nodes[np.nonzero((mesh.tri_nodes == 0).any(axis=1))[0][0]]
+    return tri.astype(np.int64), np.array([0.5, 0.3, 0.2])
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_a_point_held_at_one_node_is_the_nodal_contact_bit_for_bit(method):
+    a, b = patch(3), patch(3)
+    sa, sb = Stepper(a, 1e-3, method=method), Stepper(b, 1e-3, method=method)
+    for k in range(60):
+        offset = np.array([0.0, 0.0, -2e-4 * k])
+        fa = sa.step(0, a.node_rest[0] + offset)
+        fb = sb.step_point([0], [1.0], offset)
+        assert np.array_equal(fa, fb)
+    assert np.array_equal(a.node_pos, b.node_pos)
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_the_held_point_sits_on_its_goal_and_the_others_move_freely(method):
+    m = patch(3)
+    st = Stepper(m, 1e-3, method=method)
+    nodes, w = _tri(m)
+    wn = w / np.linalg.norm(w)
+    for k in range(200):
+        offset = np.array([0.0, 0.0, -0.006 * min(1.0, k / 100)])
+        st.step_point(nodes, w, offset)
+        held = wn @ (m.node_pos[nodes] - m.node_rest[nodes])
+        assert np.allclose(held, offset, rtol=0, atol=1e-12)
+    # The press is shared: each node goes down, in the order of its weight.
+    down = -(m.node_pos[nodes, 2] - m.node_rest[nodes, 2])
+    assert np.all(down > 0) and down[0] > down[1] > down[2]
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_on_home_springs_alone_a_press_between_nodes_takes_the_nodal_force(method):
+    """Km = 0: each node stands on its own spring, so at rest under a held point the
+    normalised weights put node k at w_k d / |w| and the force is Kh d anywhere."""
+    kh, depth = 60.0, 0.004
+    m = patch(3, km=1e-12, kh=kh)
+    st = Stepper(m, 1e-3, method=method)
+    nodes, w = _tri(m)
+    for _ in range(3000):
+        force = st.step_point(nodes, w, np.array([0.0, 0.0, -depth]))
+    assert force[2] == pytest.approx(kh * depth, rel=1e-6)
+    expected = w / np.linalg.norm(w) * depth
+    assert np.allclose(m.node_rest[nodes, 2] - m.node_pos[nodes, 2], expected, rtol=1e-6)
+
+
+def _sweep(sim, depth, speed=0.02, x0=-0.06, x1=0.06):
+    """Forces [N] of a slide at constant depth across the flat patch (press, hold, slide)."""
+    for k in range(300):
+        sim.step(np.array([x0, 0.0, -depth * (k + 1) / 300]))
+    for _ in range(200):
+        sim.step(np.array([x0, 0.0, -depth]))
+    n = int(round((x1 - x0) / speed / 1e-3))
+    return np.array([np.linalg.norm(sim.step(np.array([x0 + (x1 - x0) * k / n, 0.0, -depth])))
+                     for k in range(n + 1)])
+
+
+@pytest.fixture(scope='module')
+def flat():
+    scene = load_scene('flat_patch')
+    return scene, load_tissue(scene.tissue)
+
+
+def test_a_slide_across_the_flat_patch_has_no_bumps_with_the_point_contact(flat):
+    """The issue's sweep: 5 mm deep, 20 mm/s, -60 to +60 mm across four node switches."""
+    nodal = _sweep(build_simulator(*flat), 0.005)
+    point_sim = build_simulator(*flat, contact_model='point')
+    point = _sweep(point_sim, 0.005)
+    assert point_sim.counters.subdivisions >= 4 + 1    # the contact moved four times
+    for forces, steps_ok, range_ok in ((nodal, False, False), (point, True, True)):
+        mean = forces.mean()
+        largest_step = np.abs(np.diff(forces)).max() / mean
+        half_range = (forces.max() - forces.min()) / 2 / mean
+        assert (largest_step < 0.01) == steps_ok, largest_step
+        assert (half_range <= 0.02) == range_ok, half_range
+
+
+def test_a_press_at_the_calibration_node_is_unchanged_by_the_point_contact(flat):
+    forces = []
+    for model in ('node', 'point'):
+        sim = build_simulator(*flat, contact_model=model)
+        for k in range(600):
+            f = sim.step(np.array([0.0, 0.0, -0.01 * min(1.0, (k + 1) / 300)]))
+        forces.append(f)
+    assert np.linalg.norm(forces[1] - forces[0]) <= 1e-3 * np.linalg.norm(forces[0])
