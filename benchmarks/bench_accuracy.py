@@ -17,7 +17,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from benchmarks.common import emit, machine  # noqa: E402
+from benchmarks.common import emit, kept_section, machine  # noqa: E402
+from benchmarks.bench_sliding import HEADING as SLIDING_HEADING  # noqa: E402
 from hapticsub_ros.core.calibration import AreaProblem, PressProblem, _solve_monotone  # noqa
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
 from hapticsub_ros.core.lut import LookupTable  # noqa: E402
@@ -236,7 +237,9 @@ def main():
     parser.add_argument('--out', default='docs/benchmarks/error_vs_runtime.md')
     args = parser.parse_args()
     rows = run(args.quick)
-    emit(report(rows, args.quick, os.path.dirname(args.out) or '.'), args.out)
+    # The sliding section (benchmarks/bench_sliding.py) is another script's: kept as it is.
+    kept = kept_section(args.out, SLIDING_HEADING)
+    emit(report(rows, args.quick, os.path.dirname(args.out) or '.') + kept, args.out)
 
 
 if __name__ == '__main__':

@@ -43,3 +43,25 @@ def start_simulation(**params):
             return proc, time.perf_counter() - t0
     proc.wait(30)
     raise RuntimeError(f'simulation {params} ended before ready (exit {proc.returncode})')
+
+
+def replace_section(path, heading, text):
+    """Write `text` (starting with `heading`) as the last section of the report at `path`,
+    in place of the one under that heading (the rest of the report is kept)."""
+    with open(path) as fh:
+        body = fh.read()
+    if heading in body:
+        body = body[:body.index(heading)]
+    with open(path, 'w') as fh:
+        fh.write(body.rstrip('\n') + '\n\n' + text)
+
+
+def kept_section(path, heading):
+    """The section under `heading` to the end of the report at `path` ('' if none): what a
+    script that rewrites the report keeps of another's."""
+    try:
+        with open(path) as fh:
+            body = fh.read()
+    except OSError:
+        return ''
+    return '\n' + body[body.index(heading):] if heading in body else ''

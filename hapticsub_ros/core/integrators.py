@@ -171,6 +171,18 @@ def held_point(y, held, wt, out):
             out[d] += wt[k] * y[held[k], d]
 
 
+@nb.njit(**JIT)
+def held_reaction(held, wt, pos, rest, kh, edges, rest_len, km, inc_offsets, inc_edges):
+    """sum_k wt[k] f_k, f_k all spring forces on node held[k] (`node_spring_force`)."""
+    out = np.zeros(3)
+    for k in range(held.shape[0]):
+        f = node_spring_force(held[k], pos, rest, kh, edges, rest_len, km, inc_offsets,
+                              inc_edges)
+        for d in range(3):
+            out[d] += wt[k] * f[d]
+    return out
+
+
 @nb.njit(**FAST)
 def _hold_point(pos, vel, mass, held, wt, start, target, t, hs):
     """Put the held point at start + (target - start) t by the smallest mass-weighted move
@@ -309,25 +321,14 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, hel
     on entry (warm start). Jacobi-preconditioned CG stops when the residual, an impulse, is
     below tol |rhs| or h * force_tol [N s], whichever is larger, so rest costs nothing.
 
-    The contact: one node in `held` is held at `target`. Several (a point contact,
-    `Stepper.step_point`) hold their point y = sum_k wt[k] x[held[k]] (|wt| = 1) at
-    `target`: dv starts with the held point's part fixed, and CG runs projected, P = I -
-    wt wt^T on the held nodes, so it moves only what keeps y where it is.
+    One node in `held` is held at `target`; several (`Stepper.step_point`) hold y = sum_k
+    wt[k] x[held[k]] (|wt| = 1) there: dv starts with y's part fixed, and CG runs projected
+    (P = I - wt wt^T on the held nodes).
     """
     h2 = h * h
     contact = held[0] if held.shape[0] == 1 else -1
     several = held.shape[0] > 1
-    if contact >= 0:
-        for c in range(3):
-            dv[contact, c] = (target[c] - pos[contact, c]) / h - vel[contact, c]
-    elif several:
-        y, yv, yd = np.empty(3), np.empty(3), np.empty(3)
-        held_point(pos, held, wt, y)
-        held_point(vel, held, wt, yv)
-        held_point(dv, held, wt, yd)
-        for k in range(held.shape[0]):
-            for c in range(3):
-                dv[held[k], c] += wt[k] * ((target[c] - y[c]) / h - yv[c] - yd[c])
+    _fix_held_dv(pos, vel, dv, h, contact, held, wt, target)
     # force <- f, qvec <- K v, zvec <- K dv, in one pass.
     _assemble(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, dv, force, coef_a,
               coef_g, edge_vec, qvec, zvec, diag, nodes, n_nodes, elist, n_edges)
@@ -350,16 +351,7 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, hel
             rz += r * z
             rr += r * r
     if several:
-        _project(res, held, wt)
-        _precondition_held(res, zvec, diag, held, wt)
-        rz = 0.0
-        rr = 0.0
-        for ii in range(n_nodes):
-            i = nodes[ii]
-            for c in range(3):
-                pvec[i, c] = zvec[i, c]
-                rz += res[i, c] * zvec[i, c]
-                rr += res[i, c] * res[i, c]
+        rz, rr = _restart_held(res, zvec, pvec, diag, held, wt, nodes, n_nodes)
     threshold = max(tol * np.sqrt(bnorm), h * force_tol)
     it = 0
     while it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
@@ -394,16 +386,58 @@ def implicit_step(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, hel
         for c in range(3):
             vel[i, c] += dv[i, c]
             pos[i, c] += h * vel[i, c]
+    _snap_held(pos, contact, held, wt, target)
+    return it
+
+
+@nb.njit(**FAST)
+def _snap_held(pos, contact, held, wt, target):
+    """The held node exactly on `target`; several: the round-off left taken out of y."""
     if contact >= 0:
         for c in range(3):
             pos[contact, c] = target[c]
-    elif several:   # the round-off left: y exactly on target
+    elif held.shape[0] > 1:
         y = np.empty(3)
         held_point(pos, held, wt, y)
         for k in range(held.shape[0]):
             for c in range(3):
                 pos[held[k], c] += wt[k] * (target[c] - y[c])
-    return it
+
+
+@nb.njit(**FAST)
+def _fix_held_dv(pos, vel, dv, h, contact, held, wt, target):
+    """The warm start dv with the held node's (or the held point y's) part set so that it
+    lands on `target`: dv_k += wt_k ((target - y) / h - y(v) - y(dv)) (|wt| = 1)."""
+    if contact >= 0:
+        for c in range(3):
+            dv[contact, c] = (target[c] - pos[contact, c]) / h - vel[contact, c]
+        return
+    if held.shape[0] < 2:
+        return
+    y, yv, yd = np.empty(3), np.empty(3), np.empty(3)
+    held_point(pos, held, wt, y)
+    held_point(vel, held, wt, yv)
+    held_point(dv, held, wt, yd)
+    for k in range(held.shape[0]):
+        for c in range(3):
+            dv[held[k], c] += wt[k] * ((target[c] - y[c]) / h - yv[c] - yd[c])
+
+
+@nb.njit(**FAST)
+def _restart_held(res, zvec, pvec, diag, held, wt, nodes, n_nodes):
+    """The first residual, preconditioned residual and direction projected on the held
+    nodes; returns (r . z, r . r)."""
+    _project(res, held, wt)
+    _precondition_held(res, zvec, diag, held, wt)
+    rz = 0.0
+    rr = 0.0
+    for ii in range(n_nodes):
+        i = nodes[ii]
+        for c in range(3):
+            pvec[i, c] = zvec[i, c]
+            rz += res[i, c] * zvec[i, c]
+            rr += res[i, c] * res[i, c]
+    return rz, rr
 
 
 def stable_substeps(mesh, h, *, safety=0.8):
@@ -535,7 +569,6 @@ class Stepper:
 
         With contact = -1 the mesh moves freely and the returned force is zero.
         """
-        m = self.mesh
         if contact >= 0:
             target = np.asarray(target, dtype=np.float64)
             held = np.array([contact], dtype=np.int64)
@@ -554,7 +587,7 @@ class Stepper:
         One node of weight 1 is `step(node, x0 + offset)`, bit for bit. With barycentric
         weights of a point in a triangle the point's dimple moves with it; normalised by
         |weights| the three nodes share the press so that a tissue whose nodes stand on
-        their home springs takes the same force at a node and between nodes (docs/contact.md).
+        their home springs takes the same force at a node and between nodes (point_contact.py).
         """
         held = np.asarray(nodes, dtype=np.int64)
         w = np.asarray(weights, dtype=np.float64)
@@ -613,10 +646,9 @@ class Stepper:
     def reaction_point(self, nodes, weights):
         """sum_k weights[k] f_k over `nodes`, f_k all spring forces on node k [N]: the
         reaction of a held point (`step_point`; weights already normalised)."""
-        f = np.zeros(3)
-        for k, w in zip(nodes, weights):
-            f += w * self.reaction(int(k))
-        return f
+        m = self.mesh
+        return held_reaction(nodes, weights, m.node_pos, m.node_rest, m.node_kh, m.edge_nodes,
+                             m.edge_rest_length, m.edge_km, self.inc_offsets, self.inc_edges)
 
     def reaction(self, contact):
         """Sum of all spring forces on node `contact` in the current state [N]."""

@@ -87,6 +87,31 @@ def contact_point(rest, tris, candidates, tip, weights):
 CONTACT_MODELS = ('point', 'node')
 
 
+@nb.njit(**JIT)
+def point_under(rest, normals, tris, candidates, tip, nodes, weights):
+    """The contact point of `tip` (`contact_point`): writes its triangle's nodes of nonzero
+    weight and their weights into nodes, weights (3,); returns (their count, the tip's
+    offset along the interpolated unit normal there, that normal (3,))."""
+    w = np.empty(3)
+    t = contact_point(rest, tris, candidates, tip, w)
+    count = 0
+    point = np.zeros(3)
+    normal = np.zeros(3)
+    for k in range(3):
+        if w[k] > 0.0:
+            i = tris[t, k]
+            nodes[count] = i
+            weights[count] = w[k]
+            count += 1
+            for d in range(3):
+                point[d] += w[k] * rest[i, d]
+                normal[d] += w[k] * normals[i, d]
+    normal /= np.sqrt(normal[0] ** 2 + normal[1] ** 2 + normal[2] ** 2)
+    along = (tip[0] - point[0]) * normal[0] + (tip[1] - point[1]) * normal[1] + \
+        (tip[2] - point[2]) * normal[2]
+    return count, along, normal
+
+
 def unchanged_scales(_rings, _x_over_l, _valence=None, node=None):
     """K'h/Kh and K'm/Km when no calibration is loaded: the constants stay as they are."""
     return 1.0, 1.0
@@ -227,6 +252,7 @@ class Simulator:
             else float(point_exponent)
         self._surfaces = {}      # contact node -> (candidate triangles, rest normals)
         self._weights = np.zeros(3)
+        self._nodes3 = np.zeros(3, dtype=np.int64)
         self.held = (np.zeros(0, dtype=np.int64), np.zeros(0))
         self._last_tip = None
         self._last_time = None
@@ -457,16 +483,9 @@ class Simulator:
     def _point_step(self, cfg, info, tip):
         """One step holding the surface point under `tip` (contact_model 'point')."""
         tris, normals = self._surface(self.contact, cfg)
-        rest = cfg.mesh.node_rest
-        w = self._weights
-        t = contact_point(rest, cfg.mesh.tri_nodes, tris, tip, w)
-        corners = cfg.mesh.tri_nodes[t]
-        keep = w > 0.0
-        nodes, weights = corners[keep].astype(np.int64), w[keep].copy()
-        point = weights @ rest[nodes]
-        normal = weights @ normals[nodes]
-        normal /= math.sqrt(float(normal @ normal))
-        along = float((tip - point) @ normal)
+        count, along, normal = point_under(cfg.mesh.node_rest, normals, cfg.mesh.tri_nodes,
+                                           tris, tip, self._nodes3, self._weights)
+        nodes, weights = self._nodes3[:count], self._weights[:count]
         info.depth = max(0.0, -along)
         self._scale_area(cfg, info)
         gamma = self.point_exponent
@@ -474,7 +493,7 @@ class Simulator:
             gamma = gamma(info.depth / self.element_size)
         spread = float(weights @ weights) ** (-0.5 * gamma)
         force = cfg.stepper.step_point(nodes, weights, spread * along * normal)
-        self.held = (nodes, weights)
+        self.held = (nodes.copy(), weights.copy())
         pull = float(force @ normal)
         if pull < 0.0:
             force = force - pull * normal

@@ -1,0 +1,138 @@
+"""Sliding across the tissue (issue 17): the force along sweeps at constant depth, today's
+nodal contact beside the point contact.
+
+Run:  .venv/bin/python benchmarks/bench_sliding.py [--quick]
+Writes its section at the end of docs/benchmarks/error_vs_runtime.md (bench_accuracy.py
+keeps it) and the plot docs/benchmarks/sliding.png.
+"""
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from benchmarks.common import machine, replace_section  # noqa: E402
+from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
+from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
+
+HEADING = '## Sliding across the tissue (issue 17)'
+SPAN = 0.06          # [m] the sweep runs from -SPAN to +SPAN (an arc of that length)
+
+
+def tip_path(scene, depth):
+    """tip(s) for s in [-SPAN, SPAN]: `depth` below the rest surface along y = 0 (the flat
+    patch), or along the meridian through the hemisphere's pole."""
+    if scene.name == 'flat_patch':
+        return lambda s: np.array([s, 0.0, -depth])
+    radius = scene.geometry['radius']
+    return lambda s: np.array([(radius - depth) * np.sin(s / radius), 0.0,
+                               -radius + (radius - depth) * np.cos(s / radius)])
+
+
+def sweep(sim, scene, depth, speed):
+    """(positions, |force| [N], step us) of a press at -SPAN, a hold, and the slide."""
+    for k in range(300):
+        sim.step(tip_path(scene, depth * (k + 1) / 300)(-SPAN))
+    tip = tip_path(scene, depth)
+    for _ in range(200):
+        sim.step(tip(-SPAN))
+    n = int(round(2 * SPAN / speed / 1e-3))
+    s = np.linspace(-SPAN, SPAN, n + 1)
+    force, times = np.empty(n + 1), np.empty(n + 1)
+    for k in range(n + 1):
+        t0 = time.perf_counter_ns()
+        f = sim.step(tip(s[k]))
+        times[k] = (time.perf_counter_ns() - t0) / 1e3
+        force[k] = np.linalg.norm(f)
+    return s, force, times
+
+
+def run(quick):
+    rows, curves = [], {}
+    for name in ('flat_patch', 'hemisphere'):
+        scene = load_scene(name)
+        tissue = load_tissue(scene.tissue)
+        t0 = time.perf_counter()
+        sims = {'node': build_simulator(scene, tissue)}
+        t1 = time.perf_counter()
+        sims['point'] = build_simulator(scene, tissue, contact_model='point')
+        calibrate_s = time.perf_counter() - t1 - (t1 - t0)
+        for sim in sims.values():
+            sim.precompute()
+        for depth in ((0.005,) if quick else (0.002, 0.005, 0.01)):
+            for speed in ((0.1,) if quick else (0.02, 0.1)):
+                for model, sim in sims.items():
+                    sim.reset()
+                    s, f, t = sweep(sim, scene, depth, speed)
+                    mean = f.mean()
+                    rows.append((name, depth, speed, model, (f.max() - f.min()) / 2 / mean,
+                                 np.abs(np.diff(f)).max() / mean,
+                                 np.abs(np.diff(f)).max() * 1e3, float(np.median(t))))
+                    if speed == 0.02 or quick:
+                        curves[(name, depth, model)] = (s, f)
+        rows.append((name, 'calibration', calibrate_s))
+    return rows, curves
+
+
+def report(rows):
+    lines = [HEADING, '',
+             f'Command: `.venv/bin/python benchmarks/bench_sliding.py`. Machine: {machine()}. '
+             'Tissue paper_default, 2 rings, the scenes\' integrators. A press to the depth at '
+             f'-{SPAN * 1e3:.0f} mm, a hold, then a slide at constant depth to '
+             f'+{SPAN * 1e3:.0f} mm (along y = 0 on the flat patch, L = 30 mm; along the '
+             'meridian through the pole on the hemisphere, L about 20 mm), one step a ms. '
+             '"Range": half the spread of |F| along the slide over its mean; "step": the '
+             'largest change of |F| in one 1 ms step; "step us": the median time of '
+             '`Simulator.step`. Node: the paper\'s nodal contact (the default); point: '
+             '`contact_model=\'point\'`. Target: step below 1% of the force, flat-patch range '
+             'within +-2%.', '',
+             '| scene | depth mm | speed mm/s | contact | range +-% | step % | step mN | step us |',
+             '| --- | --- | --- | --- | --- | --- | --- | --- |']
+    notes = []
+    for row in rows:
+        if row[1] == 'calibration':
+            notes.append(f'{row[0]}: calibrating the point contact\'s exponent took '
+                         f'{row[2]:.1f} s at build time.')
+            continue
+        name, depth, speed, model, rng, step, step_mn, us = row
+        lines.append(f'| {name} | {depth * 1e3:.0f} | {speed * 1e3:.0f} | {model} | '
+                     f'{rng * 100:.1f} | {step * 100:.2f} | {step_mn:.1f} | {us:.1f} |')
+    lines += [''] + notes + ['', '![force along the slides](sliding.png)', '']
+    return '\n'.join(lines)
+
+
+def plot(curves, path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    names = sorted({k[0] for k in curves})
+    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4))
+    for ax, name in zip(np.atleast_1d(axes), names):
+        for (scene, depth, model), (s, f) in sorted(curves.items()):
+            if scene == name:
+                ax.plot(s * 1e3, f, '-' if model == 'point' else ':',
+                        label=f'{model}, {depth * 1e3:.0f} mm')
+        ax.set_title(f'{name}: slide at 20 mm/s')
+        ax.set_xlabel('position along the slide [mm]')
+        ax.set_ylabel('|F| [N]')
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true')
+    parser.add_argument('--out', default='docs/benchmarks/error_vs_runtime.md')
+    args = parser.parse_args()
+    rows, curves = run(args.quick)
+    text = report(rows)
+    print(text)
+    replace_section(args.out, HEADING, text)
+    plot(curves, os.path.join(os.path.dirname(args.out) or '.', 'sliding.png'))
+
+
+if __name__ == '__main__':
+    main()
