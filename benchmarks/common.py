@@ -48,8 +48,11 @@ def start_simulation(**params):
 def replace_section(path, heading, text):
     """Write `text` (starting with `heading`) as the last section of the report at `path`,
     in place of the one under that heading (the rest of the report is kept)."""
-    with open(path) as fh:
-        body = fh.read()
+    try:
+        with open(path) as fh:
+            body = fh.read()
+    except OSError:
+        body = ''
     if heading in body:
         body = body[:body.index(heading)]
     with open(path, 'w') as fh:

@@ -60,14 +60,14 @@ def test_on_home_springs_alone_a_press_between_nodes_takes_the_nodal_force(metho
     assert np.allclose(m.node_rest[nodes, 2] - m.node_pos[nodes, 2], expected, rtol=1e-6)
 
 
-def _sweep(sim, depth, speed=0.02, x0=-0.06, x1=0.06):
+def _sweep(sim, depth, y=0.0, speed=0.02, x0=-0.06, x1=0.06):
     """Forces [N] of a slide at constant depth across the flat patch (press, hold, slide)."""
     for k in range(300):
-        sim.step(np.array([x0, 0.0, -depth * (k + 1) / 300]))
+        sim.step(np.array([x0, y, -depth * (k + 1) / 300]))
     for _ in range(200):
-        sim.step(np.array([x0, 0.0, -depth]))
+        sim.step(np.array([x0, y, -depth]))
     n = int(round((x1 - x0) / speed / 1e-3))
-    return np.array([np.linalg.norm(sim.step(np.array([x0 + (x1 - x0) * k / n, 0.0, -depth])))
+    return np.array([np.linalg.norm(sim.step(np.array([x0 + (x1 - x0) * k / n, y, -depth])))
                      for k in range(n + 1)])
 
 
@@ -77,18 +77,33 @@ def flat():
     return scene, load_tissue(scene.tissue)
 
 
-def test_a_slide_across_the_flat_patch_has_no_bumps_with_the_point_contact(flat):
-    """The issue's sweep: 5 mm deep, 20 mm/s, -60 to +60 mm across four node switches."""
-    nodal = _sweep(build_simulator(*flat), 0.005)
-    point_sim = build_simulator(*flat, contact_model='point')
-    point = _sweep(point_sim, 0.005)
-    assert point_sim.counters.subdivisions >= 4 + 1    # the contact moved four times
-    for forces, steps_ok, range_ok in ((nodal, False, False), (point, True, True)):
-        mean = forces.mean()
-        largest_step = np.abs(np.diff(forces)).max() / mean
-        half_range = (forces.max() - forces.min()) / 2 / mean
-        assert (largest_step < 0.01) == steps_ok, largest_step
-        assert (half_range <= 0.02) == range_ok, half_range
+def _bumps(forces):
+    """(largest 1 ms step, half the range) of a slide's forces, relative to their mean."""
+    mean = forces.mean()
+    return np.abs(np.diff(forces)).max() / mean, (forces.max() - forces.min()) / 2 / mean
+
+
+@pytest.fixture(scope='module')
+def point_sim(flat):
+    return build_simulator(*flat, contact_model='point')
+
+
+def test_the_nodal_contact_bumps_where_the_nearest_node_changes(flat):
+    """The issue's sweep (5 mm deep, 20 mm/s, -60 to +60 mm, four node switches) on the
+    paper's nodal contact: the measure below fails it."""
+    step, half_range = _bumps(_sweep(build_simulator(*flat), 0.005))
+    assert step > 0.05 and half_range > 0.05
+
+
+@pytest.mark.parametrize('y', [0.0, 0.0075], ids=['along edges', 'across triangles'])
+def test_a_slide_across_the_flat_patch_has_no_bumps_with_the_point_contact(point_sim, y):
+    """The same sweep with the point contact, along the mesh's edges (one or two held
+    nodes) and a quarter element off them (three): no 1 ms step of 1%, range within 2%."""
+    point_sim.reset()
+    before = point_sim.counters.subdivisions
+    step, half_range = _bumps(_sweep(point_sim, 0.005, y))
+    assert point_sim.counters.subdivisions - before >= 4 + 1   # the contact moved 4 times
+    assert step < 0.01 and half_range <= 0.02, (step, half_range)
 
 
 def test_a_press_at_the_calibration_node_is_unchanged_by_the_point_contact(flat):

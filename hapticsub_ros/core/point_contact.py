@@ -14,6 +14,8 @@ the calibration node takes the nodal force at the same depth (secant steps on th
 force of the simulator itself); the same gamma holds the centroid of a fine triangle within
 about 1% (docs/benchmarks/error_vs_runtime.md). `ExponentTable` interpolates it at run time.
 """
+import warnings
+
 import numpy as np
 
 # x/L at which the exponent is calibrated; between them it is interpolated linearly.
@@ -83,5 +85,8 @@ def point_exponents(make_sim, node, *, grid=GRID, steps=600, rtol=2e-4, max_iter
                 break
             g0, g1, m0 = g1, float(np.clip(g1 - m1 * (g1 - g0) / (m1 - m0), -1.0, 3.0)), m1
             m1 = miss(g1)
+        if abs(m1) > rtol:
+            warnings.warn(f'point contact: at x/L = {q} the exponent {g1:.4f} leaves the '
+                          f'force {m1:+.2%} off the nodal one (not converged)')
         gammas.append(g1)
     return ExponentTable(grid, gammas)

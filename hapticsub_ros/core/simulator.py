@@ -202,7 +202,7 @@ class Simulator:
         A contact starts only when the tip is within this many element sizes of the
         nearest rest node (and below the surface).
     contact_model : str
-        'point' (the default): the point of the (subdivided) rest surface under the tip is
+        'point': the point of the (subdivided) rest surface under the tip is
         held, shared by its triangle's nodes (`Stepper.step_point`), so the force stays
         continuous while the stylus slides (issue 17). 'node' (the default): the paper's
         nodal contact, the nearest node held on its normal line (a slide is felt as bumps
@@ -253,7 +253,6 @@ class Simulator:
         self._surfaces = {}      # contact node -> (candidate triangles, rest normals)
         self._weights = np.zeros(3)
         self._nodes3 = np.zeros(3, dtype=np.int64)
-        self.held = (np.zeros(0, dtype=np.int64), np.zeros(0))
         self._last_tip = None
         self._last_time = None
         self._jump = None        # (x, y, z, count): the place a run of jumped poses agrees on
@@ -284,7 +283,10 @@ class Simulator:
     def precompute(self, nodes=None):
         """Build the configurations of `nodes` (default all) ahead of contact."""
         for node in range(self.coarse.n_nodes) if nodes is None else nodes:
-            self._config(int(node))
+            cfg = self._config(int(node))
+            if self.contact_model == 'point' and node >= 0:
+                # The point contact's triangles too: none is searched out in the haptic loop.
+                self._surface(int(node), cfg if self.rings else self._config(-1))
 
     def _switch(self, node):
         new = self._config(node if self.rings else -1)
@@ -459,6 +461,8 @@ class Simulator:
         coarse edge at it: where a point contact at `node` can lie; the rest normals)."""
         got = self._surfaces.get(node)
         if got is None:
+            if getattr(cfg, 'normals', None) is None:
+                cfg.normals = cfg.mesh.vertex_normals()
             mesh = cfg.mesh
             edges = self.coarse.edge_nodes
             at = (edges[:, 0] == node) | (edges[:, 1] == node)
@@ -466,7 +470,7 @@ class Simulator:
             near = np.linalg.norm(mesh.node_rest - self.coarse.node_rest[node], axis=1) <= \
                 reach * (1.0 + 1e-9)
             tris = np.nonzero(near[mesh.tri_nodes].any(axis=1))[0].astype(np.int64)
-            got = (tris, mesh.vertex_normals())
+            got = (tris, cfg.normals)
             self._surfaces[node] = got
         return got
 
@@ -492,8 +496,9 @@ class Simulator:
         if callable(gamma):
             gamma = gamma(info.depth / self.element_size)
         spread = float(weights @ weights) ** (-0.5 * gamma)
-        force = cfg.stepper.step_point(nodes, weights, spread * along * normal)
-        self.held = (nodes.copy(), weights.copy())
+        # Held at the depth under the tip, never above rest: between the coarse tangent
+        # plane (which ends the contact) and a convex surface the point is not pulled out.
+        force = cfg.stepper.step_point(nodes, weights, -spread * info.depth * normal)
         pull = float(force @ normal)
         if pull < 0.0:
             force = force - pull * normal
