@@ -122,17 +122,19 @@ def freeze_inactive(mark, gen, old_nodes, n_old, vel, dv, pvec):
 
 @nb.njit(**FAST)
 def symplectic_steps(pos, vel, rest, mass, kh, damping, edges, rest_len, km, h, n_sub,
-                     held, wt, start, target, force, nodes, n_nodes, elist, n_edges, damped):
+                     held, wt, target, force, nodes, n_nodes, elist, n_edges, damped):
     """Advance `n_sub` semi-implicit Euler sub-steps of h / n_sub [s], in place.
 
     Only the active nodes nodes[:n_nodes] move, under the edges elist[:n_edges]. The held
     point y = sum_k wt[k] x[held[k]] (`Stepper.step_point`; one node of weight 1: the
-    contact node; none: free) moves linearly from `start` to `target`: a held node is set
+    contact node; none: free) moves linearly from where it is to `target`: a held node is set
     there, several get the mass-weighted correction that puts y there (a position
     projection, the velocity changed with it).
     """
     hs = h / n_sub
     contact = held[0] if held.shape[0] == 1 else -1
+    start = np.empty(3)
+    held_point(pos, held, wt, start)
     for s in range(n_sub):
         for ii in range(n_nodes):
             i = nodes[ii]
@@ -169,6 +171,26 @@ def held_point(y, held, wt, out):
     for k in range(held.shape[0]):
         for d in range(3):
             out[d] += wt[k] * y[held[k], d]
+
+
+@nb.njit(**JIT)
+def held_goal(rest, held, weights, offset, wt, target):
+    """wt = weights / |weights| (one node: 1) and the held point's goal target = sum_k wt_k
+    x0_k + offset (one node: x0 + offset, as `Stepper.step` is given it)."""
+    if held.shape[0] == 1:
+        wt[0] = 1.0
+        for d in range(3):
+            target[d] = rest[held[0], d] + offset[d]
+        return
+    norm = 0.0
+    for k in range(held.shape[0]):
+        norm += weights[k] * weights[k]
+    norm = np.sqrt(norm)
+    for k in range(held.shape[0]):
+        wt[k] = weights[k] / norm
+    held_point(rest, held, wt, target)
+    for d in range(3):
+        target[d] += offset[d]
 
 
 @nb.njit(**JIT)
@@ -590,31 +612,21 @@ class Stepper:
         their home springs takes the same force at a node and between nodes (point_contact.py).
         """
         held = np.asarray(nodes, dtype=np.int64)
-        w = np.asarray(weights, dtype=np.float64)
-        if len(held) == 1:
-            w = _ONE
-        else:
-            w = w / math.sqrt(float(np.dot(w, w)))
-        m = self.mesh
-        offset = np.asarray(offset, dtype=np.float64)
+        w = np.empty(len(held))
         target = np.empty(3)
-        held_point(m.node_rest, held, w, target)
-        target += offset
-        if len(held) == 1:
-            target = m.node_rest[held[0]] + offset
+        held_goal(self.mesh.node_rest, held, np.asarray(weights, dtype=np.float64),
+                  np.asarray(offset, dtype=np.float64), w, target)
         self._advance(held, w, target)
         return self.reaction_point(held, w)
 
     def _advance(self, held, wt, target):
         m = self.mesh
-        start = np.empty(3)
-        held_point(m.node_pos, held, wt, start)
         if self.active_tol is not None:
             self._refresh(held)
         if self.method == 'symplectic':
             symplectic_steps(m.node_pos, m.node_vel, m.node_rest, m.node_mass, m.node_kh,
                              m.node_damping, m.edge_nodes, m.edge_rest_length, m.edge_km,
-                             self.h, self.substeps, held, wt, start, target, self._force,
+                             self.h, self.substeps, held, wt, target, self._force,
                              self._nodes, self.n_active, self._elist, self.n_active_edges,
                              self.damped)
         elif self.threads is not None and self.n_active == m.n_nodes and \

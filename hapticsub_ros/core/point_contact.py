@@ -18,6 +18,8 @@ import warnings
 
 import numpy as np
 
+from hapticsub_ros.core.lut import _interp
+
 # x/L at which the exponent is calibrated; between them it is interpolated linearly.
 GRID = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)
 
@@ -28,9 +30,10 @@ class ExponentTable:
     def __init__(self, x_over_l, gammas):
         self.x_over_l = np.asarray(x_over_l, dtype=np.float64)
         self.gammas = np.asarray(gammas, dtype=np.float64)
+        self._lists = (self.x_over_l.tolist(), self.gammas.tolist())
 
     def __call__(self, x_over_l):
-        return float(np.interp(x_over_l, self.x_over_l, self.gammas))
+        return _interp(*self._lists, float(x_over_l))
 
 
 def settled_force(sim, origin, tip, steps):

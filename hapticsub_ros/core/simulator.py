@@ -33,24 +33,31 @@ def nearest_rest_node(rest, tip, current):
     return best, np.sqrt(best_d2), np.sqrt(cur_d2)
 
 
+@nb.njit(inline='always', **JIT)
+def _sub_dot(pts, i, j, k, q):
+    """(x_i - x_j) . (x_k - q) for rows i, j, k of pts and a point q (3,)."""
+    return (pts[i, 0] - pts[j, 0]) * (pts[k, 0] - q[0]) + \
+        (pts[i, 1] - pts[j, 1]) * (pts[k, 1] - q[1]) + \
+        (pts[i, 2] - pts[j, 2]) * (pts[k, 2] - q[2])
+
+
 @nb.njit(**JIT)
-def closest_on_triangle(p, a, b, c):
-    """Barycentric weights (u, v, w) of the point of triangle abc closest to p (Ericson,
-    Real-Time Collision Detection, 5.1.5): exact zeros outside the nearest feature."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = np.dot(ab, ap), np.dot(ac, ap)
+def closest_on_triangle(pts, a, b, c, p):
+    """Barycentric weights (u, v, w) of the point of triangle (pts[a], pts[b], pts[c])
+    closest to p (Ericson, Real-Time Collision Detection, 5.1.5): exact zeros outside the
+    nearest feature. Scalar arithmetic only (no temporary arrays in the haptic loop)."""
+    # ab . ap = (b - a) . (p - a) = -((b - a) . (a - p)), and so on.
+    d1, d2 = -_sub_dot(pts, b, a, a, p), -_sub_dot(pts, c, a, a, p)
     if d1 <= 0.0 and d2 <= 0.0:
         return 1.0, 0.0, 0.0
-    bp = p - b
-    d3, d4 = np.dot(ab, bp), np.dot(ac, bp)
+    d3, d4 = -_sub_dot(pts, b, a, b, p), -_sub_dot(pts, c, a, b, p)
     if d3 >= 0.0 and d4 <= d3:
         return 0.0, 1.0, 0.0
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         v = d1 / (d1 - d3)
         return 1.0 - v, v, 0.0
-    cp = p - c
-    d5, d6 = np.dot(ab, cp), np.dot(ac, cp)
+    d5, d6 = -_sub_dot(pts, b, a, c, p), -_sub_dot(pts, c, a, c, p)
     if d6 >= 0.0 and d5 <= d6:
         return 0.0, 0.0, 1.0
     vb = d5 * d2 - d1 * d6
@@ -72,11 +79,11 @@ def contact_point(rest, tris, candidates, tip, weights):
     returns its triangle (an index into tris) and writes its barycentric weights (3,)."""
     best, best_d2 = -1, np.inf
     for t in candidates:
-        a, b, c = rest[tris[t, 0]], rest[tris[t, 1]], rest[tris[t, 2]]
-        u, v, w = closest_on_triangle(tip, a, b, c)
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        u, v, w = closest_on_triangle(rest, a, b, c, tip)
         d2 = 0.0
         for d in range(3):
-            e = u * a[d] + v * b[d] + w * c[d] - tip[d]
+            e = u * rest[a, d] + v * rest[b, d] + w * rest[c, d] - tip[d]
             d2 += e * e
         if d2 < best_d2:
             best, best_d2 = t, d2
@@ -84,14 +91,15 @@ def contact_point(rest, tris, candidates, tip, weights):
     return best
 
 
-CONTACT_MODELS = ('point', 'node')
-
-
 @nb.njit(**JIT)
-def point_under(rest, normals, tris, candidates, tip, nodes, weights):
+def point_under(rest, normals, tris, candidates, tip, nodes, weights, coarse_rest,
+                coarse_tris, coarse_candidates, coarse_weights):
     """The contact point of `tip` (`contact_point`): writes its triangle's nodes of nonzero
-    weight and their weights into nodes, weights (3,); returns (their count, the tip's
-    offset along the interpolated unit normal there, that normal (3,))."""
+    weight and their weights into nodes, weights (3,), and the weights of the same point
+    on the coarse surface into coarse_weights (3,); returns (their count, the tip's offset
+    along the interpolated unit normal there, that normal (3,), the coarse triangle, the
+    sum of the squared weights)."""
+    coarse = contact_point(coarse_rest, coarse_tris, coarse_candidates, tip, coarse_weights)
     w = np.empty(3)
     t = contact_point(rest, tris, candidates, tip, w)
     count = 0
@@ -109,7 +117,13 @@ def point_under(rest, normals, tris, candidates, tip, nodes, weights):
     normal /= np.sqrt(normal[0] ** 2 + normal[1] ** 2 + normal[2] ** 2)
     along = (tip[0] - point[0]) * normal[0] + (tip[1] - point[1]) * normal[1] + \
         (tip[2] - point[2]) * normal[2]
-    return count, along, normal
+    w2 = 0.0
+    for k in range(count):
+        w2 += weights[k] * weights[k]
+    return count, along, normal, coarse, w2
+
+
+CONTACT_MODELS = ('point', 'node')
 
 
 def unchanged_scales(_rings, _x_over_l, _valence=None, node=None):
@@ -253,6 +267,7 @@ class Simulator:
         self._surfaces = {}      # contact node -> (candidate triangles, rest normals)
         self._weights = np.zeros(3)
         self._nodes3 = np.zeros(3, dtype=np.int64)
+        self._coarse_weights = np.zeros(3)
         self._last_tip = None
         self._last_time = None
         self._jump = None        # (x, y, z, count): the place a run of jumped poses agrees on
@@ -457,49 +472,65 @@ class Simulator:
         return tip, reanchor
 
     def _surface(self, node, cfg):
-        """(triangles of the configuration's mesh around coarse `node`, within the longest
-        coarse edge at it: where a point contact at `node` can lie; the rest normals)."""
+        """Where a point contact at coarse `node` can lie: (the triangles of the
+        configuration's mesh, then of the coarse mesh, with a vertex within the longest
+        coarse edge at `node`; the configuration's rest normals)."""
         got = self._surfaces.get(node)
         if got is None:
             if getattr(cfg, 'normals', None) is None:
                 cfg.normals = cfg.mesh.vertex_normals()
-            mesh = cfg.mesh
             edges = self.coarse.edge_nodes
             at = (edges[:, 0] == node) | (edges[:, 1] == node)
-            reach = float(self.coarse.edge_rest_length[at].max())
-            near = np.linalg.norm(mesh.node_rest - self.coarse.node_rest[node], axis=1) <= \
-                reach * (1.0 + 1e-9)
-            tris = np.nonzero(near[mesh.tri_nodes].any(axis=1))[0].astype(np.int64)
-            got = (tris, cfg.normals)
+            reach = float(self.coarse.edge_rest_length[at].max()) * (1.0 + 1e-9)
+            centre = self.coarse.node_rest[node]
+            tris = [np.nonzero((np.linalg.norm(m.node_rest - centre, axis=1) <= reach)[
+                m.tri_nodes].any(axis=1))[0].astype(np.int64) for m in (cfg.mesh, self.coarse)]
+            got = (tris[0], tris[1], cfg.normals)
             self._surfaces[node] = got
         return got
 
-    def _scale_area(self, cfg, info):
-        """The table's K'h, K'm for the contact's depth onto the subdivided area."""
-        if self.rings:
-            scales = self.scales(self.rings, info.depth / self.element_size,
-                                 int(self.valence[self.contact]), node=self.contact)
-            info.kh_scale, info.km_scale = scales
-            if scales != cfg.applied_scales:
-                cfg.refinement.scale_area(*scales)
-                cfg.applied_scales = scales
+    def _scale_area(self, cfg, info, coarse=-1):
+        """The table's K'h, K'm for the contact's depth onto the subdivided area. With `tip`
+        (the point contact): the coarse nodes' own scales, weighted by where the tip's point
+        lies in its coarse triangle, so that two configurations that hand the contact over
+        use the same constants (a node's valence and factor change them by some %)."""
+        if not self.rings:
+            return
+        x = info.depth / self.element_size
+        if coarse < 0:
+            scales = self.scales(self.rings, x, int(self.valence[self.contact]),
+                                 node=self.contact)
+        else:
+            kh = km = 0.0
+            for w, c in zip(self._coarse_weights.tolist(), self.coarse.tri_nodes[coarse]):
+                if w > 0.0:
+                    a, b = self.scales(self.rings, x, int(self.valence[c]), node=int(c))
+                    kh += w * a
+                    km += w * b
+            scales = (kh, km)
+        info.kh_scale, info.km_scale = scales
+        if scales != cfg.applied_scales:
+            cfg.refinement.scale_area(*scales)
+            cfg.applied_scales = scales
 
     def _point_step(self, cfg, info, tip):
         """One step holding the surface point under `tip` (contact_model 'point')."""
-        tris, normals = self._surface(self.contact, cfg)
-        count, along, normal = point_under(cfg.mesh.node_rest, normals, cfg.mesh.tri_nodes,
-                                           tris, tip, self._nodes3, self._weights)
+        tris, coarse_tris, normals = self._surface(self.contact, cfg)
+        count, along, normal, coarse, w2 = point_under(
+            cfg.mesh.node_rest, normals, cfg.mesh.tri_nodes, tris, tip, self._nodes3,
+            self._weights, self.coarse.node_rest, self.coarse.tri_nodes, coarse_tris,
+            self._coarse_weights)
         nodes, weights = self._nodes3[:count], self._weights[:count]
         info.depth = max(0.0, -along)
-        self._scale_area(cfg, info)
+        self._scale_area(cfg, info, coarse)
         gamma = self.point_exponent
         if callable(gamma):
             gamma = gamma(info.depth / self.element_size)
-        spread = float(weights @ weights) ** (-0.5 * gamma)
         # Held at the depth under the tip, never above rest: between the coarse tangent
         # plane (which ends the contact) and a convex surface the point is not pulled out.
-        force = cfg.stepper.step_point(nodes, weights, -spread * info.depth * normal)
-        pull = float(force @ normal)
+        force = cfg.stepper.step_point(nodes, weights,
+                                       normal * (-(w2 ** (-0.5 * gamma)) * info.depth))
+        pull = force[0] * normal[0] + force[1] * normal[1] + force[2] * normal[2]
         if pull < 0.0:
             force = force - pull * normal
         return force
