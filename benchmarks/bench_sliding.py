@@ -41,12 +41,14 @@ def sweep(sim, scene, depth, speed):
     n = int(round(2 * SPAN / speed / 1e-3))
     s = np.linspace(-SPAN, SPAN, n + 1)
     force, times = np.empty(n + 1), np.empty(n + 1)
+    centre = np.empty(n + 1, dtype=np.int64)
     for k in range(n + 1):
         t0 = time.perf_counter_ns()
         f = sim.step(tip(s[k]))
         times[k] = (time.perf_counter_ns() - t0) / 1e3
         force[k] = np.linalg.norm(f)
-    return s, force, times
+        centre[k] = sim.contact
+    return s, force, times, centre
 
 
 def run(quick):
@@ -55,7 +57,7 @@ def run(quick):
         scene = load_scene(name)
         tissue = load_tissue(scene.tissue)
         t0 = time.perf_counter()
-        sims = {'node': build_simulator(scene, tissue)}
+        sims = {'node': build_simulator(scene, tissue, contact_model='node')}
         t1 = time.perf_counter()
         sims['point'] = build_simulator(scene, tissue, contact_model='point')
         calibrate_s = time.perf_counter() - t1 - (t1 - t0)
@@ -65,11 +67,14 @@ def run(quick):
             for speed in ((0.1,) if quick else (0.02, 0.1)):
                 for model, sim in sims.items():
                     sim.reset()
-                    s, f, t = sweep(sim, scene, depth, speed)
+                    s, f, t, centre = sweep(sim, scene, depth, speed)
                     mean = f.mean()
+                    steps = np.abs(np.diff(f))
+                    switched = np.diff(centre) != 0
                     rows.append((name, depth, speed, model, (f.max() - f.min()) / 2 / mean,
-                                 np.abs(np.diff(f)).max() / mean,
-                                 np.abs(np.diff(f)).max() * 1e3, float(np.median(t))))
+                                 steps.max() / mean, steps.max() * 1e3,
+                                 steps[switched].max() / mean if switched.any() else 0.0,
+                                 float(np.median(t))))
                     if speed == 0.02 or quick:
                         curves[(name, depth, model)] = (s, f)
         rows.append((name, 'calibration', calibrate_s))
@@ -85,20 +90,24 @@ def report(rows):
              'meridian through the pole on the hemisphere, L about 20 mm), one step a ms. '
              '"Range": half the spread of |F| along the slide over its mean; "step": the '
              'largest change of |F| in one 1 ms step; "step us": the median time of '
-             '`Simulator.step`. Node: the paper\'s nodal contact (the default); point: '
-             '`contact_model=\'point\'`. Target: step below 1% of the force, flat-patch range '
+             '`Simulator.step`; "at switches": the largest change in a step where the '
+             'subdivided area moved to another centre node. Node: the paper\'s nodal '
+             'contact; point: the surface point under the tip held (`contact: point`, the '
+             'shipped scenes\'). Target: step below 1% of the force, flat-patch range '
              'within +-2%.', '',
-             '| scene | depth mm | speed mm/s | contact | range +-% | step % | step mN | step us |',
-             '| --- | --- | --- | --- | --- | --- | --- | --- |']
+             '| scene | depth mm | speed mm/s | contact | range +-% | step % | step mN | '
+             'at switches % | step us |',
+             '| --- | --- | --- | --- | --- | --- | --- | --- | --- |']
     notes = []
     for row in rows:
         if row[1] == 'calibration':
             notes.append(f'{row[0]}: calibrating the point contact\'s exponent took '
                          f'{row[2]:.1f} s at build time.')
             continue
-        name, depth, speed, model, rng, step, step_mn, us = row
+        name, depth, speed, model, rng, step, step_mn, at_switch, us = row
         lines.append(f'| {name} | {depth * 1e3:.0f} | {speed * 1e3:.0f} | {model} | '
-                     f'{rng * 100:.1f} | {step * 100:.2f} | {step_mn:.1f} | {us:.1f} |')
+                     f'{rng * 100:.1f} | {step * 100:.2f} | {step_mn:.1f} | '
+                     f'{at_switch * 100:.2f} | {us:.1f} |')
     lines += [''] + notes + ['', '![force along the slides](sliding.png)', '']
     return '\n'.join(lines)
 

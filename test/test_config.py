@@ -33,6 +33,12 @@ def test_keys_of_older_scene_files_still_load_and_are_not_kept(tmp_path):
     scene = load_scene(str(path))
     assert scene.outputs == {'mesh': False}
     assert scene.device == {'trajectory': 'sweep'}
+    assert scene.contact == 'node'   # a file without the key: the nodal contact it had
+
+
+def test_the_shipped_scenes_hold_the_point_under_the_tip():
+    for name in ('flat_patch', 'hemisphere', 'organ_cap', 'haptics_only'):
+        assert load_scene(name).contact == 'point'
 
 
 BAD_SCENES = {
@@ -42,6 +48,8 @@ BAD_SCENES = {
                   "'scene.rings' must be in 0..4"),
     'bad integrator': ('scene:\n  geometry: {type: flat_patch}\n  tissue: x\n'
                        '  integrator: rk4\n', "'scene.integrator'"),
+    'bad contact': ('scene:\n  geometry: {type: flat_patch}\n  tissue: x\n'
+                    '  contact: triangle\n', "'scene.contact' must be one of"),
     'bad step': ('scene:\n  geometry: {type: flat_patch}\n  tissue: x\n  time_step: 1.0\n',
                  "'scene.time_step' must be in"),
     'bad output': ('scene:\n  geometry: {type: flat_patch}\n  tissue: x\n'

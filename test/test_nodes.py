@@ -726,6 +726,68 @@ def _check_the_jump_session(data, err, wrenches, phases):
     assert len(force(phases['after_gap'])) >= 18
 
 
+def _slide_over_dds(context, contact):
+    """Forces [N] answered by a simulation (`contact` := node or point) to a slide across
+    the flat patch: a press to 5 mm at x = -60 mm, a hold, then 100 mm/s to +60 mm, one
+    pose a ms on the test's own clock. Returns {stamp: |force|} of the slide's poses."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    tester = rclpy.create_node(f'slide_{contact}', context=context)
+    qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                     history=HistoryPolicy.KEEP_LAST, depth=5000)
+    pub = tester.create_publisher(PoseStamped, 'stylus/pose', qos)
+    forces = {}
+    tester.create_subscription(
+        WrenchStamped, 'tissue/wrench',
+        lambda m: forces.__setitem__(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
+                                     float(np.linalg.norm([m.wrench.force.x, m.wrench.force.y,
+                                                           m.wrench.force.z]))), qos)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(tester)
+    spin = lambda: executor.spin_once(timeout_sec=0.0)  # noqa: E731
+    sim = start(node('simulation', contact=contact, pose_queue_depth=5000))
+    wait_ready(sim)
+    t0 = 100 * 1_000_000_000
+    press = [(-0.06, 0.0, 1e-3 - 6e-3 * min(1.0, k / 300)) for k in range(400)]
+    slide = [(-0.06 + 1e-4 * k, 0.0, -5e-3) for k in range(1201)]
+    stamps = [t0 + 1_000_000 * k for k in range(len(press) + len(slide))]
+    try:
+        assert wait_for(lambda: pub.get_subscription_count() > 0, timeout_s=30, spin=spin)
+        assert wait_for(lambda: tester.count_publishers('tissue/wrench') > 0, timeout_s=30,
+                        spin=spin)
+        _send_poses(pub, spin, press + slide, stamps)
+        listen = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
+        wait_for(lambda: stamps[-1] in forces, timeout_s=5, spin=listen)
+    finally:
+        code, _out, err = stop(sim)
+        executor.shutdown()
+        tester.destroy_node()
+    assert code == 0, err
+    return {s: forces[s] for s in stamps[len(press):] if s in forces}
+
+
+def test_a_slide_over_dds_has_no_bumps_with_the_point_contact(ros_context):
+    """Issue 17 through the simulation node: its largest 1 ms force step along a slide at
+    constant depth is under 1% of the force with `contact:=point` (the shipped scenes'),
+    and 5% or more with the paper's nodal contact, where the nearest node changes. Only
+    steps between two poses a ms apart that were both answered are counted (best effort
+    may lose some either way)."""
+    for contact, bumps in (('node', True), ('point', False)):
+        got = _slide_over_dds(ros_context, contact)
+        assert len(got) > 600, f'{contact}: {len(got)} of 1201 slide poses answered'
+        stamps = sorted(got)
+        steps = [abs(got[b] - got[a]) for a, b in zip(stamps, stamps[1:])
+                 if b - a == 1_000_000]
+        mean = float(np.mean(list(got.values())))
+        assert mean > 0.25, (contact, mean)
+        assert (max(steps) >= 0.05 * mean) == bumps, (contact, max(steps) / mean)
+        if not bumps:
+            assert (max(got.values()) - min(got.values())) / 2 <= 0.02 * mean
+
+
 def _set_parameters(node, spin, target, **values):
     """Call `target`/set_parameters (rcl_interfaces/srv/SetParameters), as `ros2 param
     set` does; returns the SetParametersResult list."""

@@ -91,7 +91,7 @@ def point_sim(flat):
 def test_the_nodal_contact_bumps_where_the_nearest_node_changes(flat):
     """The issue's sweep (5 mm deep, 20 mm/s, -60 to +60 mm, four node switches) on the
     paper's nodal contact: the measure below fails it."""
-    step, half_range = _bumps(_sweep(build_simulator(*flat), 0.005))
+    step, half_range = _bumps(_sweep(build_simulator(*flat, contact_model='node'), 0.005))
     assert step > 0.05 and half_range > 0.05
 
 

@@ -19,10 +19,12 @@ with `--ros-args --params-file`:
             ...
             provenance: {...}
 
-Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, outputs,
-device). Every error names the file and the key. `outputs.haptic`, `outputs.record` and
-`device.backend`, which older files carry (recorded bags embed them), are
-accepted and not read: the wrench is always published, a session is recorded with the
+Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, contact,
+outputs, device). `contact` is `point` (the surface point under the tip is held: a slide has
+no bumps, issue 17) or `node` (the paper's nodal contact, the default for a file without
+it, as older bags carry). Every error names the file and the key. `outputs.haptic`,
+`outputs.record` and `device.backend`, which older files carry (recorded bags embed them),
+are accepted and not read: the wrench is always published, a session is recorded with the
 simulation's `record_bag` parameter, and the backend is the device driver's `backend`.
 """
 from dataclasses import dataclass, field
@@ -309,6 +311,7 @@ class Scene:
     time_step: float = 1e-3
     origin: tuple = (0.0, 0.0, 0.0)
     contact_node: int = 0
+    contact: str = 'node'
     calibration_samples: int = 1
     node_corrections: bool = True
     outputs: dict = field(default_factory=dict)
@@ -341,6 +344,7 @@ GEOMETRIES = {'flat_patch': {'rings': int, 'element_size': float},
               'hemisphere': {'subdivisions': int, 'radius': float},
               'mesh_file': {'file': str, 'scale': float}}
 INTEGRATORS = ('auto', 'symplectic', 'implicit')
+CONTACTS = ('node', 'point')    # simulator.CONTACT_MODELS
 
 
 def _samples(path, s):
@@ -373,6 +377,10 @@ def load_scene(name_or_path):
     if integrator not in INTEGRATORS:
         raise ConfigError(f"{path}: key 'scene.integrator' must be one of {INTEGRATORS}, "
                           f"got {integrator!r}")
+    contact = _get(path, s, 'contact', str, required=False, default='node', where=w)
+    if contact not in CONTACTS:
+        raise ConfigError(f"{path}: key 'scene.contact' must be one of {CONTACTS}, "
+                          f"got {contact!r}")
     dt = _in_range(path, w + 'time_step', _get(path, s, 'time_step', float, required=False,
                                                 default=1e-3, where=w), 1e-5, 0.01, 's')
     origin = s.get('origin', [0.0, 0.0, 0.0])
@@ -393,7 +401,7 @@ def load_scene(name_or_path):
                  origin=tuple(float(v) for v in origin),
                  contact_node=_get(path, s, 'contact_node', int, required=False, default=0,
                                    where=w),
-                 calibration_samples=_samples(path, s),
+                 contact=contact, calibration_samples=_samples(path, s),
                  node_corrections=_get(path, s, 'node_corrections', bool, required=False,
                                        default=True, where=w),
                  outputs={'mesh': True, **{k: v for k, v in outputs.items()

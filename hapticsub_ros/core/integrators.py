@@ -57,11 +57,11 @@ def update_active(pos, rest, vel, h, tol, held, rings, offsets, adjacent, inc_of
     """Refresh the active set: the nodes that move, and `rings` rings around them.
 
     A node moves when a displacement or a one-step travel h |v| component exceeds `tol` [m];
-    the held nodes (`held`: the contact) always move. A node outside the set has (up to `tol`)
-    no displacement and no neighbour that moves, so its spring forces are zero: leaving it out of the step is
-    what a sleeping body is in a rigid-body engine. Nodes leaving the set are frozen where
-    they are (velocity, warm start and search direction zeroed). `mark[i] == gen` flags
-    membership; returns (generation, node count, edge count); nodes[:n] and elist[:m] hold
+    the held nodes (`held`: the contact) always move. A node outside the set has (up to
+    `tol`) no displacement and no neighbour that moves, so its spring forces are zero:
+    leaving it out of the step is what a sleeping body is in a rigid-body engine. Nodes
+    leaving the set are frozen where they are (velocity, warm start and search direction
+    zeroed). `mark[i] == gen` flags membership; returns (generation, node count, edge count); nodes[:n] and elist[:m] hold
     the set and the edges touching it.
     """
     new_gen = gen + 1

@@ -123,7 +123,7 @@ def point_under(rest, normals, tris, candidates, tip, nodes, weights, coarse_res
     return count, along, normal, coarse, w2
 
 
-CONTACT_MODELS = ('point', 'node')
+CONTACT_MODELS = ('node', 'point')   # config.CONTACTS
 
 
 def unchanged_scales(_rings, _x_over_l, _valence=None, node=None):
@@ -655,15 +655,26 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
                               f'missing (the scene asks for {rings} rings)')
         lut.check_mesh(coarse)
         scales, bound = lut, lut.bound(rings)
+
     def make(contact_model='node', point_exponent=0.0):
         return Simulator(coarse, h=scene.time_step, rings=rings,
                          method=scene.integrator if method is None else method,
                          scales=scales, scale_bound=bound, **dict(
                              kwargs, contact_model=contact_model,
                              point_exponent=point_exponent))
-    model = kwargs.pop('contact_model', 'node')
+    model = kwargs.pop('contact_model', None) or scene.contact
     exponent = kwargs.pop('point_exponent', None)
     if model == 'point' and exponent is None:
         from hapticsub_ros.core.point_contact import point_exponents
-        exponent = point_exponents(make, scene.contact_node)
+        method_used = scene.integrator if method is None else method
+        key = (coarse.fingerprint(), tissue.home_stiffness, tissue.mesh_stiffness,
+               tissue.node_mass, tissue.damping, rings, method_used, scene.time_step,
+               scene.contact_node, repr(getattr(scales, '_tables', None)),
+               repr(getattr(scales, '_factors', None)), repr(sorted(kwargs.items())))
+        exponent = _EXPONENTS.get(key)
+        if exponent is None:   # calibrated once a process (about 1-2 s)
+            exponent = _EXPONENTS[key] = point_exponents(make, scene.contact_node)
     return make(model, 0.0 if exponent is None else exponent)
+
+
+_EXPONENTS = {}   # build_simulator's calibrated point-contact exponents, by what sets them

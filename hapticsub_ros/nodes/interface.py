@@ -129,6 +129,9 @@ SIMULATION = (
     Param('rings', -1, "rings subdivided around the contact (-1 = the scene's)", '', -1, 6),
     Param('integrator', '', "'' = the scene's", choices=('', 'auto', 'symplectic',
                                                           'implicit')),
+    Param('contact', '', "'' = the scene's; point: the surface point under the tip is held "
+          '(a slide has no bumps); node: the nearest node (the paper)',
+          choices=('', 'point', 'node')),
     Param('mesh_rate_hz', 30.0, 'tissue/mesh rate while subscribed', 'Hz', 0.1, 240.0),
     Param('record_bag', '', "record every haptic step, pose and wrench into this new bag "
           "folder ('' = no)"),

@@ -137,7 +137,7 @@ def _runtime_ranges():
 
 # name: (low, high, allowed while in contact), from the interface tables.
 RUNTIME = _runtime_ranges()
-UNSAFE_IN_CONTACT = ('rings', 'integrator', 'tissue', 'scene')
+UNSAFE_IN_CONTACT = ('rings', 'integrator', 'contact', 'tissue', 'scene')
 
 
 def check_runtime_change(name, value, in_contact):

@@ -32,12 +32,13 @@ def load_simulator(node):
     tissue_name = declare(node, 'tissue')
     rings = declare(node, 'rings')
     integrator = declare(node, 'integrator')
+    contact = declare(node, 'contact')
     tissue_name = resolve_tissue(node, tissue_name, sys.argv)
     try:
         scene = load_scene(scene_name)
         tissue = load_tissue(tissue_name or scene.tissue)
         sim = build_simulator(scene, tissue, rings=None if rings < 0 else rings,
-                              method=integrator or None)
+                              method=integrator or None, contact_model=contact or None)
     except (ConfigError, MeshError, ValueError) as exc:
         raise SystemExit(str(exc)) from None
     declare_tissue(node, tissue)
