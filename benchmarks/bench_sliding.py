@@ -101,7 +101,7 @@ def report(rows):
     notes = []
     for row in rows:
         if row[1] == 'calibration':
-            notes.append(f'{row[0]}: calibrating the point contact\'s exponent took '
+            notes.append(f'{row[0]}: calibrating the point contact\'s spread took '
                          f'{row[2]:.1f} s at build time.')
             continue
         name, depth, speed, model, rng, step, step_mn, at_switch, us = row

@@ -114,3 +114,16 @@ def test_a_press_at_the_calibration_node_is_unchanged_by_the_point_contact(flat)
             f = sim.step(np.array([0.0, 0.0, -0.01 * min(1.0, (k + 1) / 300)]))
         forces.append(f)
     assert np.linalg.norm(forces[1] - forces[0]) <= 1e-3 * np.linalg.norm(forces[0])
+
+
+def test_the_spread_is_one_at_a_node_and_continuous_through_its_knots():
+    from hapticsub_ros.core.point_contact import KNOTS, SpreadTable
+    table = SpreadTable([0.1, 0.5], [1.1, 1.3], [1.05, 1.2])
+    assert table(1.0, 0.3) == 1.0
+    assert table(1.0 - 1e-12, 0.3) == pytest.approx(1.0, abs=1e-9)
+    for knot in KNOTS:
+        below, above = table(knot - 1e-9, 0.3), table(knot + 1e-9, 0.3)
+        assert below == pytest.approx(above, rel=1e-6)
+    assert table(0.5, 0.3) == pytest.approx(1.2)       # the midpoint's value, halfway in x
+    assert table(0.68, 0.5) == pytest.approx(1.2)      # the third's, at the grid's end
+    assert table(1 / 3, 0.1) == pytest.approx(1.1 ** (np.log(1 / 3) / np.log(0.5)))

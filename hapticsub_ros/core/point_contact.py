@@ -1,39 +1,65 @@
-"""The spread exponent of the point contact (issue 17), calibrated against the nodal contact.
+"""The spread of the point contact (issue 17), calibrated against the nodal contact.
 
-A point contact holds the surface point under the tip, shared by its triangle's nodes with
-barycentric weights w (`Simulator` with contact_model='point', `Stepper.step_point`). The
-nodes' weighted displacement sum_k w_k u_k / |w| is held at s d, d the depth under the
-tip, with the spread s = |w|^-gamma. At a node |w| = 1 and the press is the nodal one, bit
-for bit. Between nodes the press is shared: with gamma = 0 a tissue whose nodes only stand
-on their home springs takes the same force everywhere, but the mesh springs make a shared
-press softer than a nodal one, and more so the deeper it goes (at x/L = 0.33 on the flat
-patch a press at a fine edge's midpoint took 22% less force).
+A point contact holds the surface point under the tip, shared by its triangle's nodes
+(`Simulator` with contact_model='point', `Stepper.step_point`). With the point's
+barycentric coordinates b, the nodes get the weights w = b^2 / |b|^2: they sum to 1 and,
+unlike b, fall to zero with zero slope at the triangle's edges, so a node leaves or joins
+the held set without an impulse (with w = b a slide at 100 mm/s, 10 mm deep, over the
+hemisphere's pole stepped the force by 1.6% in 1 ms, 0.7% with b^2). The nodes' weighted
+displacement sum_k w_k u_k / |w| is held at s d, d the depth under the tip, s the spread.
+At a node |w| = 1 and s = 1: the press is the nodal one, bit for bit. Between nodes the
+press is shared: s = 1 is right for a tissue whose nodes only stand on their home springs,
+but the mesh springs make a shared press softer, more so the deeper it goes.
 
-`point_exponents` finds gamma(x/L) so that a press at the midpoint of a fine edge next to
-the calibration node takes the nodal force at the same depth (secant steps on the settled
-force of the simulator itself); the same gamma holds the centroid of a fine triangle within
-about 1% (docs/benchmarks/error_vs_runtime.md). `ExponentTable` interpolates it at run time.
+`point_spreads` finds s at two points of a fine edge next to the calibration node, its
+midpoint (|w|^2 = 1/2) and its third (|w|^2 = 0.68), so that a press there takes the nodal
+force at the same depth (secant steps on the simulator's own settled force), on a grid of
+x/L. `SpreadTable` interpolates log s linearly in log |w|^2 between 1, 0.68 and 1/2, takes
+the power law of the midpoint (log s proportional to log |w|^2) below 1/2, inside a
+triangle (the centroid: 1/3), and interpolates linearly in x/L.
 """
+import math
 import warnings
 
 import numpy as np
 
 from hapticsub_ros.core.lut import _interp
 
-# x/L at which the exponent is calibrated; between them it is interpolated linearly.
+# x/L at which the spread is calibrated; between them it is interpolated linearly.
 GRID = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)
+# |w|^2 of the calibration points on a fine edge: its midpoint and its third.
+KNOTS = (0.5, 0.68)
 
 
-class ExponentTable:
-    """gamma(x/L): linear interpolation of calibrated exponents, held at the ends."""
+def power_spread(gamma):
+    """The spread s = (|w|^2)^(-gamma / 2) for every depth (a fixed exponent)."""
+    return lambda w2, _x_over_l: w2 ** (-0.5 * gamma)
 
-    def __init__(self, x_over_l, gammas):
+
+class SpreadTable:
+    """s(|w|^2, x/L) from spreads calibrated at KNOTS over a grid of x/L."""
+
+    def __init__(self, x_over_l, at_mid, at_third):
         self.x_over_l = np.asarray(x_over_l, dtype=np.float64)
-        self.gammas = np.asarray(gammas, dtype=np.float64)
-        self._lists = (self.x_over_l.tolist(), self.gammas.tolist())
+        self.at_mid = np.asarray(at_mid, dtype=np.float64)
+        self.at_third = np.asarray(at_third, dtype=np.float64)
+        self._lists = (self.x_over_l.tolist(), np.log(self.at_mid).tolist(),
+                       np.log(self.at_third).tolist())
+        self._log_knots = (math.log(KNOTS[0]), math.log(KNOTS[1]))
 
-    def __call__(self, x_over_l):
-        return _interp(*self._lists, float(x_over_l))
+    def __call__(self, w2, x_over_l):
+        if w2 >= 1.0:
+            return 1.0
+        grid, mid, third = self._lists
+        x = float(x_over_l)
+        l_mid, l_third = _interp(grid, mid, x), _interp(grid, third, x)
+        k_mid, k_third = self._log_knots
+        lq = math.log(w2)
+        if lq >= k_third:       # between a node (log s = 0) and the third
+            return math.exp(l_third * lq / k_third)
+        if lq >= k_mid:         # between the third and the midpoint
+            return math.exp(l_third + (l_mid - l_third) * (lq - k_third) / (k_mid - k_third))
+        return math.exp(l_mid * lq / k_mid)   # inside a triangle: the midpoint's power law
 
 
 def settled_force(sim, origin, tip, steps):
@@ -49,47 +75,55 @@ def settled_force(sim, origin, tip, steps):
 
 
 def _press_points(sim, node):
-    """(rest point and normal at `node`, the midpoint of a fine edge from it and its
-    normal) in the configuration of a contact at `node`."""
+    """(point, unit normal) at `node`, at the midpoint of a fine edge from it and at the
+    third of that edge (barycentric 2/3, 1/3), in the configuration of a contact there."""
     cfg = sim._config(node)
     mesh = cfg.mesh
     edges = mesh.edge_nodes
-    at = np.nonzero((edges[:, 0] == node) | (edges[:, 1] == node))[0]
-    e = edges[at[0]]
+    e = edges[np.nonzero((edges[:, 0] == node) | (edges[:, 1] == node))[0][0]]
     other = int(e[1] if e[0] == node else e[0])
     normals = mesh.vertex_normals()
-    mid = 0.5 * (mesh.node_rest[node] + mesh.node_rest[other])
-    n_mid = normals[node] + normals[other]
-    return (mesh.node_rest[node], normals[node]), (mid, n_mid / np.linalg.norm(n_mid))
+    out = []
+    for b in (1.0, 0.5, 2.0 / 3.0):
+        n = b * normals[node] + (1.0 - b) * normals[other]
+        out.append((b * mesh.node_rest[node] + (1.0 - b) * mesh.node_rest[other],
+                    n / np.linalg.norm(n)))
+    return out
 
 
-def point_exponents(make_sim, node, *, grid=GRID, steps=600, rtol=2e-4, max_iter=8):
-    """Calibrate gamma over `grid` (x/L) for contacts at coarse `node`.
+def _solve_spread(miss, guess, rtol, max_iter, what):
+    """The spread s with miss(s) = 0 (secant from guess), warned about when not found."""
+    s0, s1 = guess, guess * 1.05
+    m0, m1 = miss(s0), miss(s1)
+    for _ in range(max_iter):
+        if abs(m1) <= rtol or m1 == m0:
+            break
+        s0, s1, m0 = s1, float(np.clip(s1 - m1 * (s1 - s0) / (m1 - m0), 0.5, 4.0)), m1
+        m1 = miss(s1)
+    if abs(m1) > rtol:
+        warnings.warn(f'point contact: at {what} the spread {s1:.4f} leaves the force '
+                      f'{m1:+.2%} off the nodal one (not converged)')
+    return s1
 
-    make_sim(contact_model, point_exponent) -> a Simulator. Returns an ExponentTable."""
+
+def point_spreads(make_sim, node, *, grid=GRID, steps=600, rtol=2e-4, max_iter=8):
+    """Calibrate the spread over `grid` (x/L) for contacts at coarse `node`.
+
+    make_sim(contact_model, point_spread) -> a Simulator. Returns a SpreadTable."""
     nodal = make_sim('node', 0.0)
     point = make_sim('point', 0.0)
-    (x_node, n_node), (x_mid, n_mid) = _press_points(point, node)
+    (x_node, n_node), *shared = _press_points(point, node)
     length = nodal.element_size
-    gammas = []
+    above = 1e-3 * length
+    spreads = {k: [] for k in KNOTS}
     for q in grid:
         d = q * length
-        above = 1e-3 * length
         target = settled_force(nodal, x_node + above * n_node, x_node - d * n_node, steps)
-
-        def miss(gamma):
-            point.point_exponent = float(gamma)
-            return settled_force(point, x_mid + above * n_mid, x_mid - d * n_mid,
-                                 steps) / target - 1.0
-        g0, g1 = (gammas[-1] if gammas else 0.0), (gammas[-1] + 0.1 if gammas else 0.3)
-        m0, m1 = miss(g0), miss(g1)
-        for _ in range(max_iter):
-            if abs(m1) <= rtol or m1 == m0:
-                break
-            g0, g1, m0 = g1, float(np.clip(g1 - m1 * (g1 - g0) / (m1 - m0), -1.0, 3.0)), m1
-            m1 = miss(g1)
-        if abs(m1) > rtol:
-            warnings.warn(f'point contact: at x/L = {q} the exponent {g1:.4f} leaves the '
-                          f'force {m1:+.2%} off the nodal one (not converged)')
-        gammas.append(g1)
-    return ExponentTable(grid, gammas)
+        for knot, (x, n) in zip(KNOTS, shared):
+            def miss(s, x=x, n=n):
+                point.point_spread = lambda _w2, _x: s
+                return settled_force(point, x + above * n, x - d * n, steps) / target - 1.0
+            got = spreads[knot]
+            got.append(_solve_spread(miss, got[-1] if got else 1.0, rtol, max_iter,
+                                     f'x/L = {q}, |w|^2 = {knot}'))
+    return SpreadTable(grid, spreads[KNOTS[0]], spreads[KNOTS[1]])

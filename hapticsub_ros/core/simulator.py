@@ -15,6 +15,7 @@ import numpy as np
 
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.point_contact import power_spread
 from hapticsub_ros.core.springs import JIT, mesh_energy
 from hapticsub_ros.core.subdivision import Topology, coarse_refinement, \
     identity_refinement, refine, transfer_state
@@ -92,29 +93,87 @@ def contact_point(rest, tris, candidates, tip, weights):
 
 
 @nb.njit(**JIT)
+def cast_onto(pts, tris, candidates, o, n, weights):
+    """The triangle of `candidates` that the line o + s n crosses nearest to o (smallest
+    |s|), writing the crossing's barycentric weights (3,) (clamped at 0, renormalised);
+    -1, weights untouched, when the line crosses none (Moller-Trumbore, scalar)."""
+    best, best_s = -1, np.inf
+    for t in candidates:
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        e1x, e1y, e1z = pts[b, 0] - pts[a, 0], pts[b, 1] - pts[a, 1], pts[b, 2] - pts[a, 2]
+        e2x, e2y, e2z = pts[c, 0] - pts[a, 0], pts[c, 1] - pts[a, 1], pts[c, 2] - pts[a, 2]
+        px, py, pz = n[1] * e2z - n[2] * e2y, n[2] * e2x - n[0] * e2z, n[0] * e2y - n[1] * e2x
+        det = e1x * px + e1y * py + e1z * pz
+        if abs(det) < 1e-30:
+            continue
+        tx, ty, tz = o[0] - pts[a, 0], o[1] - pts[a, 1], o[2] - pts[a, 2]
+        u = (tx * px + ty * py + tz * pz) / det
+        qx, qy, qz = ty * e1z - tz * e1y, tz * e1x - tx * e1z, tx * e1y - ty * e1x
+        v = (n[0] * qx + n[1] * qy + n[2] * qz) / det
+        tol = 1e-12
+        if u < -tol or v < -tol or u + v > 1.0 + tol:
+            continue
+        dist = abs((e2x * qx + e2y * qy + e2z * qz) / det)
+        if dist < best_s:
+            best, best_s = t, dist
+            wa, wb, wc = max(1.0 - u - v, 0.0), max(u, 0.0), max(v, 0.0)
+            total = wa + wb + wc
+            weights[0], weights[1], weights[2] = wa / total, wb / total, wc / total
+    return best
+
+
+@nb.njit(**JIT)
+def _interpolated_normal(normals, tris, t, w, out):
+    for d in range(3):
+        out[d] = w[0] * normals[tris[t, 0], d] + w[1] * normals[tris[t, 1], d] + \
+            w[2] * normals[tris[t, 2], d]
+    norm = np.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+    for d in range(3):
+        out[d] /= norm
+
+
+@nb.njit(**JIT)
 def point_under(rest, normals, tris, candidates, tip, nodes, weights, coarse_rest,
                 coarse_tris, coarse_candidates, coarse_weights):
-    """The contact point of `tip` (`contact_point`): writes its triangle's nodes of nonzero
-    weight and their weights into nodes, weights (3,), and the weights of the same point
-    on the coarse surface into coarse_weights (3,); returns (their count, the tip's offset
-    along the interpolated unit normal there, that normal (3,), the coarse triangle, the
-    sum of the squared weights)."""
-    coarse = contact_point(coarse_rest, coarse_tris, coarse_candidates, tip, coarse_weights)
+    """The contact point of `tip`: the point p of the rest surface whose interpolated
+    normal line passes through the tip (tip = p + along n(p); the closest point, where a
+    convex surface's closest point would jump from face to face under a vertex, started
+    from and refined by a few casts along n). Writes its triangle's nodes of nonzero weight
+    and their weights into nodes, weights (3,), and the weights where the same line crosses
+    the coarse surface into coarse_weights (3,); returns (their count, along, n (3,), the
+    coarse triangle, the sum of the squared weights)."""
     w = np.empty(3)
     t = contact_point(rest, tris, candidates, tip, w)
+    normal = np.empty(3)
+    trial = np.empty(3)
+    for _ in range(4):
+        _interpolated_normal(normals, tris, t, w, normal)
+        got = cast_onto(rest, tris, candidates, tip, normal, trial)
+        if got < 0:
+            break
+        change = abs(trial[0] - w[0]) + abs(trial[1] - w[1]) + abs(trial[2] - w[2]) \
+            if got == t else 1.0
+        t = got
+        w[0], w[1], w[2] = trial[0], trial[1], trial[2]
+        if change < 1e-13:
+            break
+    _interpolated_normal(normals, tris, t, w, normal)
+    coarse = cast_onto(coarse_rest, coarse_tris, coarse_candidates, tip, normal,
+                       coarse_weights)
+    if coarse < 0:
+        coarse = contact_point(coarse_rest, coarse_tris, coarse_candidates, tip,
+                               coarse_weights)
     count = 0
     point = np.zeros(3)
-    normal = np.zeros(3)
+    squares = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
     for k in range(3):
         if w[k] > 0.0:
             i = tris[t, k]
             nodes[count] = i
-            weights[count] = w[k]
+            weights[count] = w[k] * w[k] / squares
             count += 1
             for d in range(3):
                 point[d] += w[k] * rest[i, d]
-                normal[d] += w[k] * normals[i, d]
-    normal /= np.sqrt(normal[0] ** 2 + normal[1] ** 2 + normal[2] ** 2)
     along = (tip[0] - point[0]) * normal[0] + (tip[1] - point[1]) * normal[1] + \
         (tip[2] - point[2]) * normal[2]
     w2 = 0.0
@@ -221,10 +280,10 @@ class Simulator:
         continuous while the stylus slides (issue 17). 'node' (the default): the paper's
         nodal contact, the nearest node held on its normal line (a slide is felt as bumps
         where the nearest node changes).
-    point_exponent : float or callable
-        The point contact's spread exponent gamma, or gamma(x / L)
-        (`point_contact.point_exponents` calibrates it; `build_simulator` does so for a
-        'point' simulator unless one is given).
+    point_spread : float or callable
+        The point contact's spread s(|w|^2, x / L) (`point_contact`; `point_spreads`
+        calibrates it, `build_simulator` does so for a 'point' simulator unless one is
+        given), or a fixed exponent gamma: s = (|w|^2)^(-gamma / 2).
     energy_limit : float or None
         Divergence guard [J]: above it the simulator resets to rest. Default: the energy
         of every node displaced by 10 element sizes, sum(Kh) (10 L)^2 / 2.
@@ -234,7 +293,7 @@ class Simulator:
                  scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
                  sleep_min_nodes=1000, max_jump=0.05, max_speed=5.0, reanchor_after=3,
                  energy_limit=None, contact_range=1.0, contact_model='node',
-                 point_exponent=0.25):
+                 point_spread=0.0):
         self.coarse = coarse
         self.h = float(h)
         self.rings = int(rings)
@@ -262,8 +321,8 @@ class Simulator:
             raise InputError(f'contact_model must be one of {CONTACT_MODELS}, '
                              f'got {contact_model!r}')
         self.contact_model = contact_model
-        self.point_exponent = point_exponent if callable(point_exponent) \
-            else float(point_exponent)
+        self.point_spread = point_spread if callable(point_spread) else \
+            power_spread(float(point_spread))
         self._surfaces = {}      # contact node -> (candidate triangles, rest normals)
         self._weights = np.zeros(3)
         self._nodes3 = np.zeros(3, dtype=np.int64)
@@ -523,13 +582,11 @@ class Simulator:
         nodes, weights = self._nodes3[:count], self._weights[:count]
         info.depth = max(0.0, -along)
         self._scale_area(cfg, info, coarse)
-        gamma = self.point_exponent
-        if callable(gamma):
-            gamma = gamma(info.depth / self.element_size)
+        spread = self.point_spread(w2, info.depth / self.element_size)
         # Held at the depth under the tip, never above rest: between the coarse tangent
         # plane (which ends the contact) and a convex surface the point is not pulled out.
         force = cfg.stepper.step_point(nodes, weights,
-                                       normal * (-(w2 ** (-0.5 * gamma)) * info.depth))
+                                       normal * (-spread * info.depth))
         pull = force[0] * normal[0] + force[1] * normal[1] + force[2] * normal[2]
         if pull < 0.0:
             force = force - pull * normal
@@ -656,25 +713,25 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
         lut.check_mesh(coarse)
         scales, bound = lut, lut.bound(rings)
 
-    def make(contact_model='node', point_exponent=0.0):
+    def make(contact_model='node', point_spread=0.0):
         return Simulator(coarse, h=scene.time_step, rings=rings,
                          method=scene.integrator if method is None else method,
                          scales=scales, scale_bound=bound, **dict(
                              kwargs, contact_model=contact_model,
-                             point_exponent=point_exponent))
+                             point_spread=point_spread))
     model = kwargs.pop('contact_model', None) or scene.contact
-    exponent = kwargs.pop('point_exponent', None)
-    if model == 'point' and exponent is None:
-        from hapticsub_ros.core.point_contact import point_exponents
+    spread = kwargs.pop('point_spread', None)
+    if model == 'point' and spread is None:
+        from hapticsub_ros.core.point_contact import point_spreads
         method_used = scene.integrator if method is None else method
         key = (coarse.fingerprint(), tissue.home_stiffness, tissue.mesh_stiffness,
                tissue.node_mass, tissue.damping, rings, method_used, scene.time_step,
                scene.contact_node, repr(getattr(scales, '_tables', None)),
                repr(getattr(scales, '_factors', None)), repr(sorted(kwargs.items())))
-        exponent = _EXPONENTS.get(key)
-        if exponent is None:   # calibrated once a process (about 1-2 s)
-            exponent = _EXPONENTS[key] = point_exponents(make, scene.contact_node)
-    return make(model, 0.0 if exponent is None else exponent)
+        spread = _SPREADS.get(key)
+        if spread is None:   # calibrated once a process (about 2-3 s)
+            spread = _SPREADS[key] = point_spreads(make, scene.contact_node)
+    return make(model, 0.0 if spread is None else spread)
 
 
-_EXPONENTS = {}   # build_simulator's calibrated point-contact exponents, by what sets them
+_SPREADS = {}   # build_simulator's calibrated point-contact spreads, by what sets them
