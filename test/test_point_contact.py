@@ -124,6 +124,6 @@ def test_the_spread_is_one_at_a_node_and_continuous_through_its_knots():
     for knot in KNOTS:
         below, above = table(knot - 1e-9, 0.3), table(knot + 1e-9, 0.3)
         assert below == pytest.approx(above, rel=1e-6)
-    assert table(0.5, 0.3) == pytest.approx(1.2)       # the midpoint's value, halfway in x
+    assert table(0.5, 0.3) == pytest.approx(np.sqrt(1.1 * 1.3))   # log s halfway in x
     assert table(0.68, 0.5) == pytest.approx(1.2)      # the third's, at the grid's end
     assert table(1 / 3, 0.1) == pytest.approx(1.1 ** (np.log(1 / 3) / np.log(0.5)))
