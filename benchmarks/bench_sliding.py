@@ -21,21 +21,26 @@ HEADING = '## Sliding across the tissue (issue 17)'
 SPAN = 0.06          # [m] the sweep runs from -SPAN to +SPAN (an arc of that length)
 
 
-def tip_path(scene, depth):
-    """tip(s) for s in [-SPAN, SPAN]: `depth` below the rest surface along y = 0 (the flat
-    patch), or along the meridian through the hemisphere's pole."""
+ACROSS = 0.0075      # [m] the flat patch's second line, L / 4 off its edges (y = 0)
+
+
+def tip_path(scene, depth, across=0.0):
+    """tip(s) for s in [-SPAN, SPAN]: `depth` below the rest surface along y = `across`
+    (the flat patch: 0 runs along the mesh's edges, ACROSS through its triangles), or along
+    the meridian through the hemisphere's pole."""
     if scene.name == 'flat_patch':
-        return lambda s: np.array([s, 0.0, -depth])
+        return lambda s: np.array([s, across, -depth])
     radius = scene.geometry['radius']
     return lambda s: np.array([(radius - depth) * np.sin(s / radius), 0.0,
                                -radius + (radius - depth) * np.cos(s / radius)])
 
 
-def sweep(sim, scene, depth, speed):
-    """(positions, |force| [N], step us) of a press at -SPAN, a hold, and the slide."""
+def sweep(sim, scene, depth, speed, across=0.0):
+    """(positions, |force| [N], step us, centre node) of a press at -SPAN, a hold, and
+    the slide."""
     for k in range(300):
-        sim.step(tip_path(scene, depth * (k + 1) / 300)(-SPAN))
-    tip = tip_path(scene, depth)
+        sim.step(tip_path(scene, depth * (k + 1) / 300, across)(-SPAN))
+    tip = tip_path(scene, depth, across)
     for _ in range(200):
         sim.step(tip(-SPAN))
     n = int(round(2 * SPAN / speed / 1e-3))
@@ -49,6 +54,15 @@ def sweep(sim, scene, depth, speed):
         force[k] = np.linalg.norm(f)
         centre[k] = sim.contact
     return s, force, times, centre
+
+
+def _row(label, depth, speed, model, s, f, t, centre):
+    mean = f.mean()
+    steps = np.abs(np.diff(f))
+    switched = np.diff(centre) != 0
+    return (label, depth, speed, model, (f.max() - f.min()) / 2 / mean, steps.max() / mean,
+            steps.max() * 1e3, steps[switched].max() / mean if switched.any() else 0.0,
+            float(np.median(t)))
 
 
 def run(quick):
@@ -65,17 +79,13 @@ def run(quick):
             sim.precompute()
         for depth in ((0.005,) if quick else (0.002, 0.005, 0.01)):
             for speed in ((0.1,) if quick else (0.02, 0.1)):
-                for model, sim in sims.items():
+                lines = (0.0, ACROSS) if name == 'flat_patch' else (0.0,)
+                for across, (model, sim) in ((a, m) for a in lines for m in sims.items()):
                     sim.reset()
-                    s, f, t, centre = sweep(sim, scene, depth, speed)
-                    mean = f.mean()
-                    steps = np.abs(np.diff(f))
-                    switched = np.diff(centre) != 0
-                    rows.append((name, depth, speed, model, (f.max() - f.min()) / 2 / mean,
-                                 steps.max() / mean, steps.max() * 1e3,
-                                 steps[switched].max() / mean if switched.any() else 0.0,
-                                 float(np.median(t))))
-                    if speed == 0.02 or quick:
+                    s, f, t, centre = sweep(sim, scene, depth, speed, across)
+                    label = name + (f', y = {across * 1e3:.1f} mm' if across else '')
+                    rows.append(_row(label, depth, speed, model, s, f, t, centre))
+                    if (speed == 0.02 or quick) and not across:
                         curves[(name, depth, model)] = (s, f)
         rows.append((name, 'calibration', calibrate_s))
     return rows, curves
@@ -86,7 +96,8 @@ def report(rows):
              f'Command: `.venv/bin/python benchmarks/bench_sliding.py`. Machine: {machine()}. '
              'Tissue paper_default, 2 rings, the scenes\' integrators. A press to the depth at '
              f'-{SPAN * 1e3:.0f} mm, a hold, then a slide at constant depth to '
-             f'+{SPAN * 1e3:.0f} mm (along y = 0 on the flat patch, L = 30 mm; along the '
+             f'+{SPAN * 1e3:.0f} mm (on the flat patch, L = 30 mm, along y = 0, the mesh\'s '
+             f'edges, and along y = {ACROSS * 1e3:.1f} mm, across its triangles; along the '
              'meridian through the pole on the hemisphere, L about 20 mm), one step a ms. '
              '"Range": half the spread of |F| along the slide over its mean; "step": the '
              'largest change of |F| in one 1 ms step; "step us": the median time of '

@@ -783,8 +783,10 @@ def test_a_slide_over_dds_has_no_bumps_with_the_point_contact(ros_context):
                  if b - a == 1_000_000]
         mean = float(np.mean(list(got.values())))
         assert mean > 0.25, (contact, mean)
-        assert (max(steps) >= 0.05 * mean) == bumps, (contact, max(steps) / mean)
-        if not bumps:
+        if bumps:
+            assert max(steps) >= 0.05 * mean, (contact, max(steps) / mean)
+        else:
+            assert max(steps) < 0.01 * mean, (contact, max(steps) / mean)
             assert (max(got.values()) - min(got.values())) / 2 <= 0.02 * mean
 
 

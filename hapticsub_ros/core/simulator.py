@@ -1,13 +1,18 @@
 """The haptic simulator: mesh, constants, integrator and subdivision state in one object.
 
 `Simulator.step(tip)` advances one haptic step for a stylus tip position and returns the
-reaction force on the stylus. Contact is a point contact on a node (the paper's model): the
-node under the tip is held at the tip's projection on its normal line while the tip is
-below the rest surface; its k-ring is
-subdivided on contact, re-subdivided when the contact moves to another node, and coarsened
-on release. Configurations are built once and cached, so an event costs a state transfer.
+reaction force on the stylus. The contact ('point', the shipped scenes'; issue 17): the
+point of the rest surface whose normal line passes through the tip is held at the tip's
+depth, shared by its triangle's nodes (`point_under`, `point_contact.py`); 'node' (the
+paper's model): the node nearest the tip is held at the tip's projection on its normal
+line. Either way the contact lasts while the tip is below the rest surface, and the k-ring
+of the nearest coarse node is subdivided on contact, re-subdivided when that node changes,
+and coarsened on release. Configurations are built once and cached, so an event costs a
+state transfer.
 """
+import hashlib
 import math
+import pickle
 from dataclasses import dataclass, field
 
 import numba as nb
@@ -163,6 +168,12 @@ def point_under(rest, normals, tris, candidates, tip, nodes, weights, coarse_res
     if coarse < 0:
         coarse = contact_point(coarse_rest, coarse_tris, coarse_candidates, tip,
                                coarse_weights)
+    for k in range(3):   # a cast through a vertex of a curved mesh: the nodal press
+        if w[k] < 1e-9:
+            w[k] = 0.0
+    total = w[0] + w[1] + w[2]
+    for k in range(3):
+        w[k] /= total
     count = 0
     point = np.zeros(3)
     squares = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
@@ -724,12 +735,13 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
     if model == 'point' and spread is None:
         from hapticsub_ros.core.point_contact import point_spreads
         method_used = scene.integrator if method is None else method
+        # Everything the calibrated press depends on, the whole table included.
         key = (coarse.fingerprint(), tissue.home_stiffness, tissue.mesh_stiffness,
                tissue.node_mass, tissue.damping, rings, method_used, scene.time_step,
-               scene.contact_node, repr(getattr(scales, '_tables', None)),
-               repr(getattr(scales, '_factors', None)), repr(sorted(kwargs.items())))
+               scene.contact_node, bound, repr(sorted(kwargs.items())),
+               hashlib.sha256(pickle.dumps(getattr(scales, 'table', None))).hexdigest())
         spread = _SPREADS.get(key)
-        if spread is None:   # calibrated once a process (about 2-3 s)
+        if spread is None:   # calibrated once a process (1-2 s)
             spread = _SPREADS[key] = point_spreads(make, scene.contact_node)
     return make(model, 0.0 if spread is None else spread)
 

@@ -86,7 +86,8 @@ class Simulation(Node):
         self.get_logger().info(
             f'ready: scene {self.scene.name}, tissue {self.tissue.name}, '
             f'{self.sim.coarse.n_nodes} nodes, rings {self.sim.rings}, '
-            f'integrator {self.sim.config.stepper.method}; force curve for the local '
+            f'integrator {self.sim.config.stepper.method}, contact '
+            f'{self.sim.contact_model}; force curve for the local '
             f'model in {curve_s:.2f} s')
 
     def _recorder(self, bag, storage):
