@@ -56,6 +56,40 @@ def sweep(sim, scene, depth, speed, across=0.0):
     return s, force, times, centre
 
 
+def loop_work(sim, scene, depth=0.005, strokes=3):
+    """Work [J] the hand does on the tissue over a closed path: a press to `depth` off the
+    edges (y = 4 mm), `strokes` slides of 60 mm there and back at 20 and at 100 mm/s, and
+    the release, trapezoidal in the force on the stylus. Negative: energy created."""
+    def tip(s, d):
+        return tip_path(scene, d, 0.004)(s) if scene.name == 'flat_patch' else \
+            tip_path(scene, d)(s) + np.array([0.0, 0.004, 0.0])
+    path = [tip(-0.03, depth * k / 300) for k in range(1, 301)] + [tip(-0.03, depth)] * 200
+    for speed in (0.02, 0.1):
+        n = int(0.06 / speed / 1e-3)
+        for _ in range(strokes):
+            path += [tip(-0.03 + 0.06 * k / n, depth) for k in range(n)]
+            path += [tip(0.03 - 0.06 * k / n, depth) for k in range(n)]
+    path += [tip(-0.03, depth * (1 - k / 300)) for k in range(301)]
+    path += [tip(-0.03, -0.002)] * 300
+    sim.reset()
+    work, last = 0.0, np.zeros(3)
+    for k, p in enumerate(path):
+        f = sim.step(p)
+        if k:
+            work -= 0.5 * float((last + f) @ (p - path[k - 1]))
+        last = f
+    return work
+
+
+def hand_energy(scene_name, delay_ms):
+    """Energy [J] the device chain gives the hand over the scripted sweep (press, 3 slides
+    of 60 mm there and back, release) with the shipped scene's contact, through the
+    driver's local force model and passivity controller (`tools/teleop.run_chain`)."""
+    from hapticsub_ros.tools.teleop import run_chain
+    return run_chain(scene=scene_name, trajectory='sweep', depth=0.005, delay_ms=delay_ms,
+                     cycles=3, sweep_length=0.06, ramp_s=0.3, hold_s=2.0).energy
+
+
 def _row(label, depth, speed, model, s, f, t, centre):
     mean = f.mean()
     steps = np.abs(np.diff(f))
@@ -88,6 +122,10 @@ def run(quick):
                     if (speed == 0.02 or quick) and not across:
                         curves[(name, depth, model)] = (s, f)
         rows.append((name, 'calibration', calibrate_s))
+        for model, sim in sims.items():
+            rows.append((name, 'loop', model, loop_work(sim, scene)))
+        for delay in (0.0, 20.0):
+            rows.append((name, 'hand', delay, hand_energy(name, delay)))
     return rows, curves
 
 
@@ -114,6 +152,16 @@ def report(rows):
         if row[1] == 'calibration':
             notes.append(f'{row[0]}: calibrating the point contact\'s spread took '
                          f'{row[2]:.1f} s at build time.')
+            continue
+        if row[1] == 'hand':
+            notes.append(f'{row[0]}, at the hand through the device chain with '
+                         f'{row[2]:.0f} ms one-way delay (`hand_energy`): '
+                         f'{row[3]:+.2e} J given to the hand (<= 0: passive).')
+            continue
+        if row[1] == 'loop':
+            notes.append(f'{row[0]}, {row[2]} contact: work by the hand over a closed path '
+                         f'(5 mm deep, 6 strokes of 60 mm there and back, `loop_work`): '
+                         f'{row[3]:+.2e} J{" (energy created)" if row[3] < 0 else ""}.')
             continue
         name, depth, speed, model, rng, step, step_mn, at_switch, us = row
         lines.append(f'| {name} | {depth * 1e3:.0f} | {speed * 1e3:.0f} | {model} | '
