@@ -639,21 +639,15 @@ def _send_poses(pub, spin, tips, stamps_ns, *, period_s=0.001):
         spin()
 
 
-def test_a_stylus_jump_over_dds_reanchors_and_the_tissue_answers_again(ros_context,
-                                                                       tmp_path):
-    """Issue 11: pressed at (0, 0, -5 mm) for 1 s, then the stylus shows up 8 cm away. The
-    simulation used to answer no pose after that. Now the jump is confirmed by the poses
-    that follow and the simulation re-anchors: it answers again at once, with no force
-    until the tip has been outside the tissue, then the press at the new place is felt.
-    Then a stroke at 1 m/s with 60 ms of poses lost: every pose after the gap is answered.
-    Counted in the stats file and logged once."""
-    import json
+def _stamped_tester(context, name):
+    """A test node with a best-effort stylus/pose publisher and a tissue/wrench subscription
+    filling {stamp ns: force (3,)}: (node, publisher, that dict, executor, spin)."""
     import rclpy
     from geometry_msgs.msg import PoseStamped, WrenchStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    tester = rclpy.create_node('jump_sender', context=ros_context)
+    tester = rclpy.create_node(name, context=context)
     qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                      history=HistoryPolicy.KEEP_LAST, depth=5000)
     pub = tester.create_publisher(PoseStamped, 'stylus/pose', qos)
@@ -664,9 +658,22 @@ def test_a_stylus_jump_over_dds_reanchors_and_the_tissue_answers_again(ros_conte
                                        + m.header.stamp.nanosec,
                                        np.array([m.wrench.force.x, m.wrench.force.y,
                                                  m.wrench.force.z])), qos)
-    executor = SingleThreadedExecutor(context=ros_context)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(tester)
-    spin = lambda: executor.spin_once(timeout_sec=0.0)  # noqa: E731
+    return tester, pub, wrenches, executor, lambda: executor.spin_once(timeout_sec=0.0)
+
+
+def test_a_stylus_jump_over_dds_reanchors_and_the_tissue_answers_again(ros_context,
+                                                                       tmp_path):
+    """Issue 11: pressed at (0, 0, -5 mm) for 1 s, then the stylus shows up 8 cm away. The
+    simulation used to answer no pose after that. Now the jump is confirmed by the poses
+    that follow and the simulation re-anchors: it answers again at once, with no force
+    until the tip has been outside the tissue, then the press at the new place is felt.
+    Then a stroke at 1 m/s with 60 ms of poses lost: every pose after the gap is answered.
+    Counted in the stats file and logged once."""
+    import json
+
+    tester, pub, wrenches, executor, spin = _stamped_tester(ros_context, 'jump_sender')
     stats = tmp_path / 'sim.json'
     sim = start(node('simulation', stats_file=str(stats), pose_queue_depth=5000))
     wait_ready(sim)
@@ -730,24 +737,7 @@ def _slide_over_dds(context, contact):
     """Forces [N] answered by a simulation (`contact` := node or point) to a slide across
     the flat patch: a press to 5 mm at x = -60 mm, a hold, then 100 mm/s to +60 mm, one
     pose a ms on the test's own clock. Returns {stamp: |force|} of the slide's poses."""
-    import rclpy
-    from geometry_msgs.msg import PoseStamped, WrenchStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    tester = rclpy.create_node(f'slide_{contact}', context=context)
-    qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                     history=HistoryPolicy.KEEP_LAST, depth=5000)
-    pub = tester.create_publisher(PoseStamped, 'stylus/pose', qos)
-    forces = {}
-    tester.create_subscription(
-        WrenchStamped, 'tissue/wrench',
-        lambda m: forces.__setitem__(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
-                                     float(np.linalg.norm([m.wrench.force.x, m.wrench.force.y,
-                                                           m.wrench.force.z]))), qos)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(tester)
-    spin = lambda: executor.spin_once(timeout_sec=0.0)  # noqa: E731
+    tester, pub, wrenches, executor, spin = _stamped_tester(context, f'slide_{contact}')
     sim = start(node('simulation', contact=contact, pose_queue_depth=5000))
     wait_ready(sim)
     t0 = 100 * 1_000_000_000
@@ -760,13 +750,14 @@ def _slide_over_dds(context, contact):
                         spin=spin)
         _send_poses(pub, spin, press + slide, stamps)
         listen = lambda: executor.spin_once(timeout_sec=0.01)  # noqa: E731
-        wait_for(lambda: stamps[-1] in forces, timeout_s=5, spin=listen)
+        wait_for(lambda: stamps[-1] in wrenches, timeout_s=5, spin=listen)
     finally:
         code, _out, err = stop(sim)
         executor.shutdown()
         tester.destroy_node()
     assert code == 0, err
-    return {s: forces[s] for s in stamps[len(press):] if s in forces}
+    return {s: float(np.linalg.norm(wrenches[s])) for s in stamps[len(press):]
+            if s in wrenches}
 
 
 def test_a_slide_over_dds_has_no_bumps_with_the_point_contact(ros_context):
