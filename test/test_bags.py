@@ -12,7 +12,8 @@ import yaml
 
 from hapticsub_ros.recording.bags import BagError, BagRecorder, pack_haptic_frame, read_frames, \
     read_topic, typestore
-from hapticsub_ros.recording.session import make_session, replay
+from hapticsub_ros.recording.session import SessionWriter, make_session, record_step, \
+    replay, sim_settings
 from hapticsub_ros.devices.scripted import ScriptedStylus
 
 from ros_helpers import ROOT, executable
@@ -300,3 +301,35 @@ def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, 
     r = replay(str(bag))
     assert r['first_bad'] is None and not r['models_ok']
     assert cli(['replay', str(bag), '--check']) == 1
+
+
+def test_a_session_recorded_with_overrides_replays_with_them(tmp_path):
+    """The simulation node's `contact`, `rings` and `integrator` override the scene file the
+    bag embeds: a bag recorded with contact:=node on a scene that says point (a slide, where
+    the two differ) carries the settings, and its replay builds the same simulator."""
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.simulator import build_simulator
+    scene = load_scene('flat_patch')
+    tissue = load_tissue(scene.tissue)
+    assert scene.contact == 'point'
+    sim = build_simulator(scene, tissue, contact_model='node', rings=1, method='implicit')
+    path = str(tmp_path / 'override')
+    writer = SessionWriter(path, scene, tissue, settings=sim_settings(sim))
+    tips = [(-0.02, 0.0, 1e-3 - 6e-3 * min(1.0, k / 200)) for k in range(300)]
+    tips += [(-0.02 + 1e-4 * k, 0.0, -5e-3) for k in range(400)]
+    try:
+        for k, tip in enumerate(tips):
+            now = 1_700_000_000_000_000_000 + k * 1_000_000
+            force = sim.step(np.array(tip))
+            record_step(writer, sim, now, now, np.array(tip), force, 0.0)
+    finally:
+        writer.close()
+    result = replay(path)
+    assert result['first_bad'] is None, result
+    # The same frames on the scene's own point contact are another session.
+    assert replay(path, sim_override=lambda sc, _t: setattr(sc, 'contact', 'point'))[
+        'first_bad'] is None   # settings win over the embedded scene ...
+    recorded = read_frames(path)['force']
+    other = build_simulator(scene, tissue)
+    forces = np.array([other.step(np.array(t)) for t in tips])
+    assert np.abs(forces - recorded).max() > 1e-3 * np.abs(recorded).max()  # ... which differs

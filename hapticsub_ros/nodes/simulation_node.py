@@ -95,14 +95,14 @@ class Simulation(Node):
         if not bag:
             return None
         from hapticsub_ros.recording.bags import BagError
-        from hapticsub_ros.recording.session import SessionWriter, record_step
+        from hapticsub_ros.recording.session import SessionWriter, record_step, sim_settings
         self.record_step = record_step  # the recording modules only when recording
         try:
             # Written from a thread: a segment's close never stalls a step. The thread
             # holds the GIL for up to the switch interval (5 ms by default, stalls of
             # 5-14 ms were measured at segment closes); 0.2 ms bounds it.
             recorder = SessionWriter(bag, self.scene, self.tissue, storage=storage,
-                                     background=True)
+                                     background=True, settings=sim_settings(self.sim))
             sys.setswitchinterval(2e-4)
         except BagError as exc:
             raise SystemExit(str(exc)) from None

@@ -5,6 +5,7 @@ the order the simulation processed them), `stylus/pose` and `tissue/wrench` (the
 topics), `haptic/event` (SubdivisionEvent), and in metadata.yaml's custom_data the scene and
 tissue files' full text, so the replay uses exactly the constants of the recording.
 """
+import json
 import os
 import tempfile
 import time
@@ -28,14 +29,24 @@ def _read(path):
         return fh.read()
 
 
+def sim_settings(sim):
+    """What a simulator was built with beyond its scene file (the simulation node's `rings`,
+    `integrator` and `contact` parameters override the scene's): recorded in a session bag
+    so that its replay builds the same simulator."""
+    return {'rings': sim.rings, 'integrator': sim.method, 'contact': sim.contact_model}
+
+
 class SessionWriter:
-    """Writes a session bag: frames, poses, wrenches and events, scene/tissue embedded."""
+    """Writes a session bag: frames, poses, wrenches and events, scene/tissue embedded, and
+    `settings` (`sim_settings`) when given."""
 
     def __init__(self, path, scene, tissue, *, storage='mcap', segment_s=1.0,
-                 background=False):
+                 background=False, settings=None):
         custom = {'hapticsub.scene_name': scene.name, 'hapticsub.scene': _read(scene.path),
                   'hapticsub.tissue': _read(tissue.path),
                   'hapticsub.tissue_name': tissue.name}
+        if settings is not None:
+            custom['hapticsub.settings'] = json.dumps(settings, sort_keys=True)
         if scene.geometry['type'] == 'mesh_file':
             # The mesh goes into the bag too, so that the replay needs nothing beside it.
             mesh_path = scene.geometry['file']
@@ -151,7 +162,8 @@ def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap'):
     scene = load_scene(scene_name)
     tissue = load_tissue(tissue_name or scene.tissue)
     sim = build_simulator(scene, tissue)
-    writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0)
+    writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0,
+                           settings=sim_settings(sim))
     from hapticsub_ros.core.local_model import ForceCurve, model_of
     curve = ForceCurve.of_node(sim.coarse, scene.contact_node)
     t0 = 1_700_000_000_000_000_000
@@ -208,7 +220,11 @@ def replay(path, *, tolerance=None, sim_override=None):
         scene, tissue = load_scene(scene_path), load_tissue(tissue_path)
         if sim_override is not None:
             sim_override(scene, tissue)
-        sim = build_simulator(scene, tissue)
+        # A bag recorded before its settings were: the embedded scene's own.
+        settings = json.loads(custom.get('hapticsub.settings', '{}'))
+        sim = build_simulator(scene, tissue, rings=settings.get('rings'),
+                              method=settings.get('integrator'),
+                              contact_model=settings.get('contact'))
     recorded = frames['force']
     peak = float(np.linalg.norm(recorded, axis=1).max())
     tol = tolerance if tolerance is not None else 1e-6 * peak + 1e-12
