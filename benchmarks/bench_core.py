@@ -239,24 +239,21 @@ def bench_serial_cg(quick):
 
 
 @nb.njit(**FAST)
-def gather_sum(x, ptr, nbr, out):
-    """out_i = sum of x over node i's neighbours: the bare gather of a product pass."""
-    for i in range(x.shape[0]):
-        t = 0.0
-        for k in range(ptr[i], ptr[i + 1]):
-            t += x[nbr[k]]
-        out[i] = t
+def gather_sum(x, ei, ej, out):
+    """out_e = x at the edge's two ends: the bare gather of a product pass."""
+    for k in range(ei.shape[0]):
+        out[k] = x[ei[k]] + x[ej[k]]
 
 
 def _gather_floor(mesh):
-    """One thread summing one neighbour value per half-edge [us]: what any gathered
-    product pays before its arithmetic (a floor, not a bound)."""
-    from hapticsub_ros.core.fullstep import HalfEdges
-    half = HalfEdges(mesh.n_nodes, mesh.edge_nodes)
-    x = np.random.default_rng(0).random(mesh.n_nodes)
-    out = np.zeros(mesh.n_nodes)
-    gather_sum(x, half.ptr, half.nbr, out)
-    return timed(lambda: gather_sum(x, half.ptr, half.nbr, out), 200)[0]
+    """One thread reading both ends' values of every edge, in the whole-mesh path's order
+    [us]: what any product pays before its arithmetic (a floor, not a bound)."""
+    from hapticsub_ros.core.fullstep import Parts
+    pt = Parts(mesh.node_rest, mesh.edge_nodes, 1)
+    x = np.random.default_rng(0).random(3 * mesh.n_nodes)
+    out = np.zeros(pt.n_slots)
+    gather_sum(x, pt.ei, pt.ej, out)
+    return timed(lambda: gather_sum(x, pt.ei, pt.ej, out), 200)[0]
 
 
 def bandwidth_gbs():

@@ -19,52 +19,70 @@ def poke(k, start, target):
     return start + (target - start) * 0.5 * (1.0 - np.cos(2 * np.pi * 5e-3 * k))
 
 
-def test_half_edges_list_every_edge_from_both_its_ends():
-    mesh = sphere(2)
-    half = fullstep.HalfEdges(mesh.n_nodes, mesh.edge_nodes)
-    assert half.n_slots == 2 * mesh.n_edges
-    owner = np.repeat(np.arange(mesh.n_nodes), np.diff(half.ptr))
-    got = sorted(zip(owner.tolist(), half.nbr.tolist(), half.edge.tolist()))
-    want = sorted([(int(i), int(j), e) for e, (i, j) in enumerate(mesh.edge_nodes)] +
-                  [(int(j), int(i), e) for e, (i, j) in enumerate(mesh.edge_nodes)])
-    assert got == want
+@pytest.mark.parametrize('n_parts', [1, 2, 3])
+def test_the_parts_hold_every_edge_once_where_its_ends_are(n_parts):
+    """Slabs of internal indices; an edge with both ends in a part is that part's own, an
+    edge across a cut is listed once in each of its two parts; ei, ej are its ends'
+    internal indices (times 3)."""
+    mesh = sphere(3)
+    pt = fullstep.Parts(mesh.node_rest, mesh.edge_nodes, n_parts)
+    n = mesh.n_nodes
+    assert sorted(pt.perm.tolist()) == list(range(n))
+    assert np.array_equal(pt.where[pt.perm], np.arange(n))
+    part = np.searchsorted(pt.nodes, pt.where, side='right') - 1   # per mesh node
+    seen = np.zeros(mesh.n_edges, dtype=int)
+    for t in range(n_parts):
+        for s, (first, second) in enumerate(((True, True), (True, False), (False, True))):
+            for k in range(pt.seg[t, s], pt.seg[t, s + 1]):
+                e = int(pt.eid[k])
+                i, j = mesh.edge_nodes[e]
+                assert pt.ei[k] == 3 * pt.where[i] and pt.ej[k] == 3 * pt.where[j]
+                assert (part[i] == t) == first and (part[j] == t) == second
+                seen[e] += 1
+    cut = part[mesh.edge_nodes[:, 0]] != part[mesh.edge_nodes[:, 1]]
+    assert np.array_equal(seen, np.where(cut, 2, 1))
+    assert pt.n_cut == int(cut.sum()) and (n_parts > 1) == (pt.n_cut > 0)
+    assert pt.n_cut < 0.1 * (n_parts - 1) * mesh.n_edges + 1   # slabs: few cross a cut
 
 
-def _gathered_operator(mesh, contact, rng):
-    """A = M + h D + h^2 K as the product pass applies it, on random vectors: returns
-    (A x, A y, x, y) with the contact rows of x and y zeroed."""
-    fs = fullstep.FullStep(mesh)
-    h, n = 1e-3, mesh.n_nodes
-    hf = fs.half
-    fullstep._assemble(mesh.node_pos, mesh.node_vel, mesh.node_rest, mesh.node_mass,
-                       mesh.node_kh, mesh.node_damping, mesh.edge_rest_length, mesh.edge_km,
-                       h, np.zeros((n, 3)), contact, hf.ptr, hf.nbr, hf.edge, fs.he_a,
-                       fs.he_g, fs.he_d, fs.res, fs.z, fs.p, fs.diag)
-    out = []
-    vecs = [rng.normal(size=(n, 3)) for _ in range(2)]
+def _gathered_operator(mesh, contact, rng, n_parts=2):
+    """A = M + h D + h^2 K as the product pass applies it (in internal order), on random
+    vectors: returns (A x, A y, x, y, the parts' p . K p of x) with the contact's rows of x
+    and y zeroed."""
+    fs = fullstep.FullStep(mesh, n_parts)
+    h, n, pt = 1e-3, mesh.n_nodes, fs.parts
+    kc = int(pt.where[contact])
+    fullstep._start(mesh.node_pos.reshape(-1), mesh.node_vel.reshape(-1),
+                    mesh.node_rest.reshape(-1), mesh.node_mass, mesh.node_kh,
+                    mesh.node_damping, mesh.edge_rest_length, mesh.edge_km, h,
+                    np.zeros(3 * n), kc, pt.perm, pt.eid, pt.ei, pt.ej, pt.seg, pt.nodes,
+                    fs.terms, fs.posi, fs.veli, fs.dvi, fs.res, fs.invd, fs.p, fs.q, fs.base,
+                    fs.acc)
+    out, energy = [], 0.0
+    vecs = [rng.normal(size=3 * n) for _ in range(2)]
     for x in vecs:
-        x[contact] = 0.0
-        q = np.zeros_like(x)
-        fullstep._product(x, mesh.node_mass, mesh.node_kh, mesh.node_damping, h, contact,
-                          hf.ptr, hf.nbr, fs.he_a, fs.he_g, fs.he_d, q)
+        x[3 * kc:3 * kc + 3] = 0.0
+        q = fs.base * x
+        energy = sum(fullstep._part_product(t, pt.ei, pt.ej, pt.seg, x, fs.terms, q)
+                     for t in range(n_parts))
         out.append(q)
-    return out[0], out[1], vecs[0], vecs[1]
+    return out[0], out[1], vecs[0], vecs[1], fs.base, energy
 
 
-def test_the_gathered_operator_is_symmetric_and_its_stiffness_positive():
-    """Each edge's block is applied from both its ends: a slot holding the wrong edge's terms
-    would break y . A x = x . A y; and with the transverse part clamped, h^2 K = A - M - hD
-    is positive semi-definite even where springs are compressed."""
+@pytest.mark.parametrize('n_parts', [1, 2])
+def test_the_gathered_operator_is_symmetric_and_its_stiffness_positive(n_parts):
+    """Each edge's block is applied from both its ends, a cut edge from both parts: a slot
+    holding the wrong edge's terms would break y . A x = x . A y; with the transverse part
+    clamped, h^2 K = A - M - hD is positive semi-definite even where springs are
+    compressed; and the edges' p . K p that the product returns is y . (A y - base y)."""
     rng = np.random.default_rng(3)
     mesh = sphere(2)
     mesh.node_pos += rng.normal(scale=2e-3, size=mesh.node_pos.shape)  # some compressed
-    ax, ay, x, y = _gathered_operator(mesh, 5, rng)
-    assert np.dot(y.ravel(), ax.ravel()) == pytest.approx(np.dot(x.ravel(), ay.ravel()),
-                                                          rel=1e-12)
-    m_hd = (mesh.node_mass + 1e-3 * mesh.node_damping)[:, None]
+    ax, ay, x, y, base, energy_y = _gathered_operator(mesh, 5, rng, n_parts)
+    assert np.dot(y, ax) == pytest.approx(np.dot(x, ay), rel=1e-12)
     for v, av in ((x, ax), (y, ay)):
-        stiffness = np.dot(v.ravel(), (av - m_hd * v).ravel())
-        assert stiffness > 0.0
+        assert np.dot(v, av - base * v) > 0.0
+    assert energy_y == pytest.approx(np.dot(y, ay - base * y), rel=1e-12)
 
 
 def _pair(base, threads=2, **kw):

@@ -1,17 +1,23 @@
-"""The implicit step on the whole mesh at once, node-parallel (issue 16).
+"""The implicit step on the whole mesh at once, split over threads (issue 16).
 
 The same linearised backward-Euler step and the same Jacobi-preconditioned CG as
 `integrators.implicit_step` (Baraff-Witkin; read its docstring for the system), organised for
 a mesh where every node moves:
 
-- **Nodes gather, nothing scatters.** Every pass runs over nodes (numba `prange`): node i
-  sums over its own half-edges (CSR), so threads never write the same node and no pass
-  needs atomics, colouring or a zeroing pass. Each edge's geometry and block are worked out
-  from both its ends: twice the square roots, against scattered writes (measured: an edge
-  pass writing both half-edge slots took longer than the whole assembly does now).
-- **Sequential half-edge terms.** The assembly stores each half-edge's stiffness terms (times
-  h^2) in node order, so that every CG product reads them front to back and gathers only
-  the neighbours' search directions.
+- **Edges scatter, within a part.** The nodes are split into as many parts as there are
+  threads, in slabs along the mesh's longest extent, so that few edges cross a cut. A thread
+  runs its part's own edges (writing both ends) and the cut edges it shares with another
+  part (writing only its own end; the other part works the same edge out again), so no two
+  threads write one node and no pass needs atomics or colouring. Each edge is worked out
+  once per part that holds one of its ends, not once per end as a gather would (measured at
+  10242 nodes, one thread: 87 us an edge-scatter product against 127-184 us for gathers).
+- **Flat vectors.** Every node pass runs over the 3N components of flat views, so that it
+  vectorises (numba's wrap-around of signed loop bounds stops that: the passes take slices).
+  Edge indices are unsigned and premultiplied by 3, for the same reason.
+- **Terms stored in part order.** The assembly stores each edge's stiffness terms (times h^2)
+  where the part's product reads them front to back.
+- **p . A p without a node pass**: the edges' share is sum_e w_e . K_e w_e (w_e the edge's
+  difference of p), the nodes' share comes with the pass that makes p.
 
 Results agree with `implicit_step` to round-off (the sums run in another order): the same
 iterations, the same stopping rule (`test_fullstep.py`).
@@ -19,209 +25,333 @@ iterations, the same stopping rule (`test_fullstep.py`).
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core.springs import FAST, edge_delta, incidence_csr, spring_terms
+from hapticsub_ros.core.springs import FAST, spring_terms
 
 PAR = dict(FAST, parallel=True)
 
 
-class HalfEdges:
-    """Node-major half-edge lists of a mesh: node i's springs are edge[ptr[i]:ptr[i+1]]
-    (`springs.incidence_csr`, or the `incidence` (offsets, edges) already made from it) and
-    their other ends nbr[ptr[i]:ptr[i+1]]."""
+class Parts:
+    """A mesh's nodes in `n_parts` slabs along its longest rest extent, renumbered so that
+    each slab is one run of indices (`perm[k]`: the mesh node at internal index k, the slabs
+    at `nodes[t]:nodes[t + 1]`; in a slab, by that coordinate, so that an edge's ends lie
+    close in memory), and its edges listed per part: for part t, seg[t] = (own start, cut-i
+    start, cut-j start, end) into `eid` (edge ids) and `ei`, `ej` (3 x its end nodes'
+    internal indices): own edges have both ends in t, cut-i edges only their first end,
+    cut-j edges only their second. A thread then writes only its own run of every node
+    vector: no cache line is written from two cores."""
 
-    def __init__(self, n_nodes, edge_nodes, incidence=None):
-        self.ptr, self.edge = incidence if incidence is not None else \
-            incidence_csr(n_nodes, edge_nodes)
-        ends = np.asarray(edge_nodes)[self.edge]
-        owner = np.repeat(np.arange(n_nodes), np.diff(self.ptr))
-        self.nbr = np.where(ends[:, 0] == owner, ends[:, 1], ends[:, 0]).astype(np.int32)
-        self.n_slots = len(self.edge)
+    def __init__(self, rest, edge_nodes, n_parts):
+        rest, edges = np.asarray(rest), np.asarray(edge_nodes, dtype=np.int64)
+        n = len(rest)
+        axis = int(np.argmax(rest.max(axis=0) - rest.min(axis=0))) if n else 0
+        self.perm = np.argsort(rest[:, axis], kind='stable').astype(np.uint32)
+        where = np.empty(n, dtype=np.int64)
+        where[self.perm] = np.arange(n)
+        self.nodes = np.linspace(0, n, n_parts + 1).astype(np.int64)
+        part = np.searchsorted(self.nodes, where, side='right') - 1
+        pi, pj = part[edges[:, 0]], part[edges[:, 1]]
+        lists, seg = [], np.zeros((n_parts, 4), dtype=np.int64)
+        filled = 0
+        for t in range(n_parts):
+            for s, sel in enumerate(((pi == t) & (pj == t), (pi == t) & (pj != t),
+                                     (pi != t) & (pj == t))):
+                seg[t, s] = filled
+                ids = np.nonzero(sel)[0]
+                lists.append(ids[np.argsort(np.minimum(where[edges[ids, 0]],
+                                                       where[edges[ids, 1]]), kind='stable')])
+                filled += len(ids)
+            seg[t, 3] = filled
+        self.eid = np.concatenate(lists).astype(np.uint32)
+        self.ei = (3 * where[edges[self.eid, 0]]).astype(np.uint32)
+        self.ej = (3 * where[edges[self.eid, 1]]).astype(np.uint32)
+        self.where = where.astype(np.uint32)
+        self.seg = seg
+        self.n_cut = int(np.sum(pi != pj))
+        self.n_slots = filled
 
 
-@nb.njit(inline='always', **FAST)
-def _terms(pos, i, j, rest_len, km, h2):
-    """The half-edge i -> j: d = x_j - x_i, c = Km (1 - r/l), a = h^2 max(c, 0) and
-    g = h^2 Km r / l^3 (`springs.spring_terms`); a zero-length spring gets c = g = 0.
-    Branch-free: near rest the sign of c is noise, and a branch on it mispredicts."""
-    dx, dy, dz, l2 = edge_delta(pos, i, j)
-    live = 1.0 if l2 > 0.0 else 0.0
-    c, g = spring_terms(l2 + (1.0 - live), rest_len, km)
-    c *= live
-    return dx, dy, dz, c, h2 * max(c, 0.0), live * h2 * g
-
-
-@nb.njit(inline='always', **FAST)
-def _block(a, g, d, k, wx, wy, wz):
-    """K_e w for the half-edge k's block a I + g d d^T (a, g already times h^2)."""
-    s = g[k] * (d[k, 0] * wx + d[k, 1] * wy + d[k, 2] * wz)
-    return a[k] * wx + s * d[k, 0], a[k] * wy + s * d[k, 1], a[k] * wz + s * d[k, 2]
-
-
-@nb.njit(**PAR)
-def _assemble(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, contact, ptr, nbr,
-              edge, he_a, he_g, he_d, res, zvec, pvec, diag):
-    """Per node: its half-edges' terms (`springs.spring_terms`, the transverse part clamped
-    at 0, a and g times h^2, d = x_j - x_i) into he_a, he_g, he_d; the forces, K v and K dv;
-    the right-hand side h (f - h K v), the residual of the warm start dv, its preconditioned
-    z = r / diag(A) (also the first search direction p) and diag(A). Returns (|b|^2, r . z,
-    r . r)."""
+@nb.njit(**FAST)
+def _gather_nodes(perm, pos, vel, rest, dv, mass, kh, damping, h, posi, veli, dvi, bvec, res,
+                  base):
+    """A run of internal nodes (perm: their mesh nodes): x, v and dv in internal order;
+    b = h f_home,damping - h^2 Kh v, r = b - diag dv without the springs' part, base = m +
+    h D + h^2 Kh (the spring-free diagonal of A)."""
     h2 = h * h
-    bnorm = 0.0
-    rz = 0.0
-    rr = 0.0
-    for i in nb.prange(pos.shape[0]):
-        f0 = -kh[i] * (pos[i, 0] - rest[i, 0]) - damping[i] * vel[i, 0]
-        f1 = -kh[i] * (pos[i, 1] - rest[i, 1]) - damping[i] * vel[i, 1]
-        f2 = -kh[i] * (pos[i, 2] - rest[i, 2]) - damping[i] * vel[i, 2]
-        # h^2 K v and h^2 K dv.
+    for k in range(perm.shape[0]):
+        i = perm[k]
         hk = h2 * kh[i]
-        kv0, kv1, kv2 = hk * vel[i, 0], hk * vel[i, 1], hk * vel[i, 2]
-        kd0, kd1, kd2 = hk * dv[i, 0], hk * dv[i, 1], hk * dv[i, 2]
-        base = mass[i] + h * damping[i] + hk
-        g0, g1, g2 = base, base, base
-        for k in range(ptr[i], ptr[i + 1]):
-            j = nbr[k]
-            dx, dy, dz, c, a, g = _terms(pos, i, j, rest_len[edge[k]], km[edge[k]], h2)
-            he_a[k] = a
-            he_g[k] = g
-            he_d[k, 0] = dx
-            he_d[k, 1] = dy
-            he_d[k, 2] = dz
-            f0 += c * dx
-            f1 += c * dy
-            f2 += c * dz
-            x, y, z = _block(he_a, he_g, he_d, k, vel[i, 0] - vel[j, 0],
-                             vel[i, 1] - vel[j, 1], vel[i, 2] - vel[j, 2])
-            kv0 += x
-            kv1 += y
-            kv2 += z
-            x, y, z = _block(he_a, he_g, he_d, k, dv[i, 0] - dv[j, 0],
-                             dv[i, 1] - dv[j, 1], dv[i, 2] - dv[j, 2])
-            kd0 += x
-            kd1 += y
-            kd2 += z
-            g0 += a + g * dx * dx
-            g1 += a + g * dy * dy
-            g2 += a + g * dz * dz
-        diag[i, 0] = g0
-        diag[i, 1] = g1
-        diag[i, 2] = g2
-        if i == contact:
-            for c3 in range(3):
-                res[i, c3] = 0.0
-                zvec[i, c3] = 0.0
-                pvec[i, c3] = 0.0
-            continue
-        # b = h (f - h K v); r = b - (M + h D) dv - h^2 K dv.
-        m_hd = mass[i] + h * damping[i]
-        b0 = h * f0 - kv0
-        b1 = h * f1 - kv1
-        b2 = h * f2 - kv2
-        r0 = b0 - m_hd * dv[i, 0] - kd0
-        r1 = b1 - m_hd * dv[i, 1] - kd1
-        r2 = b2 - m_hd * dv[i, 2] - kd2
-        res[i, 0], res[i, 1], res[i, 2] = r0, r1, r2
-        z0, z1, z2 = r0 / g0, r1 / g1, r2 / g2
-        zvec[i, 0], zvec[i, 1], zvec[i, 2] = z0, z1, z2
-        pvec[i, 0], pvec[i, 1], pvec[i, 2] = z0, z1, z2
-        bnorm += b0 * b0 + b1 * b1 + b2 * b2
-        rz += r0 * z0 + r1 * z1 + r2 * z2
-        rr += r0 * r0 + r1 * r1 + r2 * r2
-    return bnorm, rz, rr
+        dg = mass[i] + h * damping[i] + hk
+        for c in range(3):
+            mi, ki = 3 * i + c, 3 * k + c
+            x, v, d = pos[mi], vel[mi], dv[mi]
+            posi[ki], veli[ki], dvi[ki] = x, v, d
+            b = h * (-kh[i] * (x - rest[mi]) - damping[i] * v) - hk * v
+            bvec[ki] = b
+            res[ki] = b - dg * d
+            base[ki] = dg
 
 
-@nb.njit(**PAR)
-def _product(p, mass, kh, damping, h, contact, ptr, nbr, he_a, he_g, he_d, q):
-    """q = A p = (M + h D + h^2 K) p with the contact row zeroed; returns p . q."""
+@nb.njit(**FAST)
+def _assemble_edges(eid, ei, ej, write_i, write_j, pos, vel, dv, rest_len, km, h, ea, eg, ex,
+                    ey, ez, bvec, res, diag):
+    """The listed edges' terms (`springs.spring_terms`, the transverse part clamped at 0,
+    a and g times h^2, d = x_j - x_i) into ea, eg, ex..ez; their part of b = h (f - h K v),
+    of r = b - A dv and of diag(A), added into the ends written."""
     h2 = h * h
+    for k in range(eid.shape[0]):
+        e, i, j = eid[k], ei[k], ej[k]
+        dx = pos[j] - pos[i]
+        dy = pos[j + 1] - pos[i + 1]
+        dz = pos[j + 2] - pos[i + 2]
+        l2 = dx * dx + dy * dy + dz * dz
+        live = 1.0 if l2 > 0.0 else 0.0
+        c, g = spring_terms(l2 + (1.0 - live), rest_len[e], km[e])
+        c *= live
+        a = h2 * max(c, 0.0)
+        g *= live * h2
+        ea[k], eg[k], ex[k], ey[k], ez[k] = a, g, dx, dy, dz
+        hc = h * c
+        bx, by, bz = _block(a, g, dx, dy, dz, vel[i] - vel[j], vel[i + 1] - vel[j + 1],
+                            vel[i + 2] - vel[j + 2])
+        bx, by, bz = hc * dx - bx, hc * dy - by, hc * dz - bz
+        rx, ry, rz = _block(a, g, dx, dy, dz, dv[i] - dv[j], dv[i + 1] - dv[j + 1],
+                            dv[i + 2] - dv[j + 2])
+        rx, ry, rz = bx - rx, by - ry, bz - rz
+        tx, ty, tz = a + g * dx * dx, a + g * dy * dy, a + g * dz * dz
+        if write_i:
+            _add3(bvec, i, bx, by, bz)
+            _add3(res, i, rx, ry, rz)
+            _add3(diag, i, tx, ty, tz)
+        if write_j:
+            _add3(bvec, j, -bx, -by, -bz)
+            _add3(res, j, -rx, -ry, -rz)
+            _add3(diag, j, tx, ty, tz)
+
+
+@nb.njit(inline='always', **FAST)
+def _block(a, g, dx, dy, dz, wx, wy, wz):
+    """K_e w for an edge's block a I + g d d^T (a, g already times h^2)."""
+    s = g * (dx * wx + dy * wy + dz * wz)
+    return a * wx + s * dx, a * wy + s * dy, a * wz + s * dz
+
+
+@nb.njit(inline='always', **FAST)
+def _add3(out, i, x, y, z):
+    out[i] += x
+    out[i + 1] += y
+    out[i + 2] += z
+
+
+@nb.njit(**FAST)
+def _product_edges(ei, ej, write_i, write_j, p, ea, eg, ex, ey, ez, q):
+    """q += K p over the listed edges (into the ends written); returns sum_e w_e . K_e w_e,
+    w_e = p_i - p_j."""
+    en = 0.0
+    for k in range(ei.shape[0]):
+        i, j = ei[k], ej[k]
+        wx, wy, wz = p[i] - p[j], p[i + 1] - p[j + 1], p[i + 2] - p[j + 2]
+        a, dx, dy, dz = np.float64(ea[k]), np.float64(ex[k]), np.float64(ey[k]), \
+            np.float64(ez[k])
+        dw = dx * wx + dy * wy + dz * wz
+        s = np.float64(eg[k]) * dw
+        kx, ky, kz = a * wx + s * dx, a * wy + s * dy, a * wz + s * dz
+        # w . K_e w = a |w|^2 + g (d . w)^2: one add into en an edge (a chain of three
+        # fused adds through en cost 40% of the product, measured).
+        en += a * (wx * wx + wy * wy + wz * wz) + s * dw
+        if write_i:
+            _add3(q, i, kx, ky, kz)
+        if write_j:
+            _add3(q, j, -kx, -ky, -kz)
+    return en
+
+
+@nb.njit(**FAST)
+def _part_assemble(t, parts_eid, ei, ej, seg, pos, vel, dv, rest_len, km, h, terms, bvec, res,
+                   diag):
+    """Part t's own edges, then its cut edges (own end only)."""
+    for s, (wi, wj) in enumerate(((True, True), (True, False), (False, True))):
+        lo, hi = seg[t, s], seg[t, s + 1]
+        _assemble_edges(parts_eid[lo:hi], ei[lo:hi], ej[lo:hi], wi, wj, pos, vel, dv,
+                        rest_len, km, h, terms[0, lo:hi], terms[1, lo:hi], terms[2, lo:hi],
+                        terms[3, lo:hi], terms[4, lo:hi], bvec, res, diag)
+
+
+@nb.njit(**FAST)
+def _part_product(t, ei, ej, seg, p, terms, q):
+    """q += K p over part t's edges; returns its share of p . K p (a cut edge half)."""
+    en = 0.0
+    for s, (wi, wj) in enumerate(((True, True), (True, False), (False, True))):
+        lo, hi = seg[t, s], seg[t, s + 1]
+        share = _product_edges(ei[lo:hi], ej[lo:hi], wi, wj, p, terms[0, lo:hi],
+                               terms[1, lo:hi], terms[2, lo:hi], terms[3, lo:hi],
+                               terms[4, lo:hi], q)
+        en += share if s == 0 else 0.5 * share
+    return en
+
+
+@nb.njit(**FAST)
+def _first(res, invd, p, q, base, out):
+    """On entry q holds b and invd diag(A): invd = 1 / diag, p = invd r, q = base p (the
+    nodes' part of the first A p); out = (|b|^2, r . z, r . r, p . q), z = invd r."""
+    bn, rz, rr, pq = 0.0, 0.0, 0.0, 0.0
+    for k in range(res.shape[0]):
+        b = q[k]
+        r = res[k]
+        w = 1.0 / invd[k]
+        invd[k] = w
+        zz = r * w
+        p[k] = zz
+        qk = base[k] * zz
+        q[k] = qk
+        bn += b * b
+        rz += r * zz
+        rr += r * r
+        pq += qk * zz
+    out[0], out[1], out[2], out[3] = bn, rz, rr, pq
+
+
+@nb.njit(**FAST)
+def _update(alpha, p, q, dv, res, invd, out):
+    """dv += alpha p, r -= alpha q; out = (r . z, r . r), z = r / diag(A)."""
+    rz, rr = 0.0, 0.0
+    for k in range(p.shape[0]):
+        dv[k] += alpha * p[k]
+        r = res[k] - alpha * q[k]
+        res[k] = r
+        rz += r * r * invd[k]
+        rr += r * r
+    out[0], out[1] = rz, rr
+
+
+@nb.njit(**FAST)
+def _direction(beta, res, invd, p, q, base):
+    """p = z + beta p with z = r / diag(A), q = base p (the nodes' part of the next A p);
+    returns p . q."""
     pq = 0.0
-    for i in nb.prange(p.shape[0]):
-        if i == contact:
-            q[i, 0], q[i, 1], q[i, 2] = 0.0, 0.0, 0.0
-            continue
-        p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
-        base = mass[i] + h * damping[i] + h2 * kh[i]
-        q0, q1, q2 = base * p0, base * p1, base * p2
-        for k in range(ptr[i], ptr[i + 1]):
-            j = nbr[k]
-            x, y, z = _block(he_a, he_g, he_d, k, p0 - p[j, 0], p1 - p[j, 1], p2 - p[j, 2])
-            q0 += x
-            q1 += y
-            q2 += z
-        q[i, 0], q[i, 1], q[i, 2] = q0, q1, q2
-        pq += p0 * q0 + p1 * q1 + p2 * q2
+    for k in range(p.shape[0]):
+        pk = res[k] * invd[k] + beta * p[k]
+        p[k] = pk
+        qk = base[k] * pk
+        q[k] = qk
+        pq += qk * pk
     return pq
 
 
-@nb.njit(**PAR)
-def _update(alpha, pvec, q, dv, res, zvec, diag):
-    """dv += alpha p, r -= alpha q, z = r / diag(A); returns (r . z, r . r)."""
-    rz = 0.0
-    rr = 0.0
-    for i in nb.prange(dv.shape[0]):
+@nb.njit(**FAST)
+def _advance(where, pos, vel, dv, posi, veli, dvi, h):
+    """A run of mesh nodes (where: their internal indices): v += dv, x += h v, back in the
+    mesh's order, with dv (the next warm start). Written in mesh order, read from the
+    internal one: the runs' writes never share a cache line."""
+    for i in range(where.shape[0]):
+        k = where[i]
         for c in range(3):
-            dv[i, c] += alpha * pvec[i, c]
-            r = res[i, c] - alpha * q[i, c]
-            res[i, c] = r
-            z = r / diag[i, c]
-            zvec[i, c] = z
-            rz += r * z
-            rr += r * r
-    return rz, rr
+            mi, ki = 3 * i + c, 3 * k + c
+            v = veli[ki] + dvi[ki]
+            vel[mi] = v
+            pos[mi] = posi[ki] + h * v
+            dv[mi] = dvi[ki]
 
 
 @nb.njit(**PAR)
-def _direction(zvec, beta, pvec):
-    """p = z + beta p."""
-    for i in nb.prange(pvec.shape[0]):
-        for c in range(3):
-            pvec[i, c] = zvec[i, c] + beta * pvec[i, c]
+def _start(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, kc, perm, eid, ei, ej,
+           seg, nodes, terms, posi, veli, dvi, res, invd, p, q, base, acc):
+    """The assembly and the first preconditioned residual, every part in its own thread
+    (kc: the contact's internal index, or -1); returns (|b|^2, r . z, r . r, p . q) with q
+    holding the nodes' part of A p."""
+    n_parts = seg.shape[0]
+    for t in nb.prange(n_parts):
+        lo, hi = nodes[t], nodes[t + 1]
+        a, b = 3 * lo, 3 * hi
+        _gather_nodes(perm[lo:hi], pos, vel, rest, dv, mass, kh, damping, h, posi[a:b],
+                      veli[a:b], dvi[a:b], q[a:b], res[a:b], base[a:b])
+        invd[a:b] = base[a:b]
+    for t in nb.prange(n_parts):
+        _part_assemble(t, eid, ei, ej, seg, posi, veli, dvi, rest_len, km, h, terms, q, res,
+                       invd)
+    if kc >= 0:
+        q[3 * kc:3 * kc + 3] = 0.0
+        res[3 * kc:3 * kc + 3] = 0.0
+    for t in nb.prange(n_parts):
+        a, b = 3 * nodes[t], 3 * nodes[t + 1]
+        _first(res[a:b], invd[a:b], p[a:b], q[a:b], base[a:b], acc[t])
+    return acc[:, 0].sum(), acc[:, 1].sum(), acc[:, 2].sum(), acc[:, 3].sum()
 
 
 @nb.njit(**PAR)
-def _advance(pos, vel, dv, h, contact, target):
-    """v += dv, x += h v; the contact node lands exactly on `target`."""
-    for i in nb.prange(pos.shape[0]):
-        for c in range(3):
-            vel[i, c] += dv[i, c]
-            pos[i, c] += h * vel[i, c]
+def _solve(kc, threshold, rz, rr, pq, max_iter, ei, ej, seg, nodes, terms, dvi, res, invd, p,
+           q, base, acc):
+    """Jacobi-preconditioned CG from `_start`'s state, as `integrators.implicit_step` runs
+    it; returns the iterations."""
+    n_parts = seg.shape[0]
+    it = 0
+    while it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
+        for t in nb.prange(n_parts):
+            acc[t, 0] = _part_product(t, ei, ej, seg, p, terms, q)
+        pq += acc[:, 0].sum()
+        if kc >= 0:
+            q[3 * kc:3 * kc + 3] = 0.0
+        if pq <= 0.0:
+            break
+        alpha = rz / pq
+        for t in nb.prange(n_parts):
+            a, b = 3 * nodes[t], 3 * nodes[t + 1]
+            _update(alpha, p[a:b], q[a:b], dvi[a:b], res[a:b], invd[a:b], acc[t])
+        rz_new, rr = acc[:, 0].sum(), acc[:, 1].sum()
+        beta = rz_new / rz
+        rz = rz_new
+        it += 1
+        if it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
+            for t in nb.prange(n_parts):
+                a, b = 3 * nodes[t], 3 * nodes[t + 1]
+                acc[t, 2] = _direction(beta, res[a:b], invd[a:b], p[a:b], q[a:b], base[a:b])
+            pq = acc[:, 2].sum()
+    return it
+
+
+@nb.njit(**PAR)
+def _finish(pos, vel, dv, h, where, nodes, posi, veli, dvi, contact, target):
+    """v += dv, x += h v into the mesh, each thread a run of mesh nodes; the contact node
+    lands exactly on `target`."""
+    for t in nb.prange(nodes.shape[0] - 1):
+        lo, hi = nodes[t], nodes[t + 1]
+        _advance(where[lo:hi], pos[3 * lo:3 * hi], vel[3 * lo:3 * hi], dv[3 * lo:3 * hi],
+                 posi, veli, dvi, h)
     if contact >= 0:
-        for c in range(3):
-            pos[contact, c] = target[c]
+        pos[3 * contact:3 * contact + 3] = target
 
 
 class FullStep:
-    """Work arrays of the whole-mesh implicit step of one mesh (see the module docstring)."""
+    """Work arrays of the whole-mesh implicit step of one mesh in `n_parts` parts, one a
+    thread (see the module docstring); `terms` the dtype the edges' stiffness terms are
+    kept in between the assembly and the products."""
 
-    def __init__(self, mesh, incidence=None):
-        self.half = HalfEdges(mesh.n_nodes, mesh.edge_nodes, incidence)
-        s, n = self.half.n_slots, mesh.n_nodes
-        self.he_a, self.he_g, self.he_d = np.zeros(s), np.zeros(s), np.zeros((s, 3))
-        self.res, self.z, self.p, self.q, self.diag = (np.zeros((n, 3)) for _ in range(5))
+    def __init__(self, mesh, n_parts=1, terms=np.float64):
+        self.parts = Parts(mesh.node_rest, mesh.edge_nodes, int(n_parts))
+        n = mesh.n_nodes
+        self.terms = np.zeros((5, self.parts.n_slots), dtype=terms)
+        (self.posi, self.veli, self.dvi, self.res, self.invd, self.p, self.q,
+         self.base) = (np.zeros(3 * n) for _ in range(8))
+        self.acc = np.zeros((int(n_parts), 4))
 
     def step(self, mesh, h, contact, target, tol, force_tol, max_iter, dv):
-        """One step of h [s] on `mesh` in place, warm-started from (and leaving) dv; the
-        contact node (-1: none) lands on `target`. Returns the CG iterations."""
-        m, hf = mesh, self.half
+        """One step of h [s] on `mesh` in place, warm-started from (and leaving) dv (N, 3);
+        the contact node (-1: none) lands on `target`. Returns the CG iterations."""
+        m, pt = mesh, self.parts
+        pos, vel, flat_dv = m.node_pos.reshape(-1), m.node_vel.reshape(-1), dv.reshape(-1)
+        target = np.asarray(target, dtype=np.float64)
+        kc = -1
         if contact >= 0:
-            for c in range(3):
-                dv[contact, c] = (target[c] - m.node_pos[contact, c]) / h - \
-                    m.node_vel[contact, c]
-        bnorm, rz, rr = _assemble(m.node_pos, m.node_vel, m.node_rest, m.node_mass,
-                                  m.node_kh, m.node_damping, m.edge_rest_length, m.edge_km,
-                                  h, dv, contact, hf.ptr, hf.nbr, hf.edge, self.he_a,
-                                  self.he_g, self.he_d, self.res, self.z, self.p, self.diag)
+            dv[contact] = (target - m.node_pos[contact]) / h - m.node_vel[contact]
+            kc = int(pt.where[contact])
+        bnorm, rz, rr, pq = _start(
+            pos, vel, m.node_rest.reshape(-1), m.node_mass, m.node_kh, m.node_damping,
+            m.edge_rest_length, m.edge_km, h, flat_dv, kc, pt.perm, pt.eid, pt.ei, pt.ej,
+            pt.seg, pt.nodes, self.terms, self.posi, self.veli, self.dvi, self.res, self.invd,
+            self.p, self.q, self.base, self.acc)
         threshold = max(tol * np.sqrt(bnorm), h * force_tol)
-        it = 0
-        while it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
-            pq = _product(self.p, m.node_mass, m.node_kh, m.node_damping, h, contact, hf.ptr,
-                          hf.nbr, self.he_a, self.he_g, self.he_d, self.q)
-            if pq <= 0.0:
-                break
-            alpha = rz / pq
-            rz_new, rr = _update(alpha, self.p, self.q, dv, self.res, self.z, self.diag)
-            _direction(self.z, rz_new / rz, self.p)
-            rz = rz_new
-            it += 1
-        _advance(m.node_pos, m.node_vel, dv, h, contact, np.asarray(target, dtype=np.float64))
+        it = _solve(kc, threshold, rz, rr, pq, max_iter, pt.ei, pt.ej, pt.seg, pt.nodes,
+                    self.terms, self.dvi, self.res, self.invd, self.p, self.q, self.base,
+                    self.acc)
+        _finish(pos, vel, flat_dv, h, pt.where, pt.nodes, self.posi, self.veli, self.dvi,
+                contact, target)
         return it

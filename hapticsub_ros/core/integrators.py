@@ -644,7 +644,7 @@ class Stepper:
     def _full_step(self, contact, target):
         """The implicit step on every node, node-parallel (`fullstep.FullStep`)."""
         if self._full is None:
-            self._full = FullStep(self.mesh, (self.inc_offsets, self.inc_edges))
+            self._full = FullStep(self.mesh, self.threads)
         ambient = nb.get_num_threads()
         if ambient != self.threads:   # numba's setting is the calling thread's own
             nb.set_num_threads(self.threads)
