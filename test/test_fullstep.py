@@ -55,18 +55,18 @@ def _gathered_operator(mesh, contact, rng, n_parts=2):
     fullstep._start(mesh.node_pos.reshape(-1), mesh.node_vel.reshape(-1),
                     mesh.node_rest.reshape(-1), mesh.node_mass, mesh.node_kh,
                     mesh.node_damping, mesh.edge_rest_length, mesh.edge_km, h,
-                    np.zeros(3 * n), kc, pt.perm, pt.eid, pt.ei, pt.ej, pt.seg, pt.nodes,
-                    fs.terms, fs.posi, fs.veli, fs.dvi, fs.res, fs.invd, fs.p, fs.q, fs.base,
-                    fs.acc)
+                    np.zeros(3 * n), kc, pt.perm, fs.index, pt.seg, pt.nodes, fs.terms,
+                    fs.work, fs.acc)
+    base = fs.work[7]
     out, energy = [], 0.0
     vecs = [rng.normal(size=3 * n) for _ in range(2)]
     for x in vecs:
         x[3 * kc:3 * kc + 3] = 0.0
-        q = fs.base * x
+        q = base * x
         energy = sum(fullstep._part_product(t, pt.ei, pt.ej, pt.seg, x, fs.terms, q)
                      for t in range(n_parts))
         out.append(q)
-    return out[0], out[1], vecs[0], vecs[1], fs.base, energy
+    return out[0], out[1], vecs[0], vecs[1], base, energy
 
 
 @pytest.mark.parametrize('n_parts', [1, 2])

@@ -253,11 +253,13 @@ def _advance(where, pos, vel, dv, posi, veli, dvi, h):
 
 
 @nb.njit(**PAR)
-def _start(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, kc, perm, eid, ei, ej,
-           seg, nodes, terms, posi, veli, dvi, res, invd, p, q, base, acc):
+def _start(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, kc, perm, index, seg,
+           nodes, terms, work, acc):
     """The assembly and the first preconditioned residual, every part in its own thread
     (kc: the contact's internal index, or -1); returns (|b|^2, r . z, r . r, p . q) with q
     holding the nodes' part of A p."""
+    posi, veli, dvi, res, invd, p, q, base = work
+    eid, ei, ej = index
     n_parts = seg.shape[0]
     for t in nb.prange(n_parts):
         lo, hi = nodes[t], nodes[t + 1]
@@ -278,10 +280,11 @@ def _start(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, kc, perm, eid
 
 
 @nb.njit(**PAR)
-def _solve(kc, threshold, rz, rr, pq, max_iter, ei, ej, seg, nodes, terms, dvi, res, invd, p,
-           q, base, acc):
+def _solve(kc, threshold, rz, rr, pq, max_iter, index, seg, nodes, terms, work, acc):
     """Jacobi-preconditioned CG from `_start`'s state, as `integrators.implicit_step` runs
     it; returns the iterations."""
+    res, invd, p, q, base = work[3], work[4], work[5], work[6], work[7]
+    dvi, ei, ej = work[2], index[1], index[2]
     n_parts = seg.shape[0]
     it = 0
     while it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
@@ -309,49 +312,48 @@ def _solve(kc, threshold, rz, rr, pq, max_iter, ei, ej, seg, nodes, terms, dvi, 
 
 
 @nb.njit(**PAR)
-def _finish(pos, vel, dv, h, where, nodes, posi, veli, dvi, contact, target):
-    """v += dv, x += h v into the mesh, each thread a run of mesh nodes; the contact node
-    lands exactly on `target`."""
+def _step(pos, vel, rest, mass, kh, damping, rest_len, km, dv, h, contact, target, tol,
+          force_tol, max_iter, perm, where, index, seg, nodes, terms, work, acc):
+    """The whole step in one call (one dispatch: at 2562 nodes three cost 20 us a step):
+    the contact's dv set so that it lands on `target`, `_start`, `_solve`, then v += dv,
+    x += h v into the mesh, each thread a run of mesh nodes. Returns the CG iterations."""
+    kc = -1
+    if contact >= 0:
+        kc = where[contact]
+        for c in range(3):
+            m = 3 * contact + c
+            dv[m] = (target[c] - pos[m]) / h - vel[m]
+    bnorm, rz, rr, pq = _start(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, kc,
+                               perm, index, seg, nodes, terms, work, acc)
+    threshold = max(tol * np.sqrt(bnorm), h * force_tol)
+    it = _solve(kc, threshold, rz, rr, pq, max_iter, index, seg, nodes, terms, work, acc)
     for t in nb.prange(nodes.shape[0] - 1):
         lo, hi = nodes[t], nodes[t + 1]
         _advance(where[lo:hi], pos[3 * lo:3 * hi], vel[3 * lo:3 * hi], dv[3 * lo:3 * hi],
-                 posi, veli, dvi, h)
+                 work[0], work[1], work[2], h)
     if contact >= 0:
         pos[3 * contact:3 * contact + 3] = target
+    return it
 
 
 class FullStep:
     """Work arrays of the whole-mesh implicit step of one mesh in `n_parts` parts, one a
-    thread (see the module docstring); `terms` the dtype the edges' stiffness terms are
-    kept in between the assembly and the products."""
+    thread (see the module docstring)."""
 
-    def __init__(self, mesh, n_parts=1, terms=np.float64):
-        self.parts = Parts(mesh.node_rest, mesh.edge_nodes, int(n_parts))
-        n = mesh.n_nodes
-        self.terms = np.zeros((5, self.parts.n_slots), dtype=terms)
-        (self.posi, self.veli, self.dvi, self.res, self.invd, self.p, self.q,
-         self.base) = (np.zeros(3 * n) for _ in range(8))
+    def __init__(self, mesh, n_parts=1):
+        self.parts = pt = Parts(mesh.node_rest, mesh.edge_nodes, int(n_parts))
+        self.index = np.stack([pt.eid, pt.ei, pt.ej])
+        self.terms = np.zeros((5, pt.n_slots))
+        # x, v, dv (internal order), r, 1 / diag(A), p, q (b while assembling), m + hD + h^2 Kh
+        self.work = np.zeros((8, 3 * mesh.n_nodes))
         self.acc = np.zeros((int(n_parts), 4))
 
     def step(self, mesh, h, contact, target, tol, force_tol, max_iter, dv):
         """One step of h [s] on `mesh` in place, warm-started from (and leaving) dv (N, 3);
         the contact node (-1: none) lands on `target`. Returns the CG iterations."""
         m, pt = mesh, self.parts
-        pos, vel, flat_dv = m.node_pos.reshape(-1), m.node_vel.reshape(-1), dv.reshape(-1)
-        target = np.asarray(target, dtype=np.float64)
-        kc = -1
-        if contact >= 0:
-            dv[contact] = (target - m.node_pos[contact]) / h - m.node_vel[contact]
-            kc = int(pt.where[contact])
-        bnorm, rz, rr, pq = _start(
-            pos, vel, m.node_rest.reshape(-1), m.node_mass, m.node_kh, m.node_damping,
-            m.edge_rest_length, m.edge_km, h, flat_dv, kc, pt.perm, pt.eid, pt.ei, pt.ej,
-            pt.seg, pt.nodes, self.terms, self.posi, self.veli, self.dvi, self.res, self.invd,
-            self.p, self.q, self.base, self.acc)
-        threshold = max(tol * np.sqrt(bnorm), h * force_tol)
-        it = _solve(kc, threshold, rz, rr, pq, max_iter, pt.ei, pt.ej, pt.seg, pt.nodes,
-                    self.terms, self.dvi, self.res, self.invd, self.p, self.q, self.base,
-                    self.acc)
-        _finish(pos, vel, flat_dv, h, pt.where, pt.nodes, self.posi, self.veli, self.dvi,
-                contact, target)
-        return it
+        return _step(m.node_pos.reshape(-1), m.node_vel.reshape(-1), m.node_rest.reshape(-1),
+                     m.node_mass, m.node_kh, m.node_damping, m.edge_rest_length, m.edge_km,
+                     dv.reshape(-1), h, contact, np.asarray(target, dtype=np.float64), tol,
+                     force_tol, max_iter, pt.perm, pt.where, self.index, pt.seg, pt.nodes,
+                     self.terms, self.work, self.acc)
