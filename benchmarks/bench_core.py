@@ -280,44 +280,60 @@ def bytes_per_step(method, n, e, substeps, cg_its):
 
 def serial_section(rows):
     """scaling.md's section of `bench_serial_cg`'s rows."""
+    from bounds import bounds, rates
     threads = rows[0][5] if rows else 2
+    peak, roots = rates()
     out = ['', '## Full-mesh implicit step: threads, paths, and a plain serial numba CG '
            '(issue 16)', '',
            'Every node stepped, an icosphere poked at 5 Hz between rest and 2% of the radius '
            '(timed while it moves), each contender on its own copy along the same goals, in '
            f'blocks of {BLOCK} steps taken in turn (the first untimed). "Whole-mesh" = '
-           '`core/fullstep.py`, node-parallel gathers, which `Stepper(threads=k)` opts into '
-           f'from {FULL_MIN_NODES} nodes on (off by default); "kernel" = the active-set '
-           'kernel `integrators.implicit_step`, the default, one thread; "plain" = '
+           '`core/fullstep.py`: the nodes renumbered into one slab a thread, edges scattered '
+           'within a part, which `Stepper(threads=k)` opts into from '
+           f'{FULL_MIN_NODES} nodes on (off by default); "kernel" = the active-set kernel '
+           '`integrators.implicit_step`, the default, one thread; "plain" = '
            '`benchmarks/serial_cg.py`: CG from zero each step, no preconditioner, the edge '
            'geometry recomputed in every product, one thread. "Best vs plain" = plain / the '
            'faster of our two rows, whatever its threads. Error: the largest reaction '
            'difference over the timed steps to a tight solve of the same steps (CG to '
-           '1e-13), relative to the peak. "Gather floor": one thread summing one neighbour '
-           'value per half-edge. Target of issue 16: 10242 nodes <= 300 us, 40962 <= 1.5 '
-           'ms, 2562 <= 80 us, both cores allowed, error <= 1e-6.', '',
+           '1e-13), relative to the peak. "Gather floor": one thread reading both ends of '
+           'every edge. Bounds (`benchmarks/bounds.py`) of the whole-mesh step on '
+           f'{threads} threads, at its CG iterations: "bandwidth" = the bytes it moves '
+           '(each array once a pass) at the copy bandwidth one core measures for its '
+           'working set, "arithmetic" = its flops at the peak of a vectorised multiply-add '
+           f'loop ({peak:.0f} GFLOP/s a core) and its square roots and divisions at a '
+           f'vectorised loop\'s rate ({1e9 / roots:.2f} ns each). Target of issue 16: 10242 '
+           'nodes <= 300 us, 40962 <= 1.5 ms, 2562 <= 80 us, both cores allowed, error '
+           '<= 1e-6.', '',
            f'| nodes | edges | whole-mesh, {threads} threads us (CG its) | whole-mesh, 1 '
            'thread us | kernel, 1 thread us | plain us (CG its) | best vs plain | error, '
-           f'{threads} threads | error, kernel | error, plain | gather floor us |',
-           '| --- ' * 11 + '|']
+           f'{threads} threads | error, kernel | error, plain | gather floor us | MB a step '
+           '| bandwidth bound us (x) | arithmetic bound us (x) |',
+           '| --- ' * 14 + '|']
     for n, e, st, err, floor, _threads in rows:
         best = min(st['full2'][0], st['kernel'][0])
+        mb, bw_us, ar_us = bounds(n, e, st['full2'][1], threads, peak, roots)
         out.append(f"| {n} | {e} | {st['full2'][0]:.0f} ({st['full2'][1]:.1f}) | "
                    f"{st['full1'][0]:.0f} | {st['kernel'][0]:.0f} | {st['plain'][0]:.0f} "
                    f"({st['plain'][1]:.1f}) | {st['plain'][0] / best:.1f}x | "
                    f"{err['full2']:.1e} | {err['kernel']:.1e} | {err['plain']:.1e} | "
-                   f"{floor:.0f} |")
-    out += ['', 'Notes from the work on it (one-off measurements, not made by this script): '
-            'renumbering the nodes by reverse Cuthill-McKee changed neither path measurably '
-            'at 10242 and 40962 nodes; an edge pass writing each edge\'s terms into both its '
-            'half-edge slots cost more than the whole assembly that now works them out from '
-            'both ends; a bare one-thread loop of one square root and one division per edge '
-            'took some 3 ns an edge (the two share the divider); and the same default-scene '
-            'step paced by spinning instead of sleeping stayed 3x its hot time (core.md), so '
-            'the paced cost is not the sleep. Two threads share the node loops without '
-            'atomics; what they gain varies from run to run with what else the host runs, '
-            'and on a loaded host they were slower than one. Issue 16 stays open: its '
-            'targets need vectorised edge arithmetic and fewer CG iterations.']
+                   f"{floor:.0f} | {mb:.1f} | {bw_us:.0f} ({st['full2'][0] / bw_us:.1f}x) | "
+                   f"{ar_us:.0f} ({st['full2'][0] / ar_us:.1f}x) |")
+    out += ['', 'Notes from the work on it (one-off measurements, not made by this script, '
+            'at 10242 nodes on one thread unless said): the edge-scatter product took 87-100 '
+            'us against 127-184 us for node-major gathers (CSR, padded ELL, 3x3 blocks); '
+            'adding p . K p into one sum through three fused adds a edge cost 40% of the '
+            'product (one add now); loops over slices of flat vectors vectorise where '
+            'numba\'s wrap-around of a signed start stops it (2.2x on a node pass); float32 '
+            'edge terms gained nothing at 10242 or 40962 nodes; a linear extrapolation of '
+            'the warm start cut the CG iterations from 3.8 to 3.3 but would break the '
+            'agreement with the kernel to round-off; the assembly spends its time in scalar '
+            'loads and stores (about 60 an edge: LLVM emits no gathers for this CPU) and in '
+            'the arithmetic around them, not in the square root (an ablation: the terms '
+            'alone 111 us, with the force 180, with K v 237, with the residual 373, with '
+            'diag(A) 429). Each parallel region costs 2-6 us (numba, OpenMP), some 15 a '
+            'step. Timings on this host vary by up to 2x from hour to hour; only rows of '
+            'one run compare.']
     return out
 
 

@@ -642,7 +642,7 @@ class Stepper:
                 self._elist, self.n_active_edges)
 
     def _full_step(self, contact, target):
-        """The implicit step on every node, node-parallel (`fullstep.FullStep`)."""
+        """The implicit step on every node, a slab of the mesh a thread (`fullstep.FullStep`)."""
         if self._full is None:
             self._full = FullStep(self.mesh, self.threads)
         ambient = nb.get_num_threads()
