@@ -25,8 +25,9 @@ from hapticsub_ros.core.springs import FAST, JIT, add_pair, edge_delta, incidenc
 
 METHODS = ('symplectic', 'implicit', 'auto')
 # Smallest mesh a Stepper with `threads` steps on the whole-mesh implicit path. On an idle
-# host two threads gained 1.3-1.6x at 10242 nodes and more, less or nothing at 2562, never
-# at 642; on a loaded host they lost several-fold (docs/benchmarks/scaling.md), hence opt-in.
+# host two threads gained 1.8x at 10242 nodes and 2.2x at 40962, nothing at 2562 and lost
+# at 642 (docs/benchmarks/scaling.md); on a loaded host they were slower than one (session
+# 6, the former node-parallel path), hence opt-in.
 FULL_MIN_NODES = 5000
 _NO_NODES = np.zeros(0, dtype=np.int64)
 _ONE = np.ones(1)
