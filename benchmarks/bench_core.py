@@ -92,26 +92,90 @@ def bench_haptic_step(quick):
     return out
 
 
+class _KernelClock:
+    """Times the integrator kernels (`integrators.symplectic_steps`, `implicit_step`) that
+    the Simulator's steps call, so that a paced step splits into the compiled kernel and
+    the Python around it: `taken()` returns and clears the microseconds since last asked."""
+
+    NAMES = ('symplectic_steps', 'implicit_step')
+
+    def __init__(self):
+        from hapticsub_ros.core import integrators
+        self.module, self.spent = integrators, 0
+        self.saved = {name: getattr(integrators, name) for name in self.NAMES}
+
+    def _timed(self, fn):
+        def call(*args):
+            t0 = time.perf_counter_ns()
+            out = fn(*args)
+            self.spent += time.perf_counter_ns() - t0
+            return out
+        return call
+
+    def __enter__(self):
+        for name, fn in self.saved.items():
+            setattr(self.module, name, self._timed(fn))
+        return self
+
+    def __exit__(self, *_exc):
+        for name, fn in self.saved.items():
+            setattr(self.module, name, fn)
+
+    def taken(self):
+        spent, self.spent = self.spent, 0
+        return spent / 1e3
+
+
+def _paced_loop(sim, tips, pace, writer):
+    """Step `sim` along `tips`: back to back (pace None), sleeping ('sleep') or spinning
+    ('spin') to the next 1 ms deadline; returns (step us, kernel us) per step."""
+    from hapticsub_ros.recording.session import record_step
+    n = len(tips)
+    samples, kernel = np.empty(n), np.empty(n)
+    deadline = time.perf_counter()
+    with _KernelClock() as clock:
+        for k in range(n):
+            if pace:
+                deadline += 1e-3
+                pause = deadline - time.perf_counter()
+                if pace == 'sleep' and pause > 0:
+                    time.sleep(pause)
+                while pace == 'spin' and time.perf_counter() < deadline:
+                    pass
+            clock.taken()
+            t0 = time.perf_counter_ns()
+            force = sim.step(tips[k])
+            if writer is not None:
+                record_step(writer, sim, time.monotonic_ns(), k, tips[k], force, 0.0,
+                            live=False)
+            samples[k] = (time.perf_counter_ns() - t0) / 1e3
+            kernel[k] = clock.taken()
+    return samples, kernel
+
+
 def bench_paced(quick):
     """The default scene's step (+ recording it) run hot, and paced at 1 kHz as in the node.
 
     Paced: the loop sleeps to the next 1 ms deadline between steps, as the simulation node
-    does between poses; the interpreter's and the mesh's data then go cold between steps.
-    Recording: what the simulation node does with record_bag (SessionWriter, live=False),
-    written in the caller's thread or from the writer thread."""
+    does between poses; the interpreter's and the mesh's data then go cold between steps
+    (a row spins to the deadline instead, keeping the core busy). Recording: what the
+    simulation node does with record_bag (SessionWriter, live=False), written in the
+    caller's thread or from the writer thread. Each row also gives the median time of the
+    integrator kernel inside the step."""
     import tempfile
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.simulator import build_simulator
-    from hapticsub_ros.recording.session import SessionWriter, record_step
+    from hapticsub_ros.recording.session import SessionWriter
     scene = load_scene('flat_patch')
     tissue = load_tissue(scene.tissue)
     n = 1500 if quick else 6000
     tips = np.zeros((n, 3))
     tips[:, 2] = 0.001 - 0.016 * np.minimum(np.arange(n) / (n / 2), 1.0)  # press and hold
     rows = []
-    for label, paced, record in (('hot', False, None), ('paced 1 kHz', True, None),
-                                 ('paced 1 kHz, recording in the caller', True, 'caller'),
-                                 ('paced 1 kHz, recording from a thread', True, 'thread')):
+    for label, pace, record in (('hot', None, None), ('paced 1 kHz', 'sleep', None),
+                                ('paced 1 kHz, spinning to the deadline', 'spin', None),
+                                ('paced 1 kHz, recording in the caller', 'sleep', 'caller'),
+                                ('paced 1 kHz, recording from a thread', 'sleep', 'thread')):
         sim = build_simulator(scene, tissue)
         sim.precompute()
         sim.energy()
@@ -123,24 +187,12 @@ def bench_paced(quick):
                                        background=record == 'thread')
                 if record == 'thread':
                     sys.setswitchinterval(2e-4)  # as the simulation node sets it
-            samples = np.empty(n)
-            deadline = time.perf_counter()
-            for k in range(n):
-                if paced:
-                    deadline += 1e-3
-                    pause = deadline - time.perf_counter()
-                    if pause > 0:
-                        time.sleep(pause)
-                t0 = time.perf_counter_ns()
-                force = sim.step(tips[k])
-                if writer is not None:
-                    record_step(writer, sim, time.monotonic_ns(), k, tips[k], force, 0.0,
-                                live=False)
-                samples[k] = (time.perf_counter_ns() - t0) / 1e3
+            samples, kernel = _paced_loop(sim, tips, pace, writer)
             if writer is not None:
                 writer.close()
         sys.setswitchinterval(prev)
-        rows.append((label, *np.percentile(samples, [50, 99, 99.9]), samples.max()))
+        rows.append((label, *np.percentile(samples, [50, 99, 99.9]), samples.max(),
+                     float(np.median(kernel))))
     return rows
 
 
@@ -352,10 +404,15 @@ def report(quick):
               'between poses. A bag segment closes every second (metadata YAML, file moves: '
               'the "max" of the caller row); from the writer thread it no longer lands in a '
               'step, what is left is the thread holding the GIL (switch interval 0.2 ms). '
-              'The machine is shared: p99.9 and max vary by 2-4x between runs.', '',
-              '| loop | median | p99 | p99.9 | max |', '| --- | --- | --- | --- | --- |']
-    for label, med, p99, p999, worst in bench_paced(quick):
-        lines.append(f'| {label} | {med:.0f} | {p99:.0f} | {p999:.0f} | {worst:.0f} |')
+              'The machine is shared: p99.9 and max vary by 2-4x between runs. "Kernel": '
+              'the median time of the integrator kernel inside the step (the rest is the '
+              'Python around it and the other compiled calls). Issue 16\'s target: paced <= '
+              '2x hot.', '',
+              '| loop | median | p99 | p99.9 | max | kernel median |',
+              '| --- | --- | --- | --- | --- | --- |']
+    for label, med, p99, p999, worst, kernel in bench_paced(quick):
+        lines.append(f'| {label} | {med:.0f} | {p99:.0f} | {p999:.0f} | {worst:.0f} | '
+                     f'{kernel:.1f} |')
     lines += ['', '## Integrators against plain numpy (icosphere press, one 1 ms step)', '',
               'Every node stepped (the reference), then with sleeping (`active_tol` = 1e-7 L: '
               'nodes at rest with their rings left out); force difference relative to the '
