@@ -45,44 +45,65 @@ def test_the_parts_hold_every_edge_once_where_its_ends_are(n_parts):
     assert pt.n_cut < 0.1 * (n_parts - 1) * mesh.n_edges + 1   # slabs: few cross a cut
 
 
-def _gathered_operator(mesh, contact, rng, n_parts=2):
-    """A = M + h D + h^2 K as the product pass applies it (in internal order), on random
-    vectors: returns (A x, A y, x, y, the parts' p . K p of x) with the contact's rows of x
-    and y zeroed."""
+def _assembled(mesh, contact, n_parts):
+    """A FullStep of `mesh` in n_parts with its step assembled (dv = 0): its operator
+    A = M + h D + h^2 K is in place; returns (FullStep, the contact's internal index)."""
     fs = fullstep.FullStep(mesh, n_parts)
-    h, n, pt = 1e-3, mesh.n_nodes, fs.parts
+    pt = fs.parts
     kc = int(pt.where[contact])
     fullstep._start(mesh.node_pos.reshape(-1), mesh.node_vel.reshape(-1),
                     mesh.node_rest.reshape(-1), mesh.node_mass, mesh.node_kh,
-                    mesh.node_damping, mesh.edge_rest_length, mesh.edge_km, h,
-                    np.zeros(3 * n), kc, pt.perm, fs.index, pt.seg, pt.nodes, fs.terms,
-                    fs.work, fs.acc)
-    base = fs.work[7]
-    out, energy = [], 0.0
-    vecs = [rng.normal(size=3 * n) for _ in range(2)]
-    for x in vecs:
-        x[3 * kc:3 * kc + 3] = 0.0
-        q = base * x
-        energy = sum(fullstep._part_product(t, pt.ei, pt.ej, pt.seg, x, fs.terms, q)
-                     for t in range(n_parts))
-        out.append(q)
-    return out[0], out[1], vecs[0], vecs[1], base, energy
+                    mesh.node_damping, mesh.edge_rest_length, mesh.edge_km, 1e-3,
+                    np.zeros(3 * mesh.n_nodes), kc, pt.perm, fs.index, pt.seg, pt.nodes,
+                    fs.terms, fs.work, fs.acc)
+    return fs, kc
+
+
+def _apply(fs, kc, r, beta=0.0, p_old=None):
+    """The parts' direction-and-product pass on residual r: (p = r / diag(A) + beta p_old,
+    A p, the returned p . A p), in internal order."""
+    pt, work = fs.parts, fs.work
+    work[3] = r
+    work[3][3 * kc:3 * kc + 3] = 0.0
+    work[6] = 0.0 if p_old is None else p_old
+    energy = sum(fullstep._part_product(t, beta, fs.index, pt.seg, pt.nodes, kc, fs.terms,
+                                        work, work[5], work[6])
+                 for t in range(len(pt.nodes) - 1))
+    return work[5].copy(), work[7].copy(), energy
 
 
 @pytest.mark.parametrize('n_parts', [1, 2])
-def test_the_gathered_operator_is_symmetric_and_its_stiffness_positive(n_parts):
+def test_the_operator_is_symmetric_and_its_stiffness_positive(n_parts):
     """Each edge's block is applied from both its ends, a cut edge from both parts: a slot
     holding the wrong edge's terms would break y . A x = x . A y; with the transverse part
     clamped, h^2 K = A - M - hD is positive semi-definite even where springs are
-    compressed; and the edges' p . K p that the product returns is y . (A y - base y)."""
+    compressed; and the p . A p that the product returns is y . A y."""
     rng = np.random.default_rng(3)
     mesh = sphere(2)
     mesh.node_pos += rng.normal(scale=2e-3, size=mesh.node_pos.shape)  # some compressed
-    ax, ay, x, y, base, energy_y = _gathered_operator(mesh, 5, rng, n_parts)
+    fs, kc = _assembled(mesh, 5, n_parts)
+    base = fs.work[8]
+    x, ax, _ = _apply(fs, kc, rng.normal(size=3 * mesh.n_nodes))
+    y, ay, energy_y = _apply(fs, kc, rng.normal(size=3 * mesh.n_nodes))
     assert np.dot(y, ax) == pytest.approx(np.dot(x, ay), rel=1e-12)
     for v, av in ((x, ax), (y, ay)):
         assert np.dot(v, av - base * v) > 0.0
-    assert energy_y == pytest.approx(np.dot(y, ay - base * y), rel=1e-12)
+    assert energy_y == pytest.approx(np.dot(y, ay), rel=1e-12)
+
+
+def test_a_cut_edge_works_out_the_other_parts_direction_as_that_part_does():
+    """With beta != 0 a part reads, across a cut, the other part's p from its r and old p
+    (the other part writes its new p in the same pass): two parts give the direction and
+    the product of one part, to round-off."""
+    rng = np.random.default_rng(5)
+    mesh = sphere(3)
+    mesh.node_pos += rng.normal(scale=1e-3, size=mesh.node_pos.shape)
+    r, p_old = rng.normal(size=3 * mesh.n_nodes), rng.normal(size=3 * mesh.n_nodes)
+    (p1, q1, e1), (p2, q2, e2) = (_apply(*_assembled(mesh, 0, k), r, 0.7, p_old)
+                                  for k in (1, 2))
+    assert np.allclose(p2, p1, rtol=0, atol=1e-15 * np.abs(p1).max())
+    assert np.allclose(q2, q1, rtol=0, atol=1e-12 * np.abs(q1).max())
+    assert e2 == pytest.approx(e1, rel=1e-12)
 
 
 def _pair(base, threads=2, **kw):

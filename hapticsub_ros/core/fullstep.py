@@ -18,6 +18,12 @@ a mesh where every node moves:
   where the part's product reads them front to back.
 - **p . A p without a node pass**: the edges' share is sum_e w_e . K_e w_e (w_e the edge's
   difference of p), the nodes' share comes with the pass that makes p.
+- **Few parallel regions** (each costs 2-6 us, numba's OpenMP): one for the whole assembly
+  (a part reads its cut edges' far ends from the mesh's own arrays, not from the other
+  part's copies), two per CG iteration (the direction with the product; the update). In
+  the product a part works the far end's new direction out itself, from what that part
+  does not write meanwhile (its residual and its previous direction: p is kept in two
+  buffers taken in turn).
 
 Results agree with `implicit_step` to round-off (the sums run in another order): the same
 iterations, the same stopping rule (`test_fullstep.py`).
@@ -64,6 +70,8 @@ class Parts:
         self.eid = np.concatenate(lists).astype(np.uint32)
         self.ei = (3 * where[edges[self.eid, 0]]).astype(np.uint32)
         self.ej = (3 * where[edges[self.eid, 1]]).astype(np.uint32)
+        self.mi = (3 * edges[self.eid, 0]).astype(np.uint32)   # the same ends, mesh order
+        self.mj = (3 * edges[self.eid, 1]).astype(np.uint32)
         self.where = where.astype(np.uint32)
         self.seg = seg
         self.n_cut = int(np.sum(pi != pj))
@@ -92,14 +100,15 @@ def _gather_nodes(perm, pos, vel, rest, dv, mass, kh, damping, h, posi, veli, dv
 
 
 @nb.njit(**FAST)
-def _assemble_edges(eid, ei, ej, write_i, write_j, pos, vel, dv, rest_len, km, h, ea, eg, ex,
-                    ey, ez, bvec, res, diag):
+def _assemble_edges(eid, ri, rj, wi, wj, write_i, write_j, pos, vel, dv, rest_len, km, h, ea,
+                    eg, ex, ey, ez, bvec, res, diag):
     """The listed edges' terms (`springs.spring_terms`, the transverse part clamped at 0,
-    a and g times h^2, d = x_j - x_i) into ea, eg, ex..ez; their part of b = h (f - h K v),
-    of r = b - A dv and of diag(A), added into the ends written."""
+    a and g times h^2, d = x_j - x_i; x, v, dv read at ri, rj) into ea, eg, ex..ez; their
+    part of b = h (f - h K v), of r = b - A dv and of diag(A), added at wi, wj (the ends
+    written)."""
     h2 = h * h
     for k in range(eid.shape[0]):
-        e, i, j = eid[k], ei[k], ej[k]
+        e, i, j = eid[k], ri[k], rj[k]
         dx = pos[j] - pos[i]
         dy = pos[j + 1] - pos[i + 1]
         dz = pos[j + 2] - pos[i + 2]
@@ -118,6 +127,7 @@ def _assemble_edges(eid, ei, ej, write_i, write_j, pos, vel, dv, rest_len, km, h
                             dv[i + 2] - dv[j + 2])
         rx, ry, rz = bx - rx, by - ry, bz - rz
         tx, ty, tz = a + g * dx * dx, a + g * dy * dy, a + g * dz * dz
+        i, j = wi[k], wj[k]
         if write_i:
             _add3(bvec, i, bx, by, bz)
             _add3(res, i, rx, ry, rz)
@@ -166,48 +176,100 @@ def _product_edges(ei, ej, write_i, write_j, p, ea, eg, ex, ey, ez, q):
 
 
 @nb.njit(**FAST)
-def _part_assemble(t, parts_eid, ei, ej, seg, pos, vel, dv, rest_len, km, h, terms, bvec, res,
-                   diag):
-    """Part t's own edges, then its cut edges (own end only)."""
+def _part_start(t, perm, index, seg, nodes, pos, vel, rest, dv, mass, kh, damping, rest_len,
+                km, h, kc, terms, work, out):
+    """Part t's share of the assembly, in one pass of its own: its nodes gathered, its own
+    edges from those copies, its cut edges from the mesh's arrays (the other part's copies
+    may not be made yet), then 1 / diag(A) and the sums of its now complete nodes; out =
+    (|b|^2, r . z, r . r)."""
+    posi, veli, dvi, res, invd, q, base = work[0], work[1], work[2], work[3], work[4], \
+        work[7], work[8]
+    eid, ei, ej, mi, mj = index
+    lo, hi = nodes[t], nodes[t + 1]
+    a, b = 3 * lo, 3 * hi
+    _gather_nodes(perm[lo:hi], pos, vel, rest, dv, mass, kh, damping, h, posi[a:b],
+                  veli[a:b], dvi[a:b], q[a:b], res[a:b], base[a:b])
+    invd[a:b] = base[a:b]
     for s, (wi, wj) in enumerate(((True, True), (True, False), (False, True))):
-        lo, hi = seg[t, s], seg[t, s + 1]
-        _assemble_edges(parts_eid[lo:hi], ei[lo:hi], ej[lo:hi], wi, wj, pos, vel, dv,
-                        rest_len, km, h, terms[0, lo:hi], terms[1, lo:hi], terms[2, lo:hi],
-                        terms[3, lo:hi], terms[4, lo:hi], bvec, res, diag)
+        e0, e1 = seg[t, s], seg[t, s + 1]
+        own = s == 0
+        _assemble_edges(eid[e0:e1], (ei if own else mi)[e0:e1], (ej if own else mj)[e0:e1],
+                        ei[e0:e1], ej[e0:e1], wi, wj, posi if own else pos,
+                        veli if own else vel, dvi if own else dv, rest_len, km, h,
+                        terms[0, e0:e1], terms[1, e0:e1], terms[2, e0:e1], terms[3, e0:e1],
+                        terms[4, e0:e1], q, res, invd)
+    if lo <= kc < hi:
+        q[3 * kc:3 * kc + 3] = 0.0
+        res[3 * kc:3 * kc + 3] = 0.0
+    _first(res[a:b], invd[a:b], q[a:b], out)
 
 
 @nb.njit(**FAST)
-def _part_product(t, ei, ej, seg, p, terms, q):
-    """q += K p over part t's edges; returns its share of p . K p (a cut edge half)."""
+def _product_cut(ei, ej, own_i, beta, p, p_old, res, invd, ea, eg, ex, ey, ez, q):
+    """q += K p at the own end of cut edges, the other end's p worked out from what its
+    part does not write while it makes its own (p = r / diag(A) + beta p_old); returns
+    sum_e w_e . K_e w_e."""
     en = 0.0
-    for s, (wi, wj) in enumerate(((True, True), (True, False), (False, True))):
-        lo, hi = seg[t, s], seg[t, s + 1]
-        share = _product_edges(ei[lo:hi], ej[lo:hi], wi, wj, p, terms[0, lo:hi],
-                               terms[1, lo:hi], terms[2, lo:hi], terms[3, lo:hi],
-                               terms[4, lo:hi], q)
-        en += share if s == 0 else 0.5 * share
+    for k in range(ei.shape[0]):
+        i, j = ei[k], ej[k]
+        o = j if own_i else i
+        po0, po1, po2 = res[o] * invd[o], res[o + 1] * invd[o + 1], res[o + 2] * invd[o + 2]
+        if beta != 0.0:     # as `_direction` makes it (beta = 0: p_old may hold anything)
+            po0 += beta * p_old[o]
+            po1 += beta * p_old[o + 1]
+            po2 += beta * p_old[o + 2]
+        if own_i:
+            wx, wy, wz = p[i] - po0, p[i + 1] - po1, p[i + 2] - po2
+        else:
+            wx, wy, wz = po0 - p[j], po1 - p[j + 1], po2 - p[j + 2]
+        a, dx, dy, dz = ea[k], ex[k], ey[k], ez[k]
+        dw = dx * wx + dy * wy + dz * wz
+        s = eg[k] * dw
+        kx, ky, kz = a * wx + s * dx, a * wy + s * dy, a * wz + s * dz
+        en += a * (wx * wx + wy * wy + wz * wz) + s * dw
+        if own_i:
+            _add3(q, i, kx, ky, kz)
+        else:
+            _add3(q, j, -kx, -ky, -kz)
     return en
 
 
 @nb.njit(**FAST)
-def _first(res, invd, p, q, base, out):
-    """On entry q holds b and invd diag(A): invd = 1 / diag, p = invd r, q = base p (the
-    nodes' part of the first A p); out = (|b|^2, r . z, r . r, p . q), z = invd r."""
-    bn, rz, rr, pq = 0.0, 0.0, 0.0, 0.0
+def _part_product(t, beta, index, seg, nodes, kc, terms, work, p_new, p_old):
+    """Part t's direction p = z + beta p_old (z = r / diag(A)) into p_new, and q = A p over
+    its nodes, in one pass of its own (no other part writes what it reads); returns its
+    share of p . A p (a cut edge half)."""
+    res, invd, q, base = work[3], work[4], work[7], work[8]
+    ei, ej = index[1], index[2]
+    a, b = 3 * nodes[t], 3 * nodes[t + 1]
+    en = _direction(beta, res[a:b], invd[a:b], p_old[a:b], p_new[a:b], q[a:b], base[a:b])
+    e0, e1 = seg[t, 0], seg[t, 1]
+    en += _product_edges(ei[e0:e1], ej[e0:e1], True, True, p_new, terms[0, e0:e1],
+                         terms[1, e0:e1], terms[2, e0:e1], terms[3, e0:e1], terms[4, e0:e1], q)
+    for s in (1, 2):
+        e0, e1 = seg[t, s], seg[t, s + 1]
+        en += 0.5 * _product_cut(ei[e0:e1], ej[e0:e1], s == 1, beta, p_new, p_old, res, invd,
+                                 terms[0, e0:e1], terms[1, e0:e1], terms[2, e0:e1],
+                                 terms[3, e0:e1], terms[4, e0:e1], q)
+    if nodes[t] <= kc < nodes[t + 1]:
+        q[3 * kc:3 * kc + 3] = 0.0
+    return en
+
+
+@nb.njit(**FAST)
+def _first(res, invd, q, out):
+    """On entry q holds b and invd diag(A): invd = 1 / diag; out = (|b|^2, r . z, r . r),
+    z = invd r."""
+    bn, rz, rr = 0.0, 0.0, 0.0
     for k in range(res.shape[0]):
         b = q[k]
         r = res[k]
         w = 1.0 / invd[k]
         invd[k] = w
-        zz = r * w
-        p[k] = zz
-        qk = base[k] * zz
-        q[k] = qk
         bn += b * b
-        rz += r * zz
+        rz += r * r * w
         rr += r * r
-        pq += qk * zz
-    out[0], out[1], out[2], out[3] = bn, rz, rr, pq
+    out[0], out[1], out[2] = bn, rz, rr
 
 
 @nb.njit(**FAST)
@@ -224,12 +286,14 @@ def _update(alpha, p, q, dv, res, invd, out):
 
 
 @nb.njit(**FAST)
-def _direction(beta, res, invd, p, q, base):
-    """p = z + beta p with z = r / diag(A), q = base p (the nodes' part of the next A p);
-    returns p . q."""
+def _direction(beta, res, invd, p_old, p, q, base):
+    """p = z + beta p_old with z = r / diag(A) (beta = 0: p = z, whatever p_old holds),
+    q = base p (the nodes' part of A p); returns p . q."""
     pq = 0.0
     for k in range(p.shape[0]):
-        pk = res[k] * invd[k] + beta * p[k]
+        pk = res[k] * invd[k]
+        if beta != 0.0:
+            pk += beta * p_old[k]
         p[k] = pk
         qk = base[k] * pk
         q[k] = qk
@@ -255,59 +319,41 @@ def _advance(where, pos, vel, dv, posi, veli, dvi, h):
 @nb.njit(**PAR)
 def _start(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, kc, perm, index, seg,
            nodes, terms, work, acc):
-    """The assembly and the first preconditioned residual, every part in its own thread
-    (kc: the contact's internal index, or -1); returns (|b|^2, r . z, r . r, p . q) with q
-    holding the nodes' part of A p."""
-    posi, veli, dvi, res, invd, p, q, base = work
-    eid, ei, ej = index
-    n_parts = seg.shape[0]
-    for t in nb.prange(n_parts):
-        lo, hi = nodes[t], nodes[t + 1]
-        a, b = 3 * lo, 3 * hi
-        _gather_nodes(perm[lo:hi], pos, vel, rest, dv, mass, kh, damping, h, posi[a:b],
-                      veli[a:b], dvi[a:b], q[a:b], res[a:b], base[a:b])
-        invd[a:b] = base[a:b]
-    for t in nb.prange(n_parts):
-        _part_assemble(t, eid, ei, ej, seg, posi, veli, dvi, rest_len, km, h, terms, q, res,
-                       invd)
-    if kc >= 0:
-        q[3 * kc:3 * kc + 3] = 0.0
-        res[3 * kc:3 * kc + 3] = 0.0
-    for t in nb.prange(n_parts):
-        a, b = 3 * nodes[t], 3 * nodes[t + 1]
-        _first(res[a:b], invd[a:b], p[a:b], q[a:b], base[a:b], acc[t])
-    return acc[:, 0].sum(), acc[:, 1].sum(), acc[:, 2].sum(), acc[:, 3].sum()
+    """The assembly and the first preconditioned residual, one region, every part in its
+    own thread (kc: the contact's internal index, or -1); returns (|b|^2, r . z, r . r)."""
+    for t in nb.prange(seg.shape[0]):
+        _part_start(t, perm, index, seg, nodes, pos, vel, rest, dv, mass, kh, damping,
+                    rest_len, km, h, kc, terms, work, acc[t])
+    return acc[:, 0].sum(), acc[:, 1].sum(), acc[:, 2].sum()
 
 
 @nb.njit(**PAR)
-def _solve(kc, threshold, rz, rr, pq, max_iter, index, seg, nodes, terms, work, acc):
+def _solve(kc, threshold, rz, rr, max_iter, index, seg, nodes, terms, work, acc):
     """Jacobi-preconditioned CG from `_start`'s state, as `integrators.implicit_step` runs
-    it; returns the iterations."""
-    res, invd, p, q, base = work[3], work[4], work[5], work[6], work[7]
-    dvi, ei, ej = work[2], index[1], index[2]
+    it, two regions an iteration (the direction with the product; the update), p in two
+    buffers taken in turn; returns the iterations."""
+    dvi, res, invd, q = work[2], work[3], work[4], work[7]
     n_parts = seg.shape[0]
     it = 0
+    beta = 0.0
+    new = 5
     while it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
+        p_new, p_old = work[new], work[11 - new]
         for t in nb.prange(n_parts):
-            acc[t, 0] = _part_product(t, ei, ej, seg, p, terms, q)
-        pq += acc[:, 0].sum()
-        if kc >= 0:
-            q[3 * kc:3 * kc + 3] = 0.0
+            acc[t, 0] = _part_product(t, beta, index, seg, nodes, kc, terms, work, p_new,
+                                      p_old)
+        pq = acc[:, 0].sum()
         if pq <= 0.0:
             break
         alpha = rz / pq
         for t in nb.prange(n_parts):
             a, b = 3 * nodes[t], 3 * nodes[t + 1]
-            _update(alpha, p[a:b], q[a:b], dvi[a:b], res[a:b], invd[a:b], acc[t])
+            _update(alpha, p_new[a:b], q[a:b], dvi[a:b], res[a:b], invd[a:b], acc[t])
         rz_new, rr = acc[:, 0].sum(), acc[:, 1].sum()
         beta = rz_new / rz
         rz = rz_new
+        new = 11 - new
         it += 1
-        if it < max_iter and np.sqrt(rr) > threshold and rz > 0.0:
-            for t in nb.prange(n_parts):
-                a, b = 3 * nodes[t], 3 * nodes[t + 1]
-                acc[t, 2] = _direction(beta, res[a:b], invd[a:b], p[a:b], q[a:b], base[a:b])
-            pq = acc[:, 2].sum()
     return it
 
 
@@ -323,10 +369,10 @@ def _step(pos, vel, rest, mass, kh, damping, rest_len, km, dv, h, contact, targe
         for c in range(3):
             m = 3 * contact + c
             dv[m] = (target[c] - pos[m]) / h - vel[m]
-    bnorm, rz, rr, pq = _start(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, kc,
-                               perm, index, seg, nodes, terms, work, acc)
+    bnorm, rz, rr = _start(pos, vel, rest, mass, kh, damping, rest_len, km, h, dv, kc, perm,
+                           index, seg, nodes, terms, work, acc)
     threshold = max(tol * np.sqrt(bnorm), h * force_tol)
-    it = _solve(kc, threshold, rz, rr, pq, max_iter, index, seg, nodes, terms, work, acc)
+    it = _solve(kc, threshold, rz, rr, max_iter, index, seg, nodes, terms, work, acc)
     for t in nb.prange(nodes.shape[0] - 1):
         lo, hi = nodes[t], nodes[t + 1]
         _advance(where[lo:hi], pos[3 * lo:3 * hi], vel[3 * lo:3 * hi], dv[3 * lo:3 * hi],
@@ -342,10 +388,11 @@ class FullStep:
 
     def __init__(self, mesh, n_parts=1):
         self.parts = pt = Parts(mesh.node_rest, mesh.edge_nodes, int(n_parts))
-        self.index = np.stack([pt.eid, pt.ei, pt.ej])
+        self.index = np.stack([pt.eid, pt.ei, pt.ej, pt.mi, pt.mj])
         self.terms = np.zeros((5, pt.n_slots))
-        # x, v, dv (internal order), r, 1 / diag(A), p, q (b while assembling), m + hD + h^2 Kh
-        self.work = np.zeros((8, 3 * mesh.n_nodes))
+        # x, v, dv (internal order), r, 1 / diag(A), p in two buffers (5 and 6, taken in
+        # turn), q (b while assembling), m + hD + h^2 Kh
+        self.work = np.zeros((9, 3 * mesh.n_nodes))
         self.acc = np.zeros((int(n_parts), 4))
 
     def step(self, mesh, h, contact, target, tol, force_tol, max_iter, dv):
