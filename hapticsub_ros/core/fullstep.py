@@ -152,26 +152,29 @@ def _add3(out, i, x, y, z):
     out[i + 2] += z
 
 
+@nb.njit(inline='always', **FAST)
+def _block_energy(a, g, dx, dy, dz, wx, wy, wz):
+    """(K_e w, w . K_e w) for an edge's block a I + g d d^T: w . K_e w = a |w|^2 +
+    g (d . w)^2, one add into a sum an edge (a chain of three fused adds through the sum
+    cost 40% of the product, measured)."""
+    dw = dx * wx + dy * wy + dz * wz
+    s = g * dw
+    return (a * wx + s * dx, a * wy + s * dy, a * wz + s * dz,
+            a * (wx * wx + wy * wy + wz * wz) + s * dw)
+
+
 @nb.njit(**FAST)
-def _product_edges(ei, ej, write_i, write_j, p, ea, eg, ex, ey, ez, q):
-    """q += K p over the listed edges (into the ends written); returns sum_e w_e . K_e w_e,
+def _product_edges(ei, ej, p, ea, eg, ex, ey, ez, q):
+    """q += K p over a part's own edges (both ends written); returns sum_e w_e . K_e w_e,
     w_e = p_i - p_j."""
     en = 0.0
     for k in range(ei.shape[0]):
         i, j = ei[k], ej[k]
-        wx, wy, wz = p[i] - p[j], p[i + 1] - p[j + 1], p[i + 2] - p[j + 2]
-        a, dx, dy, dz = np.float64(ea[k]), np.float64(ex[k]), np.float64(ey[k]), \
-            np.float64(ez[k])
-        dw = dx * wx + dy * wy + dz * wz
-        s = np.float64(eg[k]) * dw
-        kx, ky, kz = a * wx + s * dx, a * wy + s * dy, a * wz + s * dz
-        # w . K_e w = a |w|^2 + g (d . w)^2: one add into en an edge (a chain of three
-        # fused adds through en cost 40% of the product, measured).
-        en += a * (wx * wx + wy * wy + wz * wz) + s * dw
-        if write_i:
-            _add3(q, i, kx, ky, kz)
-        if write_j:
-            _add3(q, j, -kx, -ky, -kz)
+        kx, ky, kz, e = _block_energy(ea[k], eg[k], ex[k], ey[k], ez[k], p[i] - p[j],
+                                      p[i + 1] - p[j + 1], p[i + 2] - p[j + 2])
+        en += e
+        _add3(q, i, kx, ky, kz)
+        _add3(q, j, -kx, -ky, -kz)
     return en
 
 
@@ -222,11 +225,8 @@ def _product_cut(ei, ej, own_i, beta, p, p_old, res, invd, ea, eg, ex, ey, ez, q
             wx, wy, wz = p[i] - po0, p[i + 1] - po1, p[i + 2] - po2
         else:
             wx, wy, wz = po0 - p[j], po1 - p[j + 1], po2 - p[j + 2]
-        a, dx, dy, dz = ea[k], ex[k], ey[k], ez[k]
-        dw = dx * wx + dy * wy + dz * wz
-        s = eg[k] * dw
-        kx, ky, kz = a * wx + s * dx, a * wy + s * dy, a * wz + s * dz
-        en += a * (wx * wx + wy * wy + wz * wz) + s * dw
+        kx, ky, kz, e = _block_energy(ea[k], eg[k], ex[k], ey[k], ez[k], wx, wy, wz)
+        en += e
         if own_i:
             _add3(q, i, kx, ky, kz)
         else:
@@ -244,7 +244,7 @@ def _part_product(t, beta, index, seg, nodes, kc, terms, work, p_new, p_old):
     a, b = 3 * nodes[t], 3 * nodes[t + 1]
     en = _direction(beta, res[a:b], invd[a:b], p_old[a:b], p_new[a:b], q[a:b], base[a:b])
     e0, e1 = seg[t, 0], seg[t, 1]
-    en += _product_edges(ei[e0:e1], ej[e0:e1], True, True, p_new, terms[0, e0:e1],
+    en += _product_edges(ei[e0:e1], ej[e0:e1], p_new, terms[0, e0:e1],
                          terms[1, e0:e1], terms[2, e0:e1], terms[3, e0:e1], terms[4, e0:e1], q)
     for s in (1, 2):
         e0, e1 = seg[t, s], seg[t, s + 1]
@@ -393,7 +393,7 @@ class FullStep:
         # x, v, dv (internal order), r, 1 / diag(A), p in two buffers (5 and 6, taken in
         # turn), q (b while assembling), m + hD + h^2 Kh
         self.work = np.zeros((9, 3 * mesh.n_nodes))
-        self.acc = np.zeros((int(n_parts), 4))
+        self.acc = np.zeros((int(n_parts), 3))   # a part's sums of a pass
 
     def step(self, mesh, h, contact, target, tol, force_tol, max_iter, dv):
         """One step of h [s] on `mesh` in place, warm-started from (and leaving) dv (N, 3);
