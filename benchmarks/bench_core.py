@@ -16,11 +16,11 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import emit, machine  # noqa: E402
+import edge_loops  # noqa: E402
 from numpy_baseline import implicit_step as np_implicit, symplectic_step as np_symplectic  # noqa
 
 from hapticsub_ros.core.integrators import FULL_MIN_NODES, Stepper, choose_method, stable_substeps  # noqa: E402,E501
 from hapticsub_ros.core.mesh import flat_patch, icosphere, make_mesh  # noqa: E402
-from hapticsub_ros.core.springs import FAST  # noqa: E402
 from hapticsub_ros.core.simulator import Simulator  # noqa: E402
 from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
 
@@ -261,7 +261,8 @@ def bench_serial_cg(quick):
     as interleaving single steps would, costs the 2-thread path its worker's wake-up).
 
     Returns rows (nodes, edges, {label: (median us, mean CG its)}, {label: largest reaction
-    difference to the tight solve, relative to the peak}, gather floor us)."""
+    difference to the tight solve, relative to the peak}, gather floor us, threads,
+    `edge_loops.bench`'s result)."""
     rows = []
     for sub in ((3, 4, 5) if quick else (3, 4, 5, 6)):
         base = sphere(sub)
@@ -286,15 +287,8 @@ def bench_serial_cg(quick):
         diff = {label: float(np.linalg.norm(np.array(f[BLOCK:]) - ref, axis=1).max()) / peak
                 for label, f in forces.items()}
         rows.append((base.n_nodes, base.n_edges, stats, diff, _gather_floor(base),
-                     steppers[0][1].threads))
+                     steppers[0][1].threads, edge_loops.bench(base)))
     return rows
-
-
-@nb.njit(**FAST)
-def gather_sum(x, ei, ej, out):
-    """out_e = x at the edge's two ends: the bare gather of a product pass."""
-    for k in range(ei.shape[0]):
-        out[k] = x[ei[k]] + x[ej[k]]
 
 
 def _gather_floor(mesh):
@@ -304,8 +298,8 @@ def _gather_floor(mesh):
     pt = Parts(mesh.node_rest, mesh.edge_nodes, 1)
     x = np.random.default_rng(0).random(3 * mesh.n_nodes)
     out = np.zeros(pt.n_slots)
-    gather_sum(x, pt.ei, pt.ej, out)
-    return timed(lambda: gather_sum(x, pt.ei, pt.ej, out), 200)[0]
+    edge_loops.gather_sum(x, pt.ei, pt.ej, out)
+    return timed(lambda: edge_loops.gather_sum(x, pt.ei, pt.ej, out), 200)[0]
 
 
 def bandwidth_gbs():
@@ -362,7 +356,7 @@ def serial_section(rows):
            f'{threads} threads | error, kernel | error, plain | gather floor us | MB a step '
            '| bandwidth bound us (x) | arithmetic bound us (x) |',
            '| --- ' * 14 + '|']
-    for n, e, st, err, floor, _threads in rows:
+    for n, e, st, err, floor, _threads, _loops in rows:
         best = min(st['full2'][0], st['kernel'][0])
         mb, bw_us, ar_us = bounds(n, e, st['full2'][1], threads, peak, roots)
         out.append(f"| {n} | {e} | {st['full2'][0]:.0f} ({st['full2'][1]:.1f}) | "
@@ -371,21 +365,39 @@ def serial_section(rows):
                    f"{err['full2']:.1e} | {err['kernel']:.1e} | {err['plain']:.1e} | "
                    f"{floor:.0f} | {mb:.1f} | {bw_us:.0f} ({st['full2'][0] / bw_us:.1f}x) | "
                    f"{ar_us:.0f} ({st['full2'][0] / ar_us:.1f}x) |")
+    out += edge_loop_section(rows)
     out += ['', 'Notes from the work on it (one-off measurements, not made by this script, '
-            'at 10242 nodes on one thread unless said): the edge-scatter product took 87-100 '
-            'us against 127-184 us for node-major gathers (CSR, padded ELL, 3x3 blocks); '
-            'adding p . K p into one sum through three fused adds a edge cost 40% of the '
-            'product (one add now); loops over slices of flat vectors vectorise where '
-            'numba\'s wrap-around of a signed start stops it (2.2x on a node pass); float32 '
-            'edge terms gained nothing at 10242 or 40962 nodes; a linear extrapolation of '
-            'the warm start cut the CG iterations from 3.8 to 3.3 but would break the '
-            'agreement with the kernel to round-off; the assembly spends its time in scalar '
-            'loads and stores (about 60 an edge: LLVM emits no gathers for this CPU) and in '
-            'the arithmetic around them, not in the square root (an ablation: the terms '
-            'alone 111 us, with the force 180, with K v 237, with the residual 373, with '
-            'diag(A) 429). Each parallel region costs 2-6 us (numba, OpenMP), some 15 a '
-            'step. Timings on this host vary by up to 2x from hour to hour; only rows of '
-            'one run compare.']
+            'at 10242 nodes on one thread unless said): node-major products as CSR, padded '
+            'ELL and 3x3 blocks outside a parallel loop (scalar loads) took 127-184 us '
+            'against 87-100 us for the edge scatter; loops over slices of flat vectors '
+            'vectorise where numba\'s wrap-around of a signed start stops it (2.2x on a '
+            'node pass); float32 edge terms gained nothing at 10242 or 40962 nodes; a linear '
+            'extrapolation of the warm start cut the CG iterations from 3.8 to 3.3 but would '
+            'break the agreement with the kernel to round-off; the assembly spends its time '
+            'in scalar loads and stores (about 60 an edge) and the arithmetic around them, '
+            'not in the square root (an ablation: the terms alone 111 us, with the force '
+            '180, with K v 237, with the residual 373, with diag(A) 429). Each parallel '
+            'region costs 2-6 us (numba, OpenMP), some 15 a step. Timings on this host vary '
+            'by up to 2x from hour to hour; only rows of one run compare.']
+    return out
+
+
+def edge_loop_section(rows):
+    """scaling.md's table of `edge_loops.bench`: what limits the whole-mesh step's edge
+    passes on this CPU."""
+    labels = list(rows[0][6][0]) if rows else []
+    out = ['', '### What limits the edge passes: the product in other layouts, one thread',
+           '', '`benchmarks/edge_loops.py` (its docstring defines the rows): the same '
+           'product, q += K p over every edge, nanoseconds an edge, the layouts in turn in '
+           'one process. "Instructions" = the machine instructions of the edge-scatter '
+           'loop\'s body, one edge an iteration (19 of them loads: 2 indices, 5 terms, p and '
+           'q at both ends); "gathers" = vector gather instructions LLVM emitted for the '
+           'node-major loop.', '',
+           '| nodes | ' + ' | '.join(labels) + ' | instructions an edge | gathers |',
+           '| --- ' * (len(labels) + 3) + '|']
+    for n, *_rest, (ns, (body, gathers)) in rows:
+        out.append(f'| {n} | ' + ' | '.join(f'{ns[label]:.2f}' for label in labels) +
+                   f' | {body} | {gathers} |')
     return out
 
 

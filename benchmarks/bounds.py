@@ -25,17 +25,19 @@ from hapticsub_ros.core.springs import FAST
 # `core/fullstep.py`, each array read or written once a pass (reuse within a pass is free),
 # and the flops likewise, read off its loops.
 ASSEMBLY_EDGE_BYTES = 12 + 16 + 40      # ids and ends; rest length and Km; terms written
-ASSEMBLY_NODE_BYTES = (120 + 144) + (72 + 144) + (96 + 72) + (72 + 72)
-#   gather: x v x0 dv, m Kh D read, 6 work vectors written; edges: x v dv read, b r diag
-#   read and written; first: 4 read, 3 written; advance: 3 read, x v dv written
+ASSEMBLY_NODE_BYTES = (124 + 144) + (24 + 24) + (72 + 144) + (72 + 24) + (76 + 72)
+#   gather: its index, x v x0 dv, m Kh D read, 6 work vectors written; diag(A) started from
+#   the nodes' part; edges: x v dv read, b r diag read and written; first: r diag b read,
+#   1 / diag written; advance: its index and 3 read, x v dv written
 ITERATION_EDGE_BYTES = 8 + 40           # ends, terms
 ITERATION_NODE_BYTES = (24 + 48) + (120 + 48) + (96 + 48)
-#   product: p read, q read and written; update: 5 read, 2 written; direction: 4 and 2
+#   product: p read, q read and written; update: 5 read, 2 written; direction: r, 1 / diag,
+#   the previous p and the nodes' diagonal read, p and q written
 ASSEMBLY_EDGE_FLOPS = 85     # geometry 8, terms 7, scales 4, two blocks 30, b r diag 18,
 #                              the adds into both ends 18
-ASSEMBLY_NODE_FLOPS = 27 + 3 * 5 + 3 * 3                       # gather, first, advance
-ITERATION_EDGE_FLOPS = 28
-ITERATION_NODE_FLOPS = 3 * 11
+ASSEMBLY_NODE_FLOPS = 27 + 3 * 7 + 3 * 3                       # gather, first, advance
+ITERATION_EDGE_FLOPS = 29     # difference 3, d . w 5, block 7, p . K p 8, adds 6
+ITERATION_NODE_FLOPS = 3 * 15   # direction 6, update 9 a component
 
 
 def step_counts(n_nodes, n_edges, cg_its):
