@@ -29,7 +29,7 @@ class Recorder:
     def __init__(self, path, *, topics=None, storage='mcap', namespace=''):
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
         self.topics = dict(TOPICS if topics is None else topics)
@@ -49,7 +49,10 @@ class Recorder:
             self.subscriptions[topic] = self.node.create_subscription(
                 _msg_class(msgtype), topic, lambda data, t=topic: self._write(t, data), qos,
                 raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # EventsExecutor, as the nodes: with SingleThreadedExecutor this recorder's ~3300
+        # callbacks a second cost the simulation, on 2 cores, a step median of 322-338 us
+        # and 10-58 missed 1 ms deadlines in the demo's press, against 212-276 us and 4-7.
+        self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
