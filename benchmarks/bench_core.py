@@ -196,6 +196,36 @@ def bench_paced(quick):
     return rows
 
 
+def bench_node_paced():
+    """The simulation node's own step over DDS, as `hapticsub demo` runs it without its
+    recorder: simulation and device_driver as processes, the driver's scripted press of the
+    default scene at 1 kHz; the step is the node's pose callback (parse the pose, step,
+    publish the wrench and the contact model), from the node's stats file. Returns
+    (median, p99, p99.9, max) us over the steps after the first 100."""
+    import json
+    import tempfile
+    from hapticsub_ros.tools.bringup import Bringup
+    from hapticsub_ros.tools.demo import environment
+    environment()
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = {name: os.path.join(tmp, f'{name}.json') for name in ('sim', 'driver')}
+        bringup = Bringup()
+        try:
+            sim = bringup.start('simulation', {'scene': 'flat_patch', 'stats_file':
+                                               stats['sim']}, watch={'ready': 'ready:'})
+            if not sim.wait_for('ready', 120.0):
+                raise RuntimeError('the simulation node did not become ready')
+            driver = bringup.start('device_driver', {'scene': 'flat_patch',
+                                                     'wait_subscribers': 1,
+                                                     'stats_file': stats['driver']})
+            bringup.wait(until=driver, timeout_s=120.0)
+        finally:
+            bringup.stop_all()
+        with open(stats['sim']) as fh:
+            steps = np.array(json.load(fh)['step_us'][100:])
+    return (*np.percentile(steps, [50, 99, 99.9]), steps.max())
+
+
 def bench_events(quick):
     v, f = flat_patch(6, 0.03)
     coarse = make_mesh(v, f, kh=60.0, km=60.0, mass=1e-3, damping=0.2, source='flat_patch')
@@ -369,7 +399,11 @@ def serial_section(rows):
     out += ['', 'Notes from the work on it (one-off measurements, not made by this script, '
             'at 10242 nodes on one thread unless said): node-major products as CSR, padded '
             'ELL and 3x3 blocks outside a parallel loop (scalar loads) took 127-184 us '
-            'against 87-100 us for the edge scatter; loops over slices of flat vectors '
+            'against 87-100 us for the edge scatter; the product written as 4-lane vector '
+            'code in LLVM IR (p padded to 4 a node, one vector load an end) took the same '
+            'time as the scalar loop, and 1.45x less only without the p . K p sum, whose '
+            'chain of two fused adds an edge then sets the pace (not adopted: hand-written '
+            'IR for a step still 2x off the target); loops over slices of flat vectors '
             'vectorise where numba\'s wrap-around of a signed start stops it (2.2x on a '
             'node pass); float32 edge terms gained nothing at 10242 or 40962 nodes; a linear '
             'extrapolation of the warm start cut the CG iterations from 3.8 to 3.3 but would '
@@ -418,13 +452,19 @@ def report(quick):
               'step, what is left is the thread holding the GIL (switch interval 0.2 ms). '
               'The machine is shared: p99.9 and max vary by 2-4x between runs. "Kernel": '
               'the median time of the integrator kernel inside the step (the rest is the '
-              'Python around it and the other compiled calls). Issue 16\'s target: paced <= '
-              '2x hot.', '',
+              'Python around it and the other compiled calls). The last row is the node '
+              'itself (`bench_node_paced`): on this 2-core machine it shares the cores with '
+              'the driver process and DDS, so its step also holds their preemptions. Issue '
+              '16\'s target: paced <= 2x hot.', '',
               '| loop | median | p99 | p99.9 | max | kernel median |',
               '| --- | --- | --- | --- | --- | --- |']
     for label, med, p99, p999, worst, kernel in bench_paced(quick):
         lines.append(f'| {label} | {med:.0f} | {p99:.0f} | {p999:.0f} | {worst:.0f} | '
                      f'{kernel:.1f} |')
+    med, p99, p999, worst = bench_node_paced()
+    lines.append(f'| in the simulation node over DDS (device_driver\'s press as its peer '
+                 f'process; the pose callback, parse to publish) | {med:.0f} | {p99:.0f} | '
+                 f'{p999:.0f} | {worst:.0f} | |')
     lines += ['', '## Integrators against plain numpy (icosphere press, one 1 ms step)', '',
               'Every node stepped (the reference), then with sleeping (`active_tol` = 1e-7 L: '
               'nodes at rest with their rings left out); force difference relative to the '

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 
-def _environment():
+def environment():
     """Keep the demo on this machine and off any lab domain unless told otherwise."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if 'ROS_DOMAIN_ID' not in os.environ:
@@ -40,7 +40,7 @@ def run_demo(args):
     from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 
     t_start = time.monotonic()
-    domain = _environment()
+    domain = environment()
     out = os.path.abspath(args.out)
     os.makedirs(out, exist_ok=True)
     bag_path = os.path.join(out, 'session')
