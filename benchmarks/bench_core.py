@@ -1,10 +1,12 @@
-"""Core timings: haptic step per integrator and mesh size, numpy baseline, subdivision events.
+"""Core timings: haptic step per integrator and mesh size, numpy baseline, subdivision events,
+the whole-mesh step and what limits it (issue 16).
 
 Run:  .venv/bin/python benchmarks/bench_core.py [--quick] [--out docs/benchmarks/core.md]
-Prints a markdown table and writes it to --out. Timings are medians over repeated steps of
-a press held at 2% of the radius on an icosphere (Kh = Km = 60 N/m, total mass 0.1 kg,
-D = 0.5 N s/m in total, the constants of the plain versions in numpy_baseline.py), single
-thread.
+Prints core.md's tables and writes them to --out, and scaling.md beside it. Timings are
+medians over repeated steps: of a press held at 2% of the radius on an icosphere (Kh = Km =
+60 N/m, total mass 0.1 kg, D = 0.5 N s/m in total, the constants of the plain versions in
+numpy_baseline.py), single thread; of the default scene's step, hot, paced and in the
+simulation node over DDS; of the whole-mesh step on 2 and 1 threads, poked.
 """
 import argparse
 import os
@@ -262,7 +264,7 @@ def _poke_goal(mesh):
 
 
 def _serial_steppers(base):
-    """Issue 16's contenders on copies of one mesh, each a (label, stepper, threads):
+    """Issue 16's contenders on copies of one mesh, each a (label, stepper):
     the whole-mesh path on 2 threads and on 1, the active-set kernel, the plain serial CG,
     and last a tight solve (the kernel, CG to 1e-13)."""
     from serial_cg import SerialCG
@@ -370,7 +372,7 @@ def serial_section(rows):
            '`integrators.implicit_step`, the default, one thread; "plain" = '
            '`benchmarks/serial_cg.py`: CG from zero each step, no preconditioner, the edge '
            'geometry recomputed in every product, one thread. "Best vs plain" = plain / the '
-           'faster of our two rows, whatever its threads. Error: the largest reaction '
+           'fastest of our three rows, whatever its threads. Error: the largest reaction '
            'difference over the timed steps to a tight solve of the same steps (CG to '
            '1e-13), relative to the peak. "Gather floor": one thread reading both ends of '
            'every edge. Bounds (`benchmarks/bounds.py`) of the whole-mesh step on '
@@ -387,7 +389,7 @@ def serial_section(rows):
            '| bandwidth bound us (x) | arithmetic bound us (x) |',
            '| --- ' * 14 + '|']
     for n, e, st, err, floor, _threads, _loops in rows:
-        best = min(st['full2'][0], st['kernel'][0])
+        best = min(st['full2'][0], st['full1'][0], st['kernel'][0])
         mb, bw_us, ar_us = bounds(n, e, st['full2'][1], threads, peak, roots)
         out.append(f"| {n} | {e} | {st['full2'][0]:.0f} ({st['full2'][1]:.1f}) | "
                    f"{st['full1'][0]:.0f} | {st['kernel'][0]:.0f} | {st['plain'][0]:.0f} "
@@ -411,7 +413,8 @@ def serial_section(rows):
             'in scalar loads and stores (about 60 an edge) and the arithmetic around them, '
             'not in the square root (an ablation: the terms alone 111 us, with the force '
             '180, with K v 237, with the residual 373, with diag(A) 429). Each parallel '
-            'region costs 2-6 us (numba, OpenMP), some 15 a step. Timings on this host vary '
+            'region costs 2-6 us (numba, OpenMP); a step opens 2 + 2 x its CG iterations '
+            'of them. Timings on this host vary '
             'by up to 2x from hour to hour; only rows of one run compare.']
     return out
 
@@ -492,8 +495,9 @@ def report(quick):
                            f"{r[method + '_cg']} CG its) | {r[method][0]:.0f} | {base[0]:.0f} | "
                            f"{base[0] / r[method][0]:.1f}x | {mb:.2f} | {bound:.0f} | "
                            f"{r[method][0] / bound:.1f}x |")
-    scaling += ['', 'The steps run far above the bandwidth bound: at these sizes the working '
-                'set (24-240 B a node) sits in L2, and the cost is per-edge arithmetic and '
+    scaling += ['', 'The steps run far above the bandwidth bound: the working set (24-240 B a '
+                'node) sits in L2 (2 MB a core here) up to a few thousand nodes and in L3 '
+                'beyond, and the cost is per-edge arithmetic and '
                 'scattered loads, as for the plain versions (numpy_baseline.py). What '
                 'beats that here is doing less: sleeping nodes at rest (core.md).']
     scaling += serial_section(bench_serial_cg(quick))

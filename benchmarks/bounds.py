@@ -33,10 +33,10 @@ ITERATION_EDGE_BYTES = 8 + 40           # ends, terms
 ITERATION_NODE_BYTES = (24 + 48) + (120 + 48) + (96 + 48)
 #   product: p read, q read and written; update: 5 read, 2 written; direction: r, 1 / diag,
 #   the previous p and the nodes' diagonal read, p and q written
-ASSEMBLY_EDGE_FLOPS = 85     # geometry 8, terms 7, scales 4, two blocks 30, b r diag 18,
-#                              the adds into both ends 18
-ASSEMBLY_NODE_FLOPS = 27 + 3 * 7 + 3 * 3                       # gather, first, advance
-ITERATION_EDGE_FLOPS = 29     # difference 3, d . w 5, block 7, p . K p 8, adds 6
+ASSEMBLY_EDGE_FLOPS = 93     # geometry 8, terms 8, scales 5, two blocks with their
+#                              differences 36, b r diag 18, the adds into both ends 18
+ASSEMBLY_NODE_FLOPS = 31 + 3 * 7 + 3 * 3                       # gather, first, advance
+ITERATION_EDGE_FLOPS = 33     # difference 3, d . w 5, block 10, p . K p and its sum 9, adds 6
 ITERATION_NODE_FLOPS = 3 * 15   # direction 6, update 9 a component
 
 
@@ -47,7 +47,9 @@ def step_counts(n_nodes, n_edges, cg_its):
     flops = n_edges * (ASSEMBLY_EDGE_FLOPS + cg_its * ITERATION_EDGE_FLOPS) + \
         n_nodes * (ASSEMBLY_NODE_FLOPS + cg_its * ITERATION_NODE_FLOPS)
     roots = 2 * n_edges + 3 * n_nodes        # 1/sqrt a spring, 1/diag a component
-    working = n_edges * ASSEMBLY_EDGE_BYTES + n_nodes * (4 * 24 + 24 + 8 * 24)
+    # the edges' index (eid, both ends in part and in mesh order) and terms; the mesh's x v
+    # x0 dv, its m Kh D, the 9 work vectors
+    working = n_edges * (20 + 16 + 40) + n_nodes * (4 * 24 + 24 + 9 * 24)
     return moved, flops, roots, working
 
 

@@ -82,8 +82,9 @@ def _slots(n, ei, ej, terms):
 
 
 def loop_instructions(fn, flags, *args):
-    """Machine instructions in the body of the largest loop of `fn` (compiled afresh with
-    `flags`: numba does not inspect cached code), and the vector gathers in all its code."""
+    """(The machine instructions of the body of the largest loop of `fn`, a list of lines;
+    the vector gathers in all its code), compiled afresh with `flags` (numba does not
+    inspect cached code)."""
     fresh = nb.njit(**dict(flags, cache=False))(fn.py_func)
     fresh(*args)
     asm = '\n'.join(fresh.inspect_asm().values())
@@ -94,8 +95,10 @@ def _largest_loop(asm):
     """The largest loop body of the compiled function itself (the listing's first function;
     numba's CPython wrapper follows it)."""
     wrapper = asm.find('_ZN7cpython')
-    lines = [line.split('#')[0].strip() for line in asm[:wrapper].splitlines()]
-    at, largest = {}, 0
+    if wrapper >= 0:
+        asm = asm[:wrapper]
+    lines = [line.split('#')[0].strip() for line in asm.splitlines()]
+    at, largest = {}, []
     for k, line in enumerate(lines):
         label = re.match(r'^(\.LBB\w+):$', line)
         if label:
@@ -104,13 +107,16 @@ def _largest_loop(asm):
         if jump and jump.group(1) in at:          # a backward jump closes a loop
             body = [x for x in lines[at[jump.group(1)] + 1:k + 1]
                     if x and not x.startswith('.') and not x.endswith(':')]
-            largest = max(largest, len(body))
+            largest = max(largest, body, key=len)
     return largest
 
 
 def _interleaved(n_edges, runs=4):
+    """The sorted list cut into `runs` runs, taken in turn an edge each (0, L, 2L, 3L, 1,
+    L + 1, ...): consecutive edges lie a quarter of the mesh apart."""
     k = np.arange(n_edges)
-    return np.argsort((k % runs) * n_edges + k, kind='stable')
+    length = -(-n_edges // runs)
+    return np.argsort((k % length) * runs + k // length, kind='stable')
 
 
 def interleaved_medians(cands, rounds=15, reps=40):
@@ -164,6 +170,7 @@ def bench(mesh):
     finally:
         nb.set_num_threads(ambient)
     body, _ = loop_instructions(fullstep._product_edges, FAST, pt.ei, pt.ej, p, *terms, q)
+    body = len(body)
     _, gathers = loop_instructions(_product_node_major, GATHER_KW, *comps, nbr, *slotted,
                                    *out)
     return result, (body, gathers)

@@ -30,14 +30,28 @@ def test_every_layout_gives_the_edge_scatters_product():
     scale = np.abs(want).max()
     assert np.abs(no_sum - want).max() <= 1e-12 * scale
     assert np.abs(node_major - want).max() <= 1e-12 * scale
-    # padding slots point at the node itself with zero terms: every real edge twice
+    # every real edge in two slots; the padding slots point at the node itself, zero terms
     assert np.count_nonzero(slotted[0]) == 2 * pt.n_slots
+    padding = slotted[0].reshape(nbr.shape) == 0.0
+    assert padding.any()      # the dome's border nodes have fewer neighbours
+    assert np.all(nbr[padding] == np.nonzero(padding)[1])
+    assert all(np.all(t.reshape(nbr.shape)[padding] == 0.0) for t in slotted)
+
+
+def test_the_interleaved_order_keeps_neighbouring_edges_apart():
+    n, pt, _terms, _p = _case()
+    order = edge_loops._interleaved(pt.n_slots)
+    assert np.array_equal(np.sort(order), np.arange(pt.n_slots))
+    ends = np.stack([pt.ei[order], pt.ej[order]], axis=1)
+    shared = [len(set(a) & set(b)) for a, b in zip(ends[:-1], ends[1:])]
+    assert sum(shared) == 0
 
 
 def test_the_loop_count_reads_the_compiled_loop():
     n, pt, terms, p = _case()
     body, gathers = edge_loops.loop_instructions(fullstep._product_edges, fullstep.FAST,
                                                  pt.ei, pt.ej, p, *terms, np.zeros(3 * n))
-    # 19 loads, 6 stores and the arithmetic of one edge: far more than a loop's overhead
-    assert 25 <= body <= 200
+    # one edge an iteration: its two 32-bit end indices loaded once each
+    assert sum(1 for x in body if x.startswith('movl') and '(' in x) == 2
+    assert 25 <= len(body) <= 100    # 19 loads, 6 stores and the arithmetic of one edge
     assert gathers == 0

@@ -1,5 +1,5 @@
 """The whole-mesh implicit step (core/fullstep.py) against the active-set kernel it stands in
-for, and the properties of its gathered operator."""
+for, and the properties of its edge-scattered operator."""
 import numba as nb
 import numpy as np
 import pytest
@@ -140,6 +140,45 @@ def test_the_whole_mesh_step_follows_the_active_set_kernel(threads):
     assert sum(b) > 200                      # the solves had work to do
     assert worst < 1e-9 * peak
     assert np.abs(full.mesh.node_pos - kernel.mesh.node_pos).max() < 1e-12
+
+
+def test_a_middle_part_with_cuts_on_both_sides_follows_the_kernel():
+    """Three parts on the threads there are: the middle slab has cut edges on both sides
+    (cut-i and cut-j lists from two neighbours). The same iterations and state."""
+    base = sphere(3)
+    start, target = base.node_rest[0].copy(), base.node_rest[0] * 0.98
+    full, kernel = _pair(base)
+    full._full = fullstep.FullStep(full.mesh, 3)
+    seg = full._full.parts.seg
+    assert seg[1, 1] < seg[1, 2] < seg[1, 3]      # the middle part has both kinds of cut
+    peak = worst = 0.0
+    for k in range(100):
+        fa, fb = full.step(0, poke(k, start, target)), kernel.step(0, poke(k, start, target))
+        assert full.last_cg_iterations == kernel.last_cg_iterations
+        peak, worst = max(peak, np.linalg.norm(fb)), max(worst, np.linalg.norm(fa - fb))
+    assert worst < 1e-9 * peak
+    assert np.abs(full.mesh.node_pos - kernel.mesh.node_pos).max() < 1e-12
+
+
+def test_the_whole_mesh_path_is_taken_only_where_the_stepper_says():
+    """`threads` steps on the whole-mesh path on meshes of FULL_MIN_NODES nodes and more,
+    with the implicit method and one node held; a smaller mesh, a point held between
+    nodes, or the symplectic method step with the kernel (the Stepper's docstring)."""
+    from hapticsub_ros.core.integrators import FULL_MIN_NODES
+    small = sphere(2)
+    assert small.n_nodes < FULL_MIN_NODES
+    default = Stepper(small.copy(), 1e-3, method='implicit', threads=1)
+    default.step(0, small.node_rest[0] * 0.99)
+    assert default._full is None
+    held_point, one_node = _pair(small, threads=1)[0], _pair(small, threads=1)[0]
+    nodes = small.tri_nodes[0]
+    held_point.step_point(nodes, np.ones(3), np.array([0.0, 0.0, -1e-3]))
+    one_node.step_point(nodes[:1], np.ones(1), np.array([0.0, 0.0, -1e-3]))
+    assert held_point._full is None and one_node._full is not None
+    sympl = Stepper(small.copy(), 1e-3, method='symplectic', threads=1)
+    sympl.full_min_nodes = 0
+    sympl.step(0, small.node_rest[0] * 0.99)
+    assert sympl._full is None
 
 
 def test_the_whole_mesh_path_hands_over_to_the_active_set_and_back():

@@ -20,7 +20,8 @@ a mesh where every node moves:
   difference of p), the nodes' share comes with the pass that makes p.
 - **Few parallel regions** (each costs 2-6 us, numba's OpenMP): one for the whole assembly
   (a part reads its cut edges' far ends from the mesh's own arrays, not from the other
-  part's copies), two per CG iteration (the direction with the product; the update). In
+  part's copies), two per CG iteration (the direction with the product; the update), one
+  for the advance into the mesh: 2 + 2 x iterations a step. In
   the product a part works the far end's new direction out itself, from what that part
   does not write meanwhile (its residual and its previous direction: p is kept in two
   buffers taken in turn).
@@ -44,7 +45,8 @@ class Parts:
     start, cut-j start, end) into `eid` (edge ids) and `ei`, `ej` (3 x its end nodes'
     internal indices): own edges have both ends in t, cut-i edges only their first end,
     cut-j edges only their second. A thread then writes only its own run of every node
-    vector: no cache line is written from two cores."""
+    vector: two cores share at most the cache line where one run ends and the next
+    begins."""
 
     def __init__(self, rest, edge_nodes, n_parts):
         rest, edges = np.asarray(rest), np.asarray(edge_nodes, dtype=np.int64)
@@ -305,7 +307,8 @@ def _direction(beta, res, invd, p_old, p, q, base):
 def _advance(where, pos, vel, dv, posi, veli, dvi, h):
     """A run of mesh nodes (where: their internal indices): v += dv, x += h v, back in the
     mesh's order, with dv (the next warm start). Written in mesh order, read from the
-    internal one: the runs' writes never share a cache line."""
+    internal one: each thread writes its own run of mesh nodes (two runs share at most the
+    cache line where they meet)."""
     for i in range(where.shape[0]):
         k = where[i]
         for c in range(3):

@@ -24,10 +24,11 @@ from hapticsub_ros.core.springs import FAST, JIT, add_pair, edge_delta, incidenc
     node_spring_force, spring_pull, spring_terms, stiffness_block
 
 METHODS = ('symplectic', 'implicit', 'auto')
-# Smallest mesh a Stepper with `threads` steps on the whole-mesh implicit path. On an idle
-# host two threads gained 1.8x at 10242 nodes and 2.2x at 40962, nothing at 2562 and lost
-# at 642 (docs/benchmarks/scaling.md); on a loaded host they were slower than one (session
-# 6, the former node-parallel path), hence opt-in.
+# Smallest mesh a Stepper with `threads` steps on the whole-mesh implicit path. Two threads
+# against one on that path: 1.3x at 10242 nodes, 1.8x at 40962, nothing at 2562, lost at
+# 642; against the one-thread kernel 1.8x and 2.3x (docs/benchmarks/scaling.md). On a
+# loaded host they were slower than one (session 6, the former node-parallel path), hence
+# opt-in.
 FULL_MIN_NODES = 5000
 _NO_NODES = np.zeros(0, dtype=np.int64)
 _ONE = np.ones(1)
@@ -509,7 +510,8 @@ class Stepper:
     threads : int or None
         Opt-in: numba threads for the whole-mesh implicit path (`fullstep.FullStep`), taken
         while every node is in the step on meshes of at least `full_min_nodes` nodes
-        (FULL_MIN_NODES). None (the default) always steps with the one-thread active-set
+        (FULL_MIN_NODES), with the implicit method and at most one node held (`step`; a
+        point held between nodes by `step_point` steps with the kernel). None (the default) always steps with the one-thread active-set
         kernel. The two paths agree to round-off; with threads the last bits depend on
         their number. Threads share the cores with the rest of the machine: on a loaded
         host two threads were slower than one.

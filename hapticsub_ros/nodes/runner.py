@@ -127,7 +127,11 @@ def _spin(node_factory, name, argv, interrupts):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as exc:
-        if isinstance(exc.code, str):
+        if isinstance(exc.code, str) and _interrupted(interrupts):
+            # The node's own line for an rclpy call that failed under a Ctrl-C ("parameter
+            # 'tissue.name': ... publisher's context is invalid", a CI run): interrupted.
+            print(f'{name}: interrupted during start-up', file=sys.stderr)
+        elif isinstance(exc.code, str):
             print(f'{name}: {exc.code}', file=sys.stderr)
             code = 1
         else:
@@ -136,10 +140,12 @@ def _spin(node_factory, name, argv, interrupts):
         # The package's own errors (a bad file, a failed solve): one line, unless --debug.
         if wants_debug(argv):
             raise
-        print(f'{name}: {exc}', file=sys.stderr)
-        code = 1
+        interrupted = _interrupted(interrupts)
+        print(f'{name}: ' + ('interrupted during start-up' if interrupted else str(exc)),
+              file=sys.stderr)
+        code = 0 if interrupted else 1
     except Exception:
-        if rclpy.ok() and not interrupts.count:
+        if not _interrupted(interrupts):
             raise
         # Ctrl-C while the node was being built: rclpy's handler shut the context down under
         # it, and its next rclpy call failed. An interrupted start-up, not a crash.
@@ -147,6 +153,13 @@ def _spin(node_factory, name, argv, interrupts):
     finally:
         _shut_down(node, executor)
     return code
+
+
+def _interrupted(interrupts):
+    """True after a Ctrl-C: ours counted it, or rclpy's handler shut the context down (a
+    KeyboardInterrupt raised inside a ctypes callback, numba's cache loader, is dropped)."""
+    import rclpy
+    return bool(interrupts.count) or not rclpy.ok()
 
 
 def _shut_down(node, executor):
