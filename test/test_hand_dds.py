@@ -6,10 +6,12 @@ process every tick), not from a topic: a topic is published by the ROS process, 
 exactly what a killed peer can stall.
 """
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -17,7 +19,8 @@ import pytest
 from ros_helpers import ROOT, stop
 
 sys.path.insert(0, ROOT)
-from benchmarks.relay import node, read_log, run_pair, static_reference  # noqa: E402
+from benchmarks.relay import LOG as FORCE_LOG, node, read_log, run_pair, \
+    static_reference  # noqa: E402
 
 
 # A `local` run whose RMS error exceeds this fraction of the peak measured a starved
@@ -136,6 +139,43 @@ def _left_force(log, killed, bound):
     return ((zero['t'][0] - killed) * 1e-6 if len(zero) else None,)
 
 
+_TEARDOWN = re.compile(r'most recent call first\):\n\s*File "[^"]*rclpy/node\.py", line \d+ '
+                       r'in destroy_node\n\s*File "[^"]*hapticsub_ros/nodes/driver_node\.py", '
+                       r'line \d+ in destroy_node\n')
+
+
+def _teardown_crash(code, err, log):
+    """True for the one exit besides 0 this test tolerates at the end: a segfault inside
+    rclpy's Node.destroy_node (Fast DDS deleting the participant), called by the driver's
+    own destroy_node after it zeroed the force and closed the force loop, with the force
+    log ending at zero. Seen once in a loaded CI run after the 100 kills, not reproduced
+    in 100 more (docs/safety.md, Known); any other non-zero exit fails the test."""
+    if code != -signal.SIGSEGV or not _TEARDOWN.search(err):
+        return False
+    rec = read_log(log)
+    return len(rec) > 0 and bool(np.all(rec['v'][-5:, 3:] == 0.0))
+
+
+def test_only_the_fast_dds_teardown_crash_is_told_apart(tmp_path):
+    """The kill test's tolerance, on the faulthandler output of the CI run that showed it:
+    only that frame pair, only a segfault, only with the force at zero."""
+    crash = ('Fatal Python error: Segmentation fault\n\nCurrent thread 0x00007f7b (most recent '
+             'call first):\n  File "/t/.venv/lib/python3.11/site-packages/rclpy/node.py", line '
+             '1965 in destroy_node\n  File "/t/hapticsub_ros/nodes/driver_node.py", line 280 in '
+             'destroy_node\n  File "/t/hapticsub_ros/nodes/runner.py", line 183 in _shut_down\n')
+    log = tmp_path / 'force.bin'
+    zero = np.zeros(8, dtype=FORCE_LOG)
+    zero.tofile(log)
+    assert _teardown_crash(-signal.SIGSEGV, crash, log)
+    assert not _teardown_crash(1, crash, log)
+    assert not _teardown_crash(-signal.SIGSEGV, crash.replace('rclpy/node.py', 'rclpy/x.py'),
+                               log)
+    pushing = zero.copy()
+    pushing['v'][-1, 5] = 1.0
+    pushing.tofile(log)
+    assert not _teardown_crash(-signal.SIGSEGV, crash, log)
+
+
 class _Driver:
     """The device driver of the kill test, restartable: a driver that no fresh peer reaches
     any more is replaced by a new process (see the test)."""
@@ -239,7 +279,11 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
                 p.kill()
                 p.wait(10)
         code = drv.stop()
-    assert code == 0, drv.errs[-1][-3000:]
+    if _teardown_crash(code, drv.errs[-1], drv.log):
+        warnings.warn('the driver segfaulted in Fast DDS participant teardown, after it had '
+                      'zeroed the force and closed its loop (docs/safety.md, Known)')
+    else:
+        assert code == 0, drv.errs[-1][-3000:]
     stalls = sum(err.count('the ROS loop stalled for') for err in drv.errs)
     print(f'{kills} kills, the ROS process stalled {stalls} times (the force never waited); '
           f'{len(silent)} peers replaced before they answered (kill, got a pose): {silent}; '

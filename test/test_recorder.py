@@ -45,7 +45,7 @@ def test_the_recorder_writes_the_published_poses_and_wrenches_in_order(ros_conte
             wrench.header.stamp.sec, wrench.header.stamp.nanosec = 1, k
             wrench.wrench.force.z = 0.01 * k
             wrenches.publish(wrench)
-            spin()       # about 1 kHz, as the nodes publish
+            spin()       # paced by the spin's 10 ms wait: a stream the recorder keeps up with
         # best effort: a loaded machine may drop a few; wait for the stream to settle
         assert wait_for(lambda: recorder.bag.counts.get('tissue/wrench', 0) >= N_POSES * 0.9,
                         timeout_s=10.0, spin=spin)
