@@ -318,20 +318,11 @@ def bench_serial_cg(quick):
                          float(np.mean(its[label][BLOCK:]))) for label in times}
         diff = {label: float(np.linalg.norm(np.array(f[BLOCK:]) - ref, axis=1).max()) / peak
                 for label, f in forces.items()}
-        rows.append((base.n_nodes, base.n_edges, stats, diff, _gather_floor(base),
-                     steppers[0][1].threads, edge_loops.bench(base)))
+        loops = edge_loops.bench(base)
+        floor = loops[0][edge_loops.FLOOR] * base.n_edges / 1e3   # its row, ns an edge
+        rows.append((base.n_nodes, base.n_edges, stats, diff, floor, steppers[0][1].threads,
+                     loops))
     return rows
-
-
-def _gather_floor(mesh):
-    """One thread reading both ends' values of every edge, in the whole-mesh path's order
-    [us]: what any product pays before its arithmetic (a floor, not a bound)."""
-    from hapticsub_ros.core.fullstep import Parts
-    pt = Parts(mesh.node_rest, mesh.edge_nodes, 1)
-    x = np.random.default_rng(0).random(3 * mesh.n_nodes)
-    out = np.zeros(pt.n_slots)
-    edge_loops.gather_sum(x, pt.ei, pt.ej, out)
-    return timed(lambda: edge_loops.gather_sum(x, pt.ei, pt.ej, out), 200)[0]
 
 
 def bandwidth_gbs():

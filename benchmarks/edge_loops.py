@@ -27,6 +27,7 @@ import numpy as np
 from hapticsub_ros.core import fullstep
 from hapticsub_ros.core.springs import FAST
 
+FLOOR = 'gather floor (both ends read)'   # bench's row that reads and does nothing else
 GATHER_KW = dict(fastmath=True, parallel=True, boundscheck=False, error_model='numpy',
                  cache=True)
 
@@ -161,7 +162,7 @@ def bench(mesh):
         'edge scatter, interleaved order': scatter(fullstep._product_edges, _interleaved(e)),
         'node-major with vector gathers': lambda: _product_node_major(*comps, nbr, *slotted,
                                                                       *out),
-        'gather floor (both ends read)': lambda: gather_sum(p, pt.ei, pt.ej, floor_out),
+        FLOOR: lambda: gather_sum(p, pt.ei, pt.ej, floor_out),
     }
     ambient = nb.get_num_threads()
     nb.set_num_threads(1)

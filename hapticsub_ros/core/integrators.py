@@ -511,10 +511,11 @@ class Stepper:
         Opt-in: numba threads for the whole-mesh implicit path (`fullstep.FullStep`), taken
         while every node is in the step on meshes of at least `full_min_nodes` nodes
         (FULL_MIN_NODES), with the implicit method and at most one node held (`step`; a
-        point held between nodes by `step_point` steps with the kernel). None (the default) always steps with the one-thread active-set
-        kernel. The two paths agree to round-off; with threads the last bits depend on
-        their number. Threads share the cores with the rest of the machine: on a loaded
-        host two threads were slower than one.
+        point held between nodes by `step_point` steps with the kernel). None (the
+        default) always steps with the one-thread active-set kernel. The two paths agree to
+        round-off; with threads the last bits depend on their number. Threads share the
+        cores with the rest of the machine: on a loaded host two threads were slower than
+        one.
     """
 
     def __init__(self, mesh, h=1e-3, *, method='auto', substeps=None, cg_tol=1e-6,

@@ -6,6 +6,8 @@ import sys
 
 from hapticsub_ros.core.errors import HapticsubError
 
+INTERRUPTED = 'interrupted during start-up'   # the line of a start-up a Ctrl-C cut short
+
 USAGE = """usage: ros2 run hapticsub_ros {name} [--ros-args -p NAME:=VALUE ...]
 
 {doc}
@@ -90,7 +92,7 @@ def _init(name, argv, interrupts):
             # A Ctrl-C inside the import of rclpy's C extension comes out as the ImportError
             # rclpy wraps every failed load in (seen once under load, CI): an interrupted
             # start-up, not a crash.
-            print(f'{name}: interrupted during start-up', file=sys.stderr)
+            print(f'{name}: {INTERRUPTED}', file=sys.stderr)
             return 0
         if wants_debug(argv) or type(exc).__name__ != 'RCLError':
             raise
@@ -127,29 +129,30 @@ def _spin(node_factory, name, argv, interrupts):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as exc:
-        if isinstance(exc.code, str) and _interrupted(interrupts):
+        if not isinstance(exc.code, str):
+            code = exc.code or 0
+        elif _interrupted(interrupts):
             # The node's own line for an rclpy call that failed under a Ctrl-C ("parameter
             # 'tissue.name': ... publisher's context is invalid", a CI run): interrupted.
-            print(f'{name}: interrupted during start-up', file=sys.stderr)
-        elif isinstance(exc.code, str):
+            print(f'{name}: {INTERRUPTED}', file=sys.stderr)
+        else:
             print(f'{name}: {exc.code}', file=sys.stderr)
             code = 1
-        else:
-            code = exc.code or 0
     except HapticsubError as exc:
         # The package's own errors (a bad file, a failed solve): one line, unless --debug.
         if wants_debug(argv):
             raise
-        interrupted = _interrupted(interrupts)
-        print(f'{name}: ' + ('interrupted during start-up' if interrupted else str(exc)),
-              file=sys.stderr)
-        code = 0 if interrupted else 1
+        if _interrupted(interrupts):
+            print(f'{name}: {INTERRUPTED}', file=sys.stderr)
+        else:
+            print(f'{name}: {exc}', file=sys.stderr)
+            code = 1
     except Exception:
         if not _interrupted(interrupts):
             raise
         # Ctrl-C while the node was being built: rclpy's handler shut the context down under
         # it, and its next rclpy call failed. An interrupted start-up, not a crash.
-        print(f'{name}: interrupted during start-up', file=sys.stderr)
+        print(f'{name}: {INTERRUPTED}', file=sys.stderr)
     finally:
         _shut_down(node, executor)
     return code
