@@ -1,14 +1,15 @@
 """Test harness: DDS isolation per test session, a fresh rclpy context, match waiting.
 
-Every pytest session gets its own ROS_DOMAIN_ID (0-101), derived from the process id and the
-start time so that parallel runs on one machine differ, and discovery stays on localhost.
-Child processes started by tests inherit both through os.environ.
+Every pytest session claims its own block of ROS domain ids within 1-100 (a lock file held
+for the session, so that parallel runs on one machine differ), and discovery stays on
+localhost. Child processes started by tests inherit both through os.environ.
 """
+import fcntl
 import os
 import signal
 import subprocess
 import sys
-import time
+import tempfile
 import warnings
 
 import pytest
@@ -17,13 +18,44 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, 'test'))
 
 
-def session_domain_id(pid, now_ns):
-    """Return a ROS domain id in 1-101 derived from a process id and a start time."""
-    return 1 + (pid * 7919 + now_ns // 1_000_000) % 101
+# ROS domain ids 0-101 only: above 101 a participant's ports fall into Linux's ephemeral
+# range (32768-60999), where another socket can hold them. A session claims a block of
+# DOMAINS_PER_SESSION consecutive ids by holding an exclusive lock on the block's file for
+# its whole life, so two pytest sessions running at once on this machine never share one.
+DOMAINS_PER_SESSION = 4
+BLOCKS = 101 // DOMAINS_PER_SESSION           # ids 1-100, block b: 4b + 1 ... 4b + 4
+LOCK_DIR = os.path.join(tempfile.gettempdir(), 'hapticsub-test-domains')
+_held_lock = None                              # the open lock file, kept for the session
+
+
+def claim_domain_block(start_hint):
+    """Lock the first free block from `start_hint` on; return its first domain id (1-97).
+    The lock is released when the process ends, however it ends."""
+    global _held_lock
+    os.makedirs(LOCK_DIR, exist_ok=True)
+    for k in range(BLOCKS):
+        block = (start_hint + k) % BLOCKS
+        handle = open(os.path.join(LOCK_DIR, f'block-{block}.lock'), 'w')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _held_lock = handle
+        return DOMAINS_PER_SESSION * block + 1
+    raise RuntimeError(f'all {BLOCKS} test domain blocks in {LOCK_DIR} are held')
+
+
+def fresh_domain(k):
+    """The session's k-th spare domain id (k = 1 .. DOMAINS_PER_SESSION - 1): a domain no
+    earlier test of this session used, for tests that must not meet its dead peers."""
+    if not 1 <= k < DOMAINS_PER_SESSION:
+        raise ValueError(f'spare domain {k} out of 1-{DOMAINS_PER_SESSION - 1}')
+    return int(os.environ['HAPTICSUB_TEST_DOMAIN']) + k
 
 
 if 'HAPTICSUB_TEST_DOMAIN' not in os.environ:
-    os.environ['HAPTICSUB_TEST_DOMAIN'] = str(session_domain_id(os.getpid(), time.time_ns()))
+    os.environ['HAPTICSUB_TEST_DOMAIN'] = str(claim_domain_block(os.getpid() % BLOCKS))
 os.environ['ROS_DOMAIN_ID'] = os.environ['HAPTICSUB_TEST_DOMAIN']
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)

@@ -1,6 +1,9 @@
 """rclpy pub/sub across two processes under the harness's domain isolation."""
 import os
+import re
+import subprocess
 import sys
+import time
 
 import pytest
 
@@ -15,10 +18,39 @@ def test_harness_sets_a_session_domain_and_localhost_discovery():
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
 
 
-def test_domain_ids_of_parallel_sessions_differ():
-    from conftest import session_domain_id
-    ids = {session_domain_id(pid, 1_700_000_000_000_000_000) for pid in range(4000, 4010)}
-    assert len(ids) == 10 and all(1 <= i <= 101 for i in ids)
+def test_a_session_reports_its_domain():
+    """Prints this session's domain id for `test_two_sessions_started_at_once_differ`;
+    holds it a moment so that the two sessions there overlap."""
+    print(f"DOMAIN={os.environ['ROS_DOMAIN_ID']}")
+    if os.environ.get('HAPTICSUB_DOMAIN_PROBE'):
+        time.sleep(3.0)
+
+
+def test_two_sessions_started_at_once_differ():
+    """Two pytest sessions started at the same moment (and this one, running) hold three
+    different domain blocks: each id within 1-100, all apart."""
+    env = {k: v for k, v in os.environ.items() if k != 'HAPTICSUB_TEST_DOMAIN'}
+    env['HAPTICSUB_DOMAIN_PROBE'] = '1'
+    cmd = [sys.executable, '-m', 'pytest', '-q', '-s', '-p', 'no:cacheprovider',
+           os.path.join(ROOT, 'test', 'test_dds_isolation.py'), '-k',
+           'test_a_session_reports_its_domain']
+    procs = [subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=120)[0] for p in procs]
+    ids = []
+    for proc, out in zip(procs, outs):
+        assert proc.returncode == 0, out
+        ids += [int(m) for m in re.findall(r'DOMAIN=(\d+)', out)]
+    assert len(ids) == 2, outs
+    mine = int(os.environ['ROS_DOMAIN_ID'])
+    assert len({*ids, mine}) == 3 and all(1 <= i <= 100 for i in ids), (ids, mine)
+
+
+def test_spare_domains_stay_within_the_safe_range():
+    from conftest import DOMAINS_PER_SESSION, fresh_domain
+    spares = [fresh_domain(k) for k in range(1, DOMAINS_PER_SESSION)]
+    assert all(1 <= d <= 101 for d in spares)
+    assert int(os.environ['ROS_DOMAIN_ID']) not in spares and len(set(spares)) == len(spares)
 
 
 def test_string_crosses_two_processes(ros_context):
@@ -57,8 +89,7 @@ def test_other_domain_sees_nothing(ros_context):
     sub = node.create_subscription(String, topic, lambda m: got.append(m.data), 10)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
-    env_domain = (int(os.environ['ROS_DOMAIN_ID']) + 50) % 101 + 1
-    import subprocess
+    env_domain = (int(os.environ['ROS_DOMAIN_ID']) + 49) % 100 + 1   # 1-100, not ours
     child = subprocess.Popen(
         [sys.executable, os.path.join(ROOT, 'test', 'pub_child.py'), topic],
         env={**os.environ, 'ROS_DOMAIN_ID': str(env_domain)},

@@ -7,6 +7,7 @@ import pytest
 from hapticsub_ros.core import fullstep
 from hapticsub_ros.core.integrators import Stepper
 from hapticsub_ros.core.mesh import icosphere, make_mesh
+from hapticsub_ros.core.model import TissueState
 
 
 def sphere(sub=3):
@@ -48,14 +49,12 @@ def test_the_parts_hold_every_edge_once_where_its_ends_are(n_parts):
 def _assembled(mesh, contact, n_parts):
     """A FullStep of `mesh` in n_parts with its step assembled (dv = 0): its operator
     A = M + h D + h^2 K is in place; returns (FullStep, the contact's internal index)."""
-    fs = fullstep.FullStep(mesh, n_parts)
-    pt = fs.parts
-    kc = int(pt.where[contact])
-    fullstep._start(mesh.node_pos.reshape(-1), mesh.node_vel.reshape(-1),
-                    mesh.node_rest.reshape(-1), mesh.node_mass, mesh.node_kh,
-                    mesh.node_damping, mesh.edge_rest_length, mesh.edge_km, 1e-3,
-                    np.zeros(3 * mesh.n_nodes), kc, pt.perm, fs.index, pt.seg, pt.nodes,
-                    fs.terms, fs.work, fs.acc)
+    model = mesh.model()
+    state = TissueState(mesh.node_pos, mesh.node_vel, np.zeros_like(mesh.node_pos))
+    fs = fullstep.FullStep(model, n_parts)
+    kc = int(fs.parts.where[contact])
+    fm, flat = fs.flat(model, state)
+    fullstep._start(fm, flat, 1e-3, kc, fs.index, fs.terms, fs.work)
     return fs, kc
 
 
@@ -63,13 +62,13 @@ def _apply(fs, kc, r, beta=0.0, p_old=None):
     """The parts' direction-and-product pass on residual r: (p = r / diag(A) + beta p_old,
     A p, the returned p . A p), in internal order."""
     pt, work = fs.parts, fs.work
-    work[3] = r
-    work[3][3 * kc:3 * kc + 3] = 0.0
-    work[6] = 0.0 if p_old is None else p_old
-    energy = sum(fullstep._part_product(t, beta, fs.index, pt.seg, pt.nodes, kc, fs.terms,
-                                        work, work[5], work[6])
+    work.res[:] = r
+    work.res[3 * kc:3 * kc + 3] = 0.0
+    work.p_b[:] = 0.0 if p_old is None else p_old
+    energy = sum(fullstep._part_product(t, beta, fs.index, kc, fs.terms, work, work.p_a,
+                                        work.p_b)
                  for t in range(len(pt.nodes) - 1))
-    return work[5].copy(), work[7].copy(), energy
+    return work.p_a.copy(), work.q.copy(), energy
 
 
 @pytest.mark.parametrize('n_parts', [1, 2])
@@ -82,7 +81,7 @@ def test_the_operator_is_symmetric_and_its_stiffness_positive(n_parts):
     mesh = sphere(2)
     mesh.node_pos += rng.normal(scale=2e-3, size=mesh.node_pos.shape)  # some compressed
     fs, kc = _assembled(mesh, 5, n_parts)
-    base = fs.work[8]
+    base = fs.work.base
     x, ax, _ = _apply(fs, kc, rng.normal(size=3 * mesh.n_nodes))
     y, ay, energy_y = _apply(fs, kc, rng.normal(size=3 * mesh.n_nodes))
     assert np.dot(y, ax) == pytest.approx(np.dot(x, ay), rel=1e-12)
@@ -148,7 +147,7 @@ def test_a_middle_part_with_cuts_on_both_sides_follows_the_kernel():
     base = sphere(3)
     start, target = base.node_rest[0].copy(), base.node_rest[0] * 0.98
     full, kernel = _pair(base)
-    full._full = fullstep.FullStep(full.mesh, 3)
+    full._full = fullstep.FullStep(full.model, 3)
     seg = full._full.parts.seg
     assert seg[1, 1] < seg[1, 2] < seg[1, 3]      # the middle part has both kinds of cut
     peak = worst = 0.0

@@ -1,5 +1,6 @@
 """The hand's force loop over DDS (issue 14): a delaying relay between the driver and the
-simulation (two ROS domains), and 100 kills of the peer the driver listens to.
+simulation (two ROS domains), and repeated kills of the peer the driver listens to
+(HAPTICSUB_KILLS, default 20; the stress run in docs/safety.md sets 200).
 
 The force at the hand is read from the driver's force_log (written by the force loop's own
 process every tick), not from a topic: a topic is published by the ROS process, which is
@@ -16,6 +17,7 @@ import warnings
 import numpy as np
 import pytest
 
+from conftest import fresh_domain
 from ros_helpers import ROOT, stop
 
 sys.path.insert(0, ROOT)
@@ -28,16 +30,19 @@ from benchmarks.relay import LOG as FORCE_LOG, node, read_log, run_pair, \
 # run that took this bound (CI, both cores busy, the host in a slow hour) gave 7.0% with no
 # stream paused, while echo gave 12.8%.
 LOCAL_PLAUSIBLE = 0.05
+# Kills of the peer in one run: 20 in the suite, more for the stress run (docs/safety.md).
+KILLS = int(os.environ.get('HAPTICSUB_KILLS', '20'))
 
 
-def _relay_run(tmp_path, mode, base):
+def _relay_run(tmp_path, mode):
     """One mode through the 20 ms relay, repeated (up to four runs) while a starved or
     stalled process disturbed it (a stream paused over 100 ms, the relay released late, the
     driver reported a stall, or for `local` an error no idle run comes near); returns (RMS
     error / peak, mean error pressing in and releasing, the runs' reports)."""
     runs = []
     for _attempt in range(4):
-        log, info = run_pair(tmp_path, mode, 0.02, base + 110, base + 120, passivity=False)
+        log, info = run_pair(tmp_path, mode, 0.02, fresh_domain(1), fresh_domain(2),
+                             passivity=False)
         runs.append({k: v for k, v in info.items() if k != 'driver_err'})
         fz = log['v'][:, 5]
         ref, depth = static_reference(log['v'][:, :3])
@@ -63,13 +68,12 @@ def test_with_a_20_ms_network_local_tracks_the_force_and_echo_lags(tmp_path):
     renders it 40 ms late: below it while the hand presses in, above it on the way out, and
     further off overall. (Idle here: local 0.6-0.7% RMS of the peak, echo 9-10%; the
     figures are docs/benchmarks/latency.md's. The margins below are for a loaded machine.)"""
-    base = int(os.environ['ROS_DOMAIN_ID'])
     errors, lag = {}, {}
     # Two fresh domains: the session's own holds the peers earlier tests killed, whose
     # leases still run (Fast DDS then stalls the driver's ROS side for seconds, and the
     # scripted press, which the force loop plays on, passes meanwhile).
     for mode in ('local', 'echo'):
-        errors[mode], lag[mode], _runs = _relay_run(tmp_path, mode, base)
+        errors[mode], lag[mode], _runs = _relay_run(tmp_path, mode)
     print('RMS error / peak through a 20 ms relay:', errors, 'mean in, out:', lag)
     # The passivity controller is off here: it is tested offline, where ticks are exact.
     # With both cores busy it made `local`'s RMS error 5-10% in 2 of 4 runs (it damps the
@@ -218,8 +222,8 @@ class _Driver:
 
 
 @pytest.mark.dds
-def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(tmp_path):
-    """SIGKILL of the driver's peer 100 times, while it renders 1 N: each time the force at
+def test_repeated_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(tmp_path):
+    """SIGKILL of the driver's peer KILLS times, while it renders 1 N: each time the force at
     the hand reaches zero within wrench_timeout_s + ramp_down_s + 50 ms and stays there,
     although the driver's ROS process can stall inside Fast DDS after a kill (it reports
     that; the force loop runs in its own process).
@@ -228,9 +232,9 @@ def test_a_hundred_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(
     leave a process that saw a peer killed deaf to every later peer (eProsima/Fast-DDS#5469;
     once in a loaded CI run, after kill 90). The force stays zero then (checked); a driver
     that three fresh peers in a row never answered is restarted, at most twice."""
-    timeout_s, ramp_s, kills = 0.05, 0.1, 100
+    timeout_s, ramp_s, kills = 0.05, 0.1, KILLS
     # A fresh domain: none of the earlier tests' dead peers in it.
-    env = dict(os.environ, ROS_DOMAIN_ID=str(int(os.environ['ROS_DOMAIN_ID']) + 130))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain(3)))
     drv = _Driver(tmp_path, env, timeout_s, ramp_s)
     late, silent, restarts, streak = [], [], [], 0
     current = following = None

@@ -75,4 +75,4 @@ def test_a_scene_without_mesh_output_publishes_no_mesh(ros_context):
         watcher.destroy_node()
     assert code == 0, err
     # Our own subscription shows in the graph; no publisher of it may exist.
-    assert publishers == 0 and not got and not got
+    assert publishers == 0 and not got

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from hapticsub_ros.core.mesh import MeshError, edges_of, flat_patch, hemisphere, icosphere, \
-    load_mesh, make_mesh, validate
+    make_mesh, validate
+from hapticsub_ros.core.mesh_files import load_mesh
 
 
 @pytest.mark.parametrize('rings', [1, 3, 6])

@@ -445,6 +445,27 @@ def test_bringup_stops_every_node_on_ctrl_c(ros_context):
     text = out
     assert "[bringup] stopped: {'device_driver': 0, 'simulation': 0}" in text, text[-3000:]
     assert proc.returncode == 0  # Ctrl-C is the normal way to end a bring-up
+    assert_clean_output(text)
+
+
+def assert_clean_output(text):
+    """A clean stop: no node printed a traceback or a FATAL line (an exception inside an
+    executor's callback)."""
+    bad = [line for line in text.splitlines() if 'Traceback' in line or 'FATAL' in line]
+    assert not bad, text[-4000:]
+
+
+@pytest.mark.slow
+def test_the_demo_runs_and_stops_every_node_cleanly(tmp_path):
+    """The README's main job end to end: exit 0, its summary written, and no node printed a
+    traceback or a FATAL line while it stopped them (Ctrl-C to the simulation at the end)."""
+    out = tmp_path / 'demo'
+    result = subprocess.run([executable('hapticsub'), 'demo', '--out', str(out)],
+                            env=dict(os.environ), capture_output=True, text=True, timeout=300)
+    text = result.stdout + result.stderr
+    assert result.returncode == 0, text[-4000:]
+    assert (out / 'summary.md').exists()
+    assert_clean_output(text)
 
 
 def test_bringup_stops_all_when_one_node_fails(tmp_path):

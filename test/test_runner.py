@@ -20,13 +20,18 @@ def _spin(factory, interrupts):
         rclpy.try_shutdown()
 
 
+class RCLError(RuntimeError):
+    """Stands for rclpy's own RCLError (the runner tells it by its type's name)."""
+
+
 @pytest.mark.parametrize('error', [SystemExit(CONTEXT_GONE), HapticsubError(CONTEXT_GONE),
-                                   RuntimeError(CONTEXT_GONE)])
+                                   RCLError('failed to create publisher: context is invalid'),
+                                   KeyboardInterrupt()])
 def test_a_start_up_a_ctrl_c_cut_short_exits_zero(error, capsys):
-    """A Ctrl-C while the node is built (a CI run: during numba's cache load, where the
-    KeyboardInterrupt was dropped inside a ctypes callback): rclpy's handler shuts the
-    context down, the node's next parameter declaration fails and says so in its own
-    line. That is an interrupted start-up: exit 0, not a bad parameter."""
+    """A Ctrl-C while the node is built (during numba's cache load, where the
+    KeyboardInterrupt can be dropped inside a ctypes callback): rclpy's handler shuts the
+    context down, and the node's next rclpy call fails, in rclpy's own error or in the
+    node's line that reports it. That is an interrupted start-up: exit 0."""
     import rclpy
     interrupts = runner._Interrupts()
 
@@ -36,15 +41,44 @@ def test_a_start_up_a_ctrl_c_cut_short_exits_zero(error, capsys):
         raise error
     assert _spin(factory, interrupts) == 0
     err = capsys.readouterr().err
-    assert 'interrupted during start-up' in err and 'context is invalid' not in err
+    assert 'context is invalid' not in err and 'Traceback' not in err
+
+
+@pytest.mark.parametrize('error', [RuntimeError('a bug in the node'), ValueError('bad shape'),
+                                   HapticsubError("scene 'nowhere' not found")])
+def test_an_error_the_ctrl_c_did_not_cause_is_one_line_and_exit_one(error, capsys):
+    """After a Ctrl-C too, an error that is not rclpy's shutdown is reported, not hidden."""
+    import rclpy
+    interrupts = runner._Interrupts()
+
+    def factory():
+        interrupts.count += 1
+        rclpy.shutdown()
+        raise error
+    assert _spin(factory, interrupts) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(error) in err[0], err
 
 
 @pytest.mark.parametrize('error', [SystemExit("parameter 'rings' must be in [0, 3], got 7"),
-                                   HapticsubError("scene 'nowhere' not found")])
+                                   HapticsubError("scene 'nowhere' not found"),
+                                   RuntimeError('a bug in the node')])
 def test_a_bad_start_up_without_a_ctrl_c_still_says_why_and_exits_one(error, capsys):
     interrupts = runner._Interrupts()
 
     def factory():
         raise error
     assert _spin(factory, interrupts) == 1
-    assert str(error) in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(error) in err[0], err
+
+
+def test_once_spinning_a_ctrl_c_is_counted_not_raised():
+    """The handler raises only during start-up: inside an executor's callback a raised
+    KeyboardInterrupt is logged as FATAL with a traceback."""
+    interrupts = runner._Interrupts()
+    with pytest.raises(KeyboardInterrupt):
+        interrupts(signal.SIGINT, None)
+    interrupts.raising = False
+    interrupts(signal.SIGINT, None)
+    assert interrupts.count == 2

@@ -35,7 +35,8 @@ import numpy as np
 import yaml
 
 from hapticsub_ros.core.errors import HapticsubError
-from hapticsub_ros.core.mesh import flat_patch, hemisphere, load_mesh, make_mesh
+from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
+from hapticsub_ros.core.mesh_files import load_mesh
 
 
 class ConfigError(HapticsubError, ValueError):

@@ -166,20 +166,22 @@ def stiffness_matvec(x, kh, edges, coef_a, coef_g, edge_vec, out):
 
 
 @nb.njit(**JIT)
-def node_spring_force(node, pos, rest, kh, edges, rest_len, km, inc_offsets, inc_edges):
-    """Sum of all spring forces on one node: its home spring and its mesh springs [N].
+def node_spring_force(node, model, pos):
+    """Sum of all spring forces on one node at positions `pos`: its home spring and its
+    mesh springs [N] (`model`: a `model.TissueModel`, whose incidence lists the node's
+    edges).
 
     This is the reaction force of a held contact node: what holding it takes.
-    `inc_offsets`, `inc_edges` list the edges incident to each node (CSR).
     """
+    rest, kh, edges = model.node_rest, model.node_kh, model.edge_nodes
     f = np.empty(3)
     for d in range(3):
         f[d] = -kh[node] * (pos[node, d] - rest[node, d])
-    for k in range(inc_offsets[node], inc_offsets[node + 1]):
-        e = inc_edges[k]
+    for k in range(model.inc_offsets[node], model.inc_offsets[node + 1]):
+        e = model.inc_edges[k]
         i, j = edges[e, 0], edges[e, 1]
         other = j if i == node else i
-        fx, fy, fz = spring_pull(pos, node, other, rest_len[e], km[e])
+        fx, fy, fz = spring_pull(pos, node, other, model.edge_rest_length[e], model.edge_km[e])
         f[0] += fx
         f[1] += fy
         f[2] += fz
@@ -216,9 +218,8 @@ def node_force(mesh, pos, node):
     incident = np.flatnonzero((e[:, 0] == node) | (e[:, 1] == node)).astype(np.int32)
     offsets = np.zeros(mesh.n_nodes + 1, dtype=np.int64)
     offsets[node + 1:] = len(incident)
-    return node_spring_force(int(node), np.ascontiguousarray(pos, dtype=np.float64),
-                             mesh.node_rest, mesh.node_kh, e, mesh.edge_rest_length,
-                             mesh.edge_km, offsets, incident)
+    model = mesh.model()._replace(inc_offsets=offsets, inc_edges=incident)
+    return node_spring_force(int(node), model, np.ascontiguousarray(pos, dtype=np.float64))
 
 
 def potential(mesh, pos=None):

@@ -23,18 +23,23 @@ def wants_help(argv):
 
 
 class _Interrupts:
-    """SIGINT handler that remembers: it raises KeyboardInterrupt as Python's does, and
-    counts. A KeyboardInterrupt raised inside a finaliser (`__del__`, a weakref callback), a
-    ctypes callback or under a bare `except:` is printed or dropped by Python, not
-    propagated; during start-up (imports, kernel compiles, the garbage collector) that lost
-    the Ctrl-C and the node ran on. The count is checked after each stage instead."""
+    """SIGINT handler that remembers: during start-up it raises KeyboardInterrupt as
+    Python's does, and counts. A KeyboardInterrupt raised inside a finaliser (`__del__`, a
+    weakref callback), a ctypes callback or under a bare `except:` is printed or dropped by
+    Python, not propagated; during start-up (imports, kernel compiles, the garbage
+    collector) that lost the Ctrl-C and the node ran on. The count is checked after each
+    stage instead. Once the node spins, it only counts (`raising` False): the spin loop
+    stops at the count, so that no KeyboardInterrupt is raised inside a callback of the
+    executor (which logs it as FATAL with a traceback)."""
 
     def __init__(self):
         self.count = 0
+        self.raising = True
 
     def __call__(self, _signum, _frame):
         self.count += 1
-        raise KeyboardInterrupt
+        if self.raising:
+            raise KeyboardInterrupt
 
 
 def wants_debug(argv):
@@ -101,8 +106,29 @@ def _init(name, argv, interrupts):
     return True
 
 
+# What rclpy raises from a call made after its context was shut down under it (a Ctrl-C's
+# own handler does that): the type names, and the words of the messages that wrap them.
+SHUTDOWN_ERRORS = ('RCLError', 'InvalidHandle', 'ExternalShutdownException')
+SHUTDOWN_WORDS = ('context is invalid', 'context is not valid', 'rcl_shutdown',
+                  'context must be initialized', 'context was shutdown',
+                  'has been shutdown', 'destruction was requested')
+
+
+def caused_by_shutdown(exc):
+    """True for an error that rclpy raises because its context went down: one of
+    SHUTDOWN_ERRORS, or a message (our own one-line report of a failed rclpy call) that
+    carries one of SHUTDOWN_WORDS."""
+    text = str(exc.code if isinstance(exc, SystemExit) else exc).lower()
+    return type(exc).__name__ in SHUTDOWN_ERRORS or any(w in text for w in SHUTDOWN_WORDS)
+
+
 def _spin(node_factory, name, argv, interrupts):
-    """Build the node, spin it until it finishes or a Ctrl-C, clean up; the exit code."""
+    """Build the node, spin it until it finishes or a Ctrl-C, clean up; the exit code.
+
+    Exit 0: the node finished, a Ctrl-C, or an error that the Ctrl-C caused inside rclpy
+    (`caused_by_shutdown`, after a Ctrl-C). Any other error is one line and exit 1 (the
+    traceback with --debug): a node's configuration error, or a bug.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.experimental import EventsExecutor
@@ -123,6 +149,7 @@ def _spin(node_factory, name, argv, interrupts):
         kind = getattr(node, 'executor_kind', 'events')
         executor = SingleThreadedExecutor() if kind == 'single' else EventsExecutor()
         executor.add_node(node)
+        interrupts.raising = False
         while rclpy.ok() and not getattr(node, 'finished', False) and not interrupts.count:
             executor.spin_once(timeout_sec=0.1)
         code = 0 if interrupts.count else getattr(node, 'exit_code', 0)
@@ -131,31 +158,25 @@ def _spin(node_factory, name, argv, interrupts):
     except SystemExit as exc:
         if not isinstance(exc.code, str):
             code = exc.code or 0
-        elif _interrupted(interrupts):
-            # The node's own line for an rclpy call that failed under a Ctrl-C ("parameter
-            # 'tissue.name': ... publisher's context is invalid", a CI run): interrupted.
-            print(f'{name}: {INTERRUPTED}', file=sys.stderr)
         else:
-            print(f'{name}: {exc.code}', file=sys.stderr)
-            code = 1
-    except HapticsubError as exc:
-        # The package's own errors (a bad file, a failed solve): one line, unless --debug.
+            code = _report(name, exc, exc.code, interrupts)
+    except Exception as exc:  # noqa: BLE001 - every error ends in one line and a code
         if wants_debug(argv):
             raise
-        if _interrupted(interrupts):
-            print(f'{name}: {INTERRUPTED}', file=sys.stderr)
-        else:
-            print(f'{name}: {exc}', file=sys.stderr)
-            code = 1
-    except Exception:
-        if not _interrupted(interrupts):
-            raise
-        # Ctrl-C while the node was being built: rclpy's handler shut the context down under
-        # it, and its next rclpy call failed. An interrupted start-up, not a crash.
-        print(f'{name}: {INTERRUPTED}', file=sys.stderr)
+        text = str(exc) if isinstance(exc, HapticsubError) else f'{type(exc).__name__}: {exc}'
+        code = _report(name, exc, text, interrupts)
     finally:
         _shut_down(node, executor)
     return code
+
+
+def _report(name, exc, text, interrupts):
+    """Say how a start-up or a spin ended by `exc` in one line; its exit code."""
+    if _interrupted(interrupts) and caused_by_shutdown(exc):
+        print(f'{name}: {INTERRUPTED}', file=sys.stderr)
+        return 0
+    print(f'{name}: {text}', file=sys.stderr)
+    return 1
 
 
 def _interrupted(interrupts):

@@ -1,0 +1,169 @@
+"""The held set's constraint in the step kernels: y = sum_k w_k x_k held at its target.
+
+A `model.Held` names nodes, normalised weights w (|w| = 1) and a target. The constraint
+acts on the held nodes only, through the projector P = I - w w^T (per component): the
+implicit step solves its system projected by P with y's part of dv fixed; the symplectic
+step moves y to its target by the smallest mass-weighted correction. One node of weight 1
+is a node held at its target (P zeroes its row), so a held node and a held point are one
+code path. No held node: every function here does nothing.
+"""
+import numba as nb
+import numpy as np
+
+from hapticsub_ros.core.springs import FAST, JIT, node_spring_force
+
+
+@nb.njit(**FAST)
+def weighted_point(y, held, out):
+    """out = sum_k w_k y[nodes[k]] (3,)."""
+    for d in range(3):
+        out[d] = 0.0
+    for k in range(held.nodes.shape[0]):
+        for d in range(3):
+            out[d] += held.weights[k] * y[held.nodes[k], d]
+
+
+@nb.njit(**JIT)
+def normalise(rest, nodes, weights, offset, out_weights, out_target):
+    """out_weights = weights / |weights| and out_target = sum_k w_k x0_k + offset: the goal
+    of the point between `nodes` whose displacement from rest is `offset` (3,) [m]."""
+    norm = 0.0
+    for k in range(nodes.shape[0]):
+        norm += weights[k] * weights[k]
+    norm = np.sqrt(norm)
+    for k in range(nodes.shape[0]):
+        out_weights[k] = weights[k] / norm
+    for d in range(3):
+        out_target[d] = 0.0
+    for k in range(nodes.shape[0]):
+        for d in range(3):
+            out_target[d] += out_weights[k] * rest[nodes[k], d]
+    for d in range(3):
+        out_target[d] += offset[d]
+
+
+@nb.njit(**FAST)
+def project(y, held):
+    """y <- P y on the held nodes: what is left once the held point's part is taken out."""
+    for d in range(3):
+        t = 0.0
+        for k in range(held.nodes.shape[0]):
+            t += held.weights[k] * y[held.nodes[k], d]
+        for k in range(held.nodes.shape[0]):
+            y[held.nodes[k], d] -= held.weights[k] * t
+
+
+@nb.njit(**FAST)
+def precondition(work, held):
+    """z = P diag(A)^-1 r on the held nodes (the projected Jacobi preconditioner); returns
+    the change this makes to r . z."""
+    res, zvec, diag = work.res, work.zvec, work.diag
+    change = 0.0
+    for k in range(held.nodes.shape[0]):
+        i = held.nodes[k]
+        for c in range(3):
+            zvec[i, c] = res[i, c] / diag[i, c]
+            change -= res[i, c] * zvec[i, c]
+    project(zvec, held)
+    for k in range(held.nodes.shape[0]):
+        i = held.nodes[k]
+        for c in range(3):
+            change += res[i, c] * zvec[i, c]
+    return change
+
+
+@nb.njit(**FAST)
+def fix_dv(state, held, h):
+    """The warm start dv with y's part set so that y lands on the target after the step:
+    dv_k += w_k ((target - y) / h - y(v) - y(dv))."""
+    if held.nodes.shape[0] == 0:
+        return
+    y, yv, yd = np.empty(3), np.empty(3), np.empty(3)
+    weighted_point(state.node_pos, held, y)
+    weighted_point(state.node_vel, held, yv)
+    weighted_point(state.node_dv, held, yd)
+    for k in range(held.nodes.shape[0]):
+        for c in range(3):
+            state.node_dv[held.nodes[k], c] += held.weights[k] * (
+                (held.target[c] - y[c]) / h - yv[c] - yd[c])
+
+
+@nb.njit(**FAST)
+def first_residual(work, held, h, sums):
+    """The held nodes' share of the first CG residual, which the node pass left out: r and
+    b projected (P), z = P diag^-1 r, p = z; adds their |P b|^2, r . z and r . r to sums
+    (3,). On entry `force` holds f and `qvec` K v at every node."""
+    res, zvec, pvec = work.res, work.zvec, work.pvec
+    project(res, held)
+    precondition(work, held)
+    bvec = np.empty((held.nodes.shape[0], 3))
+    for k in range(held.nodes.shape[0]):
+        i = held.nodes[k]
+        for c in range(3):
+            bvec[k, c] = h * (work.force[i, c] - h * work.qvec[i, c])
+    for c in range(3):
+        t = 0.0
+        for k in range(held.nodes.shape[0]):
+            t += held.weights[k] * bvec[k, c]
+        for k in range(held.nodes.shape[0]):
+            bvec[k, c] -= held.weights[k] * t
+    for k in range(held.nodes.shape[0]):
+        i = held.nodes[k]
+        for c in range(3):
+            pvec[i, c] = zvec[i, c]
+            sums[0] += bvec[k, c] * bvec[k, c]
+            sums[1] += res[i, c] * zvec[i, c]
+            sums[2] += res[i, c] * res[i, c]
+
+
+@nb.njit(**FAST)
+def snap(pos, held):
+    """Take the round-off left out of y: x_k += w_k (target - y)."""
+    if held.nodes.shape[0] == 0:
+        return
+    y = np.empty(3)
+    weighted_point(pos, held, y)
+    for k in range(held.nodes.shape[0]):
+        for c in range(3):
+            pos[held.nodes[k], c] += held.weights[k] * (held.target[c] - y[c])
+
+
+@nb.njit(**FAST)
+def move_point(state, model, held, start, t, hs):
+    """Put y at start + (target - start) t by the smallest mass-weighted move of the held
+    nodes (x_k += w_k / m_k delta / sum_j w_j^2 / m_j), their velocities with it (a
+    position projection over a sub-step of hs [s])."""
+    if held.nodes.shape[0] == 0:
+        return
+    pos, vel, mass = state.node_pos, state.node_vel, model.node_mass
+    y = np.empty(3)
+    weighted_point(pos, held, y)
+    denom = 0.0
+    for k in range(held.nodes.shape[0]):
+        denom += held.weights[k] * held.weights[k] / mass[held.nodes[k]]
+    for d in range(3):
+        delta = start[d] + (held.target[d] - start[d]) * t - y[d]
+        for k in range(held.nodes.shape[0]):
+            i = held.nodes[k]
+            move = held.weights[k] / mass[i] * delta / denom
+            pos[i, d] += move
+            vel[i, d] += move / hs
+
+
+@nb.njit(**JIT)
+def reaction(model, pos, held):
+    """sum_k w_k f_k [N], f_k all spring forces on node k (`springs.node_spring_force`):
+    what holding the point takes."""
+    out = np.zeros(3)
+    for k in range(held.nodes.shape[0]):
+        f = node_spring_force(held.nodes[k], model, pos)
+        for d in range(3):
+            out[d] += held.weights[k] * f[d]
+    return out
+
+
+@nb.njit(**JIT)
+def mark(flags, held, value):
+    """flags[i] = value for every held node i."""
+    for k in range(held.nodes.shape[0]):
+        flags[held.nodes[k]] = value

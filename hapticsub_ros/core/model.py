@@ -1,0 +1,169 @@
+"""The structures the step kernels take: model, state, held set, solver settings, work.
+
+After warp.sim's `Model` / `State`: what a configuration of the tissue is (topology and
+constants, never written while stepping) apart from where it is (positions, velocities,
+the implicit step's warm start). Each is a NamedTuple of arrays, which numba takes as one
+argument, so that a kernel takes a few named structures instead of twenty slots:
+
+- `TissueModel`: rest geometry, masses, constants and the node-to-edge incidence;
+- `TissueState`: positions, velocities and the warm start, advanced in place;
+- `Held`: the nodes held by the contact, their weights and the target of their weighted
+  point (one node of weight 1: a held node; a triangle's nodes: a point between nodes);
+- `StepSettings`: the step's scalars (time step, sub-steps, CG tolerances);
+- `CGWork`, `ActiveSet`: the implicit step's work vectors and the set of nodes that move.
+
+`fast(kernel)` calls a compiled kernel without numba's per-call type dispatch, which costs
+about 1 us for every five arrays a NamedTuple holds (its fields are typed in Python).
+"""
+from typing import NamedTuple
+
+import numpy as np
+
+
+class TissueModel(NamedTuple):
+    """One mesh configuration's fixed structure and constants (paper section 2)."""
+
+    node_rest: np.ndarray         # (N, 3) float64: rest positions x0 [m]
+    node_mass: np.ndarray         # (N,) float64: masses m [kg]
+    node_kh: np.ndarray           # (N,) float64: home-spring constants Kh [N/m]
+    node_damping: np.ndarray      # (N,) float64: velocity damping D [N s/m]
+    edge_nodes: np.ndarray        # (E, 2) int32: end nodes of each mesh spring, i < j
+    edge_rest_length: np.ndarray  # (E,) float64: rest lengths r [m]
+    edge_km: np.ndarray           # (E,) float64: mesh-spring constants Km [N/m]
+    inc_offsets: np.ndarray       # (N + 1,) int64: node i's edges at inc_edges[o[i]:o[i+1]]
+    inc_edges: np.ndarray         # (2E,) int32: edge ids, grouped by node
+
+
+class TissueState(NamedTuple):
+    """Where a configuration is; the step advances it in place."""
+
+    node_pos: np.ndarray   # (N, 3) float64: positions x [m]
+    node_vel: np.ndarray   # (N, 3) float64: velocities v [m/s]
+    node_dv: np.ndarray    # (N, 3) float64: the implicit step's last velocity change [m/s]
+
+
+class Held(NamedTuple):
+    """What the contact holds: the point y = sum_k weights[k] x[nodes[k]] goes to `target`.
+
+    The weights are normalised (|weights| = 1), so that the constraint's projector on the
+    held nodes is P = I - w w^T; one node of weight 1 is a node held at `target` (P zeroes
+    its row). No node: nothing held.
+    """
+
+    nodes: np.ndarray     # (k,) int64: held nodes
+    weights: np.ndarray   # (k,) float64: their weights, |weights| = 1
+    target: np.ndarray    # (3,) float64: where the weighted point goes [m]
+
+
+class StepSettings(NamedTuple):
+    """The scalars of one step."""
+
+    h: float              # time step [s]
+    substeps: int         # symplectic sub-steps of h / substeps
+    damped: bool          # False when every D is 0: the damping term is left out
+    cg_tol: float         # CG: relative residual
+    cg_force_tol: float   # CG: absolute residual as a force [N]
+    cg_max_iter: int      # CG: iteration cap
+
+
+class CGWork(NamedTuple):
+    """The implicit step's work arrays (contents meaningful within one step only)."""
+
+    force: np.ndarray      # (N, 3): f, the internal forces [N]
+    res: np.ndarray        # (N, 3): the CG residual r [N s]
+    zvec: np.ndarray       # (N, 3): the preconditioned residual z = diag(A)^-1 r
+    pvec: np.ndarray       # (N, 3): the search direction p
+    qvec: np.ndarray       # (N, 3): A p (K v while assembling)
+    diag: np.ndarray       # (N, 3): diag(A), A = M + h D + h^2 K
+    edge_a: np.ndarray     # (E,): each edge's transverse stiffness max(0, c) [N/m]
+    edge_g: np.ndarray     # (E,): each edge's axial term Km r / l^3 [N/m^3]
+    edge_vec: np.ndarray   # (E, 3): each edge's d = x_j - x_i [m]
+    held_flag: np.ndarray  # (N,) int8: 1 at the held nodes during a step, else 0
+
+
+class ActiveSet(NamedTuple):
+    """The nodes that move in a step and the edges touching them (`active.update_active`).
+
+    `size` holds (nodes, edges) in the set; the lists are valid up to those counts."""
+
+    nodes: np.ndarray      # (N,) int32: active nodes, the first size[0]
+    edges: np.ndarray      # (E,) int32: edges touching them, the first size[1]
+    size: np.ndarray       # (2,) int64: (node count, edge count)
+    mark: np.ndarray       # (N,) int64: mark[i] == gen[0] for members
+    gen: np.ndarray        # (1,) int64: the current generation
+    old: np.ndarray        # (N,) int32: the previous set, while it is refreshed
+    adj_offsets: np.ndarray   # (N + 1,) int64: node adjacency CSR offsets
+    adj_nodes: np.ndarray     # (2E,) int32: node adjacency CSR neighbours
+    tol: float             # sleeping threshold [m] (displacement and one-step travel)
+    rings: int             # rings of nodes added around those that move
+
+
+NO_NODES = np.zeros(0, dtype=np.int64)
+
+
+def nothing_held():
+    """The empty held set (a free step)."""
+    return Held(NO_NODES, np.zeros(0), np.zeros(3))
+
+
+def node_held(node, target):
+    """One node held at `target` (3,) [m]."""
+    return Held(np.array([node], dtype=np.int64), np.ones(1),
+                np.asarray(target, dtype=np.float64))
+
+
+def full_active_set(n_nodes, n_edges, adjacency=None, *, tol=0.0, rings=0):
+    """Every node and edge active; with `adjacency` (offsets, nodes) the set can sleep."""
+    offsets, adjacent = adjacency if adjacency is not None else \
+        (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32))
+    return ActiveSet(nodes=np.arange(n_nodes, dtype=np.int32),
+                     edges=np.arange(n_edges, dtype=np.int32),
+                     size=np.array([n_nodes, n_edges], dtype=np.int64),
+                     mark=np.zeros(n_nodes, dtype=np.int64), gen=np.zeros(1, dtype=np.int64),
+                     old=np.zeros(n_nodes, dtype=np.int32), adj_offsets=offsets,
+                     adj_nodes=adjacent, tol=float(tol), rings=int(rings))
+
+
+def cg_work(n_nodes, n_edges):
+    """Zeroed CG work arrays for a mesh of this size."""
+    vec = lambda: np.zeros((n_nodes, 3))  # noqa: E731
+    return CGWork(force=vec(), res=vec(), zvec=vec(), pvec=vec(), qvec=vec(), diag=vec(),
+                  edge_a=np.zeros(n_edges), edge_g=np.zeros(n_edges),
+                  edge_vec=np.zeros((n_edges, 3)), held_flag=np.zeros(n_nodes, dtype=np.int8))
+
+
+class fast:
+    """A compiled kernel called without numba's per-call type dispatch.
+
+    numba types a NamedTuple's fields in Python on every call (about 1 us for five arrays).
+    Here an argument that is the same object as in the last call keeps its type (a
+    NamedTuple cannot be changed, nor can its arrays' dtype and rank be by our code); any
+    other argument is typed, and the compiled entry point is taken only when every type
+    equals the one it was compiled for. Otherwise the call goes through the dispatcher,
+    which compiles or loads what it needs, and its entry point is taken from then on.
+    """
+
+    __slots__ = ('kernel', '_entry', '_args', '_types')
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+        self._entry = self._args = self._types = None
+
+    def __call__(self, *args):
+        last, types = self._args, self._types
+        if last is not None and len(args) == len(last):
+            typeof = self.kernel.typeof_pyval
+            for k, arg in enumerate(args):
+                if arg is not last[k] and typeof(arg) != types[k]:
+                    break
+            else:
+                self._args = args
+                return self._entry(*args)
+        out = self.kernel(*args)
+        types = tuple(self.kernel.typeof_pyval(a) for a in args)
+        compiled = self.kernel.overloads.get(types)
+        if compiled is None:
+            self._entry = self._args = self._types = None
+        else:
+            self._entry, self._args, self._types = compiled.entry_point, args, types
+        return out
