@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import emit, kept_section, machine  # noqa: E402
 from benchmarks.bench_sliding import HEADING as SLIDING_HEADING  # noqa: E402
-from hapticsub_ros.core.calibration import AreaProblem, PressProblem, _solve_monotone  # noqa
+from hapticsub_ros.core.lut_calibration import AreaProblem, PressProblem, _solve_monotone  # noqa
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
 from hapticsub_ros.core.lut import LookupTable  # noqa: E402
 from hapticsub_ros.core.mesh import flat_patch, make_mesh  # noqa: E402

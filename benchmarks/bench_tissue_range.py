@@ -30,7 +30,7 @@ class NewtonCounter:
     """Counts the solves and Newton iterations of statics.solve_static (patched in)."""
 
     def __init__(self):
-        import hapticsub_ros.core.calibration as calibration
+        import hapticsub_ros.core.lut_calibration as calibration
         self.module, self.original = calibration, calibration.solve_static
         self.solves = self.iterations = 0
         calibration.solve_static = self
@@ -58,7 +58,7 @@ def loaded_force(cal, rings, x_over_l, kh_scale, km_scale, steps=12):
 
 def run_case(case, folder):
     from hapticsub_ros.calibration.job import calibrate_tissue
-    from hapticsub_ros.core.calibration import Calibrator
+    from hapticsub_ros.core.lut_calibration import Calibrator
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.lut import LookupTable
     from hapticsub_ros.devices.scripted import ScriptedStylus

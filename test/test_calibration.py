@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from hapticsub_ros.core.calibration import Calibrator, NoSolution, check_force, default_grid, \
+from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, check_force, default_grid, \
     _solve_monotone
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.lut import LookupTable

@@ -147,12 +147,13 @@ def test_energy_above_the_limit_resets():
 
 
 def test_rings_zero_builds_no_subdivision_machinery(monkeypatch):
+    import hapticsub_ros.core.configurations as configurations
     import hapticsub_ros.core.simulator as simulator
     def forbidden(*_a, **_k):
         raise AssertionError('subdivision machinery built with rings = 0')
     monkeypatch.setattr(simulator, 'Topology', forbidden)
-    monkeypatch.setattr(simulator, 'refine', forbidden)
-    monkeypatch.setattr(simulator, 'coarse_refinement', forbidden)
+    monkeypatch.setattr(configurations, 'refine', forbidden)
+    monkeypatch.setattr(configurations, 'coarse_refinement', forbidden)
     sim = Simulator(patch(4), rings=0)
     force = press(sim, 0.3 * L)
     assert sim.topology is None and force[2] > 0

@@ -8,7 +8,7 @@ import numpy as np
 
 from hapticsub_ros.calibration.tables import SHAPE_CANDIDATES, node_corrections_entry, \
     sampled_node_errors, valence_representatives
-from hapticsub_ros.core.calibration import Calibrator, NoSolution, SolveError, \
+from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, SolveError, \
     choose_ratio_for_shape, default_grid, lut_entry
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue, lut_to_document, \
     write_tissue

@@ -1,12 +1,12 @@
 """The calibration's tables beyond the contact node's: node sampling, valence classes, the
 per-node factors, and the tables the report compares (flat-patch table on a curved scene,
-shape error by ratio). Pure numerics over `core.calibration`; the job and the report use them.
+shape error by ratio). Pure numerics over `core.lut_calibration`; the job and the report use them.
 """
 import time
 
 import numpy as np
 
-from hapticsub_ros.core.calibration import Calibrator, NoSolution, ShapeReference, \
+from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, ShapeReference, \
     SolveError, check_force, choose_ratio_for_shape
 from hapticsub_ros.core.config import _parse_lut
 from hapticsub_ros.core.lut import LookupTable

@@ -197,11 +197,7 @@ class Stepper:
         if contact < 0:
             self.advance(self._free)
             return _ZERO3.copy()
-        held = self._one
-        held.nodes[0] = contact
-        held.target[:] = target
-        self.advance(held)
-        return self._reaction(self.model, self.state.node_pos, held)
+        return self.hold(self.node_held(contact, target))
 
     def step_point(self, nodes, weights, offset):
         """Advance one haptic step holding a point between nodes: the nodes' weighted
@@ -213,9 +209,19 @@ class Stepper:
         nodes share the press so that a tissue whose nodes stand on their home springs takes
         the same force at a node and between nodes (`point_spread.py`).
         """
-        held = self.point_held(nodes, weights, offset)
+        return self.hold(self.point_held(nodes, weights, offset))
+
+    def hold(self, held):
+        """Advance one haptic step holding `held` (a `model.Held`); its reaction [N]."""
         self.advance(held)
         return self._reaction(self.model, self.state.node_pos, held)
+
+    def node_held(self, node, target):
+        """The `model.Held` of one node at `target` (3,) [m] (its buffers reused)."""
+        held = self._one
+        held.nodes[0] = node
+        held.target[:] = target
+        return held
 
     def point_held(self, nodes, weights, offset):
         """The `model.Held` of `step_point` (its buffers reused from step to step)."""

@@ -159,7 +159,7 @@ class ForceCurve:
     def of_node(cls, coarse, node, *, samples=25):
         """The coarse mesh's curve at `node`, pressed along its inward normal to one
         element size (statics; about 0.3 s on the shipped scenes)."""
-        from hapticsub_ros.core.calibration import Calibrator
+        from hapticsub_ros.core.lut_calibration import Calibrator
         grid = np.linspace(0.0, 1.0, samples + 1)[1:]
         calibrator = Calibrator(coarse, node)
         return cls(grid * calibrator.element_size, calibrator.coarse_force(grid))

@@ -228,6 +228,14 @@ def potential(mesh, pos=None):
                             mesh.node_kh, mesh.edge_nodes, mesh.edge_rest_length, mesh.edge_km)
 
 
+def state_energy(model, state):
+    """(potential, kinetic) energy [J] of a `model.TissueState` under a `model.TissueModel`
+    (the constants it is stepped with)."""
+    return (potential_energy(state.node_pos, model.node_rest, model.node_kh, model.edge_nodes,
+                             model.edge_rest_length, model.edge_km),
+            kinetic_energy(state.node_vel, model.node_mass))
+
+
 def mesh_energy(mesh):
     """(potential, kinetic) energy of a `Mesh` state [J]."""
     return potential(mesh), kinetic_energy(mesh.node_vel, mesh.node_mass)

@@ -19,7 +19,8 @@ from visualization_msgs.msg import Marker
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
 from hapticsub_ros.core.mesh import MeshError
-from hapticsub_ros.core.simulator import StampGate, build_simulator
+from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.nodes.stamp_gate import StampGate
 from hapticsub_ros.nodes import convert, interface
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common, \
     declare_tissue, resolve_tissue
@@ -38,7 +39,7 @@ def load_simulator(node):
         scene = load_scene(scene_name)
         tissue = load_tissue(tissue_name or scene.tissue)
         sim = build_simulator(scene, tissue, rings=None if rings < 0 else rings,
-                              method=integrator or None, contact_model=contact or None)
+                              method=integrator or None, contact=contact or None)
     except (ConfigError, MeshError, ValueError) as exc:
         raise SystemExit(str(exc)) from None
     declare_tissue(node, tissue)

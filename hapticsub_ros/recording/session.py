@@ -224,7 +224,7 @@ def replay(path, *, tolerance=None, sim_override=None):
         settings = json.loads(custom.get('hapticsub.settings', '{}'))
         sim = build_simulator(scene, tissue, rings=settings.get('rings'),
                               method=settings.get('integrator'),
-                              contact_model=settings.get('contact'))
+                              contact=settings.get('contact'))
     recorded = frames['force']
     peak = float(np.linalg.norm(recorded, axis=1).max())
     tol = tolerance if tolerance is not None else 1e-6 * peak + 1e-12

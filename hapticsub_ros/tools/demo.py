@@ -89,7 +89,7 @@ def run_demo(args):
 def summarise(out, bag_path, sim_stats, drv_stats, scene, tissue_name, counts, elapsed):
     """Write summary.md, force.png and mesh.png; return the summary text."""
     from hapticsub_ros.recording.bags import read_topic
-    from hapticsub_ros.core.calibration import Calibrator
+    from hapticsub_ros.core.lut_calibration import Calibrator
     from hapticsub_ros.core.config import load_tissue
     from hapticsub_ros.devices.scripted import ScriptedStylus
 

@@ -1,0 +1,116 @@
+"""Mesh configurations of a simulator: the coarse mesh, and one subdivided configuration a
+contact node, each built once and cached, so that a subdivision event costs a state
+transfer.
+
+A `Configuration` keeps its refinement's constants as they were built (`base`, never
+written) and steps a model whose subdivided area carries the calibrated scales
+(`apply_scales`: K'h = s_h Kh on the area's nodes, K'm = s_m Km on its edges, written into
+the configuration's own constant arrays). Its state (positions, velocities, warm start) is
+its own; `ConfigurationCache.switch` moves the state from one configuration to the next
+(`subdivision.transfer_state`).
+"""
+import numpy as np
+
+from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.model import TissueState
+from hapticsub_ros.core.subdivision import coarse_refinement, identity_refinement, refine, \
+    transfer_state
+
+
+class Configuration:
+    """One configuration: its refinement, its model and state, and its stepper."""
+
+    def __init__(self, refinement, *, h, method, scale_bound, active_tol):
+        self.refinement = refinement
+        self.mesh = refinement.mesh          # rest geometry and the built constants
+        self.base = self.mesh.model()
+        self.model = self.base._replace(node_kh=self.base.node_kh.copy(),
+                                        edge_km=self.base.edge_km.copy())
+        self.state = TissueState(self.mesh.node_pos, self.mesh.node_vel,
+                                 np.zeros_like(self.mesh.node_pos))
+        # Method and sub-steps for the stiffest constants the table can ask for.
+        stiffest = self.scaled_model(*scale_bound) if len(refinement.area_nodes) else None
+        self.stepper = Stepper.on(self.model, self.state, h, method=method,
+                                  active_tol=active_tol, stiffest=stiffest)
+        self.scales = (1.0, 1.0)
+        self.normals = None                  # rest vertex normals, made on first use
+
+    def _scaled_into(self, kh_scale, km_scale, node_kh, edge_km):
+        ref = self.refinement
+        node_kh[ref.area_nodes] = kh_scale * ref.coarse_kh[ref.area_nodes]
+        edge_km[ref.area_edges] = km_scale * ref.coarse_km
+
+    def scaled_model(self, kh_scale, km_scale):
+        """A new model with the area's constants scaled (the configuration's own is not
+        touched)."""
+        kh, km = self.base.node_kh.copy(), self.base.edge_km.copy()
+        self._scaled_into(kh_scale, km_scale, kh, km)
+        return self.base._replace(node_kh=kh, edge_km=km)
+
+    def apply_scales(self, scales):
+        """Step with K'h / Kh, K'm / Km = `scales` in the subdivided area from now on."""
+        if scales != self.scales:
+            self._scaled_into(scales[0], scales[1], self.model.node_kh, self.model.edge_km)
+            self.scales = scales
+
+    def rest_normals(self):
+        """(N, 3) unit rest vertex normals of this configuration."""
+        if self.normals is None:
+            self.normals = self.mesh.vertex_normals()
+        return self.normals
+
+    def to_rest(self):
+        """Every node at rest, still; every node in the next step's active set."""
+        self.state.node_pos[:] = self.mesh.node_rest
+        self.state.node_vel[:] = 0.0
+        self.stepper.wake_all()
+
+
+class ConfigurationCache:
+    """Builds the configuration of a contact at a coarse node once, and switches between
+    them. With rings = 0 the coarse mesh is the only configuration."""
+
+    def __init__(self, coarse, topology, rings, *, h, method, scale_bound, active_tol):
+        self.coarse, self.topology, self.rings = coarse, topology, int(rings)
+        self._options = dict(h=h, method=method, scale_bound=scale_bound,
+                             active_tol=active_tol)
+        self._built = {}
+        self.current = self.get(-1)
+
+    def get(self, node):
+        """The configuration of a contact at coarse `node` (-1: none)."""
+        key = node if self.rings else -1
+        cfg = self._built.get(key)
+        if cfg is None:
+            if self.rings == 0:
+                ref = identity_refinement(self.coarse)
+            elif key < 0:
+                ref = coarse_refinement(self.coarse, self.topology)
+            else:
+                ref = refine(self.coarse, self.topology,
+                             self.topology.ring_triangles(key, self.rings))
+            cfg = self._built[key] = Configuration(ref, **self._options)
+        return cfg
+
+    def switch(self, node):
+        """Make the configuration of `node` current, its state moved from the one before."""
+        new = self.get(node)
+        old = self.current
+        if new is not old:
+            transfer_state(old.refinement, old.mesh, new.refinement, new.mesh)
+            new.stepper.wake_all()
+            self.current = new
+        return new
+
+    def reset(self):
+        """The coarse configuration current, every configuration at rest."""
+        self.current = self.get(-1)
+        for cfg in self._built.values():
+            cfg.to_rest()
+
+    def __len__(self):
+        return len(self._built)
+
+    def values(self):
+        """The configurations built so far."""
+        return self._built.values()
