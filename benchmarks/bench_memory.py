@@ -33,8 +33,8 @@ def row(name):
     sim.precompute()
     total = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()
-    count = len(sim._cache)
-    cfg = sim._config(scene.contact_node)
+    count = len(sim.configs)
+    cfg = sim.configs.get(scene.contact_node)
     mesh = cfg.mesh
     arrays = {k: v.nbytes for k, v in vars(mesh).items() if isinstance(v, np.ndarray)}
     state = sum(arrays[k] for k in STATE)

@@ -105,9 +105,9 @@ def run(quick):
         scene = load_scene(name)
         tissue = load_tissue(scene.tissue)
         t0 = time.perf_counter()
-        sims = {'node': build_simulator(scene, tissue, contact_model='node')}
+        sims = {'node': build_simulator(scene, tissue, contact_kind='node')}
         t1 = time.perf_counter()
-        sims['point'] = build_simulator(scene, tissue, contact_model='point')
+        sims['point'] = build_simulator(scene, tissue, contact_kind='point')
         calibrate_s = time.perf_counter() - t1 - (t1 - t0)
         for sim in sims.values():
             sim.precompute()

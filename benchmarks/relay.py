@@ -77,7 +77,7 @@ class Relay:
         self.first_arrival = {}
         self.routes = [('stylus/pose', PoseStamped, a, b),
                        ('tissue/wrench', WrenchStamped, b, a),
-                       ('tissue/contact_model', Float64MultiArray, b, a)]
+                       ('tissue/force_model', Float64MultiArray, b, a)]
         for topic, kind, src, dst in self.routes:
             pub = dst.create_publisher(kind, topic, qos)
             queue = []
@@ -112,8 +112,8 @@ class Relay:
         # The first answer must follow the first pose within the round trip: a simulation
         # that was starved at the start leaves the first part of the press unanswered.
         first = self.first_arrival
-        if 'stylus/pose' in first and 'tissue/contact_model' in first:
-            worst = max(worst, first['tissue/contact_model'] - first['stylus/pose']
+        if 'stylus/pose' in first and 'tissue/force_model' in first:
+            worst = max(worst, first['tissue/force_model'] - first['stylus/pose']
                         - self.delay_ns)
         else:
             worst = max(worst, 10 ** 10)
@@ -128,7 +128,7 @@ class Relay:
         _, pose_pub = self.queues['stylus/pose']
         b = self.nodes[1]
         return pose_pub.get_subscription_count() > 0 and \
-            b.count_publishers('tissue/contact_model') > 0 and \
+            b.count_publishers('tissue/force_model') > 0 and \
             b.count_publishers('tissue/wrench') > 0
 
     def _spin(self, ex):

@@ -8,7 +8,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64MultiArray
 
-from hapticsub_ros.core.local_model import ContactModel
+from hapticsub_ros.core.local_model import LocalForceModel
 from hapticsub_ros.nodes import convert
 
 
@@ -17,7 +17,7 @@ def main():
     node = rclpy.create_node('model_peer')
     print('up', flush=True)
     sys.stdin.readline()
-    pub = node.create_publisher(Float64MultiArray, 'tissue/contact_model',
+    pub = node.create_publisher(Float64MultiArray, 'tissue/force_model',
                                 qos_profile_sensor_data)
     out = convert.ModelBytes()
 
@@ -31,7 +31,7 @@ def main():
             first[0] = False
             print('pose', flush=True)
         sec, nanosec, (x, y, z) = parsed
-        model = ContactModel(sec * 1_000_000_000 + nanosec, (x, y, z), (0.0, 0.0, 1.0),
+        model = LocalForceModel(sec * 1_000_000_000 + nanosec, (x, y, z), (0.0, 0.0, 1.0),
                              (x, y, z + 0.01), (0.0, 0.0, 1.0), 0.0)
         pub.publish(out.render(model.to_list()))
 

@@ -312,7 +312,7 @@ def test_a_session_recorded_with_overrides_replays_with_them(tmp_path):
     scene = load_scene('flat_patch')
     tissue = load_tissue(scene.tissue)
     assert scene.contact == 'point'
-    sim = build_simulator(scene, tissue, contact='node', rings=1, method='implicit')
+    sim = build_simulator(scene, tissue, contact_kind='node', rings=1, method='implicit')
     path = str(tmp_path / 'override')
     writer = SessionWriter(path, scene, tissue, settings=sim_settings(sim))
     tips = [(-0.02, 0.0, 1e-3 - 6e-3 * min(1.0, k / 200)) for k in range(300)]

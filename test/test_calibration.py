@@ -347,7 +347,7 @@ def test_malformed_node_corrections_name_file_and_key(tmp_path, case):
 
 
 def test_node_factor_applies_at_its_node_only_and_round_trips(tmp_path):
-    from hapticsub_ros.core.config import lut_to_document
+    from hapticsub_ros.core.tissue_files import lut_to_document
     path = tmp_path / 'nodes.yaml'
     path.write_text(yaml.safe_dump(_with_node_corrections(
         {'x_over_l': [0.1, 1.0], 'ring2': {'node_4': [1.1, 0.9]}})))

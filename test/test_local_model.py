@@ -8,7 +8,7 @@ import pytest
 
 from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.local_model import ContactModel, ForceCurve, LABEL, Passivity, SIZE
+from hapticsub_ros.core.local_model import LocalForceModel, ForceCurve, LABEL, Passivity, SIZE
 from hapticsub_ros.core.statics import press_force
 from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.devices.hand import HandForce
@@ -18,7 +18,7 @@ N = (0.0, 0.0, 1.0)
 
 
 def model(depth0=0.01, force=1.0, k=100.0, stamp=5_000_000_123):
-    return ContactModel(stamp, (0.0, 0.0, -depth0), (0.0, 0.0, force), (0.0, 0.0, 0.0), N, k)
+    return LocalForceModel(stamp, (0.0, 0.0, -depth0), (0.0, 0.0, force), (0.0, 0.0, 0.0), N, k)
 
 
 def test_the_model_is_linear_in_depth_zero_outside_and_never_pulls():
@@ -29,7 +29,7 @@ def test_the_model_is_linear_in_depth_zero_outside_and_never_pulls():
     # Far up towards the surface the linear part would go negative: clamped to zero.
     steep = model(force=0.1, k=1000.0)
     assert steep.force_at(0.0, 0.0, -0.001)[2] == 0.0
-    inactive = ContactModel(0, (0, 0, -0.01), (0, 0, 1.0), (0, 0, 0), N, 100.0, active=False)
+    inactive = LocalForceModel(0, (0, 0, -0.01), (0, 0, 1.0), (0, 0, 0), N, 100.0, active=False)
     assert inactive.force_at(0.0, 0.0, -0.01) == (0.0, 0.0, 0.0)
 
 
@@ -37,16 +37,16 @@ def test_the_model_survives_its_array_layout_and_refuses_bad_arrays():
     m = model()
     values = m.to_list()
     assert len(values) == SIZE
-    back = ContactModel.from_list(values)
+    back = LocalForceModel.from_list(values)
     assert back.stamp_ns == m.stamp_ns and back.force_at(0, 0, -0.011) == m.force_at(0, 0, -0.011)
     bad_cases = [(values[:-1], 'values'), (values[:5] + [math.nan] + values[6:], "'fx'"),
                  (values[:11] + [0.0, 0.0, 2.0] + values[14:], 'unit vector'),
                  (values[:14] + [-1.0] + values[15:], 'negative')]
     for bad, what in bad_cases:
         with pytest.raises(InputError, match=what):
-            ContactModel.from_list(bad)
+            LocalForceModel.from_list(bad)
     with pytest.raises(InputError, match='label'):
-        ContactModel.from_list(values, label='something_else')
+        LocalForceModel.from_list(values, label='something_else')
     assert LABEL in str(LABEL)
 
 
@@ -162,7 +162,7 @@ def test_the_force_loop_process_renders_models_and_ramps_out_when_fed_nothing(tm
         end = time.monotonic() + 0.3
         while time.monotonic() < end:
             now = time.time_ns()
-            loop.set_model(ContactModel(now, (0, 0, -0.01), (0, 0, 1.0), (0, 0, 0), N,
+            loop.set_model(LocalForceModel(now, (0, 0, -0.01), (0, 0, 1.0), (0, 0, 0), N,
                                         100.0).to_list(), now)
             time.sleep(0.002)
         assert loop.output[2] == pytest.approx(1.0, abs=0.02)

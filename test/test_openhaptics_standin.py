@@ -193,7 +193,7 @@ def test_a_device_that_needs_calibration_is_warned_about_and_offset_and_scale_ap
     code = ('import sys, time; from hapticsub_ros.devices.openhaptics import '
             'OpenHapticsStylus; s = OpenHapticsStylus(library=sys.argv[1], '
             'offset_m=(0.0, 0.0, 0.1), scale=2.0); time.sleep(0.05); '
-            'print(s.calibration); print(*s.read(0).position); s.close()')
+            'print(s.encoder_calibration); print(*s.read(0).position); s.close()')
     result = subprocess.run([sys.executable, '-c', code, str(libhd)], capture_output=True,
                             text=True, timeout=120,
                             env=dict(os.environ, HDSTANDIN_TIP='10 20 30',

@@ -85,13 +85,13 @@ def _bumps(forces):
 
 @pytest.fixture(scope='module')
 def point_sim(flat):
-    return build_simulator(*flat, contact='point')
+    return build_simulator(*flat, contact_kind='point')
 
 
 def test_the_nodal_contact_bumps_where_the_nearest_node_changes(flat):
     """The issue's sweep (5 mm deep, 20 mm/s, -60 to +60 mm, four node switches) on the
     paper's nodal contact: the measure below fails it."""
-    step, half_range = _bumps(_sweep(build_simulator(*flat, contact='node'), 0.005))
+    step, half_range = _bumps(_sweep(build_simulator(*flat, contact_kind='node'), 0.005))
     assert step > 0.05 and half_range > 0.05
 
 
@@ -109,7 +109,7 @@ def test_a_slide_across_the_flat_patch_has_no_bumps_with_the_point_contact(point
 def test_a_press_at_the_calibration_node_is_unchanged_by_the_point_contact(flat):
     forces = []
     for model in ('node', 'point'):
-        sim = build_simulator(*flat, contact=model)
+        sim = build_simulator(*flat, contact_kind=model)
         for k in range(600):
             f = sim.step(np.array([0.0, 0.0, -0.01 * min(1.0, (k + 1) / 300)]))
         forces.append(f)

@@ -10,8 +10,8 @@ from hapticsub_ros.calibration.tables import SHAPE_CANDIDATES, node_corrections_
     sampled_node_errors, valence_representatives
 from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, SolveError, \
     choose_ratio_for_shape, default_grid, lut_entry
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue, lut_to_document, \
-    write_tissue
+from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.statics import StaticsError
 

@@ -34,6 +34,7 @@ import os
 import numpy as np
 import yaml
 
+from hapticsub_ros.core.choices import CONTACTS, INTEGRATORS
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
 from hapticsub_ros.core.mesh_files import load_mesh
@@ -344,8 +345,6 @@ class Scene:
 GEOMETRIES = {'flat_patch': {'rings': int, 'element_size': float},
               'hemisphere': {'subdivisions': int, 'radius': float},
               'mesh_file': {'file': str, 'scale': float}}
-INTEGRATORS = ('auto', 'symplectic', 'implicit')
-CONTACTS = ('node', 'point')    # simulator.CONTACT_MODELS
 
 
 def _samples(path, s):
@@ -409,67 +408,3 @@ def load_scene(name_or_path):
                                            if k in OUTPUTS}},
                  device={k: v for k, v in device.items() if k not in LEGACY_DEVICE},
                  path=path)
-
-
-def tissue_document(tissue, luts):
-    """The parameter-file mapping of a tissue with its tables (`luts`: scene -> table)."""
-    t = {'name': tissue.name}
-    if tissue.description:
-        t['description'] = tissue.description
-    if tissue.source:
-        t['source'] = tissue.source
-    t.update(home_stiffness=tissue.home_stiffness, mesh_stiffness=tissue.mesh_stiffness,
-             node_mass=tissue.node_mass, damping=tissue.damping)
-    return {'/**': {'ros__parameters': {'tissue': t, 'lut': luts}}}
-
-
-HEADER = """# hapticsub_ros tissue parameter file (ROS 2 --params-file format), SI units:
-#   home_stiffness Kh [N/m], mesh_stiffness Km [N/m], node_mass m [kg], damping D [N s/m].
-# lut.<scene>: calibrated K'h/Kh and K'm/Km of the subdivided area against x/L
-# (x: contact depth [m], L: the scene's coarse element size [m]), written by
-# `hapticsub calibrate` / `ros2 run hapticsub_ros calibration`; see docs/calibration.md.
-"""
-
-
-class _Dumper(yaml.SafeDumper):
-    """Block-style mappings, flow-style lists: tables stay readable."""
-
-
-_Dumper.add_representer(list, lambda d, v: d.represent_sequence(
-    'tag:yaml.org,2002:seq', v, flow_style=True))
-_Dumper.add_representer(dict, lambda d, v: d.represent_mapping(
-    'tag:yaml.org,2002:map', v.items(), flow_style=False))
-
-
-def write_tissue(path, tissue, luts):
-    """Write a tissue parameter file atomically (a crash never leaves half a file)."""
-    text = HEADER + yaml.dump(tissue_document(tissue, luts), Dumper=_Dumper, sort_keys=False,
-                              width=96)
-    tmp = f'{path}.tmp'
-    with open(tmp, 'w', encoding='utf-8') as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-    load_tissue(path)  # what was written must read back
-    return path
-
-
-def lut_to_document(table):
-    """A LutTable back to its file mapping."""
-    doc = {'x_over_l': [float(x) for x in table.x_over_l]}
-    for k in sorted(table.kh_scale):
-        doc[f'ring{k}_kh_scale'] = [float(v) for v in table.kh_scale[k]]
-        doc[f'ring{k}_km_scale'] = [float(v) for v in table.km_scale[k]]
-    if table.by_valence:
-        doc['by_valence'] = {f'valence_{v}': {
-            **{f'ring{k}_kh_scale': [float(x) for x in kh[k]] for k in sorted(kh)},
-            **{f'ring{k}_km_scale': [float(x) for x in km[k]] for k in sorted(km)}}
-            for v, (kh, km) in sorted(table.by_valence.items())}
-    if table.by_node:
-        doc['node_corrections'] = {'mesh_fingerprint': table.node_mesh,
-                                   'x_over_l': [float(x) for x in table.node_x_over_l]}
-        for k, per in sorted(table.by_node.items()):
-            doc['node_corrections'][f'ring{k}'] = {
-                f'node_{n}': [round(float(x), 9) for x in per[n]] for n in sorted(per)}
-    if table.provenance:
-        doc['provenance'] = table.provenance
-    return doc

@@ -114,3 +114,26 @@ class ConfigurationCache:
     def values(self):
         """The configurations built so far."""
         return self._built.values()
+
+
+class TableScales:
+    """The calibrated table's K'h / Kh, K'm / Km for a contact (`contacts.Hold`), at its
+    depth, blended over the hold's coarse nodes (each node's valence table and factor): two
+    configurations that hand a point contact over then use the same constants."""
+
+    def __init__(self, scales, valence, rings, element_size):
+        self.scales, self.valence = scales, valence
+        self.rings, self.element_size = rings, element_size
+
+    def at(self, hold):
+        """(K'h / Kh, K'm / Km) for `hold`."""
+        x = hold.depth / self.element_size
+        (w, c), *rest = hold.scale_nodes
+        if not rest and w == 1.0:
+            return self.scales(self.rings, x, int(self.valence[c]), node=c)
+        kh = km = 0.0
+        for w, c in hold.scale_nodes:
+            a, b = self.scales(self.rings, x, int(self.valence[c]), node=c)
+            kh += w * a
+            km += w * b
+        return kh, km

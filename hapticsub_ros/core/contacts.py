@@ -149,6 +149,11 @@ class ContactTracker:
         self.kind = 0 if subdivides else 1      # which name of EVENTS
         self.node = -1
 
+    def nearest(self, tip):
+        """The coarse node whose rest position is nearest to `tip`, and its distance [m]."""
+        node, dist, _ = nearest_rest_node(self.rest, tip, -1)
+        return node, dist
+
     def depth(self, node, tip):
         """Penetration of `tip` below the coarse rest surface at `node` [m]."""
         r, n = self.rest[node], self.normals[node]

@@ -1,6 +1,6 @@
-"""The local force model of the hand's loop, and its passivity controller (issue 14).
+"""The local force model of the hand's loop, and its passivity controller.
 
-The simulation answers each pose with a contact model: the force it computed at that pose,
+The simulation answers each pose with a local force model: the force it computed at that pose,
 the pose it belongs to, the surface there and the tissue's normal stiffness at that depth.
 The device's loop evaluates the model at its own position every tick, so the hand feels
 the tissue where the hand is now, not where it was a round trip ago (Adachi et al. 1995,
@@ -20,7 +20,7 @@ at 20 ms one way, a linear model with the static tangent stiffness tracked the s
 4-10x better than a secant F0/d0 or a slope fitted to the simulation's recent answers (the
 final loop's figures: docs/benchmarks/latency.md).
 
-Nothing here imports ROS: the nodes carry `ContactModel.to_list()` in a
+Nothing here imports ROS: the nodes carry `LocalForceModel.to_list()` in a
 std_msgs/Float64MultiArray (layout in docs/nodes.md) and rebuild it with `from_list`.
 """
 import math
@@ -29,7 +29,9 @@ import numpy as np
 
 from hapticsub_ros.core.errors import InputError
 
-#: Float64MultiArray label of the layout below; a model with another label is refused.
+#: Float64MultiArray label of the layout below; a model with another label is refused. (The
+#: wire label keeps the name it was first published under, so that peers of the last
+#: release interoperate.)
 LABEL = 'hapticsub_contact_model_v1'
 
 #: The layout of the array, one float64 each (docs/nodes.md).
@@ -43,8 +45,8 @@ FIELDS = ('stamp_sec', 'stamp_nanosec',       # the pose this model answers
 SIZE = len(FIELDS)
 
 
-class ContactModel:
-    """One contact model (see the module text). All plain floats: evaluated at 1 kHz."""
+class LocalForceModel:
+    """One local force model (see the module text). All plain floats: evaluated at 1 kHz."""
 
     __slots__ = ('stamp_ns', 'p', 'force', 's', 'n', 'stiffness', 'active', 'depth0')
 
@@ -91,20 +93,20 @@ class ContactModel:
         label or length, a non-finite value, a normal that is not a unit vector, a
         negative stiffness): the caller drops it and counts it."""
         if label != LABEL:
-            raise InputError(f'contact model label {label!r}, expected {LABEL!r}')
+            raise InputError(f'force model label {label!r}, expected {LABEL!r}')
         if len(values) != SIZE:
-            raise InputError(f'contact model of {len(values)} values, expected {SIZE}')
+            raise InputError(f'force model of {len(values)} values, expected {SIZE}')
         v = [float(x) for x in values]
         for name, x in zip(FIELDS, v):
             if not math.isfinite(x):
-                raise InputError(f'contact model field {name!r} is {x}')
+                raise InputError(f'force model field {name!r} is {x}')
         n = v[11:14]
         if abs(math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) - 1.0) > 1e-6:
-            raise InputError(f'contact model normal {n} is not a unit vector')
+            raise InputError(f'force model normal {n} is not a unit vector')
         if v[14] < 0.0:
-            raise InputError(f'contact model stiffness {v[14]} is negative')
+            raise InputError(f'force model stiffness {v[14]} is negative')
         if v[0] < 0 or not 0 <= v[1] < 1e9:
-            raise InputError(f'contact model stamp {v[0]}, {v[1]} is not a time')
+            raise InputError(f'force model stamp {v[0]}, {v[1]} is not a time')
         return cls(int(v[0]) * 1_000_000_000 + int(v[1]), v[2:5], v[5:8], v[8:11], n, v[14],
                    v[15] != 0.0)
 
@@ -240,17 +242,27 @@ class Passivity:
 
 
 def model_of(sim, curve, tip, force, stamp_ns):
-    """The contact model of a simulator's answer `force` to the pose `tip` stamped
+    """The force model of a simulator's answer `force` to the pose `tip` stamped
     `stamp_ns`: at its contact node, or out of contact at the nearest node where a contact
     could start (within its contact range, armed); inactive elsewhere."""
     node = sim.contact
     if node < 0:
-        near, dist = sim.nearest_node(tip)
-        if not sim.armed or dist > sim.contact_range * sim.element_size:
-            return ContactModel(stamp_ns, tip, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+        near, dist = sim.tracker.nearest(tip)
+        if not sim.armed or dist > sim.tracker.reach:
+            return LocalForceModel(stamp_ns, tip, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                                 (0.0, 0.0, 1.0), 0.0, active=False)
         node, force = near, (0.0, 0.0, 0.0)
     s = sim.coarse.node_rest[node]
     n = sim.coarse_normals[node]
-    depth = sim.depth_at(node, tip, coarse=True)
-    return ContactModel(stamp_ns, tip, force, s, n, curve.slope(depth))
+    depth = sim.tracker.depth(node, tip)
+    return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(depth))
+
+
+def __getattr__(name):
+    """`ContactModel`, the old name of `LocalForceModel`: kept for one release."""
+    if name == 'ContactModel':
+        import warnings
+        warnings.warn('local_model.ContactModel is deprecated: use LocalForceModel',
+                      DeprecationWarning, stacklevel=2)
+        return LocalForceModel
+    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')

@@ -1,7 +1,7 @@
 """The spread of the point contact (issue 17), calibrated against the nodal contact.
 
 A point contact holds the surface point under the tip, shared by its triangle's nodes
-(`Simulator` with contact_model='point', `Stepper.step_point`). With the point's
+(`Simulator` with contact_kind='point', `Stepper.step_point`). With the point's
 barycentric coordinates b, the nodes get the weights w = b^2 / |b|^2: they sum to 1 and,
 unlike b, fall to zero with zero slope at the triangle's edges, so a node leaves or joins
 the held set without an impulse (with w = b a slide at 100 mm/s, 10 mm deep, over the
@@ -77,7 +77,7 @@ def settled_force(sim, origin, tip, steps):
 def _press_points(sim, node):
     """(point, unit normal) at `node`, at the midpoint of a fine edge from it and at the
     third of that edge (barycentric 2/3, 1/3), in the configuration of a contact there."""
-    cfg = sim._config(node)
+    cfg = sim.configs.get(node)
     mesh = cfg.mesh
     edges = mesh.edge_nodes
     e = edges[np.nonzero((edges[:, 0] == node) | (edges[:, 1] == node))[0][0]]
@@ -109,7 +109,7 @@ def _solve_spread(miss, guess, rtol, max_iter, what):
 def point_spreads(make_sim, node, *, grid=GRID, steps=600, rtol=2e-4, max_iter=8):
     """Calibrate the spread over `grid` (x/L) for contacts at coarse `node`.
 
-    make_sim(contact_model, point_spread) -> a Simulator. Returns a SpreadTable."""
+    make_sim(contact_kind, point_spread) -> a Simulator. Returns a SpreadTable."""
     nodal = make_sim('node', 0.0)
     point = make_sim('point', 0.0)
     (x_node, n_node), *shared = _press_points(point, node)

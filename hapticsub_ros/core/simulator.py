@@ -10,15 +10,14 @@ calibrated scales for the contact's depth, the stepper steps the held set
 while the tip is below the rest surface.
 """
 import hashlib
-import math
 import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from hapticsub_ros.core.configurations import ConfigurationCache
+from hapticsub_ros.core.configurations import ConfigurationCache, TableScales
+from hapticsub_ros.core.guard import DivergenceGuard
 from hapticsub_ros.core.contacts import ContactTracker, make_contact, push_only
-from hapticsub_ros.core.contact_geometry import nearest_rest_node
 from hapticsub_ros.core.input_filter import ACCEPTED, DROPPED, JUMPED, REANCHORED, \
     InputFilter
 from hapticsub_ros.core.point_spread import power_spread
@@ -84,7 +83,7 @@ class Simulator:
         (below, its bookkeeping costs more than it saves). None steps every node.
     max_jump, max_speed, reanchor_after
         The input filter's (`input_filter.InputFilter`): [m], [m/s], poses.
-    contact : str
+    contact_kind : str
         What the tip holds (`choices.CONTACTS`): 'node' (the paper's) or 'point'.
     point_spread : float or callable
         The point contact's spread s(|w|^2, x / L) (`point_spread.point_spreads`), or a
@@ -97,12 +96,12 @@ class Simulator:
     def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
                  scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
                  sleep_min_nodes=1000, max_jump=0.05, max_speed=5.0, reanchor_after=3,
-                 energy_limit=None, contact_range=1.0, contact='node', point_spread=0.0):
+                 energy_limit=None, contact_range=1.0, contact_kind='node',
+                 point_spread=0.0):
         self.coarse = coarse
         self.h = float(h)
         self.rings = int(rings)
         self.method = method
-        self.scales = scales
         self.scale_bound = scale_bound
         self.element_size = coarse.element_size()
         self.base_kh = float(coarse.node_kh[0])         # Kh [N/m] the area scales are of
@@ -113,17 +112,16 @@ class Simulator:
         self.topology = Topology(coarse.node_rest, coarse.tri_nodes) if self.rings else None
         self.coarse_normals = coarse.vertex_normals()
         self.valence = np.diff(coarse.neighbours()[0])
-        self.contact_range = float(contact_range)
-        self.energy_limit = energy_limit
+        self.guard = DivergenceGuard(coarse, self.element_size, energy_limit)
+        self.table = TableScales(scales, self.valence, self.rings, self.element_size)
         self.filter = InputFilter(max_jump=max_jump, max_speed=max_speed,
                                   reanchor_after=reanchor_after)
         spread = point_spread if callable(point_spread) else power_spread(float(point_spread))
-        self.holder = make_contact(contact, coarse, self.coarse_normals, spread,
+        self.holder = make_contact(contact_kind, coarse, self.coarse_normals, spread,
                                    self.element_size)
         self.tracker = ContactTracker(coarse, self.coarse_normals, self.element_size,
                                       switch_margin=switch_margin,
                                       contact_range=contact_range, subdivides=self.rings > 0)
-        self._check_every = 16
         self.configs = ConfigurationCache(coarse, self.topology, self.rings, h=self.h,
                                           method=method, scale_bound=scale_bound,
                                           active_tol=self.active_tol)
@@ -137,7 +135,7 @@ class Simulator:
         return self.tracker.node
 
     @property
-    def contact_model(self):
+    def contact_kind(self):
         """What the tip holds: 'node' or 'point' (`choices.CONTACTS`)."""
         return self.holder.name
 
@@ -163,13 +161,13 @@ class Simulator:
         return self.filter.armed
 
     @property
-    def max_jump(self):
-        """The input filter's jump threshold [m]."""
-        return self.filter.max_jump
+    def scales(self):
+        """The calibrated table (rings, x / L, valence, node=) -> (K'h / Kh, K'm / Km)."""
+        return self.table.scales
 
-    @max_jump.setter
-    def max_jump(self, value):
-        self.filter.max_jump = float(value)
+    @scales.setter
+    def scales(self, table):
+        self.table.scales = table
 
     @property
     def point_spread(self):
@@ -180,10 +178,6 @@ class Simulator:
     def point_spread(self, spread):
         self.holder.spread = spread
 
-    def _config(self, node):
-        """The configuration of a contact at coarse `node` (-1: coarse)."""
-        return self.configs.get(node)
-
     def precompute(self, nodes=None):
         """Build the configurations (and contact surfaces) of `nodes` (default all)."""
         for node in range(self.coarse.n_nodes) if nodes is None else nodes:
@@ -191,18 +185,6 @@ class Simulator:
             if node >= 0:
                 self.holder.prepare(cfg if self.rings else None, self.configs.get(-1),
                                     int(node))
-
-    def nearest_node(self, tip):
-        """Coarse node whose rest position is nearest to `tip`, and its distance [m]."""
-        node, dist, _ = nearest_rest_node(self.coarse.node_rest, tip, -1)
-        return node, dist
-
-    def depth_at(self, node, tip, *, coarse=False):
-        """Penetration of `tip` below the rest surface at `node` (inward normal) [m], from
-        the current configuration's rest position, or with `coarse` the coarse one."""
-        rest = (self.coarse if coarse else self.config.mesh).node_rest[node]
-        n = self.coarse_normals[node]
-        return (rest[0] - tip[0]) * n[0] + (rest[1] - tip[1]) * n[1] + (rest[2] - tip[2]) * n[2]
 
     # -- the step -----------------------------------------------------------------------
     def step(self, tip, t=None, *, reanchor=False):
@@ -237,7 +219,11 @@ class Simulator:
         self.counters.steps += 1
         if info.event:
             self.counters.events.append((self.counters.steps, info.event, self.contact))
-        force = self._guard(force, info)
+        if self.guard.check(force, self.counters.steps, self.config):
+            self.reset()
+            self.counters.resets += 1
+            info.event = 'reset'
+            force = np.zeros(3)
         self.info = info
         return force
 
@@ -268,36 +254,9 @@ class Simulator:
         hold = self.holder.hold(cfg, self.contact, tip)
         info.depth = hold.depth
         if self.rings:
-            info.kh_scale, info.km_scale = scales = self._area_scales(hold)
+            info.kh_scale, info.km_scale = scales = self.table.at(hold)
             cfg.apply_scales(scales)
         return push_only(cfg.stepper.hold(hold.held), hold.normal)
-
-    def _area_scales(self, hold):
-        """The table's K'h / Kh, K'm / Km at the contact's depth, blended over the coarse
-        nodes of the hold (each node's valence table and factor): two configurations that
-        hand the contact over then use the same constants."""
-        x = hold.depth / self.element_size
-        (w, c), *rest = hold.scale_nodes
-        if not rest and w == 1.0:
-            return self.scales(self.rings, x, int(self.valence[c]), node=c)
-        kh = km = 0.0
-        for w, c in hold.scale_nodes:
-            a, b = self.scales(self.rings, x, int(self.valence[c]), node=c)
-            kh += w * a
-            km += w * b
-        return kh, km
-
-    def _guard(self, force, info):
-        """The divergence guard: a non-finite force, or (every few steps) a diverged state,
-        resets the simulator to rest and answers zero."""
-        if not (math.isfinite(force[0]) and math.isfinite(force[1])
-                and math.isfinite(force[2])) or (
-                self.counters.steps % self._check_every == 0 and self.diverged()):
-            self.reset()
-            self.counters.resets += 1
-            info.event = 'reset'
-            return np.zeros(3)
-        return force
 
     def reanchor(self):
         """Take the next tip as where the stylus is: release the contact (state kept, no
@@ -308,14 +267,8 @@ class Simulator:
 
     def diverged(self):
         """True when the state is non-finite or its energy passed the limit."""
-        state = self.config.state
-        if not np.isfinite(state.node_pos).all() or not np.isfinite(state.node_vel).all():
-            return True
-        limit = self.energy_limit
-        if limit is None:
-            limit = 0.5 * float(self.coarse.node_kh.sum()) * (10 * self.element_size) ** 2
-        u, t = self.energy()
-        return not u + t <= limit
+        cfg = self.config
+        return self.guard.diverged(cfg.model, cfg.state)
 
     def reset(self, *, from_outside=False):
         """Back to the coarse mesh at rest, no contact. With `from_outside` a new contact
@@ -358,9 +311,9 @@ class Simulator:
 def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
     """A Simulator for a loaded Scene and Tissue, with the tissue's table for the scene.
 
-    `contact` ('node' or 'point', default the scene's) says what the tip holds; the point
-    contact's spread is calibrated against the nodal press once a process, unless
-    `point_spread` is given. `contact_model` is the old name of `contact` (deprecated).
+    `contact_kind` ('node' or 'point', default the scene's `contact`) says what the tip
+    holds; the point contact's spread is calibrated against the nodal press once a process,
+    unless `point_spread` is given. `contact_model` is its old name (deprecated).
     Other keywords go to `Simulator`. Raises config.ConfigError (naming the tissue file and
     key) when subdivision is on and the tissue has no table for this scene or ring count.
     """
@@ -380,16 +333,16 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
     options = dict(kwargs)
     if 'contact_model' in options:
         import warnings
-        warnings.warn("build_simulator(contact_model=...) is deprecated: use contact=...",
+        warnings.warn('build_simulator(contact_model=...) is deprecated: use contact_kind=...',
                       DeprecationWarning, stacklevel=2)
-        options.setdefault('contact', options.pop('contact_model'))
-    contact = options.pop('contact', None) or scene.contact
+        options.setdefault('contact_kind', options.pop('contact_model'))
+    contact = options.pop('contact_kind', None) or scene.contact
     spread = options.pop('point_spread', None)
     method = scene.integrator if method is None else method
 
     def make(kind, point_spread):
         return Simulator(coarse, h=scene.time_step, rings=rings, method=method, scales=scales,
-                         scale_bound=bound, contact=kind, point_spread=point_spread,
+                         scale_bound=bound, contact_kind=kind, point_spread=point_spread,
                          **options)
     if contact == 'point' and spread is None:
         from hapticsub_ros.core.point_spread import point_spreads

@@ -6,7 +6,7 @@ there would hold the force on the hand. So the device driver starts this process
 the device backend and runs `HandForce` (local model or echo, passivity, clamp, rate limit,
 stale ramp) at the device's rate. The ROS process only feeds it, through shared memory:
 
-- ROS -> loop: the last contact model and wrench (with the time they arrived), the safety
+- ROS -> loop: the last force model and wrench (with the time they arrived), the safety
   settings (max_force, timeout, ramp, enable_force), go (a finite script starts), stop.
 - loop -> ROS: every stylus sample (a ring), the commanded force, counters.
 
@@ -252,7 +252,7 @@ class _Loop:
     def take_inputs(self, now_ns):
         """What the ROS side wrote since the last tick."""
         from hapticsub_ros.core.errors import InputError
-        from hapticsub_ros.core.local_model import ContactModel
+        from hapticsub_ros.core.local_model import LocalForceModel
         f, ints = self.floats, self.ints
         got = {}
         if self._read(CONFIG_SEQ, lambda: got.update(
@@ -265,7 +265,7 @@ class _Loop:
                 model=(f[F_MODEL:F_MODEL + 16].tolist(), int(ints[MODEL_NS])))):
             values, at_ns = got['model']
             try:
-                self.hand.set_model(ContactModel.from_list(values), at_ns)
+                self.hand.set_model(LocalForceModel.from_list(values), at_ns)
             except InputError:
                 self.hand.bad_models += 1
                 self.command.dropped += 1
@@ -394,7 +394,7 @@ def _child_main(shm_name, spec, settings, pipe, parent_pid):
         return
     backend = loop.backend
     info = {k: getattr(backend, k) for k in ('peak_force_n', 'continuous_force_n',
-                                             'calibration') if hasattr(backend, k)}
+                                             'encoder_calibration') if hasattr(backend, k)}
     pipe.send(('ok', info))
     pipe.close()
     loop.run()

@@ -6,7 +6,7 @@ wrench) the node handed over, evaluates it, and passes the result through the pa
 controller and the safety chain of `ForceCommand` (clamp, rate limit, stale ramp,
 enable_force).
 
-- `local` (default): the force of the last contact model at the device's position now
+- `local` (default): the force of the last force model at the device's position now
   (core/local_model.py). The model's age is what counts as stale: a model older than the
   timeout ramps out like a stale wrench. Until the first model arrives, wrenches are
   rendered as in `echo` (a simulation that sends no models still works).
@@ -15,9 +15,10 @@ enable_force).
 import math
 import threading
 
+from hapticsub_ros.core.choices import FORCE_MODES
 from hapticsub_ros.core.local_model import Passivity, lowered
 
-MODES = ('local', 'echo')
+MODES = FORCE_MODES
 
 
 class HandForce:
@@ -28,7 +29,7 @@ class HandForce:
     command : ForceCommand
         The safety chain (clamp, rate limit, stale ramp, enable_force).
     mode : str
-        'local' or 'echo'.
+        What each tick renders (`choices.FORCE_MODES`): 'local' or 'echo'.
     passivity : bool
         Run the passivity observer and controller (core/local_model.Passivity).
     max_damping : float
@@ -51,7 +52,7 @@ class HandForce:
         self._x = None
 
     def set_model(self, model, now_ns):
-        """A contact model arrived at `now_ns` (used in `local` mode)."""
+        """A force model arrived at `now_ns` (used in `local` mode)."""
         self.models += 1
         if self.mode != 'local':
             return
@@ -61,7 +62,7 @@ class HandForce:
 
     def set_wrench(self, force, now_ns):
         """A wrench arrived at `now_ns`: rendered in `echo` mode, and in `local` mode as long
-        as no contact model has come (a simulation that sends none: the wrench as it
+        as no force model has come (a simulation that sends none: the wrench as it
         came, rather than nothing)."""
         fx, fy, fz = (float(v) for v in force)
         if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):

@@ -148,7 +148,7 @@ class OpenHapticsStylus:
                  hd=None, device_factory=None, library='libHD.so'):
         self.offset_m = np.asarray(offset_m, dtype=np.float64)
         self.scale = float(scale)
-        self.calibration = 'ok'
+        self.encoder_calibration = 'ok'
         self._lock = threading.Lock()
         self._sample = None
         self._force = np.zeros(3)
@@ -170,7 +170,8 @@ class OpenHapticsStylus:
             raise OpenHapticsMissing(f'OpenHaptics device {device_name!r} did not initialise: '
                                      f'{hd_error_text(code or 0x0104)}')
         status = int(hd.lib.hdCheckCalibration())
-        self.calibration = HD_CALIBRATION.get(status, f'unknown calibration status 0x{status:x}')
+        self.encoder_calibration = HD_CALIBRATION.get(
+            status, f'unknown calibration status 0x{status:x}')
         self.peak_force_n = hd.doubles(HD_NOMINAL_MAX_FORCE, 1)[0]
         self.continuous_force_n = hd.doubles(HD_NOMINAL_MAX_CONTINUOUS_FORCE, 1)[0]
         hd.lib.hdEnable(HD_FORCE_OUTPUT)

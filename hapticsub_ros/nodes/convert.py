@@ -170,7 +170,7 @@ def status(name, hardware_id, values, *, level=0, message='ok'):
 
 
 class ModelBytes:
-    """A tissue/contact_model message (std_msgs/Float64MultiArray, one dimension labelled
+    """A tissue/force_model message (std_msgs/Float64MultiArray, one dimension labelled
     core/local_model.LABEL, FIELDS in order) kept serialised: a render packs the values in
     place of the data."""
 
@@ -208,7 +208,7 @@ class ModelBytes:
 
 
 def model_message(values):
-    """A std_msgs/Float64MultiArray contact model (docs/nodes.md, tissue/contact_model)."""
+    """A std_msgs/Float64MultiArray local force model (docs/nodes.md, tissue/force_model)."""
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
     from hapticsub_ros.core.local_model import LABEL
     msg = Float64MultiArray()
@@ -218,6 +218,6 @@ def model_message(values):
 
 
 def read_model(msg):
-    """(label, values) of a received contact model message."""
+    """(label, values) of a received local force model message."""
     label = msg.layout.dim[0].label if len(msg.layout.dim) == 1 else ''
     return label, list(msg.data)

@@ -1,4 +1,4 @@
-"""The device driver node class: stylus/pose out; tissue/wrench and tissue/contact_model in.
+"""The device driver node class: stylus/pose out; tissue/wrench and tissue/force_model in.
 
 Imported by `nodes/device_driver.py`'s main() only after `--help` (this module imports
 rclpy). The hand's force loop runs in a process of its own (devices/force_process.py),
@@ -22,6 +22,7 @@ from hapticsub_ros.core.local_model import FIELDS, LABEL
 from hapticsub_ros.devices import force_process as fp
 from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface
+from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelSubscription
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common
 from hapticsub_ros.nodes.stats import RateMeter, RoundTrips, health
 
@@ -32,7 +33,7 @@ SAFETY = {'max_force_n': 'max_force', 'wrench_timeout_s': 'timeout_s',
 
 
 class DeviceDriver(Node):
-    """Stylus poses out, wrenches and contact models in; the force loop in its process."""
+    """Stylus poses out, wrenches and force models in; the force loop in its process."""
 
     def __init__(self):
         super().__init__('device_driver')
@@ -51,9 +52,9 @@ class DeviceDriver(Node):
         # The device's nominal peak force wins over a larger max_force_n.
         self.device_peak = self.loop.info.get('peak_force_n', math.inf)
         self.loop.configure(max_force=min(self.max_force, self.device_peak))
-        calibration = self.loop.info.get('calibration', 'ok')
-        if calibration != 'ok':
-            self.get_logger().warning(f'OpenHaptics calibration: {calibration}')
+        encoders = self.loop.info.get('encoder_calibration', 'ok')
+        if encoders != 'ok':
+            self.get_logger().warning(f'OpenHaptics calibration: {encoders}')
         self.stats_file = declare(self, 'stats_file')
         self.wait_subscribers = declare(self, 'wait_subscribers')
         self.wait_timeout_s = declare(self, 'wait_timeout_s')
@@ -91,8 +92,9 @@ class DeviceDriver(Node):
         self.wrench_sub = self.create_subscription(WrenchStamped, 'tissue/wrench',
                                                    self.on_wrench, best_effort, raw=True)
         self.model_in = convert.ModelBytes()
-        self.model_sub = self.create_subscription(Float64MultiArray, 'tissue/contact_model',
+        self.model_sub = self.create_subscription(Float64MultiArray, FORCE_MODEL_TOPIC,
                                                   self.on_model, best_effort, raw=True)
+        self.old_model_sub = OldModelSubscription(self, best_effort, self.on_model, self.model_sub)
         self.frame = convert.frame_id(self.get_namespace(), declare(self, 'base_frame'))
         self.pose_out = convert.pose_bytes(self.frame)
         self.force_out = convert.wrench_bytes(self.frame)
@@ -131,7 +133,8 @@ class DeviceDriver(Node):
             # match can come seconds after discovery, and a press run meanwhile gets no
             # answer at all.
             answers = self.wrench_sub.get_publisher_count() > 0 and (
-                self.force_model == 'echo' or self.model_sub.get_publisher_count() > 0)
+                self.force_model == 'echo' or self.model_sub.get_publisher_count() > 0 or
+                self.old_model_sub.matched())
             matched = self.wait_subscribers == 0 or (
                 self.pose_pub.get_subscription_count() >= self.wait_subscribers and answers)
             late = time.monotonic_ns() - self.started_ns > self.wait_timeout_s * 1e9
@@ -248,6 +251,7 @@ class DeviceDriver(Node):
         return values
 
     def publish_diagnostics(self):
+        self.old_model_sub.poll()
         now_ns = self.get_clock().now().nanoseconds
         values = self.diagnostic_values(now_ns)
         last = self.loop.counter(fp.WRENCH_NS) if self.force_model == 'echo' or \

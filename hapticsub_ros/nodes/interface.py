@@ -8,6 +8,7 @@ docs/nodes.md` rewrites them; test_interface.py fails when the page and the code
 from dataclasses import dataclass
 import sys
 
+from hapticsub_ros.core.choices import CONTACTS, FORCE_MODES, INTEGRATORS
 from hapticsub_ros.devices.scripted import SCENE_DEFAULTS
 
 
@@ -92,9 +93,9 @@ DEVICE_DRIVER = (
           runtime='the next staleness test uses it'),
     Param('ramp_down_s', 0.1, 'ramp of a stale (or disabled) force to zero', 's', 1e-3, 10.0,
           runtime='the next ramp uses it'),
-    Param('force_model', 'local', 'local: each tick renders the last contact model at the '
+    Param('force_model', 'local', 'local: each tick renders the last local force model at the '
           "device's position now (no round trip in the loop); echo: the last wrench as it "
-          'came', choices=('local', 'echo')),
+          'came', choices=FORCE_MODES),
     Param('passivity', True, 'passivity observer and controller on the hand (the energy given '
           'to the hand never exceeds what it put in)'),
     Param('passivity_max_damping', 5.0, "the passivity controller's damping bound", 'N s/m',
@@ -103,7 +104,7 @@ DEVICE_DRIVER = (
           "[N] there, 7 little-endian values (int64, 6 float64) ('' = no)"),
     Param('wait_subscribers', 1, 'hold a finite script until this many stylus/pose '
           'subscribers and a tissue/wrench publisher (with force_model local: and a '
-          'tissue/contact_model one) are matched; 0: no hold', '', 0, 100),
+          'tissue/force_model one) are matched; 0: no hold', '', 0, 100),
     Param('wait_timeout_s', 20.0, 'start the script anyway after this long', 's', 0.0, 3600.0),
     Param('base_frame', 'stylus_base', 'frame of poses, buttons and force commands, under the '
           "node's namespace (left/stylus_base)"),
@@ -116,7 +117,7 @@ DEVICE_DRIVER_TOPICS = (
     Topic('stylus/force_command', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           '100 Hz echo of the commanded force'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'in', SENSOR, 'one per pose'),
-    Topic('tissue/contact_model', 'std_msgs/msg/Float64MultiArray', 'in', SENSOR,
+    Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'in', SENSOR,
           'one per pose'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',
           '1 Hz'),
@@ -127,11 +128,10 @@ SIMULATION = (
     Param('tissue', '', "tissue name or file ('' = the scene's, or the tissue file given "
           'with --params-file)'),
     Param('rings', -1, "rings subdivided around the contact (-1 = the scene's)", '', -1, 6),
-    Param('integrator', '', "'' = the scene's", choices=('', 'auto', 'symplectic',
-                                                          'implicit')),
+    Param('integrator', '', "'' = the scene's", choices=('',) + INTEGRATORS),
     Param('contact', '', "'' = the scene's; point: the surface point under the tip is held "
           '(a slide has no bumps); node: the nearest node (the paper)',
-          choices=('', 'point', 'node')),
+          choices=('',) + CONTACTS),
     Param('mesh_rate_hz', 30.0, 'tissue/mesh rate while subscribed', 'Hz', 0.1, 240.0),
     Param('record_bag', '', "record every haptic step, pose and wrench into this new bag "
           "folder ('' = no)"),
@@ -153,7 +153,7 @@ SIMULATION_TOPICS = (
           '1 kHz'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           'one per pose, stamped with it'),
-    Topic('tissue/contact_model', 'std_msgs/msg/Float64MultiArray', 'out', SENSOR,
+    Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'out', SENSOR,
           'one per pose, with its wrench (layout: below)'),
     Topic('tissue/mesh', 'visualization_msgs/msg/Marker', 'out',
           'reliable, transient local, depth 1', 'mesh_rate_hz, only while subscribed'),

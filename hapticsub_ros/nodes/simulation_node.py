@@ -1,4 +1,4 @@
-"""The simulation node class: stylus/pose in, tissue/wrench and tissue/contact_model out.
+"""The simulation node class: stylus/pose in, tissue/wrench and tissue/force_model out.
 
 Imported by `nodes/simulation.py`'s main() only after `--help` (this module imports rclpy).
 The physics is `core.simulator.Simulator`; this class converts messages and keeps counts.
@@ -20,11 +20,12 @@ from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
 from hapticsub_ros.core.mesh import MeshError
 from hapticsub_ros.core.simulator import build_simulator
-from hapticsub_ros.nodes.stamp_gate import StampGate
 from hapticsub_ros.nodes import convert, interface
+from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelPublisher
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common, \
     declare_tissue, resolve_tissue
 from hapticsub_ros.nodes.stats import RateMeter, Window, health
+from hapticsub_ros.nodes.stamp_gate import StampGate
 
 
 def load_simulator(node):
@@ -39,7 +40,7 @@ def load_simulator(node):
         scene = load_scene(scene_name)
         tissue = load_tissue(tissue_name or scene.tissue)
         sim = build_simulator(scene, tissue, rings=None if rings < 0 else rings,
-                              method=integrator or None, contact=contact or None)
+                              method=integrator or None, contact_kind=contact or None)
     except (ConfigError, MeshError, ValueError) as exc:
         raise SystemExit(str(exc)) from None
     declare_tissue(node, tissue)
@@ -77,7 +78,7 @@ class Simulation(Node):
         # Out-of-order and repeated stamps are always dropped; an absolute age only with
         # stale_s > 0 (it needs the hosts' clocks in sync).
         self.gate = StampGate(int(declare(self, 'stale_s') * 1e9))
-        self.sim.max_jump = declare(self, 'max_jump_m')
+        self.sim.filter.max_jump = declare(self, 'max_jump_m')
         self.add_on_set_parameters_callback(self.on_parameters)
         self.step_us = Window(size=1000)
         self.all_steps = [] if self.stats_file else None
@@ -88,7 +89,7 @@ class Simulation(Node):
             f'ready: scene {self.scene.name}, tissue {self.tissue.name}, '
             f'{self.sim.coarse.n_nodes} nodes, rings {self.sim.rings}, '
             f'integrator {self.sim.config.stepper.method}, contact '
-            f'{self.sim.contact_model}; force curve for the local '
+            f'{self.sim.contact_kind}; force curve for the local '
             f'model in {curve_s:.2f} s')
 
     def _recorder(self, bag, storage):
@@ -113,8 +114,9 @@ class Simulation(Node):
         """Publishers, subscriptions, timers and services."""
         best_effort = qos_profile_sensor_data
         self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench', best_effort)
-        self.model_pub = self.create_publisher(Float64MultiArray, 'tissue/contact_model',
+        self.model_pub = self.create_publisher(Float64MultiArray, FORCE_MODEL_TOPIC,
                                                best_effort)
+        self.old_model_pub = OldModelPublisher(self, best_effort)
         self.model_out = convert.ModelBytes()
         pose_qos = QoSProfile(depth=declare(self, 'pose_queue_depth'),
                               reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -154,7 +156,7 @@ class Simulation(Node):
             return  # dropped and counted by the simulator; the device ramps down
         if self.sim.info.event == 'reanchor':
             self.get_logger().warning(
-                f'the stylus jumped and {self.sim.reanchor_after} poses confirmed it: '
+                f'the stylus jumped and {self.sim.filter.reanchor_after} poses confirmed it: '
                 f're-anchored at ({tip[0]:.4f}, {tip[1]:.4f}, {tip[2]:.4f}) m, contact '
                 f'released (re-anchor {self.sim.counters.reanchors})')
         wrench = self.wrench_out.render(sec, nanosec, force[0], force[1], force[2])
@@ -162,6 +164,7 @@ class Simulation(Node):
         model = self.model_out.render(
             model_of(self.sim, self.curve, tip, force, stamp).to_list())
         self.model_pub.publish(model)
+        self.old_model_pub.publish(model)
         dt_us = (time.perf_counter_ns() - t0) * 1e-3
         if self.recorder is not None:
             self.record(data, stamp, tip, wrench, force, dt_us, model)
@@ -179,7 +182,7 @@ class Simulation(Node):
             if p.name == 'stale_s':
                 self.gate.max_age_ns = int(p.value * 1e9)
             elif p.name == 'max_jump_m':
-                self.sim.max_jump = float(p.value)
+                self.sim.filter.max_jump = float(p.value)
         return SetParametersResult(successful=True)
 
     def on_reset(self, _request, response):
@@ -197,7 +200,7 @@ class Simulation(Node):
         self.record_step(self.recorder, self.sim, now, stamp, tip, force, dt_us, live=False)
         self.recorder.bag.write('stylus/pose', now, pose)
         self.recorder.bag.write('tissue/wrench', now, wrench)
-        self.recorder.bag.write('tissue/contact_model', now, model)
+        self.recorder.bag.write(FORCE_MODEL_TOPIC, now, model)
 
     def publish_mesh(self):
         if self.mesh_pub.get_subscription_count() == 0:
@@ -223,6 +226,7 @@ class Simulation(Node):
                 'resets': c.resets, 'steps': c.steps, 'meshes_sent': self.meshes_sent}
 
     def publish_diagnostics(self):
+        self.old_model_pub.poll()
         values = self.stats()
         steps = values['steps'] - self.reported[0]
         missed = values['missed_deadlines'] - self.reported[1]

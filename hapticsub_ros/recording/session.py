@@ -21,7 +21,9 @@ TOPICS = {'haptic/frame': 'hapticsub_ros/msg/HapticFrame',
           'haptic/event': 'hapticsub_ros/msg/SubdivisionEvent',
           'stylus/pose': 'geometry_msgs/msg/PoseStamped',
           'tissue/wrench': 'geometry_msgs/msg/WrenchStamped',
-          'tissue/contact_model': 'std_msgs/msg/Float64MultiArray'}
+          'tissue/force_model': 'std_msgs/msg/Float64MultiArray'}
+# Bags recorded before the force model's topic was renamed carry it under this name.
+OLD_MODEL_TOPIC = 'tissue/contact_model'
 
 
 def _read(path):
@@ -33,7 +35,7 @@ def sim_settings(sim):
     """What a simulator was built with beyond its scene file (the simulation node's `rings`,
     `integrator` and `contact` parameters override the scene's): recorded in a session bag
     so that its replay builds the same simulator."""
-    return {'rings': sim.rings, 'integrator': sim.method, 'contact': sim.contact_model}
+    return {'rings': sim.rings, 'integrator': sim.method, 'contact': sim.contact_kind}
 
 
 class SessionWriter:
@@ -74,7 +76,7 @@ class SessionWriter:
                                TOPICS['haptic/event'])
         self._ts.serialize_cdr(self._pose_msg(0, np.zeros(3)), TOPICS['stylus/pose'])
         self._ts.serialize_cdr(self._wrench_msg(0, np.zeros(3)), TOPICS['tissue/wrench'])
-        self._ts.serialize_cdr(self._model_msg([0.0] * 16), TOPICS['tissue/contact_model'])
+        self._ts.serialize_cdr(self._model_msg([0.0] * 16), TOPICS['tissue/force_model'])
 
     def _model_msg(self, values):
         from hapticsub_ros.core.local_model import LABEL
@@ -86,8 +88,8 @@ class SessionWriter:
             data=np.asarray(values, dtype=np.float64))
 
     def model(self, log_ns, values):
-        """Record the contact model sent with a step's wrench."""
-        self.bag.write_message('tissue/contact_model', log_ns, self._model_msg(values))
+        """Record the local force model sent with a step's wrench."""
+        self.bag.write_message('tissue/force_model', log_ns, self._model_msg(values))
 
     def _header(self, stamp_ns):
         Time = self._types['builtin_interfaces/msg/Time']
@@ -224,7 +226,7 @@ def replay(path, *, tolerance=None, sim_override=None):
         settings = json.loads(custom.get('hapticsub.settings', '{}'))
         sim = build_simulator(scene, tissue, rings=settings.get('rings'),
                               method=settings.get('integrator'),
-                              contact=settings.get('contact'))
+                              contact_kind=settings.get('contact'))
     recorded = frames['force']
     peak = float(np.linalg.norm(recorded, axis=1).max())
     tol = tolerance if tolerance is not None else 1e-6 * peak + 1e-12
@@ -235,12 +237,14 @@ def replay(path, *, tolerance=None, sim_override=None):
     reanchored = {int(m.stamp.sec) * 1_000_000_000 + int(m.stamp.nanosec)
                   for _, m in (read_topic(path, 'haptic/event') if 'haptic/event' in topics
                                else []) if m.event == 'reanchor'}
-    # The contact models, where recorded: each recomputed from the replayed step.
+    # The local force models, where recorded: each recomputed from the replayed step.
     models = {}
-    if 'tissue/contact_model' in topics:
+    model_topic = next((t for t in ('tissue/force_model', OLD_MODEL_TOPIC) if t in topics),
+                       None)
+    if model_topic is not None:
         from hapticsub_ros.core.local_model import ForceCurve, model_of
         curve = ForceCurve.of_node(sim.coarse, scene.contact_node)
-        for _, m in read_topic(path, 'tissue/contact_model'):
+        for _, m in read_topic(path, model_topic):
             values = np.asarray(m.data, dtype=np.float64)
             models[int(values[0]) * 1_000_000_000 + int(values[1])] = values
     model_errors = []

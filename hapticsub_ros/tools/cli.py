@@ -156,16 +156,16 @@ def _replay(args):
     print(f"{args.bag}: {r['steps']} steps, max force error {r['max_error']:.3e} N at step "
           f"{r['max_at']} (tolerance {r['tolerance']:.3e} N, peak {r['peak_force']:.4f} N)")
     if r['models']:
-        print(f"contact models: {r['models']} recorded, max relative difference "
+        print(f"force models: {r['models']} recorded, max relative difference "
               f"{r['model_max_error']:.3e} (tolerance {r['model_tolerance']:.0e})")
     else:
-        print('contact models: none recorded (a bag from before the local force model)')
+        print('force models: none recorded (a bag from before the local force model)')
     if r['first_bad'] is not None:
         rec, got = r['first_bad_values']
         print(f"first difference at step {r['first_bad']}: recorded {rec}, replayed {got}")
         return 1 if args.check else 0
     if not r['models_ok']:
-        print('the replayed contact models differ from the recorded ones')
+        print('the replayed force models differ from the recorded ones')
         return 1 if args.check else 0
     print('replay matches')
     return 0

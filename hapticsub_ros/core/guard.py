@@ -1,0 +1,33 @@
+"""The divergence guard: a state gone bad is reset, never stepped on or sent to the hand."""
+import math
+
+import numpy as np
+
+from hapticsub_ros.core.springs import state_energy
+
+
+class DivergenceGuard:
+    """Says when the simulator must reset: a non-finite force, or (every `every` steps) a
+    non-finite state or an energy above `energy_limit` [J] (default: every node displaced
+    by 10 element sizes, sum(Kh) (10 L)^2 / 2)."""
+
+    def __init__(self, coarse, element_size, energy_limit=None, *, every=16):
+        self.energy_limit = energy_limit
+        self.default_limit = 0.5 * float(coarse.node_kh.sum()) * (10 * element_size) ** 2
+        self.every = int(every)
+
+    def check(self, force, steps, cfg):
+        """True when step number `steps`, which gave `force` (3,) [N] in configuration
+        `cfg`, diverged."""
+        if not (math.isfinite(force[0]) and math.isfinite(force[1])
+                and math.isfinite(force[2])):
+            return True
+        return steps % self.every == 0 and self.diverged(cfg.model, cfg.state)
+
+    def diverged(self, model, state):
+        """True when `state` is non-finite or its energy under `model` passed the limit."""
+        if not np.isfinite(state.node_pos).all() or not np.isfinite(state.node_vel).all():
+            return True
+        limit = self.default_limit if self.energy_limit is None else self.energy_limit
+        u, t = state_energy(model, state)
+        return not u + t <= limit
