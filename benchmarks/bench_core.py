@@ -18,7 +18,6 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import emit, machine  # noqa: E402
-import edge_loops  # noqa: E402
 from numpy_baseline import implicit_step as np_implicit, symplectic_step as np_symplectic  # noqa
 
 from hapticsub_ros.core.integrators import FULL_MIN_NODES, Stepper, choose_method, stable_substeps  # noqa: E402,E501
@@ -95,16 +94,15 @@ def bench_haptic_step(quick):
 
 
 class _KernelClock:
-    """Times the integrator kernels (`integrators.symplectic_steps`, `implicit_step`) that
-    the Simulator's steps call, so that a paced step splits into the compiled kernel and
-    the Python around it: `taken()` returns and clears the microseconds since last asked."""
+    """Times the integrator kernel (`Stepper._kernel`: `implicit.implicit_step` or
+    `symplectic.symplectic_steps`) of every configuration a Simulator has built, so that a
+    paced step splits into the compiled kernel and the Python around it: `taken()` returns
+    and clears the microseconds since last asked."""
 
-    NAMES = ('symplectic_steps', 'implicit_step')
-
-    def __init__(self):
-        from hapticsub_ros.core import integrators
-        self.module, self.spent = integrators, 0
-        self.saved = {name: getattr(integrators, name) for name in self.NAMES}
+    def __init__(self, sim):
+        self.steppers = [cfg.stepper for cfg in sim.configs.values()]
+        self.saved = [st._kernel for st in self.steppers]
+        self.spent = 0
 
     def _timed(self, fn):
         def call(*args):
@@ -115,13 +113,13 @@ class _KernelClock:
         return call
 
     def __enter__(self):
-        for name, fn in self.saved.items():
-            setattr(self.module, name, self._timed(fn))
+        for st, fn in zip(self.steppers, self.saved):
+            st._kernel = self._timed(fn)
         return self
 
     def __exit__(self, *_exc):
-        for name, fn in self.saved.items():
-            setattr(self.module, name, fn)
+        for st, fn in zip(self.steppers, self.saved):
+            st._kernel = fn
 
     def taken(self):
         spent, self.spent = self.spent, 0
@@ -135,7 +133,7 @@ def _paced_loop(sim, tips, pace, writer):
     n = len(tips)
     samples, kernel = np.empty(n), np.empty(n)
     deadline = time.perf_counter()
-    with _KernelClock() as clock:
+    with _KernelClock(sim) as clock:
         for k in range(n):
             if pace:
                 deadline += 1e-3
@@ -293,8 +291,7 @@ def bench_serial_cg(quick):
     as interleaving single steps would, costs the 2-thread path its worker's wake-up).
 
     Returns rows (nodes, edges, {label: (median us, mean CG its)}, {label: largest reaction
-    difference to the tight solve, relative to the peak}, gather floor us, threads,
-    `edge_loops.bench`'s result)."""
+    difference to the tight solve, relative to the peak}, gather floor us, threads)."""
     rows = []
     for sub in ((3, 4, 5) if quick else (3, 4, 5, 6)):
         base = sphere(sub)
@@ -318,10 +315,8 @@ def bench_serial_cg(quick):
                          float(np.mean(its[label][BLOCK:]))) for label in times}
         diff = {label: float(np.linalg.norm(np.array(f[BLOCK:]) - ref, axis=1).max()) / peak
                 for label, f in forces.items()}
-        loops = edge_loops.bench(base)
-        floor = loops[0][edge_loops.FLOOR] * base.n_edges / 1e3   # its row, ns an edge
-        rows.append((base.n_nodes, base.n_edges, stats, diff, floor, steppers[0][1].threads,
-                     loops))
+        rows.append((base.n_nodes, base.n_edges, stats, diff, gather_floor_us(base),
+                     steppers[0][1].threads))
     return rows
 
 
@@ -379,7 +374,7 @@ def serial_section(rows):
            f'{threads} threads | error, kernel | error, plain | gather floor us | MB a step '
            '| bandwidth bound us (x) | arithmetic bound us (x) |',
            '| --- ' * 14 + '|']
-    for n, e, st, err, floor, _threads, _loops in rows:
+    for n, e, st, err, floor, _threads in rows:
         best = min(st['full2'][0], st['full1'][0], st['kernel'][0])
         mb, bw_us, ar_us = bounds(n, e, st['full2'][1], threads, peak, roots)
         out.append(f"| {n} | {e} | {st['full2'][0]:.0f} ({st['full2'][1]:.1f}) | "
@@ -388,7 +383,7 @@ def serial_section(rows):
                    f"{err['full2']:.1e} | {err['kernel']:.1e} | {err['plain']:.1e} | "
                    f"{floor:.0f} | {mb:.1f} | {bw_us:.0f} ({st['full2'][0] / bw_us:.1f}x) | "
                    f"{ar_us:.0f} ({st['full2'][0] / ar_us:.1f}x) |")
-    out += edge_loop_section(rows)
+    out += EDGE_LOOPS
     out += ['', 'Notes from the work on it (one-off measurements, not made by this script, '
             'at 10242 nodes on one thread unless said): node-major products as CSR, padded '
             'ELL and 3x3 blocks outside a parallel loop (scalar loads) took 127-184 us '
@@ -410,23 +405,33 @@ def serial_section(rows):
     return out
 
 
-def edge_loop_section(rows):
-    """scaling.md's table of `edge_loops.bench`: what limits the whole-mesh step's edge
-    passes on this CPU."""
-    labels = list(rows[0][6][0]) if rows else []
-    out = ['', '### What limits the edge passes: the product in other layouts, one thread',
-           '', '`benchmarks/edge_loops.py` (its docstring defines the rows): the same '
-           'product, q += K p over every edge, nanoseconds an edge, the layouts in turn in '
-           'one process. "Instructions" = the machine instructions of the edge-scatter '
-           'loop\'s body, one edge an iteration (19 of them loads: 2 indices, 5 terms, p and '
-           'q at both ends); "gathers" = vector gather instructions LLVM emitted for the '
-           'node-major loop.', '',
-           '| nodes | ' + ' | '.join(labels) + ' | instructions an edge | gathers |',
-           '| --- ' * (len(labels) + 3) + '|']
-    for n, *_rest, (ns, (body, gathers)) in rows:
-        out.append(f'| {n} | ' + ' | '.join(f'{ns[label]:.2f}' for label in labels) +
-                   f' | {body} | {gathers} |')
-    return out
+@nb.njit(cache=True)
+def _gather(ends, p):
+    """sum over edges of p at both ends: one thread reading what an edge pass must read."""
+    total = 0.0
+    for k in range(ends.shape[0]):
+        i, j = ends[k, 0], ends[k, 1]
+        total += p[i, 0] + p[i, 1] + p[i, 2] + p[j, 0] + p[j, 1] + p[j, 2]
+    return total
+
+
+def gather_floor_us(mesh):
+    """Median time [us] of `_gather` over every edge of `mesh` (the edge passes' floor)."""
+    p = np.random.default_rng(0).random((mesh.n_nodes, 3))
+    ends = np.ascontiguousarray(mesh.edge_nodes)
+    _gather(ends, p)
+    return float(np.median(timed(lambda: _gather(ends, p), 200)))
+
+
+EDGE_LOOPS = ['', '### What limits the edge passes', '',
+              'Measured once with a script racing the edge product against other layouts of '
+              'the same loop (one thread, 10242 nodes; not kept): the scalar edge loop issues '
+              '46 instructions an edge in 3.2-3.8 ns, at the machine\'s instruction rate, and '
+              'no edge order (sorted, random, interleaved) changes that, so neither locality '
+              'nor a chain through memory sets the pace; dropping the p . K p sum saves 7-9%; '
+              'a node-major layout in a parallel loop, where LLVM emits real vector gathers, '
+              'takes about 2x longer (5.8-7.9 ns an edge); within-edge SIMD (hand-written '
+              'LLVM IR) gains 1.45x at most, and only without the p . K p sum.']
 
 
 def report(quick):

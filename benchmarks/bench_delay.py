@@ -50,7 +50,7 @@ def offline_rows():
 
 
 def dds_rows(delays=(0, 20)):
-    from benchmarks.relay import run_pair, static_reference
+    from hapticsub_ros.tools.relay import run_pair, static_reference
     base = 150 + os.getpid() % 40
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -16,7 +16,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import emit, machine  # noqa: E402
-from benchmarks.stability import ENERGY_FACTOR, FORCE_FACTOR, FORCE_MARGIN, L, run  # noqa
+from hapticsub_ros.tools.stability_runs import ENERGY_FACTOR, FORCE_FACTOR, FORCE_MARGIN, L, run  # noqa
 
 STIFFNESS = (1.0, 1e2, 1e3, 1e4, 1e5)
 MASS = (1e-6, 1e-4, 1e-2, 1e-1)

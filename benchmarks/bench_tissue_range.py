@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import machine  # noqa: E402
-from benchmarks.tissue_range import CASES, constants, write_case  # noqa: E402
+from hapticsub_ros.tools.tissue_range import CASES, constants, write_case  # noqa: E402
 
 SECTION = '## Calibration across the tissue range'
 

@@ -20,9 +20,8 @@ import pytest
 from conftest import fresh_domain
 from ros_helpers import ROOT, stop
 
-sys.path.insert(0, ROOT)
-from benchmarks.relay import LOG as FORCE_LOG, node, read_log, run_pair, \
-    static_reference  # noqa: E402
+from hapticsub_ros.tools.relay import LOG as FORCE_LOG, node, read_log, run_pair, \
+    static_reference
 
 
 # A `local` run whose RMS error exceeds this fraction of the peak measured a starved

@@ -140,7 +140,7 @@ def test_package_xml_declares_every_third_party_import_and_a_matching_license():
     root = ET.parse(os.path.join(ROOT, 'package.xml')).getroot()
     exec_deps = {e.text for e in root.findall('exec_depend')}
     test_deps = {e.text for e in root.findall('test_depend')} | exec_deps
-    local = {'hapticsub_ros', 'benchmarks', 'meshes', 'ros_helpers', 'conftest',
+    local = {'hapticsub_ros', 'kernels', 'meshes', 'ros_helpers', 'conftest',
              'test_executables', 'test_nodes'}
     for folder, declared in (('hapticsub_ros', exec_deps), ('launch', exec_deps),
                              ('test', test_deps)):

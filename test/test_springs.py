@@ -2,8 +2,9 @@
 import numpy as np
 
 from hapticsub_ros.core.springs import add_mesh_forces, edge_stiffness, internal_forces, \
-    node_force, potential_energy, stiffness_matvec
+    node_force, potential_energy
 
+from kernels import stiffness_matvec
 from meshes import dome, patch, perturbed
 
 

@@ -4,8 +4,7 @@ import sys
 
 import pytest
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..'))
-from benchmarks.stability import L, run  # noqa: E402
+from hapticsub_ros.tools.stability_runs import L, run
 
 EXTREMES = [
     # k [N/m], m [kg], h [s], depth [m], speed [m/s]

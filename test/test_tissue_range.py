@@ -11,11 +11,10 @@ import sys
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..'))
-from benchmarks.tissue_range import CASES, write_case  # noqa: E402
-from hapticsub_ros.devices.scripted import ScriptedStylus  # noqa: E402
+from hapticsub_ros.tools.tissue_range import CASES, write_case
+from hapticsub_ros.devices.scripted import ScriptedStylus
 
-from ros_helpers import executable  # noqa: E402
+from ros_helpers import executable
 
 pytestmark = pytest.mark.slow
 

@@ -21,7 +21,7 @@ with `--ros-args --params-file`:
 
 Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, contact,
 outputs, device). `contact` is `point` (the surface point under the tip is held: a slide has
-no bumps, issue 17) or `node` (the paper's nodal contact, the default for a file without
+no bumps) or `node` (the paper's nodal contact, the default for a file without
 it, as older bags carry). Every error names the file and the key. `outputs.haptic`,
 `outputs.record` and `device.backend`, which older files carry (recorded bags embed them),
 are accepted and not read: the wrench is always published, a session is recorded with the

@@ -1,4 +1,4 @@
-"""The spread of the point contact (issue 17), calibrated against the nodal contact.
+"""The spread of the point contact, calibrated against the nodal contact.
 
 A point contact holds the surface point under the tip, shared by its triangle's nodes
 (`Simulator` with contact_kind='point', `Stepper.step_point`). With the point's

@@ -153,19 +153,6 @@ def edge_stiffness(pos, edges, rest_len, km, clamp, coef_a, coef_g, edge_vec):
 
 
 @nb.njit(**JIT)
-def stiffness_matvec(x, kh, edges, coef_a, coef_g, edge_vec, out):
-    """out = K x with K = diag(Kh) + sum_e K_e (x_i - x_j) assembled (matrix-free)."""
-    for i in range(x.shape[0]):
-        for d in range(3):
-            out[i, d] = kh[i] * x[i, d]
-    for e in range(edges.shape[0]):
-        i, j = edges[e, 0], edges[e, 1]
-        fx, fy, fz = stiffness_block(coef_a[e], coef_g[e], edge_vec[e, 0], edge_vec[e, 1],
-                                     edge_vec[e, 2], x, i, j)
-        add_pair(out, i, j, fx, fy, fz)
-
-
-@nb.njit(**JIT)
 def node_spring_force(node, model, pos):
     """Sum of all spring forces on one node at positions `pos`: its home spring and its
     mesh springs [N] (`model`: a `model.TissueModel`, whose incidence lists the node's

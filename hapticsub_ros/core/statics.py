@@ -139,12 +139,6 @@ class HessianPattern:
         return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
 
 
-def stiffness_matrix(mesh, pos, *, clamp=False):
-    """Sparse (3N, 3N) Hessian of U at `pos` (CSC) [N/m]."""
-    return HessianPattern(mesh, np.ones(3 * mesh.n_nodes, dtype=bool)).matrix(
-        mesh, pos, clamp=clamp)
-
-
 def solve_static(mesh, fixed, fixed_pos, *, x0=None, rtol=FORCE_RTOL, force_tol=None,
                  max_iter=300, pattern=None):
     """Equilibrium positions with nodes `fixed` held at `fixed_pos`.

@@ -10,7 +10,7 @@ enable_force).
   (core/local_model.py). The model's age is what counts as stale: a model older than the
   timeout ramps out like a stale wrench. Until the first model arrives, wrenches are
   rendered as in `echo` (a simulation that sends no models still works).
-- `echo`: the last wrench as it came (the behaviour before issue 14, kept for comparison).
+- `echo`: the last wrench as it came (no local model; kept for comparison).
 """
 import math
 import threading

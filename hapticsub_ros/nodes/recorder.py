@@ -49,9 +49,8 @@ class Recorder:
             self.subscriptions[topic] = self.node.create_subscription(
                 _msg_class(msgtype), topic, lambda data, t=topic: self._write(t, data), qos,
                 raw=True)
-        # EventsExecutor, as the nodes: with SingleThreadedExecutor this recorder's ~3300
-        # callbacks a second cost the simulation, on 2 cores, a step median of 322-338 us
-        # and 10-58 missed 1 ms deadlines in the demo's press, against 212-276 us and 4-7.
+        # EventsExecutor, as the nodes: SingleThreadedExecutor's cost per callback, at
+        # thousands a second, takes a core's time from the simulation (docs/nodes.md).
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()

@@ -95,8 +95,7 @@ def _init(name, argv, interrupts):
     except Exception as exc:  # noqa: BLE001 - rclpy's RCLError: bad --ros-args
         if interrupts.count:
             # A Ctrl-C inside the import of rclpy's C extension comes out as the ImportError
-            # rclpy wraps every failed load in (seen once under load, CI): an interrupted
-            # start-up, not a crash.
+            # rclpy wraps every failed load in: an interrupted start-up, not a crash.
             print(f'{name}: {INTERRUPTED}', file=sys.stderr)
             return 0
         if wants_debug(argv) or type(exc).__name__ != 'RCLError':
@@ -195,8 +194,8 @@ def _shut_down(node, executor):
     if executor is not None:
         # Take the node out of the executor before its entities go: an event that Fast DDS
         # delivers late (a killed peer's lease running out during shutdown) then finds no
-        # handler, where it segfaulted in EventHandler.__exit__ (about 1 driver shutdown in
-        # 10 after a kill, CI).
+        # handler, instead of a destroyed one (a segfault in EventHandler.__exit__,
+        # docs/safety.md).
         try:
             if node is not None:
                 executor.remove_node(node)

@@ -6,7 +6,7 @@ LD_LIBRARY_PATH set. The first interpreter has already installed Python's SIGINT
 (before `site` runs), and that handler only sets a flag that the bytecode loop checks later.
 A SIGINT that lands after the loop's last check and before the exec is therefore noted in a
 process image that the exec throws away: the Ctrl-C is lost and the program runs on
-(seen in CI under load: a node told to stop logged `ready` instead).
+(a node told to stop logs `ready` instead).
 
 The fix sits at that depth. `install()` writes a one-line `.pth` that runs before the
 bootstrapper's (site runs them in name order). In the interpreter that is about to be

@@ -101,8 +101,8 @@ class Simulation(Node):
         self.record_step = record_step  # the recording modules only when recording
         try:
             # Written from a thread: a segment's close never stalls a step. The thread
-            # holds the GIL for up to the switch interval (5 ms by default, stalls of
-            # 5-14 ms were measured at segment closes); 0.2 ms bounds it.
+            # holds the GIL for up to the switch interval (5 ms by default); 0.2 ms bounds
+            # what a segment's close can stall a step.
             recorder = SessionWriter(bag, self.scene, self.tissue, storage=storage,
                                      background=True, settings=sim_settings(self.sim))
             sys.setswitchinterval(2e-4)
@@ -122,7 +122,7 @@ class Simulation(Node):
                               reliability=ReliabilityPolicy.BEST_EFFORT,
                               durability=DurabilityPolicy.VOLATILE)
         # Raw: the pose is read from its CDR bytes and the wrench published as bytes
-        # (convert.StampedBytes), about 10 us less a step than message objects.
+        # (convert.StampedBytes): no message objects in the 1 kHz loop (docs/nodes.md).
         self.create_subscription(PoseStamped, 'stylus/pose', self.on_pose, pose_qos, raw=True)
         # Absolute: aggregators listen on /diagnostics, whatever the node's namespace.
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)

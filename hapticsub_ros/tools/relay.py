@@ -2,7 +2,7 @@
 a relay joining two ROS domains (benchmarks/bench_delay.py, test/test_hand_dds.py).
 
 The driver runs in domain A, the simulation in domain B; the relay carries the driver's poses
-to B and the simulation's wrenches and contact models back to A, each message `delay_s`
+to B and the simulation's wrenches and force models back to A, each message `delay_s`
 after it arrived (raw bytes, released by a 1 kHz timer per domain; the relay's own jitter,
 a millisecond or two under load, comes on top).
 """
@@ -46,7 +46,7 @@ def read_log(path):
 
 class Relay:
     """Carries the driver's poses (domain A) to the simulation (domain B) and its wrenches
-    and contact models back, each message `delay_s` later: a network with that one-way
+    and force models back, each message `delay_s` later: a network with that one-way
     delay. Raw bytes, released by a 1 kHz timer in each domain."""
 
     def __init__(self, domain_a, domain_b, delay_s, *, loss=0.0, seed=0):
