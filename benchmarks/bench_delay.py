@@ -10,7 +10,7 @@ coarse mesh's force curve at the hand's depth now, core/local_model.ForceCurve):
   0.5 s hold, out in 0.5 s) and a sweep (4 cm along the surface at 15 mm) on flat_patch.
   "energy" is the energy the device gave the hand over the cycle (<= 0: passive).
 - `--dds`: the nodes themselves, the driver in one ROS domain and the simulation in another,
-  joined by a relay that holds every message for the delay (benchmarks/relay.py); the force
+  joined by a relay that holds every message for the delay (hapticsub_ros/tools/relay.py); the force
   is the driver's force_log (the force loop's own record of every tick).
 
 The section replaces the one of the same title in `--out` (the rest of the page, written by
@@ -123,7 +123,7 @@ def section(rows, dds, plot_name, command):
             'step included, and adds no error of its own to it.', '',
             f'![force under delay]({plot_name})', '']
     if dds:
-        out += ['Over DDS (benchmarks/relay.py: driver and simulation in two ROS domains, '
+        out += ['Over DDS (hapticsub_ros/tools/relay.py: driver and simulation in two ROS domains, '
                 'every message held for the delay by a relay; one press):', '',
                 '| one-way delay | model | RMS error | max error | energy |',
                 '| --- | --- | --- | --- | --- |']

@@ -5,7 +5,7 @@ Run:  .venv/bin/python benchmarks/bench_stability.py [--out docs/benchmarks/stab
 `symplectic` here is plain semi-implicit Euler with one step per h (no sub-steps): the case
 an explicit scheme blows up on. `implicit` is the linearised backward-Euler step; `auto`
 is what the simulator uses (stable sub-steps or the implicit step). Verdicts and measures
-are those of benchmarks/stability.py.
+are those of hapticsub_ros/tools/stability_runs.py.
 """
 import argparse
 import itertools
@@ -46,7 +46,7 @@ def main():
              'm v^2 / 2 of the driven node), peak '
              f'force <= {FORCE_FACTOR:g} x max(static, pinned) force + {FORCE_MARGIN:g} N, '
              'where "pinned" is the state with only the held node moved (the most a fast '
-             'press on heavy nodes can feel before the mesh follows; benchmarks/stability.py). '
+             'press on heavy nodes can feel before the mesh follows; hapticsub_ros/tools/stability_runs.py). '
              '`symplectic` = one semi-implicit Euler step per h, no sub-steps.', '']
     for method in METHODS:
         sub = {key: r for key, r in results.items() if key[5] == method}

@@ -2,7 +2,7 @@
 
 Run:  .venv/bin/python benchmarks/bench_tissue_range.py [--out docs/benchmarks/stability.md]
 
-For every case of benchmarks/tissue_range.py (Km / Kh 1e-3..1e3, stiffness to 1e5 N/m, node
+For every case of hapticsub_ros/tools/tissue_range.py (Km / Kh 1e-3..1e3, stiffness to 1e5 N/m, node
 mass 1e-6..1 kg, element size 1..100 mm) on the paper's flat patch (127 nodes, 2-ring
 subdivision, per-node factors and 3 sampled nodes, as the shipped scene): the time of
 `hapticsub calibrate` with `--report`, the Newton iterations of its equilibrium solves, the
@@ -112,7 +112,7 @@ def main():
         SECTION, '',
         'Command: `.venv/bin/python benchmarks/bench_tissue_range.py`', '',
         f'Machine: {machine()}. Each case changes one thing from the paper\'s constants '
-        '(benchmarks/tissue_range.py) on the paper\'s flat patch (127 nodes, 2 rings, node '
+        '(hapticsub_ros/tools/tissue_range.py) on the paper\'s flat patch (127 nodes, 2 rings, node '
         'factors, 3 sampled nodes). Time: `hapticsub calibrate --report` (table for 1-3 '
         'rings, per-node factors, sampled-node checks, then the report\'s eq. 5, K\'h '
         'unchanged, four ratios and the shape study). Newton: equilibrium solves and '

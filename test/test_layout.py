@@ -1,5 +1,6 @@
 """The package's architecture, checked: layers whose imports point one way, no import cycle,
-short functions, and every path that code and docs cite exists (issue 15).
+short functions, narrow kernels, small modules and classes, no history in the package, and
+every path that code and docs cite exists.
 
 Layers, from the top: tools -> nodes -> devices -> recording, calibration -> core. A module
 may import its own layer and the layers below it; recording and calibration, side by side,
@@ -136,6 +137,80 @@ def test_no_function_is_longer_than_80_lines():
                     long.append(f'{os.path.relpath(path, ROOT)}:{node.lineno} {node.name} '
                                 f'({length} lines)')
     assert long == []
+
+
+MAX_NUMBA_PARAMETERS = 8
+MAX_MODULE_LINES = 450
+MAX_CLASS_LINES = 250
+
+
+def _package_trees():
+    for path in modules().values():
+        yield path, ast.parse(open(path, encoding='utf-8').read())
+
+
+def _is_numba(decorator):
+    text = ast.unparse(decorator)
+    return text.split('(')[0].split('.')[-1] in ('njit', 'jit', 'generated_jit', 'vectorize')
+
+
+def test_no_numba_function_takes_more_than_8_parameters():
+    """Kernels take a few named structures (core/model.py): inside numba, two swapped
+    arrays of one type fail silently."""
+    wide = []
+    for path, tree in _package_trees():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef) and any(map(_is_numba, node.decorator_list)):
+                a = node.args
+                count = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + \
+                    bool(a.vararg) + bool(a.kwarg)
+                if count > MAX_NUMBA_PARAMETERS:
+                    wide.append(f'{os.path.relpath(path, ROOT)}:{node.lineno} {node.name} '
+                                f'({count})')
+    assert wide == []
+
+
+def test_no_package_module_exceeds_450_lines_nor_a_class_250():
+    big = []
+    for path, tree in _package_trees():
+        rel = os.path.relpath(path, ROOT)
+        lines = len(open(path, encoding='utf-8').read().splitlines())
+        if lines > MAX_MODULE_LINES:
+            big.append(f'{rel}: {lines} lines')
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef):
+                length = node.end_lineno - node.lineno + 1
+                if length > MAX_CLASS_LINES:
+                    big.append(f'{rel}:{node.lineno} class {node.name}: {length} lines')
+    assert big == []
+
+
+HISTORY = re.compile(r'\b(issue|session|stop)s? #?[0-9]+', re.IGNORECASE)
+
+
+def test_the_package_tells_no_history():
+    """Comments state invariants, units and sources; issues and sessions belong in commit
+    messages and notes."""
+    told = []
+    for root, _dirs, files in os.walk(PACKAGE):
+        for name in files:
+            if name.endswith(('.py', '.md', '.yaml', '.txt')):
+                path = os.path.join(root, name)
+                for k, line in enumerate(open(path, encoding='utf-8'), 1):
+                    if HISTORY.search(line):
+                        told.append(f'{os.path.relpath(path, ROOT)}:{k}: {line.strip()}')
+    assert told == []
+
+
+def test_no_test_module_imports_benchmarks():
+    """benchmarks/ holds timing scripts only: what tests need lives in the package or in
+    test support."""
+    bad = []
+    for name in sorted(os.listdir(os.path.join(ROOT, 'test'))):
+        if name.endswith('.py'):
+            path = os.path.join(ROOT, 'test', name)
+            bad += [f'{name}: {n}' for n in imports(path) if n.split('.')[0] == 'benchmarks']
+    assert bad == []
 
 
 # -- cited paths ---------------------------------------------------------------------------

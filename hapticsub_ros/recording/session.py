@@ -188,6 +188,20 @@ def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap'):
     return k
 
 
+def _recorded_models(path, topics, sim, scene):
+    """({stamp_ns: the local force model's values}, the scene's force curve) as recorded
+    (under the topic's old name in bags from before its rename); ({}, None) without."""
+    topic = next((t for t in ('tissue/force_model', OLD_MODEL_TOPIC) if t in topics), None)
+    if topic is None:
+        return {}, None
+    from hapticsub_ros.core.local_model import ForceCurve
+    models = {}
+    for _, m in read_topic(path, topic):
+        values = np.asarray(m.data, dtype=np.float64)
+        models[int(values[0]) * 1_000_000_000 + int(values[1])] = values
+    return models, ForceCurve.of_node(sim.coarse, scene.contact_node)
+
+
 def replay(path, *, tolerance=None, sim_override=None):
     """Feed a session bag's frames through this build's core; compare the forces.
 
@@ -237,16 +251,7 @@ def replay(path, *, tolerance=None, sim_override=None):
     reanchored = {int(m.stamp.sec) * 1_000_000_000 + int(m.stamp.nanosec)
                   for _, m in (read_topic(path, 'haptic/event') if 'haptic/event' in topics
                                else []) if m.event == 'reanchor'}
-    # The local force models, where recorded: each recomputed from the replayed step.
-    models = {}
-    model_topic = next((t for t in ('tissue/force_model', OLD_MODEL_TOPIC) if t in topics),
-                       None)
-    if model_topic is not None:
-        from hapticsub_ros.core.local_model import ForceCurve, model_of
-        curve = ForceCurve.of_node(sim.coarse, scene.contact_node)
-        for _, m in read_topic(path, model_topic):
-            values = np.asarray(m.data, dtype=np.float64)
-            models[int(values[0]) * 1_000_000_000 + int(values[1])] = values
+    models, curve = _recorded_models(path, topics, sim, scene)
     model_errors = []
     for i, tip in enumerate(frames['stylus']):
         stamp = int(frames['stamp_ns'][i])
@@ -254,6 +259,7 @@ def replay(path, *, tolerance=None, sim_override=None):
         produced[i] = np.full(3, np.nan) if force is None else force
         errors[i] = np.linalg.norm(produced[i] - recorded[i]) if force is not None else np.inf
         if force is not None and stamp in models:
+            from hapticsub_ros.core.local_model import model_of
             again = np.array(model_of(sim, curve, tip, force, stamp).to_list())
             # Relative to each field's size: forces, metres, N/m side by side.
             model_errors.append(float(np.max(np.abs(again - models[stamp])
