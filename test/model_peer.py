@@ -1,6 +1,8 @@
-"""A stand-in simulation for the kill test: answers every stylus pose with a contact model
-of a 1 N contact at that pose. It starts rclpy at once but creates its endpoints only when
-a line arrives on stdin, so the test can have the next peer ready while it kills this one."""
+"""A stand-in simulation for the kill test: answers every stylus pose with a local force
+model of a 1 N contact at that pose. It starts rclpy at once but creates its endpoints only
+when a line arrives on stdin, so the test can have the next peer ready while it kills this
+one. Its one argument, if given, is the model's topic (a simulation of the last release
+published `tissue/contact_model`)."""
 import sys
 
 import rclpy
@@ -17,7 +19,8 @@ def main():
     node = rclpy.create_node('model_peer')
     print('up', flush=True)
     sys.stdin.readline()
-    pub = node.create_publisher(Float64MultiArray, 'tissue/force_model',
+    topic = sys.argv[1] if len(sys.argv) > 1 else 'tissue/force_model'
+    pub = node.create_publisher(Float64MultiArray, topic,
                                 qos_profile_sensor_data)
     out = convert.ModelBytes()
 
@@ -32,7 +35,7 @@ def main():
             print('pose', flush=True)
         sec, nanosec, (x, y, z) = parsed
         model = LocalForceModel(sec * 1_000_000_000 + nanosec, (x, y, z), (0.0, 0.0, 1.0),
-                             (x, y, z + 0.01), (0.0, 0.0, 1.0), 0.0)
+                                (x, y, z + 0.01), (0.0, 0.0, 1.0), 0.0)
         pub.publish(out.render(model.to_list()))
 
     node.create_subscription(PoseStamped, 'stylus/pose', on_pose, qos_profile_sensor_data,

@@ -128,11 +128,12 @@ class TableScales:
     def at(self, hold):
         """(K'h / Kh, K'm / Km) for `hold`."""
         x = hold.depth / self.element_size
-        (w, c), *rest = hold.scale_nodes
-        if not rest and w == 1.0:
+        blend = hold.scale_nodes
+        if len(blend) == 1 and blend[0][0] == 1.0:
+            c = blend[0][1]
             return self.scales(self.rings, x, int(self.valence[c]), node=c)
         kh = km = 0.0
-        for w, c in hold.scale_nodes:
+        for w, c in blend:
             a, b = self.scales(self.rings, x, int(self.valence[c]), node=c)
             kh += w * a
             km += w * b

@@ -23,6 +23,7 @@ from hapticsub_ros.core.choices import CONTACTS
 from hapticsub_ros.core.contact_geometry import PointFound, Surface, nearest_rest_node, \
     point_under
 from hapticsub_ros.core.errors import InputError
+from hapticsub_ros.core.held import from_point
 from hapticsub_ros.core.model import fast
 
 # The events a contact change makes (recorded in bags): with subdivision, and without.
@@ -36,7 +37,7 @@ class Hold(NamedTuple):
     held: object          # model.Held
     depth: float          # below the rest surface [m], >= 0
     normal: np.ndarray    # (3,) unit outward normal: the reaction only pushes along it
-    scale_nodes: tuple    # ((weight, coarse node), ...): whose table scales, blended
+    scale_nodes: list     # [(weight, coarse node), ...]: whose table scales, blended
 
 
 def push_only(force, normal):
@@ -63,7 +64,7 @@ class NodeContact:
         nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
         along = (x - rx) * nx + (y - ry) * ny + (z - rz) * nz
         held = cfg.stepper.node_held(node, (rx + along * nx, ry + along * ny, rz + along * nz))
-        return Hold(held, max(0.0, -along), normal, ((1.0, node),))
+        return Hold(held, max(0.0, -along), normal, [(1.0, node)])
 
     def prepare(self, cfg, coarse_cfg, node):
         """Nothing to build ahead of a contact."""
@@ -80,7 +81,8 @@ class PointContact:
         self.element_size = element_size
         self._surfaces = {}      # contact node -> (fine Surface, coarse Surface)
         self._found = PointFound(np.zeros(3, dtype=np.int64), np.zeros(3), np.zeros(3))
-        self._under = fast(point_under)
+        self._under, self._fill = fast(point_under), fast(from_point)
+        self._tri_nodes = coarse.tri_nodes.tolist()
 
     def surfaces(self, cfg, node):
         """Where a contact at coarse `node` can lie: the triangles of `cfg`'s mesh, and of
@@ -113,10 +115,10 @@ class PointContact:
         spread = self.spread(w2, depth / self.element_size)
         # Held at the depth under the tip, never above rest: between the coarse tangent
         # plane (which ends the contact) and a convex surface the point is not pulled out.
-        held = cfg.stepper.point_held(found.nodes[:count], found.weights[:count],
-                                      normal * (-spread * depth))
-        blend = tuple((w, int(c)) for w, c in zip(found.coarse_weights.tolist(),
-                                                  self.coarse.tri_nodes[tri]) if w > 0.0)
+        held = cfg.stepper.held_buffer(count)
+        self._fill(cfg.model.node_rest, found, normal, -spread * depth, held)
+        blend = [(w, c) for w, c in zip(found.coarse_weights.tolist(), self._tri_nodes[tri])
+                 if w > 0.0]
         return Hold(held, depth, normal, blend)
 
 

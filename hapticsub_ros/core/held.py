@@ -10,7 +10,7 @@ code path. No held node: every function here does nothing.
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core.springs import FAST, JIT, node_spring_force
+from hapticsub_ros.core.springs import FAST, JIT, node_spring_pull
 
 
 @nb.njit(**FAST)
@@ -40,6 +40,19 @@ def normalise(rest, nodes, weights, offset, out_weights, out_target):
             out_target[d] += out_weights[k] * rest[nodes[k], d]
     for d in range(3):
         out_target[d] += offset[d]
+
+
+@nb.njit(**JIT)
+def from_point(rest, found, normal, along, held):
+    """Fill `held` (k nodes) from a found point (`contact_geometry.PointFound`, its first
+    k nodes and weights): the weights normalised, the target where their weighted rest
+    point moves by `along` [m] along `normal` (3,)."""
+    k = held.nodes.shape[0]
+    offset = np.empty(3)
+    for d in range(3):
+        offset[d] = normal[d] * along
+    held.nodes[:k] = found.nodes[:k]
+    normalise(rest, held.nodes, found.weights[:k], offset, held.weights, held.target)
 
 
 @nb.njit(**FAST)
@@ -72,46 +85,49 @@ def precondition(work, held):
     return change
 
 
+@nb.njit(inline='always', **FAST)
+def _point(y, held, d):
+    """sum_k w_k y[nodes[k], d]: component d of the weighted point of y."""
+    out = 0.0
+    for k in range(held.nodes.shape[0]):
+        out += held.weights[k] * y[held.nodes[k], d]
+    return out
+
+
 @nb.njit(**FAST)
 def fix_dv(state, held, h):
     """The warm start dv with y's part set so that y lands on the target after the step:
     dv_k += w_k ((target - y) / h - y(v) - y(dv))."""
-    if held.nodes.shape[0] == 0:
-        return
-    y, yv, yd = np.empty(3), np.empty(3), np.empty(3)
-    weighted_point(state.node_pos, held, y)
-    weighted_point(state.node_vel, held, yv)
-    weighted_point(state.node_dv, held, yd)
-    for k in range(held.nodes.shape[0]):
-        for c in range(3):
+    for c in range(3):
+        y = _point(state.node_pos, held, c)
+        yv = _point(state.node_vel, held, c)
+        yd = _point(state.node_dv, held, c)
+        for k in range(held.nodes.shape[0]):
             state.node_dv[held.nodes[k], c] += held.weights[k] * (
-                (held.target[c] - y[c]) / h - yv[c] - yd[c])
+                (held.target[c] - y) / h - yv - yd)
 
 
 @nb.njit(**FAST)
 def first_residual(work, held, h, sums):
     """The held nodes' share of the first CG residual, which the node pass left out: r and
     b projected (P), z = P diag^-1 r, p = z; adds their |P b|^2, r . z and r . r to sums
-    (3,). On entry `force` holds f and `qvec` K v at every node."""
-    res, zvec, pvec = work.res, work.zvec, work.pvec
+    (3,). On entry `force` holds f and `qvec` K v at every node (b = h (f - h K v))."""
+    res, zvec, pvec, force, qvec = work.res, work.zvec, work.pvec, work.force, work.qvec
     project(res, held)
     precondition(work, held)
-    bvec = np.empty((held.nodes.shape[0], 3))
-    for k in range(held.nodes.shape[0]):
-        i = held.nodes[k]
-        for c in range(3):
-            bvec[k, c] = h * (work.force[i, c] - h * work.qvec[i, c])
     for c in range(3):
         t = 0.0
         for k in range(held.nodes.shape[0]):
-            t += held.weights[k] * bvec[k, c]
+            i = held.nodes[k]
+            t += held.weights[k] * (h * (force[i, c] - h * qvec[i, c]))
         for k in range(held.nodes.shape[0]):
-            bvec[k, c] -= held.weights[k] * t
+            i = held.nodes[k]
+            pb = h * (force[i, c] - h * qvec[i, c]) - held.weights[k] * t
+            sums[0] += pb * pb
     for k in range(held.nodes.shape[0]):
         i = held.nodes[k]
         for c in range(3):
             pvec[i, c] = zvec[i, c]
-            sums[0] += bvec[k, c] * bvec[k, c]
             sums[1] += res[i, c] * zvec[i, c]
             sums[2] += res[i, c] * res[i, c]
 
@@ -119,13 +135,10 @@ def first_residual(work, held, h, sums):
 @nb.njit(**FAST)
 def snap(pos, held):
     """Take the round-off left out of y: x_k += w_k (target - y)."""
-    if held.nodes.shape[0] == 0:
-        return
-    y = np.empty(3)
-    weighted_point(pos, held, y)
-    for k in range(held.nodes.shape[0]):
-        for c in range(3):
-            pos[held.nodes[k], c] += held.weights[k] * (held.target[c] - y[c])
+    for c in range(3):
+        y = _point(pos, held, c)
+        for k in range(held.nodes.shape[0]):
+            pos[held.nodes[k], c] += held.weights[k] * (held.target[c] - y)
 
 
 @nb.njit(**FAST)
@@ -133,16 +146,12 @@ def move_point(state, model, held, start, t, hs):
     """Put y at start + (target - start) t by the smallest mass-weighted move of the held
     nodes (x_k += w_k / m_k delta / sum_j w_j^2 / m_j), their velocities with it (a
     position projection over a sub-step of hs [s])."""
-    if held.nodes.shape[0] == 0:
-        return
     pos, vel, mass = state.node_pos, state.node_vel, model.node_mass
-    y = np.empty(3)
-    weighted_point(pos, held, y)
     denom = 0.0
     for k in range(held.nodes.shape[0]):
         denom += held.weights[k] * held.weights[k] / mass[held.nodes[k]]
     for d in range(3):
-        delta = start[d] + (held.target[d] - start[d]) * t - y[d]
+        delta = start[d] + (held.target[d] - start[d]) * t - _point(pos, held, d)
         for k in range(held.nodes.shape[0]):
             i = held.nodes[k]
             move = held.weights[k] / mass[i] * delta / denom
@@ -152,13 +161,14 @@ def move_point(state, model, held, start, t, hs):
 
 @nb.njit(**JIT)
 def reaction(model, pos, held):
-    """sum_k w_k f_k [N], f_k all spring forces on node k (`springs.node_spring_force`):
+    """sum_k w_k f_k [N], f_k all spring forces on node k (`springs.node_spring_pull`):
     what holding the point takes."""
     out = np.zeros(3)
     for k in range(held.nodes.shape[0]):
-        f = node_spring_force(held.nodes[k], model, pos)
-        for d in range(3):
-            out[d] += held.weights[k] * f[d]
+        fx, fy, fz = node_spring_pull(held.nodes[k], model, pos)
+        out[0] += held.weights[k] * fx
+        out[1] += held.weights[k] * fy
+        out[2] += held.weights[k] * fz
     return out
 
 

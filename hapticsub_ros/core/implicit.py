@@ -176,7 +176,7 @@ def implicit_step(model, state, held, settings, work, active):
     hold.fix_dv(state, held, h)
     _assemble_nodes(model, state, h, work, active)
     _assemble_edges(model, state, h, work, active)
-    sums = np.empty(3)
+    sums = work.sums
     _first_residual(model, state, h, work, active, sums)
     hold.first_residual(work, held, h, sums)
     bnorm, rz, rr = sums[0], sums[1], sums[2]
@@ -197,3 +197,10 @@ def implicit_step(model, state, held, settings, work, active):
     hold.snap(state.node_pos, held)
     hold.mark(work.held_flag, held, 0)
     return it
+
+
+@nb.njit(**FAST)
+def implicit_hold(model, state, held, settings, work, active):
+    """`implicit_step`, then the held set's reaction: (reaction (3,) [N], CG iterations)."""
+    it = implicit_step(model, state, held, settings, work, active)
+    return hold.reaction(model, state.node_pos, held), it

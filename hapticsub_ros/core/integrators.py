@@ -18,11 +18,11 @@ from hapticsub_ros.core import held as hold
 from hapticsub_ros.core.active import freeze_inactive, update_active
 from hapticsub_ros.core.choices import INTEGRATORS
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.implicit import implicit_step
-from hapticsub_ros.core.model import Held, StepSettings, TissueState, cg_work, fast, \
-    full_active_set, nothing_held
+from hapticsub_ros.core.implicit import implicit_hold, implicit_step
+from hapticsub_ros.core.model import Held, StepSettings, SymplecticWork, TissueState, cg_work, \
+    fast, full_active_set, nothing_held, sleep_set
 from hapticsub_ros.core.symplectic import omega_max_bound, stable_substeps as _substeps, \
-    symplectic_steps
+    symplectic_hold, symplectic_steps
 
 METHODS = INTEGRATORS
 # Smallest mesh a Stepper with `threads` steps on the whole-mesh implicit path
@@ -138,24 +138,27 @@ class Stepper:
             damped=bool(np.any(model.node_damping)), cg_tol=float(cg[0]),
             cg_force_tol=float(cg[1]), cg_max_iter=int(cg[2]))
         n, e = len(model.node_rest), len(model.edge_nodes)
-        self.work = cg_work(n, e)
+        implicit = self.method == 'implicit'
+        self.work = cg_work(n, e) if implicit else SymplecticWork(np.zeros((n, 3)), np.zeros(3))
+        # The warm start's search direction, zeroed where a node falls asleep (the
+        # symplectic step keeps none: its force buffer stands in).
+        self._direction = self.work.pvec if implicit else self.work.force
         self.active_tol = active_tol
-        # A symplectic sub-step moves a disturbance one ring; the implicit solve couples all
-        # nodes but its reach decays geometrically per ring: three rings keep the step within
-        # ~1e-9 of the full solve at contact onset (test_integrators).
-        rings = self.substeps if self.method == 'symplectic' else 3
-        adjacency = None
+        self.active = full_active_set(n, e)
+        self.sleep = None
         if active_tol is not None:
             from hapticsub_ros.core.mesh import adjacency_csr
-            adjacency = adjacency_csr(n, model.edge_nodes)
-        self.active = full_active_set(n, e, adjacency,
-                                      tol=0.0 if active_tol is None else active_tol,
-                                      rings=rings)
+            # A symplectic sub-step moves a disturbance one ring; the implicit solve couples
+            # all nodes but its reach decays geometrically per ring: three rings keep the
+            # step within ~1e-9 of the full solve at contact onset (test_integrators).
+            self.sleep = sleep_set(n, adjacency_csr(n, model.edge_nodes), active_tol,
+                                   self.substeps if self.method == 'symplectic' else 3)
         self.threads = None if threads is None else int(threads)
         self.full_min_nodes = FULL_MIN_NODES
         self._full = None
         # Each Stepper's own fast calls: its arguments are the same objects step after step.
-        self._kernel = fast(symplectic_steps if self.method == 'symplectic' else implicit_step)
+        self._kernel = fast(implicit_step if implicit else symplectic_steps)
+        self._held_kernel = fast(implicit_hold if implicit else symplectic_hold)
         self._update, self._freeze = fast(update_active), fast(freeze_inactive)
         self._reaction, self._normalise = fast(hold.reaction), fast(hold.normalise)
         self._one = Held(np.zeros(1, dtype=np.int64), np.ones(1), np.zeros(3))
@@ -167,6 +170,11 @@ class Stepper:
     def cg_tol(self):
         """The implicit step's relative CG residual."""
         return self.settings.cg_tol
+
+    @property
+    def damped(self):
+        """False when every D is 0: the step has no damping term."""
+        return self.settings.damped
 
     @property
     def n_active(self):
@@ -187,8 +195,8 @@ class Stepper:
             self._refresh(self._free)
 
     def _refresh(self, held):
-        n_old = self._update(self.model, self.state, held, self.h, self.active)
-        self._freeze(self.active, n_old, self.state, self.work)
+        n_old = self._update(self.model, self.state, held, self.h, self.active, self.sleep)
+        self._freeze(self.sleep, n_old, self.state, self._direction)
 
     def step(self, contact=-1, target=None):
         """Advance one haptic step holding node `contact` at `target` (3,) [m]; return the
@@ -213,8 +221,16 @@ class Stepper:
 
     def hold(self, held):
         """Advance one haptic step holding `held` (a `model.Held`); its reaction [N]."""
-        self.advance(held)
-        return self._reaction(self.model, self.state.node_pos, held)
+        if self.active_tol is not None:
+            self._refresh(held)
+        if self.threads is not None and self._whole_mesh(held):
+            self.last_cg_iterations = self._full_step(held)
+            return self._reaction(self.model, self.state.node_pos, held)
+        force, it = self._held_kernel(self.model, self.state, held, self.settings, self.work,
+                                      self.active)
+        if self.method == 'implicit':
+            self.last_cg_iterations = it
+        return force
 
     def node_held(self, node, target):
         """The `model.Held` of one node at `target` (3,) [m] (its buffers reused)."""
@@ -223,25 +239,33 @@ class Stepper:
         held.target[:] = target
         return held
 
-    def point_held(self, nodes, weights, offset):
-        """The `model.Held` of `step_point` (its buffers reused from step to step)."""
-        k = len(nodes)
+    def held_buffer(self, k):
+        """A `model.Held` of k nodes to fill, the same object for every step."""
         held = self._points.get(k)
         if held is None:
             held = self._points[k] = Held(np.zeros(k, dtype=np.int64), np.zeros(k),
                                           np.zeros(3))
+        return held
+
+    def point_held(self, nodes, weights, offset):
+        """The `model.Held` of `step_point` (its buffers reused from step to step)."""
+        held = self.held_buffer(len(nodes))
         held.nodes[:] = nodes
         self._normalise(self.model.node_rest, held.nodes, np.asarray(weights, dtype=np.float64),
                    np.asarray(offset, dtype=np.float64), held.weights, held.target)
         return held
 
+    def _whole_mesh(self, held):
+        """True when the next step of `held` goes the whole-mesh path (see `threads`)."""
+        return self.threads is not None and self.method == 'implicit' and \
+            self.active.size[0] == len(self.model.node_rest) and \
+            len(self.model.node_rest) >= self.full_min_nodes and len(held.nodes) <= 1
+
     def advance(self, held):
         """One step holding `held` (a `model.Held`, weights normalised)."""
         if self.active_tol is not None:
             self._refresh(held)
-        if self.threads is not None and self.method == 'implicit' and \
-                self.active.size[0] == len(self.model.node_rest) and \
-                len(self.model.node_rest) >= self.full_min_nodes and len(held.nodes) <= 1:
+        if self._whole_mesh(held):
             self.last_cg_iterations = self._full_step(held)
             return
         it = self._kernel(self.model, self.state, held, self.settings, self.work,

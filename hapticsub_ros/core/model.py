@@ -10,14 +10,17 @@ argument, so that a kernel takes a few named structures instead of twenty slots:
 - `Held`: the nodes held by the contact, their weights and the target of their weighted
   point (one node of weight 1: a held node; a triangle's nodes: a point between nodes);
 - `StepSettings`: the step's scalars (time step, sub-steps, CG tolerances);
-- `CGWork`, `ActiveSet`: the implicit step's work vectors and the set of nodes that move.
+- `CGWork`, `SymplecticWork`, `ActiveSet`, `Sleep`: the steps' work arrays, the set of
+  nodes that move and how it is refreshed.
 
 `fast(kernel)` calls a compiled kernel without numba's per-call type dispatch, which costs
 about 1 us for every five arrays a NamedTuple holds (its fields are typed in Python).
 """
+from operator import is_
 from typing import NamedTuple
 
 import numpy as np
+from numba._dispatcher import compute_fingerprint as fingerprint
 
 
 class TissueModel(NamedTuple):
@@ -79,23 +82,35 @@ class CGWork(NamedTuple):
     edge_g: np.ndarray     # (E,): each edge's axial term Km r / l^3 [N/m^3]
     edge_vec: np.ndarray   # (E, 3): each edge's d = x_j - x_i [m]
     held_flag: np.ndarray  # (N,) int8: 1 at the held nodes during a step, else 0
+    sums: np.ndarray       # (3,): |P b|^2, r . z, r . r of the first residual
 
 
 class ActiveSet(NamedTuple):
-    """The nodes that move in a step and the edges touching them (`active.update_active`).
-
-    `size` holds (nodes, edges) in the set; the lists are valid up to those counts."""
+    """The nodes that move in a step and the edges touching them; the lists are valid up
+    to `size` = (nodes, edges)."""
 
     nodes: np.ndarray      # (N,) int32: active nodes, the first size[0]
     edges: np.ndarray      # (E,) int32: edges touching them, the first size[1]
     size: np.ndarray       # (2,) int64: (node count, edge count)
-    mark: np.ndarray       # (N,) int64: mark[i] == gen[0] for members
-    gen: np.ndarray        # (1,) int64: the current generation
-    old: np.ndarray        # (N,) int32: the previous set, while it is refreshed
+
+
+class Sleep(NamedTuple):
+    """How the active set is refreshed (`active.update_active`)."""
+
+    mark: np.ndarray          # (N,) int64: mark[i] == gen[0] for members
+    gen: np.ndarray           # (1,) int64: the current generation
+    old: np.ndarray           # (N,) int32: the previous set, while it is refreshed
     adj_offsets: np.ndarray   # (N + 1,) int64: node adjacency CSR offsets
     adj_nodes: np.ndarray     # (2E,) int32: node adjacency CSR neighbours
-    tol: float             # sleeping threshold [m] (displacement and one-step travel)
-    rings: int             # rings of nodes added around those that move
+    tol: float                # sleeping threshold [m] (displacement and one-step travel)
+    rings: int                # rings of nodes added around those that move
+
+
+class SymplecticWork(NamedTuple):
+    """The symplectic step's work array."""
+
+    force: np.ndarray      # (N, 3): the spring forces [N]
+    start: np.ndarray      # (3,): where the held point was at the step's start [m]
 
 
 NO_NODES = np.zeros(0, dtype=np.int64)
@@ -112,16 +127,20 @@ def node_held(node, target):
                 np.asarray(target, dtype=np.float64))
 
 
-def full_active_set(n_nodes, n_edges, adjacency=None, *, tol=0.0, rings=0):
-    """Every node and edge active; with `adjacency` (offsets, nodes) the set can sleep."""
-    offsets, adjacent = adjacency if adjacency is not None else \
-        (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32))
+def full_active_set(n_nodes, n_edges):
+    """Every node and edge active."""
     return ActiveSet(nodes=np.arange(n_nodes, dtype=np.int32),
                      edges=np.arange(n_edges, dtype=np.int32),
-                     size=np.array([n_nodes, n_edges], dtype=np.int64),
-                     mark=np.zeros(n_nodes, dtype=np.int64), gen=np.zeros(1, dtype=np.int64),
-                     old=np.zeros(n_nodes, dtype=np.int32), adj_offsets=offsets,
-                     adj_nodes=adjacent, tol=float(tol), rings=int(rings))
+                     size=np.array([n_nodes, n_edges], dtype=np.int64))
+
+
+def sleep_set(n_nodes, adjacency, tol, rings):
+    """The bookkeeping of an active set that sleeps from `tol` [m] on, `rings` rings wide
+    (`adjacency`: the node adjacency CSR)."""
+    offsets, adjacent = adjacency
+    return Sleep(mark=np.zeros(n_nodes, dtype=np.int64), gen=np.zeros(1, dtype=np.int64),
+                 old=np.zeros(n_nodes, dtype=np.int32), adj_offsets=offsets,
+                 adj_nodes=adjacent, tol=float(tol), rings=int(rings))
 
 
 def cg_work(n_nodes, n_edges):
@@ -129,41 +148,43 @@ def cg_work(n_nodes, n_edges):
     vec = lambda: np.zeros((n_nodes, 3))  # noqa: E731
     return CGWork(force=vec(), res=vec(), zvec=vec(), pvec=vec(), qvec=vec(), diag=vec(),
                   edge_a=np.zeros(n_edges), edge_g=np.zeros(n_edges),
-                  edge_vec=np.zeros((n_edges, 3)), held_flag=np.zeros(n_nodes, dtype=np.int8))
+                  edge_vec=np.zeros((n_edges, 3)), held_flag=np.zeros(n_nodes, dtype=np.int8),
+                  sums=np.zeros(3))
 
 
 class fast:
     """A compiled kernel called without numba's per-call type dispatch.
 
-    numba types a NamedTuple's fields in Python on every call (about 1 us for five arrays).
-    Here an argument that is the same object as in the last call keeps its type (a
-    NamedTuple cannot be changed, nor can its arrays' dtype and rank be by our code); any
-    other argument is typed, and the compiled entry point is taken only when every type
-    equals the one it was compiled for. Otherwise the call goes through the dispatcher,
-    which compiles or loads what it needs, and its entry point is taken from then on.
+    numba's dispatcher types a NamedTuple's fields in Python on every call (about 1 us for
+    five arrays). Here an argument that is the same object as in the last call keeps its
+    type (a NamedTuple cannot be changed, nor can its arrays' dtype and rank by our code);
+    any other argument's type is told by numba's own C fingerprint (what the dispatcher
+    keys its type cache on), and the compiled entry point is taken only when every
+    fingerprint equals the one it was compiled for. Otherwise the call goes through the
+    dispatcher, which compiles or loads what it needs, and its entry point is taken from
+    then on.
     """
 
-    __slots__ = ('kernel', '_entry', '_args', '_types')
+    __slots__ = ('kernel', '_entry', '_args', '_keys')
 
     def __init__(self, kernel):
         self.kernel = kernel
-        self._entry = self._args = self._types = None
+        self._entry = self._args = self._keys = None
 
     def __call__(self, *args):
-        last, types = self._args, self._types
+        last = self._args
         if last is not None and len(args) == len(last):
-            typeof = self.kernel.typeof_pyval
-            for k, arg in enumerate(args):
-                if arg is not last[k] and typeof(arg) != types[k]:
-                    break
-            else:
+            if all(map(is_, args, last)):
+                return self._entry(*args)
+            if all(a is b or fingerprint(a) == key for a, b, key in zip(args, last, self._keys)):
                 self._args = args
                 return self._entry(*args)
         out = self.kernel(*args)
         types = tuple(self.kernel.typeof_pyval(a) for a in args)
         compiled = self.kernel.overloads.get(types)
         if compiled is None:
-            self._entry = self._args = self._types = None
+            self._entry = self._args = self._keys = None
         else:
-            self._entry, self._args, self._types = compiled.entry_point, args, types
+            self._entry, self._args = compiled.entry_point, args
+            self._keys = tuple(fingerprint(a) for a in args)
         return out

@@ -102,7 +102,6 @@ class Simulator:
         self.h = float(h)
         self.rings = int(rings)
         self.method = method
-        self.scale_bound = scale_bound
         self.element_size = coarse.element_size()
         self.base_kh = float(coarse.node_kh[0])         # Kh [N/m] the area scales are of
         self.base_km = float(np.mean(coarse.edge_km))   # Km [N/m]
@@ -207,21 +206,21 @@ class Simulator:
         if verdict == REANCHORED:
             self._release()
             self.counters.reanchors += 1
+        tracker = self.tracker
         event = self._track(tip)
-        info = StepInfo(contact=self.contact, event='reanchor' if verdict != ACCEPTED
-                        else event, rings=self.rings if self.contact >= 0 else 0)
-        cfg = self.config
-        if self.contact >= 0:
-            force = self._hold(cfg, info, tip)
-        else:
-            force = cfg.stepper.step(-1)
+        contact = tracker.node
+        info = StepInfo(contact=contact, event='reanchor' if verdict != ACCEPTED else event,
+                        rings=self.rings if contact >= 0 else 0)
+        cfg = self.configs.current
+        force = self._hold(cfg, info, tip) if contact >= 0 else cfg.stepper.step(-1)
         info.cg_iterations = cfg.stepper.last_cg_iterations
-        self.counters.steps += 1
+        counters = self.counters
+        counters.steps += 1
         if info.event:
-            self.counters.events.append((self.counters.steps, info.event, self.contact))
-        if self.guard.check(force, self.counters.steps, self.config):
+            counters.events.append((counters.steps, info.event, contact))
+        if self.guard.check(force, counters.steps, cfg):
             self.reset()
-            self.counters.resets += 1
+            counters.resets += 1
             info.event = 'reset'
             force = np.zeros(3)
         self.info = info
@@ -229,11 +228,13 @@ class Simulator:
 
     def _track(self, tip):
         """Update which node the contact is at; switch configurations; its event."""
-        before = self.contact
-        event, self.filter.armed = self.tracker.update(tip, self.filter.armed)
-        if self.contact != before:
-            self.configs.switch(self.contact)
-        self._count(event)
+        tracker, filt = self.tracker, self.filter
+        before = tracker.node
+        event, filt.armed = tracker.update(tip, filt.armed)
+        if tracker.node != before:
+            self.configs.switch(tracker.node)
+        if event:
+            self._count(event)
         return event
 
     def _count(self, event):
@@ -251,7 +252,7 @@ class Simulator:
 
     def _hold(self, cfg, info, tip):
         """One step holding the contact under `tip`; fills `info`; the force [N]."""
-        hold = self.holder.hold(cfg, self.contact, tip)
+        hold = self.holder.hold(cfg, self.tracker.node, tip)
         info.depth = hold.depth
         if self.rings:
             info.kh_scale, info.km_scale = scales = self.table.at(hold)

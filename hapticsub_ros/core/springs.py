@@ -152,26 +152,33 @@ def edge_stiffness(pos, edges, rest_len, km, clamp, coef_a, coef_g, edge_vec):
         coef_g[e] = g
 
 
-@nb.njit(**JIT)
-def node_spring_force(node, model, pos):
-    """Sum of all spring forces on one node at positions `pos`: its home spring and its
-    mesh springs [N] (`model`: a `model.TissueModel`, whose incidence lists the node's
-    edges).
-
-    This is the reaction force of a held contact node: what holding it takes.
-    """
+@nb.njit(inline='always', **JIT)
+def node_spring_pull(node, model, pos):
+    """Sum of all spring forces on one node at positions `pos`, its home spring and its
+    mesh springs [N], as (fx, fy, fz) (`model`: a `model.TissueModel`, whose incidence lists
+    the node's edges). This is the reaction force of a held contact node: what holding it
+    takes."""
     rest, kh, edges = model.node_rest, model.node_kh, model.edge_nodes
-    f = np.empty(3)
-    for d in range(3):
-        f[d] = -kh[node] * (pos[node, d] - rest[node, d])
+    fx = -kh[node] * (pos[node, 0] - rest[node, 0])
+    fy = -kh[node] * (pos[node, 1] - rest[node, 1])
+    fz = -kh[node] * (pos[node, 2] - rest[node, 2])
     for k in range(model.inc_offsets[node], model.inc_offsets[node + 1]):
         e = model.inc_edges[k]
         i, j = edges[e, 0], edges[e, 1]
         other = j if i == node else i
-        fx, fy, fz = spring_pull(pos, node, other, model.edge_rest_length[e], model.edge_km[e])
-        f[0] += fx
-        f[1] += fy
-        f[2] += fz
+        px, py, pz = spring_pull(pos, node, other, model.edge_rest_length[e], model.edge_km[e])
+        fx += px
+        fy += py
+        fz += pz
+    return fx, fy, fz
+
+
+@nb.njit(**JIT)
+def node_spring_force(node, model, pos):
+    """`node_spring_pull` as a (3,) array [N]."""
+    fx, fy, fz = node_spring_pull(node, model, pos)
+    f = np.empty(3)
+    f[0], f[1], f[2] = fx, fy, fz
     return f
 
 

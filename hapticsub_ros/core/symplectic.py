@@ -44,43 +44,43 @@ def stable_substeps(model, h, *, safety=0.8):
 
 
 @nb.njit(**FAST)
-def _spring_forces(model, state, force, active):
-    """force = home springs + mesh springs on the active set [N]."""
-    pos, rest, kh, edges = state.node_pos, model.node_rest, model.node_kh, model.edge_nodes
-    for ii in range(active.size[0]):
-        i = active.nodes[ii]
-        for d in range(3):
-            force[i, d] = -kh[i] * (pos[i, d] - rest[i, d])
-    for ee in range(active.size[1]):
-        e = active.edges[ee]
-        i, j = edges[e, 0], edges[e, 1]
-        fx, fy, fz = spring_pull(pos, i, j, model.edge_rest_length[e], model.edge_km[e])
-        add_pair(force, i, j, fx, fy, fz)
-
-
-@nb.njit(**FAST)
-def _kick_drift(model, state, force, hs, damped, active):
-    """v <- (v + hs f / m) / (1 + hs D / m), x += hs v on the active set."""
-    pos, vel, mass, damping = state.node_pos, state.node_vel, model.node_mass, \
-        model.node_damping
-    for ii in range(active.size[0]):
-        i = active.nodes[ii]
-        inv_m = 1.0 / mass[i]
-        shrink = 1.0 / (1.0 + hs * damping[i] * inv_m) if damped else 1.0
-        for d in range(3):
-            vel[i, d] = (vel[i, d] + hs * force[i, d] * inv_m) * shrink
-            pos[i, d] += hs * vel[i, d]
-
-
-@nb.njit(**FAST)
 def symplectic_steps(model, state, held, settings, work, active):
     """Advance settings.substeps semi-implicit Euler sub-steps of h / substeps [s] in
-    place (see the module docstring); work.force is the force buffer."""
+    place (see the module docstring); work.force is the force buffer. One loop nest (the
+    step's cost is a few microseconds: calls between kernels would show)."""
     n_sub = settings.substeps
     hs = settings.h / n_sub
-    start = np.empty(3)
-    hold.weighted_point(state.node_pos, held, start)
+    pos, vel, rest, mass = state.node_pos, state.node_vel, model.node_rest, model.node_mass
+    kh, damping, edges = model.node_kh, model.node_damping, model.edge_nodes
+    rest_len, km, force = model.edge_rest_length, model.edge_km, work.force
+    nodes, elist, n_nodes, n_edges = active.nodes, active.edges, active.size[0], \
+        active.size[1]
+    start = work.start
+    hold.weighted_point(pos, held, start)
     for s in range(n_sub):
-        _spring_forces(model, state, work.force, active)
-        _kick_drift(model, state, work.force, hs, settings.damped, active)
+        # Home springs, then mesh springs (eq. 2) on the active set.
+        for ii in range(n_nodes):
+            i = nodes[ii]
+            for d in range(3):
+                force[i, d] = -kh[i] * (pos[i, d] - rest[i, d])
+        for ee in range(n_edges):
+            e = elist[ee]
+            i, j = edges[e, 0], edges[e, 1]
+            fx, fy, fz = spring_pull(pos, i, j, rest_len[e], km[e])
+            add_pair(force, i, j, fx, fy, fz)
+        # Kick and drift, damping taken implicitly.
+        for ii in range(n_nodes):
+            i = nodes[ii]
+            inv_m = 1.0 / mass[i]
+            shrink = 1.0 / (1.0 + hs * damping[i] * inv_m) if settings.damped else 1.0
+            for d in range(3):
+                vel[i, d] = (vel[i, d] + hs * force[i, d] * inv_m) * shrink
+                pos[i, d] += hs * vel[i, d]
         hold.move_point(state, model, held, start, (s + 1.0) / n_sub, hs)
+
+
+@nb.njit(**FAST)
+def symplectic_hold(model, state, held, settings, work, active):
+    """`symplectic_steps`, then the held set's reaction: (reaction (3,) [N], 0)."""
+    symplectic_steps(model, state, held, settings, work, active)
+    return hold.reaction(model, state.node_pos, held), 0
