@@ -127,3 +127,28 @@ def test_the_spread_is_one_at_a_node_and_continuous_through_its_knots():
     assert table(0.5, 0.3) == pytest.approx(np.sqrt(1.1 * 1.3))   # log s halfway in x
     assert table(0.68, 0.5) == pytest.approx(1.2)      # the third's, at the grid's end
     assert table(1 / 3, 0.1) == pytest.approx(1.1 ** (np.log(1 / 3) / np.log(0.5)))
+
+
+def test_a_calibrated_spread_is_kept_and_a_second_start_reads_it(tmp_path, monkeypatch):
+    """The spread is calibrated once a machine: the next process (here: an empty process
+    cache) reads the same table from its file and calibrates nothing; a broken file is
+    calibrated again."""
+    import hapticsub_ros.core.point_spread as ps
+    import hapticsub_ros.core.simulator as simulator
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))
+    monkeypatch.setattr(simulator, '_SPREADS', {})
+    scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
+    first = simulator.build_simulator(scene, tissue, contact_kind='point').point_spread
+    files = list((tmp_path / 'hapticsub_ros' / 'spreads').iterdir())
+    assert len(files) == 1
+    monkeypatch.setattr(simulator, '_SPREADS', {})
+
+    def forbidden(*_a, **_k):
+        raise AssertionError('calibrated although a kept spread was there')
+    monkeypatch.setattr(ps, 'point_spreads', forbidden)
+    again = simulator.build_simulator(scene, tissue, contact_kind='point').point_spread
+    for name in ('x_over_l', 'at_mid', 'at_third'):
+        np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
+    files[0].write_text('{"x_over_l": [0.1')
+    assert ps.load_spread(str(files[0])) is None

@@ -36,6 +36,7 @@ def test_calibration_and_a_press_session_complete_across_the_tissue_range(case, 
     assert np.isfinite(forces).all() and forces.max() > 0
 
 
+@pytest.mark.slow
 def test_the_stiff_membrane_report_completes_from_the_command_line(tmp_path):
     """Km / Kh = 1000 crashed the coarse force curve's Newton solve; the report's eq. 5 and
     K'h-unchanged sweeps must give numbers or NaN with a reason, never a traceback."""

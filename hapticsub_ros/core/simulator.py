@@ -346,15 +346,21 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
                          scale_bound=bound, contact_kind=kind, point_spread=point_spread,
                          **options)
     if contact == 'point' and spread is None:
-        from hapticsub_ros.core.point_spread import point_spreads
+        from hapticsub_ros.core.point_spread import cache_path, load_spread, point_spreads, \
+            store_spread
         # Everything the calibrated press depends on, the whole table included.
         key = (coarse.fingerprint(), tissue.home_stiffness, tissue.mesh_stiffness,
                tissue.node_mass, tissue.damping, rings, method, scene.time_step,
                scene.contact_node, bound, repr(sorted(options.items())),
                hashlib.sha256(pickle.dumps(getattr(scales, 'table', None))).hexdigest())
         spread = _SPREADS.get(key)
-        if spread is None:   # calibrated once a process (1-2 s)
-            spread = _SPREADS[key] = point_spreads(make, scene.contact_node)
+        if spread is None:   # calibrated once a machine (seconds), kept in a file
+            path = cache_path(key)
+            spread = load_spread(path)
+            if spread is None:
+                spread = point_spreads(make, scene.contact_node)
+                store_spread(path, spread)
+            _SPREADS[key] = spread
     return make(contact, 0.0 if spread is None else spread)
 
 
