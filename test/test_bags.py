@@ -30,6 +30,7 @@ def test_three_regression_sessions_ship_each_under_two_megabytes():
         assert size < 2 * 1024 * 1024, name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', SESSIONS)
 def test_regression_session_replays_within_tolerance(name):
     result = subprocess.run([executable('hapticsub'), 'replay', os.path.join(BAGS, name),
@@ -49,6 +50,7 @@ def _recipes():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', SESSIONS)
 def test_the_readme_command_re_makes_the_session_with_the_same_input_and_forces(name,
                                                                                  tmp_path):
@@ -128,6 +130,7 @@ def test_sqlite3_session_round_trips(tmp_path):
     assert r['steps'] == steps and r['first_bad'] is None
 
 
+@pytest.mark.slow
 def test_a_mesh_file_scene_session_carries_its_mesh(tmp_path):
     bag = tmp_path / 'organ'
     make_session(str(bag), 'organ_cap', ScriptedStylus.for_scene(
@@ -284,6 +287,7 @@ def test_recorded_area_constants_are_the_table_values_at_the_recorded_depth(tmp_
     np.testing.assert_allclose(frames['kh_area'][idle], tissue.home_stiffness)
 
 
+@pytest.mark.slow
 def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, monkeypatch):
     """Issue 14: the local force model sent with each wrench is recorded (one per step) and
     `replay --check` recomputes it; a change that leaves the forces alone but alters the
@@ -303,6 +307,7 @@ def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, 
     assert cli(['replay', str(bag), '--check']) == 1
 
 
+@pytest.mark.slow
 def test_a_session_recorded_with_overrides_replays_with_them(tmp_path):
     """The simulation node's `contact`, `rings` and `integrator` override the scene file the
     bag embeds: a bag recorded with contact:=node on a scene that says point (a slide, where

@@ -30,6 +30,7 @@ def calibrators():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('scene', SCENES)
 @pytest.mark.parametrize('rings', [1, 2])
 def test_shipped_table_reproduces_coarse_force_within_half_percent(calibrators, scene, rings):
@@ -42,6 +43,7 @@ def test_shipped_table_reproduces_coarse_force_within_half_percent(calibrators, 
     assert np.max(np.abs(errors)) < 0.005, f'worst {np.max(np.abs(errors)):.2e}'
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('scene', SCENES)
 @pytest.mark.parametrize('rings', [1, 2])
 def test_force_between_grid_points_within_one_percent(calibrators, scene, rings):

@@ -84,6 +84,7 @@ def test_launch_file_parses_and_names_installed_executables():
                for n in tree.body)
 
 
+@pytest.mark.slow
 def test_installed_share_holds_config_msg_bags_and_launch(colcon_install):
     share = colcon_install / 'hapticsub_ros' / 'share' / 'hapticsub_ros'
     for rel in ('config/tissues/paper_default.yaml', 'config/scenes/flat_patch.yaml',
@@ -176,6 +177,7 @@ def test_the_launch_file_takes_the_choices_of_bringup_each_described():
     assert os.path.exists(os.path.join(ROOT, 'config', 'hapticsub.rviz'))
 
 
+@pytest.mark.slow
 def test_calibration_from_an_install_space_writes_to_the_users_folder(colcon_install,
                                                                       tmp_path):
     """Issue 12: calibrating from an install space wrote into install/share, which the

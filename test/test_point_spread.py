@@ -129,6 +129,7 @@ def test_the_spread_is_one_at_a_node_and_continuous_through_its_knots():
     assert table(1 / 3, 0.1) == pytest.approx(1.1 ** (np.log(1 / 3) / np.log(0.5)))
 
 
+@pytest.mark.slow
 def test_a_calibrated_spread_is_kept_and_a_second_start_reads_it(tmp_path, monkeypatch):
     """The spread is calibrated once a machine: the next process (here: an empty process
     cache) reads the same table from its file and calibrates nothing; a broken file is
