@@ -82,3 +82,28 @@ def test_once_spinning_a_ctrl_c_is_counted_not_raised():
     interrupts.raising = False
     interrupts(signal.SIGINT, None)
     assert interrupts.count == 2
+
+
+def test_a_callback_that_fails_because_the_context_went_down_ends_quietly():
+    """A Ctrl-C's handler shuts rclpy's context down while the executor still runs a timer:
+    its publish fails; that ends the call, not in a FATAL line. Before the shutdown, and for
+    any other error, the error propagates."""
+    import rclpy
+
+    class RCLError(RuntimeError):
+        pass
+
+    def publish():
+        raise RCLError('Failed to publish: publisher\'s context is invalid')
+
+    def broken():
+        raise ValueError('a bug')
+    rclpy.init()
+    try:
+        with pytest.raises(RCLError):
+            runner.until_shutdown(publish)()
+    finally:
+        rclpy.try_shutdown()
+    assert runner.until_shutdown(publish)() is None
+    with pytest.raises(ValueError):
+        runner.until_shutdown(broken)()

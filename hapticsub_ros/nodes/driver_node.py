@@ -24,6 +24,7 @@ from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface
 from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelSubscription
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common
+from hapticsub_ros.nodes.runner import until_shutdown
 from hapticsub_ros.nodes.stats import RateMeter, RoundTrips, health
 
 # Run-time changes that the force loop takes at its next tick (docs/safety.md), by the
@@ -74,8 +75,8 @@ class DeviceDriver(Node):
         self.last_tick_ns = None
         self.stalls, self.longest_stall_ms = 0, 0.0
         self.stalls_reported = 0
-        self.create_timer(1.0 / self.rate_hz, self.tick)
-        self.create_timer(1.0, self.publish_diagnostics)
+        self.create_timer(1.0 / self.rate_hz, until_shutdown(self.tick))
+        self.create_timer(1.0, until_shutdown(self.publish_diagnostics))
         self.add_on_set_parameters_callback(self.on_parameters)
 
     def _endpoints(self):

@@ -1,4 +1,5 @@
 """The main-function pattern shared by the package's nodes (ros2/examples style)."""
+import functools
 import gc
 import os
 import signal
@@ -119,6 +120,25 @@ def caused_by_shutdown(exc):
     carries one of SHUTDOWN_WORDS."""
     text = str(exc.code if isinstance(exc, SystemExit) else exc).lower()
     return type(exc).__name__ in SHUTDOWN_ERRORS or any(w in text for w in SHUTDOWN_WORDS)
+
+
+def until_shutdown(callback):
+    """`callback` as an executor runs it: an error it raises because rclpy's context is
+    shut down (a Ctrl-C's handler shuts it down while the executor still runs callbacks, a
+    timer's publish then fails) ends that call quietly, and the spin loop stops at
+    `rclpy.ok()`; the executor would log it as FATAL with a traceback. Any other error
+    propagates."""
+    import rclpy
+
+    @functools.wraps(callback)
+    def call(*args):
+        try:
+            return callback(*args)
+        except Exception as exc:
+            if caused_by_shutdown(exc) and not rclpy.ok():
+                return None
+            raise
+    return call
 
 
 def _spin(node_factory, name, argv, interrupts):

@@ -25,6 +25,7 @@ from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelPublisher
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common, \
     declare_tissue, resolve_tissue
 from hapticsub_ros.nodes.stats import RateMeter, Window, health
+from hapticsub_ros.nodes.runner import until_shutdown
 from hapticsub_ros.nodes.stamp_gate import StampGate
 
 
@@ -123,11 +124,12 @@ class Simulation(Node):
                               durability=DurabilityPolicy.VOLATILE)
         # Raw: the pose is read from its CDR bytes and the wrench published as bytes
         # (convert.StampedBytes): no message objects in the 1 kHz loop (docs/nodes.md).
-        self.create_subscription(PoseStamped, 'stylus/pose', self.on_pose, pose_qos, raw=True)
+        self.create_subscription(PoseStamped, 'stylus/pose', until_shutdown(self.on_pose),
+                                 pose_qos, raw=True)
         # Absolute: aggregators listen on /diagnostics, whatever the node's namespace.
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.reported = (0, 0)   # steps and missed deadlines at the last diagnostics
-        self.create_timer(1.0, self.publish_diagnostics)
+        self.create_timer(1.0, until_shutdown(self.publish_diagnostics))
         self.mesh_pub = None
         self.marker_templates = {}
         if self.scene.outputs.get('mesh', True):
@@ -135,7 +137,7 @@ class Simulation(Node):
             latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.mesh_pub = self.create_publisher(Marker, 'tissue/mesh', latched)
-            self.create_timer(1.0 / self.mesh_rate, self.publish_mesh)
+            self.create_timer(1.0 / self.mesh_rate, until_shutdown(self.publish_mesh))
         self.frame = convert.frame_id(self.get_namespace(), declare(self, 'base_frame'))
         self.wrench_out = convert.wrench_bytes(self.frame)
         self.create_service(Trigger, '~/reset', self.on_reset)
