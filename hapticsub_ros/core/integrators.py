@@ -21,7 +21,7 @@ from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.implicit import implicit_hold, implicit_step
 from hapticsub_ros.core.model import Held, StepSettings, SymplecticWork, TissueState, cg_work, \
     fast, full_active_set, nothing_held, sleep_set
-from hapticsub_ros.core.symplectic import omega_max_bound, stable_substeps as _substeps, \
+from hapticsub_ros.core.symplectic import stable_substeps as _substeps, \
     symplectic_hold, symplectic_steps
 
 METHODS = INTEGRATORS
@@ -297,10 +297,3 @@ class Stepper:
     def reaction(self, contact):
         """Sum of all spring forces on node `contact` in the current state [N]."""
         return self.reaction_point([contact], [1.0])
-
-
-def frequency_bound(mesh):
-    """`symplectic.omega_max_bound` of a Mesh or TissueModel [rad/s]."""
-    return omega_max_bound(_model_of(mesh))
-
-
