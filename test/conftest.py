@@ -59,6 +59,14 @@ if 'HAPTICSUB_TEST_DOMAIN' not in os.environ:
 os.environ['ROS_DOMAIN_ID'] = os.environ['HAPTICSUB_TEST_DOMAIN']
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
+# The transport the nodes apply to themselves (nodes/transport.py: UDPv4 on localhost, no
+# shared memory), for the test process's own participants and the helpers it starts too.
+# (HAPTICSUB_DDS_TRANSPORT=fastdds runs the suite on Fast DDS's default, for comparison.)
+for _key in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS',
+             'HAPTICSUB_DDS_TRANSPORT_APPLIED', 'HAPTICSUB_DDS_TRANSPORT_SAVED'):
+    os.environ.pop(_key, None)
+from hapticsub_ros.nodes import transport as _transport  # noqa: E402 - after the variables
+_transport.configure()
 
 # The tests send SIGINT to the nodes as a user's Ctrl-C reaches a foreground program. A
 # suite started in the background (`cmd &` without job control, nohup) inherits SIGINT

@@ -13,9 +13,14 @@ pytestmark = pytest.mark.dds
 
 
 def test_harness_sets_a_session_domain_and_localhost_discovery():
+    """LOCALHOST, as the harness sets it, becomes the package's UDP profile of the same
+    reach (nodes/transport.py; test_transport.py checks the reach itself)."""
+    from hapticsub_ros.nodes import transport
     domain = int(os.environ['ROS_DOMAIN_ID'])
     assert 0 <= domain <= 101
-    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert transport.undo(os.environ)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == transport.profile_path(
+        'localhost_udp')
 
 
 def test_a_session_reports_its_domain():

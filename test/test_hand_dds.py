@@ -6,6 +6,7 @@ The force at the hand is read from the driver's force_log (written by the force 
 process every tick), not from a topic: a topic is published by the ROS process, which is
 exactly what a killed peer can stall.
 """
+import json
 import os
 import re
 import signal
@@ -116,15 +117,16 @@ def _tail(errfile, chars=3000):
     return text if chars is None else text[-chars:]
 
 
-def _answered(log, within_s):
-    """True once the force log shows the peer's 1 N rendered, within `within_s`."""
+def _answered(log, within_s, since):
+    """How long after `since` [ns, time.time_ns] the force log showed the peer's 1 N
+    rendered [s]; None when not within `within_s` of now."""
     deadline = time.monotonic() + within_s
     while time.monotonic() < deadline:
         recent = read_log(log)[-5:]
         if len(recent) and recent['v'][-1, 5] > 0.99:
-            return True
+            return (recent['t'][-1] - since) * 1e-9
         time.sleep(0.005)
-    return False
+    return None
 
 
 def _left_force(log, killed, bound):
@@ -180,91 +182,61 @@ def test_only_the_fast_dds_teardown_crash_is_told_apart(tmp_path):
 
 
 class _Driver:
-    """The device driver of the kill test, restartable: a driver that no fresh peer reaches
-    any more is replaced by a new process (see the test)."""
+    """The device driver of the kill test, its output in a file: a pipe nobody reads during
+    the kills fills up (Fast DDS reports every dead peer) and would block the driver."""
 
     def __init__(self, folder, env, timeout_s, ramp_s):
-        self.folder, self.env, self.params = folder, env, dict(
-            scene="''", trajectory='press', depth=0.0, ramp_s=0.01, hold_s=100000.0,
-            wait_subscribers=0, wait_timeout_s=0.0, wrench_timeout_s=timeout_s,
-            ramp_down_s=ramp_s, passivity=False)
-        self.starts, self.errs = 0, []
-        self._start()
-
-    def _start(self):
-        self.starts += 1
-        self.log = self.folder / f'force{self.starts}.bin'
-        # The driver's output goes to a file: a pipe nobody reads during the kills fills up
-        # (Fast DDS reports every dead peer) and would block the driver on a write.
-        self.errfile = open(self.folder / f'driver{self.starts}.err', 'w+')
-        self.proc = subprocess.Popen(node('device_driver', force_log=str(self.log),
-                                          **self.params),
-                                     stdout=self.errfile, stderr=self.errfile, text=True,
-                                     env=self.env)
+        self.log, self.stats = folder / 'force.bin', folder / 'driver.json'
+        self.errfile = open(folder / 'driver.err', 'w+')
+        self.proc = subprocess.Popen(node(
+            'device_driver', force_log=str(self.log), stats_file=str(self.stats), scene="''",
+            trajectory='press', depth=0.0, ramp_s=0.01, hold_s=100000.0, wait_subscribers=0,
+            wait_timeout_s=0.0, wrench_timeout_s=timeout_s, ramp_down_s=ramp_s,
+            passivity=False), stdout=self.errfile, stderr=self.errfile, text=True, env=env)
+        self.err = None
 
     def stop(self):
-        """End the driver (SIGINT) and return its exit code; its output joins `errs`. A
-        second call returns the same code."""
-        if self.errfile.closed:
-            return self.proc.returncode
-        code, _out, _err = stop(self.proc, timeout_s=60.0)
-        self.errs.append(_tail(self.errfile, None))
-        self.errfile.close()
-        return code
+        """End the driver (SIGINT); its exit code, its output in `err`."""
+        if self.err is None:
+            self.code = stop(self.proc, timeout_s=60.0)[0]
+            self.err = _tail(self.errfile, None)
+            self.errfile.close()
+        return self.code
 
-    def restart(self):
-        """Replace a deaf driver; returns the exit code of the one it replaced (recorded,
-        not asserted: a driver in that state is what is being recovered from)."""
-        code = self.stop()
-        self._start()
-        return code
+
+# Every new peer is answered within this long of its endpoints' creation, under load too
+# (the driver's deafness watch rebuilds its participant after deaf_after_s, 2 s).
+ANSWER_WITHIN_S = 5.0
 
 
 @pytest.mark.dds
 def test_repeated_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(tmp_path):
-    """SIGKILL of the driver's peer KILLS times, while it renders 1 N: each time the force at
-    the hand reaches zero within wrench_timeout_s + ramp_down_s + 50 ms and stays there,
-    although the driver's ROS process can stall inside Fast DDS after a kill (it reports
-    that; the force loop runs in its own process).
-
-    Fast DDS 2.14's shared-memory transport (forced on by the LOCALHOST discovery range) can
-    leave a process that saw a peer killed deaf to every later peer (eProsima/Fast-DDS#5469;
-    once in a loaded CI run, after kill 90). The force stays zero then (checked); a driver
-    that three fresh peers in a row never answered is restarted, at most twice."""
+    """SIGKILL of the driver's peer KILLS times, while it renders 1 N: each new peer is
+    answered within ANSWER_WITHIN_S of its endpoints' creation, and after each kill the
+    force at the hand reaches zero within wrench_timeout_s + ramp_down_s + 50 ms and stays
+    there. Prints how long the answers took and how long the driver's ROS loop stalled
+    (the force loop runs in its own process: it never waits for the ROS side)."""
     timeout_s, ramp_s, kills = 0.05, 0.1, KILLS
     # A fresh domain: none of the earlier tests' dead peers in it.
     env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain(3)))
     drv = _Driver(tmp_path, env, timeout_s, ramp_s)
-    late, silent, restarts, streak = [], [], [], 0
+    late, answers = [], []
     current = following = None
     try:
         current = _peer(env)
-        k = 0
-        while k < kills:
+        for k in range(kills):
             told = time.time_ns()               # the force is zero from here until it answers
             current.stdin.write('go\n')
             current.stdin.flush()
             following = _peer(env)          # ready (rclpy up), silent until told
-            if not _answered(drv.log, 20.0):
-                # Under load the driver's ROS side can stay blocked in Fast DDS for long
-                # after a kill (the force is zero meanwhile: checked below); this peer never
-                # got a pose. Not a kill of a rendering peer: replace it and go on.
-                silent.append((k, _got_a_pose(current)))
-                assert len(silent) <= 10, (
-                    f'peers never answered before kills (kill, whether the peer got a pose) '
-                    f'{silent}; the driver said: {_tail(drv.errfile)}')
-                current.kill()
-                current.wait(10)
-                current = following
-                rec = read_log(drv.log)
-                assert np.all(rec['v'][rec['t'] > told, 5] == 0.0)
-                streak += 1
-                if streak == 3:
-                    assert drv.starts <= 2, f'restarted drivers went deaf too: {silent}'
-                    restarts.append((k, drv.restart()))
-                    streak = 0
-                continue
-            streak = 0
+            waited = _answered(drv.log, ANSWER_WITHIN_S, since=told)
+            assert waited is not None, (
+                f'peer {k} was not answered within {ANSWER_WITHIN_S} s (it got a pose: '
+                f'{_got_a_pose(current)}); answers so far took {answers[-10:]} s; the driver '
+                f'said: {_tail(drv.errfile)}')
+            answers.append(round(waited, 3))
+            rec = read_log(drv.log)
+            assert np.all(rec['v'][(rec['t'] > told) & (rec['t'] < told + 0.05e9), 5] == 0.0)
             killed = time.time_ns()
             current.send_signal(signal.SIGKILL)
             current.wait(10)
@@ -273,7 +245,6 @@ def test_repeated_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(t
             left = _left_force(drv.log, killed, bound)
             if left is not None:
                 late.append((k, left[0]))
-            k += 1
         assert not late, f'{len(late)} of {kills} kills left force on the hand: {late[:10]}'
         assert drv.proc.poll() is None
     finally:
@@ -282,12 +253,99 @@ def test_repeated_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(t
                 p.kill()
                 p.wait(10)
         code = drv.stop()
-    if _teardown_crash(code, drv.errs[-1], drv.log):
+    if _teardown_crash(code, drv.err, drv.log):
         warnings.warn('the driver segfaulted in Fast DDS participant teardown, after it had '
                       'zeroed the force and closed its loop (docs/safety.md, Known)')
     else:
-        assert code == 0, drv.errs[-1][-3000:]
-    stalls = sum(err.count('the ROS loop stalled for') for err in drv.errs)
-    print(f'{kills} kills, the ROS process stalled {stalls} times (the force never waited); '
-          f'{len(silent)} peers replaced before they answered (kill, got a pose): {silent}; '
-          f'{len(restarts)} driver restarts (kill, exit code of the deaf driver): {restarts}')
+        assert code == 0, drv.err[-3000:]
+    stats = json.loads(drv.stats.read_text()) if drv.stats.exists() else {}
+    print(f'{kills} kills; answered after (s): median {np.median(answers):.3f}, max '
+          f'{max(answers):.3f}; the ROS loop: {stats.get("stalls", "?")} stalls over 100 ms, '
+          f'{stats.get("stalls_over_20ms", "?")} over 20 ms, longest tick gap '
+          f'{stats.get("longest_tick_gap_ms", float("nan")):.1f} ms; participant rebuilds '
+          f'{stats.get("participant_rebuilds", "?")}')
+
+
+def _until(predicate, timeout_s, spin):
+    """Spin until `predicate()` holds; its last value (falsy on timeout)."""
+    deadline = time.monotonic() + timeout_s
+    value = predicate()
+    while not value and time.monotonic() < deadline:
+        spin()
+        value = predicate()
+    return value
+
+
+@pytest.mark.dds
+def test_a_deaf_driver_says_so_and_recreates_its_participant(tmp_path):
+    """The driver made deaf on purpose (HAPTICSUB_TEST_DEAF_AFTER_ANSWERS: after that many
+    answers it drops every wrench and model, as a participant that no longer hears its
+    peer does). Its force loop ramps the stale model out; its deafness watch reports on
+    /diagnostics (ERROR) and in its log, and recreates the ROS participant, which hears the
+    peer again: the force comes back, clamped by the max_force_n set over the parameter
+    service before the fault (the parameters carry over). The force loop never stopped."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from hapticsub_ros.nodes.driver_node import DEAF_AFTER_ANSWERS
+
+    domain = fresh_domain(2)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), **{DEAF_AFTER_ANSWERS: '3000'})
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node('deaf_check', context=context)
+    statuses = []
+    node.create_subscription(DiagnosticArray, '/diagnostics',
+                             lambda m: statuses.extend(m.status), 50)
+    params = AsyncParameterClient(node, 'device_driver')
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    drv = _Driver(tmp_path, env, 0.05, 0.1)
+    peer = None
+    try:
+        peer = _peer(env)
+        told = time.time_ns()
+        peer.stdin.write('go\n')
+        peer.stdin.flush()
+        assert _answered(drv.log, 20.0, since=told) is not None, _tail(drv.errfile)
+        spin = lambda: executor.spin_once(timeout_sec=0.05)  # noqa: E731
+        assert _until(lambda: params.services_are_ready(), 20.0, spin)
+        future = params.set_parameters([Parameter('max_force_n', value=0.6)])
+        assert _until(future.done, 10.0, spin) and future.result().results[0].successful
+
+        def force():
+            rec = read_log(drv.log)[-3:]
+            return float(rec['v'][-1, 5]) if len(rec) else -1.0
+        assert _until(lambda: abs(force() - 0.6) < 1e-9, 5.0, spin), force()
+        assert _until(lambda: force() == 0.0, 20.0, spin), 'the deaf driver kept the force'
+        zero_from = time.time_ns()
+
+        def deaf_status():
+            return [s for s in statuses if s.level in (2, b'\x02') and 'deaf' in s.message]
+        assert _until(deaf_status, 15.0, spin), [s.message for s in statuses[-5:]]
+        assert _until(lambda: abs(force() - 0.6) < 1e-9, 15.0, spin), \
+            f'the rebuilt driver never heard the peer: {_tail(drv.errfile)}'
+        back = time.time_ns()
+        rec = read_log(drv.log)
+        meanwhile = rec[(rec['t'] > zero_from) & (rec['t'] < back)]
+        assert np.all(meanwhile['v'][:, 5] <= 0.6 + 1e-9)
+        assert len(meanwhile) > 0.5 * (back - zero_from) * 1e-6, 'the force loop paused'
+        assert np.diff(meanwhile['t']).max() < 0.2e9
+        values = {kv.key: kv.value for kv in deaf_status()[-1].values}
+        assert values['participant_rebuilds'] == '1' and values['last_rebuild_reason']
+    finally:
+        if peer is not None and peer.poll() is None:
+            peer.kill()
+            peer.wait(10)
+        code = drv.stop()
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
+    assert code == 0, drv.err[-3000:]
+    assert 'deaf: a simulation is matched' in drv.err and 'new participant 1 is up' in drv.err
+    stats = json.loads(drv.stats.read_text())
+    assert stats['participant_rebuilds'] == 1

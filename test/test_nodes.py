@@ -399,8 +399,10 @@ def lab_network():
 
 def test_press_across_a_lab_network_of_two_hosts(lab_network, tmp_path):
     (ns_sim, ip_sim), (ns_dev, ip_dev) = lab_network
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET',
-               FASTDDS_BUILTIN_TRANSPORTS='UDPv4')  # no shared memory: traffic uses the veth
+    from hapticsub_ros.nodes import transport
+    # The range a lab sets, not the harness's localhost profile; the nodes' own transport
+    # (UDPv4, no shared memory) makes the traffic use the veth.
+    env = dict(transport.undo(os.environ), ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')
     stats = tmp_path / 'driver.json'
 
     def in_ns(ns, peer, argv):

@@ -13,9 +13,10 @@ DOC = ('Publishes stylus/pose at rate_hz from the chosen backend (scripted, bag,
        'runs in a process of its own, which no DDS call can stall.')
 
 
-def make_node():
+def make_node(carry=None):
+    """The node; `carry` when the runner rebuilds a deaf one (driver_node.Carry)."""
     from hapticsub_ros.nodes.driver_node import DeviceDriver
-    return DeviceDriver()
+    return DeviceDriver(carry)
 
 
 def main(args=None):

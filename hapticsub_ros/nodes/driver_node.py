@@ -6,6 +6,7 @@ which this node feeds; the backend is chosen by devices/backends.py.
 """
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -22,6 +23,7 @@ from hapticsub_ros.core.local_model import FIELDS, LABEL
 from hapticsub_ros.devices import force_process as fp
 from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface
+from hapticsub_ros.nodes.deaf_watch import DeafWatch
 from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelSubscription
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common
 from hapticsub_ros.nodes.runner import until_shutdown
@@ -31,30 +33,53 @@ from hapticsub_ros.nodes.stats import RateMeter, RoundTrips, health
 # name ForceProcess.configure gives them.
 SAFETY = {'max_force_n': 'max_force', 'wrench_timeout_s': 'timeout_s',
           'ramp_down_s': 'ramp_s'}
+# What a rebuilt driver takes over from the one whose participant went deaf (hand_over).
+CARRIED = ('started_ns', 'waiting', 'ticks', 'round_trips', 'poses', 'wrenches', 'buttons',
+           'peak_wrench', 'bad_models', 'last_model_ns', 'stalls', 'longest_stall_ms',
+           'stalls_reported', 'longest_gap_ms', 'stalls_over_20ms', 'watch', 'rebuilds',
+           'last_rebuild', 'last_rebuild_ns')
+# A test's way to make the ROS side deaf on purpose (test_hand_dds.py): after this many
+# answers it drops every wrench and model, as a participant that no longer hears its peer
+# does, until the participant is rebuilt. Not a parameter: no user should set it.
+DEAF_AFTER_ANSWERS = 'HAPTICSUB_TEST_DEAF_AFTER_ANSWERS'
+
+
+class Carry:
+    """What outlives a rebuilt driver node: the force loop process (the hand's force never
+    stops being commanded), the parameters as they are now, the counters."""
+
+    def __init__(self, loop, parameters, state):
+        self.loop, self.parameters, self.state = loop, parameters, state
+
+    def close(self):
+        """A rebuild that failed: the loop zeroes the force and closes the device."""
+        self.loop.close()
 
 
 class DeviceDriver(Node):
     """Stylus poses out, wrenches and force models in; the force loop in its process."""
 
-    def __init__(self):
-        super().__init__('device_driver')
+    def __init__(self, carry=None):
+        super().__init__('device_driver',
+                         parameter_overrides=carry.parameters if carry is not None else None)
         self.interface = interface.table('device_driver')
         self.loop = None
         spec = backend_spec(lambda name, *default: declare(self, name, *default))
         self.rate_hz = declare(self, 'rate_hz')
         self.max_force = declare(self, 'max_force_n')
         self.force_model = declare(self, 'force_model')
-        self.loop = fp.ForceProcess(
-            spec, rate_hz=self.rate_hz, mode=self.force_model,
-            passivity=declare(self, 'passivity'),
-            max_damping=declare(self, 'passivity_max_damping'),
-            max_force=self.max_force, timeout_s=declare(self, 'wrench_timeout_s'),
-            ramp_s=declare(self, 'ramp_down_s'), force_log=declare(self, 'force_log'))
+        settings = dict(rate_hz=self.rate_hz, mode=self.force_model,
+                        passivity=declare(self, 'passivity'),
+                        max_damping=declare(self, 'passivity_max_damping'),
+                        max_force=self.max_force, timeout_s=declare(self, 'wrench_timeout_s'),
+                        ramp_s=declare(self, 'ramp_down_s'),
+                        force_log=declare(self, 'force_log'))
+        self.loop = carry.loop if carry is not None else fp.ForceProcess(spec, **settings)
         # The device's nominal peak force wins over a larger max_force_n.
         self.device_peak = self.loop.info.get('peak_force_n', math.inf)
         self.loop.configure(max_force=min(self.max_force, self.device_peak))
         encoders = self.loop.info.get('encoder_calibration', 'ok')
-        if encoders != 'ok':
+        if encoders != 'ok' and carry is None:
             self.get_logger().warning(f'OpenHaptics calibration: {encoders}')
         self.stats_file = declare(self, 'stats_file')
         self.wait_subscribers = declare(self, 'wait_subscribers')
@@ -75,8 +100,21 @@ class DeviceDriver(Node):
         self.last_tick_ns = None
         self.stalls, self.longest_stall_ms = 0, 0.0
         self.stalls_reported = 0
+        self.longest_gap_ms, self.stalls_over_20ms = 0.0, 0
+        self.watch = DeafWatch(declare(self, 'deaf_after_s'))
+        self.rebuilds, self.last_rebuild, self.last_rebuild_ns = 0, '', 0
+        self.last_pose_ns = 0
+        self.rebuild_reason = None
+        self.deaf, self.deaf_after = False, int(os.environ.get(DEAF_AFTER_ANSWERS, '0'))
+        if carry is not None:
+            for key, value in carry.state.items():
+                setattr(self, key, value)
+            self.deaf_after = 0     # the fault a test injects is spent
+            self.get_logger().warning(
+                f'new participant {self.rebuilds} is up; the force loop ran on meanwhile')
         self.create_timer(1.0 / self.rate_hz, until_shutdown(self.tick))
         self.create_timer(1.0, until_shutdown(self.publish_diagnostics))
+        self.create_timer(0.25, until_shutdown(self.watch_deafness))
         self.add_on_set_parameters_callback(self.on_parameters)
 
     def _endpoints(self):
@@ -168,8 +206,16 @@ class DeviceDriver(Node):
                                                          float(force[1]), float(force[2])))
 
     def _watch_stalls(self, now_ns):
-        """Count a gap of over 100 ms since the last tick (nothing of this process ran)."""
-        if self.last_tick_ns is not None and now_ns - self.last_tick_ns > 100_000_000:
+        """The longest gap between ticks, a count of those over 20 ms (the target with two
+        busy processes, docs/benchmarks/latency.md), and a log line for one over 100 ms
+        (nothing of this process ran)."""
+        if self.last_tick_ns is None:
+            self.last_tick_ns = now_ns
+            return
+        gap = now_ns - self.last_tick_ns
+        self.longest_gap_ms = max(self.longest_gap_ms, gap * 1e-6)
+        self.stalls_over_20ms += gap > 20_000_000
+        if gap > 100_000_000:
             # docs/safety.md: a publish can block inside Fast DDS when a peer is killed; the
             # force loop's process went on.
             gap_ms = (now_ns - self.last_tick_ns) * 1e-6
@@ -188,7 +234,8 @@ class DeviceDriver(Node):
         self.pose_pub.publish(self.pose_out.render(
             sec, nanosec, float(p[0]), float(p[1]), float(p[2]), float(q[0]), float(q[1]),
             float(q[2]), float(q[3])))
-        self.round_trips.sent(stamp, time.monotonic_ns())
+        self.last_pose_ns = time.monotonic_ns()
+        self.round_trips.sent(stamp, self.last_pose_ns)
         self.poses.tick()
         if sample.buttons != self.buttons:
             self.buttons = sample.buttons
@@ -198,7 +245,48 @@ class DeviceDriver(Node):
             joy.buttons = [int(b) for b in sample.buttons]
             self.joy_pub.publish(joy)
 
+    def _heard(self):
+        """Note an answer for the deafness watch; False while a test's fault drops it."""
+        if self.deaf_after:
+            self.deaf_after -= 1
+            self.deaf = self.deaf_after == 0
+        if self.deaf:
+            return False
+        self.watch.answered(time.monotonic_ns())
+        return True
+
+    def watch_deafness(self):
+        """Four times a second: a simulation matched both ways that answers none of the
+        poses going out means this participant no longer hears it (or it no longer hears
+        us): say so on /diagnostics and in the log, and have the runner build a fresh
+        participant (nodes/runner.py); the force loop goes on, at zero force by then."""
+        now = time.monotonic_ns()
+        matched = self.pose_pub.get_subscription_count() > 0 and (
+            self.wrench_sub.get_publisher_count() > 0 or
+            self.model_sub.get_publisher_count() > 0)
+        sending = now - self.last_pose_ns < 500_000_000
+        reason = self.watch.check(now, matched=matched, sending=sending)
+        if reason is None:
+            return
+        self.rebuilds += 1
+        self.last_rebuild, self.last_rebuild_ns = reason, now
+        self.get_logger().error(f'deaf: {reason}; recreating the ROS participant '
+                                f'(rebuild {self.rebuilds}); the force stays at zero')
+        self.publish_diagnostics()
+        self.rebuild_reason = reason
+
+    def hand_over(self):
+        """Carry for the rebuilt node; this one's destroy_node then leaves the loop open."""
+        self.watch.rebuilt()
+        params = [p for name, p in self._parameters.items()
+                  if name != 'use_sim_time' or p.value]
+        carry = Carry(self.loop, params, {k: getattr(self, k) for k in CARRIED})
+        self.loop = None
+        return carry
+
     def on_wrench(self, data):
+        if not self._heard():
+            return
         parsed = convert.read_wrench(data)
         if parsed is None:  # malformed bytes from a broken peer: dropped, counted
             self.bad_models += 1
@@ -211,6 +299,8 @@ class DeviceDriver(Node):
         self.loop.set_wrench(force, self.get_clock().now().nanoseconds)
 
     def on_model(self, data):
+        if not self._heard():
+            return
         parsed = self.model_in.parse(data)
         label, values = parsed if parsed is not None else ('', ())
         if label != LABEL or len(values) != len(FIELDS):
@@ -239,6 +329,10 @@ class DeviceDriver(Node):
                   'commanded_force_n': float(np.linalg.norm(self.loop.output)),
                   'clamped_ticks': c['clamped'],
                   'loop_stalls_over_100ms': self.stalls,
+                  'loop_stalls_over_20ms': self.stalls_over_20ms,
+                  'longest_tick_gap_ms': self.longest_gap_ms,
+                  'participant_rebuilds': self.rebuilds,
+                  'last_rebuild_reason': self.last_rebuild,
                   'longest_stall_ms': self.longest_stall_ms,
                   'dropped_wrenches_or_models': c['dropped'],
                   'energy_to_hand_j': c['energy_to_hand_j'],
@@ -261,7 +355,9 @@ class DeviceDriver(Node):
         stall = self.longest_stall_ms if self.stalls > self.stalls_reported else 0.0
         self.stalls_reported = self.stalls
         level, message = health(pose_rate_hz=values['pose_rate_hz'],
-                                expected_hz=self.rate_hz, wrench_stale=stale, stall_ms=stall)
+                                expected_hz=self.rate_hz, wrench_stale=stale, stall_ms=stall,
+                                deaf=self.last_rebuild if time.monotonic_ns() -
+                                self.last_rebuild_ns < 10_000_000_000 else '')
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [convert.status(f'hapticsub: {self.get_fully_qualified_name()}',
@@ -280,6 +376,9 @@ class DeviceDriver(Node):
                                'poses': self.poses.count, 'wrenches': self.wrenches.count,
                                'peak_wrench_n': self.peak_wrench, 'stalls': self.stalls,
                                'longest_stall_ms': self.longest_stall_ms,
+                               'stalls_over_20ms': self.stalls_over_20ms,
+                               'longest_tick_gap_ms': self.longest_gap_ms,
+                               'participant_rebuilds': self.rebuilds,
                                'force_model': self.force_model,
                                'lost_samples': self.loop.lost_samples, **c}, fh)
         return super().destroy_node()

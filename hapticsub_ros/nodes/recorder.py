@@ -34,6 +34,8 @@ class Recorder:
 
         self.topics = dict(TOPICS if topics is None else topics)
         self.bag = BagRecorder(path, storage=storage, background=True)
+        from hapticsub_ros.nodes import transport
+        transport.configure()
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('hapticsub_recorder', context=self.context,

@@ -68,6 +68,8 @@ def run(node_factory, *, name, doc, args=None):
         from .interface import help_text
         print(USAGE.format(name=name, doc=doc, params=help_text(name)))
         return 0
+    from hapticsub_ros.nodes import transport
+    transport.configure()   # before rcl reads the environment: UDPv4, unless the user chose
     interrupts = _Interrupts()
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, interrupts)
@@ -149,28 +151,29 @@ def _spin(node_factory, name, argv, interrupts):
     traceback with --debug): a node's configuration error, or a bug.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.experimental import EventsExecutor
+    from rclpy.executors import ExternalShutdownException
     node = executor = None
     code = 0
     try:
         node = node_factory()
         if interrupts.count:
             raise KeyboardInterrupt
+        from hapticsub_ros.nodes.transport import APPLIED
+        node.get_logger().info(os.environ.get(APPLIED, 'DDS transport: not configured'))
         # Start-up objects (meshes, configurations, modules) go to the permanent generation:
         # the garbage collector's pauses in the haptic loop then scan only what the loop
         # itself allocates.
         gc.collect()
         gc.freeze()
-        # EventsExecutor by default: it cut the pose-to-wrench round trip against
-        # SingleThreadedExecutor here (docs/benchmarks/latency.md); `executor:=single` keeps
-        # the other for comparison.
-        kind = getattr(node, 'executor_kind', 'events')
-        executor = SingleThreadedExecutor() if kind == 'single' else EventsExecutor()
-        executor.add_node(node)
+        executor = _executor(node)
         interrupts.raising = False
         while rclpy.ok() and not getattr(node, 'finished', False) and not interrupts.count:
             executor.spin_once(timeout_sec=0.1)
+            if getattr(node, 'rebuild_reason', None) and not interrupts.count:
+                carry = node.hand_over()
+                _shut_down(node, executor, final=False)
+                node = executor = None
+                node, executor = _rebuilt(node_factory, argv, carry)
         code = 0 if interrupts.count else getattr(node, 'exit_code', 0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -189,6 +192,38 @@ def _spin(node_factory, name, argv, interrupts):
     return code
 
 
+def _executor(node):
+    """EventsExecutor by default: it cut the pose-to-wrench round trip against
+    SingleThreadedExecutor here (docs/benchmarks/latency.md); `executor:=single` keeps the
+    other for comparison."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+    single = getattr(node, 'executor_kind', 'events') == 'single'
+    executor = SingleThreadedExecutor() if single else EventsExecutor()
+    executor.add_node(node)
+    return executor
+
+
+def _rebuilt(node_factory, argv, carry):
+    """A fresh participant for a node whose ROS side went deaf (the device driver's
+    watch, docs/safety.md). The caller took `carry = node.hand_over()` (what outlives the
+    node: the force loop process, counters, the current parameter values) and destroyed
+    the node and rclpy's default context (rclpy.try_shutdown replaces a shut default
+    context by a new one). Here the new one is initialised with the same arguments and
+    `node_factory(carry=carry)` builds the node again on it; if that fails, `carry.close()`
+    ends what it holds (the driver zeroes the force) before the error goes on. The signal
+    handlers stay installed: a Ctrl-C meanwhile is counted and ends the spin loop."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        node = node_factory(carry=carry)
+    except BaseException:
+        carry.close()
+        raise
+    return node, _executor(node)
+
+
 def _report(name, exc, text, interrupts):
     """Say how a start-up or a spin ended by `exc` in one line; its exit code."""
     if _interrupted(interrupts) and caused_by_shutdown(exc):
@@ -205,12 +240,14 @@ def _interrupted(interrupts):
     return bool(interrupts.count) or not rclpy.ok()
 
 
-def _shut_down(node, executor):
-    """Destroy the node and shut rclpy down; a second Ctrl-C cannot cut it short."""
+def _shut_down(node, executor, final=True):
+    """Destroy the node and shut its context down; a second Ctrl-C cannot cut the final
+    clean-up short (`final` False: a rebuild, which goes on spinning)."""
     import rclpy
-    # A second Ctrl-C (or a relayed SIGINT) must not cut the clean-up short: the device
-    # driver zeroes the force and files are closed here.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if final:
+        # A second Ctrl-C (or a relayed SIGINT) must not cut the clean-up short: the
+        # device driver zeroes the force and files are closed here.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     if executor is not None:
         # Take the node out of the executor before its entities go: an event that Fast DDS
         # delivers late (a killed peer's lease running out during shutdown) then finds no

@@ -50,14 +50,16 @@ OK, WARN, ERROR = 0, 1, 2   # diagnostic_msgs/DiagnosticStatus levels
 
 
 def health(*, pose_rate_hz=None, expected_hz=None, missed=0, steps=0, wrench_stale=False,
-           stall_ms=0.0):
+           stall_ms=0.0, deaf=''):
     """(level, message) of one diagnostics period (the last second) from real thresholds.
 
     - pose rate below 90% of the expected rate: WARN (below 50%: ERROR); a NaN or absent
       rate (nothing to compare yet) is no verdict;
     - more than 1% of the period's steps missed their deadline: WARN;
     - the wrench is stale (the force is ramping to zero or held at zero): WARN;
-    - the loop stalled for more than 100 ms: ERROR.
+    - the loop stalled for more than 100 ms: ERROR;
+    - `deaf` (the device driver's reason, nodes/deaf_watch.py, while it rebuilds or just
+      rebuilt its participant): ERROR.
     """
     level, reasons = OK, []
     if pose_rate_hz is not None and expected_hz and pose_rate_hz == pose_rate_hz:
@@ -73,6 +75,9 @@ def health(*, pose_rate_hz=None, expected_hz=None, missed=0, steps=0, wrench_sta
     if stall_ms > 100.0:
         level = max(level, ERROR)
         reasons.append(f'loop stalled for {stall_ms:.0f} ms')
+    if deaf:
+        level = max(level, ERROR)
+        reasons.append(f'deaf, participant recreated: {deaf}')
     return level, '; '.join(reasons) or 'ok'
 
 

@@ -13,6 +13,8 @@ import time
 
 import numpy as np
 
+from hapticsub_ros.nodes import transport
+
 BIN = os.path.dirname(__import__('sys').executable)
 
 
@@ -60,6 +62,7 @@ class Relay:
         self.loss = float(loss)
         self.rng = np.random.default_rng(seed)
         self.contexts, self.executors, self.nodes = [], [], []
+        transport.configure()
         qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                          history=HistoryPolicy.KEEP_LAST, depth=1000)
         for side, domain in (('a', domain_a), ('b', domain_b)):
