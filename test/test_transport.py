@@ -31,11 +31,10 @@ def test_localhost_becomes_the_udp_profile_of_the_same_reach():
 
 
 @pytest.mark.parametrize('reach', ['SUBNET', 'SYSTEM_DEFAULT', ''])
-def test_other_ranges_get_udp_only_builtin_transports(reach):
+def test_other_ranges_get_the_udp_profile(reach):
     env, _ = configured(ROS_AUTOMATIC_DISCOVERY_RANGE=reach)
-    assert env['FASTDDS_BUILTIN_TRANSPORTS'] == 'UDPv4'
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == transport.profile_path('udp')
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == reach
-    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in env
 
 
 @pytest.mark.parametrize('own', [

@@ -15,6 +15,14 @@
   <participant profile_name="hapticsub_localhost_udp_static_peers" is_default_profile="true">
     <rtps>
       <builtin>
+        <discovery_config>
+          <!-- A killed peer is forgotten (its endpoints unmatched) 3 s after its last
+               announcement, not Fast DDS's 20 s: the device driver's deafness watch
+               (deaf_after_s, 4 s) then never mistakes a crashed simulation for one it
+               cannot hear. Announcements every second keep live peers well inside it. -->
+          <leaseDuration><sec>3</sec></leaseDuration>
+          <leaseAnnouncement><sec>1</sec></leaseAnnouncement>
+        </discovery_config>
         <metatrafficUnicastLocatorList>
           <locator><udpv4/></locator>
         </metatrafficUnicastLocatorList>

@@ -27,7 +27,7 @@ from hapticsub_ros.nodes.deaf_watch import DeafWatch
 from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelSubscription
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common
 from hapticsub_ros.nodes.runner import until_shutdown
-from hapticsub_ros.nodes.stats import RateMeter, RoundTrips, health
+from hapticsub_ros.nodes.stats import RateMeter, RoundTrips, SchedStat, StallCauses, health
 
 # Run-time changes that the force loop takes at its next tick (docs/safety.md), by the
 # name ForceProcess.configure gives them.
@@ -36,7 +36,8 @@ SAFETY = {'max_force_n': 'max_force', 'wrench_timeout_s': 'timeout_s',
 # What a rebuilt driver takes over from the one whose participant went deaf (hand_over).
 CARRIED = ('started_ns', 'waiting', 'ticks', 'round_trips', 'poses', 'wrenches', 'buttons',
            'peak_wrench', 'bad_models', 'last_model_ns', 'stalls', 'longest_stall_ms',
-           'stalls_reported', 'longest_gap_ms', 'stalls_over_20ms', 'watch', 'rebuilds',
+           'stalls_reported', 'longest_gap_ms', 'stalls_over_20ms', 'stall_causes', 'watch',
+           'rebuilds',
            'last_rebuild', 'last_rebuild_ns')
 # A test's way to make the ROS side deaf on purpose (test_hand_dds.py): after this many
 # answers it drops every wrench and model, as a participant that no longer hears its peer
@@ -101,6 +102,7 @@ class DeviceDriver(Node):
         self.stalls, self.longest_stall_ms = 0, 0.0
         self.stalls_reported = 0
         self.longest_gap_ms, self.stalls_over_20ms = 0.0, 0
+        self.schedstat, self.stall_causes, self.last_sched = SchedStat(), StallCauses(), None
         self.watch = DeafWatch(declare(self, 'deaf_after_s'))
         self.rebuilds, self.last_rebuild, self.last_rebuild_ns = 0, '', 0
         self.last_pose_ns = 0
@@ -207,14 +209,20 @@ class DeviceDriver(Node):
 
     def _watch_stalls(self, now_ns):
         """The longest gap between ticks, a count of those over 20 ms (the target with two
-        busy processes, docs/benchmarks/latency.md), and a log line for one over 100 ms
+        busy processes, docs/benchmarks/latency.md), what the thread did meanwhile (the
+        kernel's schedstat: on a CPU, runnable but waiting for one, or neither: blocked on
+        a lock such as the GIL, or in a system call), and a log line for one over 100 ms
         (nothing of this process ran)."""
+        sched = self.schedstat.read()
         if self.last_tick_ns is None:
-            self.last_tick_ns = now_ns
+            self.last_tick_ns, self.last_sched = now_ns, sched
             return
         gap = now_ns - self.last_tick_ns
         self.longest_gap_ms = max(self.longest_gap_ms, gap * 1e-6)
-        self.stalls_over_20ms += gap > 20_000_000
+        if gap > 20_000_000:
+            self.stalls_over_20ms += 1
+            self.stall_causes.add(gap, sched, self.last_sched)
+        self.last_sched = sched
         if gap > 100_000_000:
             # docs/safety.md: a publish can block inside Fast DDS when a peer is killed; the
             # force loop's process went on.
@@ -378,6 +386,8 @@ class DeviceDriver(Node):
                                'longest_stall_ms': self.longest_stall_ms,
                                'stalls_over_20ms': self.stalls_over_20ms,
                                'longest_tick_gap_ms': self.longest_gap_ms,
+                               'stall_causes_ms': self.stall_causes.totals(),
+                               'worst_stalls_ms': self.stall_causes.worst,
                                'participant_rebuilds': self.rebuilds,
                                'force_model': self.force_model,
                                'lost_samples': self.loop.lost_samples, **c}, fh)

@@ -106,10 +106,12 @@ DEVICE_DRIVER = (
           'subscribers and a tissue/wrench publisher (with force_model local: and a '
           'tissue/force_model one) are matched; 0: no hold', '', 0, 100),
     Param('wait_timeout_s', 20.0, 'start the script anyway after this long', 's', 0.0, 3600.0),
-    Param('deaf_after_s', 2.0, 'a simulation matched both ways that answers none of the '
+    Param('deaf_after_s', 4.0, 'a simulation matched both ways that answers none of the '
           'poses for this long means this participant went deaf: reported, and the ROS side '
           'recreated (the force loop runs on at zero force); doubled after each rebuild '
-          'that did not help, up to 60 s', 's', 0.2, 600.0),
+          'that did not help, up to 60 s. Longer than the participant lease of the '
+          "package's transport (3 s), so that a killed simulation is unmatched first", 's',
+          0.2, 600.0),
     Param('base_frame', 'stylus_base', 'frame of poses, buttons and force commands, under the '
           "node's namespace (left/stylus_base)"),
     Param('stats_file', '', "write round-trip latencies and counts there at exit ('' = no)"),

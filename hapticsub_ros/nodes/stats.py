@@ -1,5 +1,6 @@
 """Running statistics for diagnostics: rates, percentiles, counters (no ROS)."""
 import collections
+import os
 
 import numpy as np
 
@@ -122,3 +123,44 @@ class RoundTrips:
     def percentile(self, q):
         """The q-th percentile of the last `window` round trips [us] (NaN before any)."""
         return self.window.percentile(q)
+
+
+class SchedStat:
+    """The calling thread's kernel scheduler counters (/proc/thread-self/schedstat): ns on a
+    CPU, ns runnable but waiting for one. About 2 us a read; (0, 0) where there is none."""
+
+    def __init__(self):
+        try:
+            self.fd = os.open('/proc/thread-self/schedstat', os.O_RDONLY)
+        except OSError:
+            self.fd = None
+
+    def read(self):
+        if self.fd is None:
+            return (0, 0)
+        fields = os.pread(self.fd, 64, 0).split()
+        return (int(fields[0]), int(fields[1]))
+
+
+class StallCauses:
+    """Where the time of each stall went [ms], from the schedstat before and after it:
+    `running` (the thread's own work, the garbage collector included), `runqueue` (runnable
+    but the CPUs were taken: the machine's load), `blocked` (neither: a lock such as the
+    GIL held by another thread, or a system call). Totals, and the `keep` longest stalls."""
+
+    def __init__(self, keep=10):
+        self.sums = {'running': 0.0, 'runqueue': 0.0, 'blocked': 0.0}
+        self.worst, self.keep = [], keep
+
+    def add(self, gap_ns, now, before):
+        running = (now[0] - before[0]) * 1e-6
+        runqueue = (now[1] - before[1]) * 1e-6
+        parts = {'gap': gap_ns * 1e-6, 'running': running, 'runqueue': runqueue,
+                 'blocked': max(0.0, gap_ns * 1e-6 - running - runqueue)}
+        for key in self.sums:
+            self.sums[key] += parts[key]
+        self.worst = sorted(self.worst + [{k: round(v, 1) for k, v in parts.items()}],
+                            key=lambda p: -p['gap'])[:self.keep]
+
+    def totals(self):
+        return {k: round(v, 1) for k, v in self.sums.items()}

@@ -13,8 +13,12 @@ it starts inherit:
 | discovery range (ROS_AUTOMATIC_DISCOVERY_RANGE) | becomes |
 | --- | --- |
 | LOCALHOST | SUBNET + config/fastdds/localhost_udp.xml: the same reach (127.0.0.1 only, unicast discovery to 127.0.0.1) over UDPv4; with ROS_STATIC_PEERS, localhost_udp_static_peers.xml (listens on every interface, still no multicast) |
-| SUBNET, SYSTEM_DEFAULT, unset | FASTDDS_BUILTIN_TRANSPORTS=UDPv4 (honoured there) |
+| SUBNET, SYSTEM_DEFAULT, unset | config/fastdds/udp.xml: Fast DDS's reach (multicast discovery) over UDPv4 |
 | OFF | unchanged |
+
+Every profile also sets a participant lease of 3 s (Fast DDS: 20 s), announced every second:
+a killed peer is unmatched 3 s after it died, before the device driver's deafness watch
+(deaf_after_s, 4 s) could take it for a live one it cannot hear.
 
 It changes nothing when the user chose for themselves: a profile file
 (FASTRTPS_DEFAULT_PROFILES_FILE, FASTDDS_DEFAULT_PROFILES_FILE, DEFAULT_FASTRTPS_PROFILES.xml in
@@ -97,5 +101,5 @@ def _choose(env, choice):
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
         env['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile_path(name)
         return f'DDS transport: UDPv4 on localhost ({name}.xml), no shared memory'
-    env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
-    return 'DDS transport: UDPv4 (FASTDDS_BUILTIN_TRANSPORTS), no shared memory'
+    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile_path('udp')
+    return 'DDS transport: UDPv4 (udp.xml), no shared memory'

@@ -35,6 +35,16 @@ def node(name, **params):
 
 
 LOG = np.dtype([('t', '<i8'), ('v', '<f8', 6)])
+GAP_S = 0.05   # a stream that paused this long, or a release this late, did not flow
+
+
+def flowing(t, gaps, settle_s):
+    """Mask of the times `t` [ns] outside every gap (from, to) [ns] and the `settle_s`
+    after it: the part of a run where the streams flowed."""
+    ok = np.ones(len(t), dtype=bool)
+    for start, end in gaps:
+        ok &= ~((t >= start) & (t <= end + settle_s * 1e9))
+    return ok
 
 
 def read_log(path):
@@ -78,6 +88,9 @@ class Relay:
         self.queues = {}
         self.last_arrival, self.max_gap_ns, self.max_late_ns = {}, {}, 0
         self.first_arrival = {}
+        # Pauses of a stream, or late releases, over GAP_S: (from, to) on the wall clock
+        # [ns, time.time_ns, the force log's clock], to judge a run where it flowed.
+        self.gaps = []
         self.routes = [('stylus/pose', PoseStamped, a, b),
                        ('tissue/wrench', WrenchStamped, b, a),
                        ('tissue/force_model', Float64MultiArray, b, a)]
@@ -102,6 +115,9 @@ class Relay:
         self.first_arrival.setdefault(topic, now)
         if last is not None:
             self.max_gap_ns[topic] = max(self.max_gap_ns.get(topic, 0), now - last)
+            if now - last > GAP_S * 1e9:
+                wall = time.time_ns()
+                self.gaps.append((wall - (now - last), wall))
         self.last_arrival[topic] = now
         if self.loss and self.rng.random() < self.loss:
             return
@@ -124,7 +140,7 @@ class Relay:
 
     def stats(self):
         return {'max_gap_ms': {k: v * 1e-6 for k, v in self.max_gap_ns.items()},
-                'max_release_late_ms': self.max_late_ns * 1e-6}
+                'max_release_late_ms': self.max_late_ns * 1e-6, 'gaps': list(self.gaps)}
 
     def simulation_matched(self):
         """The simulation (domain B) takes the relayed poses and answers into the relay."""
@@ -142,7 +158,11 @@ class Relay:
         now = time.monotonic_ns()
         for queue, pub in self.queues.values():
             while queue and now - queue[0][0] >= self.delay_ns:
-                self.max_late_ns = max(self.max_late_ns, now - queue[0][0] - self.delay_ns)
+                late = now - queue[0][0] - self.delay_ns
+                self.max_late_ns = max(self.max_late_ns, late)
+                if late > GAP_S * 1e9:
+                    wall = time.time_ns()
+                    self.gaps.append((wall - late, wall))
                 pub.publish(queue.pop(0)[1])
 
     def close(self):
