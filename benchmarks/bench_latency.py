@@ -27,8 +27,15 @@ from benchmarks.common import BIN, emit, machine, start_simulation  # noqa: E402
 
 
 
-def _start(argv):
-    return subprocess.Popen(argv, env=dict(os.environ), stdout=subprocess.DEVNULL,
+def environment(choice='udp'):
+    """The benchmark's environment with the DDS transport `choice` (nodes/transport.py:
+    udp, the package's; fastdds, Fast DDS's default with shared memory)."""
+    from hapticsub_ros.nodes import transport
+    return dict(transport.undo(os.environ), HAPTICSUB_DDS_TRANSPORT=choice)
+
+
+def _start(argv, env):
+    return subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
 
 
@@ -42,18 +49,19 @@ def _stop(proc):
             proc.wait()
 
 
-def bare(executor, qos, seconds, one_process=False):
+def bare(executor, qos, seconds, one_process=False, choice='udp'):
+    env = environment(choice)
     out = tempfile.mktemp(suffix='.json')
     script = os.path.join(HERE, 'pingpong.py')
     common = ['--executor', executor, '--qos', qos]
     if one_process:
         subprocess.run([sys.executable, script, 'both', *common, '--seconds', str(seconds),
-                        '--out', out], check=True, timeout=seconds + 120)
+                        '--out', out], check=True, timeout=seconds + 120, env=env)
     else:
-        pong = _start([sys.executable, script, 'pong', *common])
+        pong = _start([sys.executable, script, 'pong', *common], env)
         try:
             subprocess.run([sys.executable, script, 'ping', *common, '--seconds', str(seconds),
-                            '--out', out], check=True, timeout=seconds + 120)
+                            '--out', out], check=True, timeout=seconds + 120, env=env)
         finally:
             _stop(pong)
     with open(out) as fh:
@@ -62,14 +70,15 @@ def bare(executor, qos, seconds, one_process=False):
     return data
 
 
-def nodes(executor, seconds):
+def nodes(executor, seconds, choice='udp'):
+    env = environment(choice)
     out = tempfile.mktemp(suffix='.json')
-    sim, _ready_s = start_simulation(executor=executor)
+    sim, _ready_s = start_simulation(env, executor=executor)
     try:
         subprocess.run([os.path.join(BIN, 'device_driver'), '--ros-args', '-p',
                         f'executor:={executor}', '-p', 'ramp_s:=0.5', '-p',
                         f'hold_s:={seconds}', '-p', f'stats_file:={out}'],
-                       env=dict(os.environ), check=True, timeout=seconds + 120,
+                       env=env, check=True, timeout=seconds + 120,
                        capture_output=True)
     finally:
         _stop(sim)
@@ -93,10 +102,16 @@ def main():
     parser.add_argument('--seconds', type=float, default=30.0)
     parser.add_argument('--rounds', type=int, default=3)
     parser.add_argument('--out', default='')
+    parser.add_argument('--transports', action='store_true',
+                        help="only the transport comparison: the nodes' and the bare "
+                        "round trip over UDP (the package's) and Fast DDS's default "
+                        '(shared memory), interleaved in --rounds rounds')
     args = parser.parse_args()
     os.environ['ROS_DOMAIN_ID'] = os.environ.get('ROS_DOMAIN_ID', str(random.randint(1, 101)))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     s = args.seconds
+    if args.transports:
+        return transport_section(s, args.rounds, args.out)
     lines = ['# Pose-to-wrench round trip (1 kHz)', '',
              f'Command: `.venv/bin/python benchmarks/bench_latency.py --seconds {s:g} '
              f'--rounds {args.rounds}`', '',
@@ -144,14 +159,54 @@ def main():
               'objects (about 6 us a publish and 4 us a take more, on each side): so the '
               "nodes' round trip, a haptic step included, can come out shorter."]
     text = '\n'.join(lines) + '\n'
-    # The page's section on network delay is bench_delay.py's: kept as it is.
-    from benchmarks.bench_delay import TITLE
+    # The page's other sections (## ...: the transport, the stalls, bench_delay.py's network
+    # delay) are other commands': kept as they are.
     if args.out and os.path.exists(args.out):
         with open(args.out) as fh:
             page = fh.read()
-        if TITLE in page:
-            text += '\n' + TITLE + page.split(TITLE, 1)[1]
+        if '\n## ' in page:
+            text += page[page.index('\n## '):]
     emit(text, args.out)
+
+
+TRANSPORT = "## Transport: UDP (the package's) against Fast DDS's shared memory"
+
+
+def transport_section(seconds, rounds, out):
+    """The round trip of the nodes and of the bare ping-pong with each transport, the
+    four cases interleaved in `rounds` rounds of seconds / rounds each, pooled."""
+    from benchmarks.common import set_section
+    cases = [('nodes', 'udp'), ('nodes', 'fastdds'), ('bare', 'udp'), ('bare', 'fastdds')]
+    pooled = {c: {'round_trip_us': [], 'sent': 0} for c in cases}
+    for r in range(max(1, rounds)):
+        for kind, choice in cases:
+            data = nodes('events', seconds / rounds, choice) if kind == 'nodes' else \
+                bare('events', 'best_effort', seconds / rounds, choice=choice)
+            pooled[(kind, choice)]['round_trip_us'] += list(data['round_trip_us'])
+            pooled[(kind, choice)]['sent'] += data['sent']
+        print(f'round {r + 1} of {rounds} done', flush=True)
+    lines = [TRANSPORT, '', f'Command: `.venv/bin/python benchmarks/bench_latency.py '
+             f'--transports --seconds {seconds:g} --rounds {rounds}`', '',
+             f'Machine: {machine()}. EventsExecutor, best effort; each case {seconds:g} s in '
+             f'{rounds} interleaved rounds, pooled. Microseconds.', '',
+             '| case | p50 | p90 | p99 | max | lost | missed 1 ms |', '| --- ' * 7 + '|']
+    p99 = {}
+    for (kind, choice), data in pooled.items():
+        name = ('device_driver + simulation' if kind == 'nodes' else 'bare rclpy, two '
+                'processes') + (', UDPv4 (package)' if choice == 'udp' else
+                                ', Fast DDS default (shared memory)')
+        text, p99[(kind, choice)] = row(name, data)
+        lines.append(text)
+    ratio = p99[('nodes', 'udp')] / p99[('nodes', 'fastdds')]
+    lines += ['', f"Target: the nodes' p99 over UDP at most 1.2x their p99 over shared memory: "
+              f"**{ratio:.2f}x** (bare ping-pong: "
+              f"{p99[('bare', 'udp')] / p99[('bare', 'fastdds')]:.2f}x). The nodes' p99 over "
+              f"UDP against the bare ping-pong's over UDP: "
+              f"{p99[('nodes', 'udp')] / p99[('bare', 'udp')]:.2f}x."]
+    text = '\n'.join(lines) + '\n'
+    print(text)
+    if out:
+        set_section(out, TRANSPORT, text)
 
 
 if __name__ == '__main__':

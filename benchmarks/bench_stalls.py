@@ -24,6 +24,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import emit, machine  # noqa: E402
 
 
+TITLE = "## Stalls of the driver's ROS loop with the cores busy"
+
+
 def one_run(choice, seconds):
     """The driver's stats of one press of `seconds` with transport `choice`."""
     from hapticsub_ros.nodes import transport
@@ -71,7 +74,7 @@ def main():
         for p in busy:
             p.kill()
             p.wait()
-    lines = ['## Stalls of the driver\'s ROS loop with the cores busy', '',
+    lines = [TITLE, '',
              f'Command: `.venv/bin/python benchmarks/bench_stalls.py --seconds {args.seconds:g} '
              f'--load {args.load} --rounds {args.rounds}`', '',
              f'Machine: {machine()}. {args.load} busy processes; a {args.seconds:g} s press '
@@ -96,8 +99,8 @@ def main():
         f"blocked {w['blocked']:.0f}" for w in worst)]
     text = '\n'.join(lines) + '\n'
     if args.out:
-        from benchmarks.common import replace_section
-        replace_section(args.out, lines[0], text)
+        from benchmarks.common import set_section
+        set_section(args.out, TITLE, text)
     print(text)
 
 

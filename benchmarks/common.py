@@ -27,7 +27,7 @@ def emit(text, path):
             fh.write(text)
 
 
-def start_simulation(**params):
+def start_simulation(env=None, **params):
     """Start the simulation node with `params`; return (process, seconds until 'ready').
 
     Its log goes to a pipe read up to the ready line; the caller stops it (SIGINT).
@@ -36,13 +36,33 @@ def start_simulation(**params):
     for key, value in params.items():
         argv += ['-p', f'{key}:={value}']
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, env=dict(os.environ), stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen(argv, env=dict(os.environ if env is None else env),
+                            stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     for line in proc.stderr:
         if 'ready:' in line:
             return proc, time.perf_counter() - t0
     proc.wait(30)
     raise RuntimeError(f'simulation {params} ended before ready (exit {proc.returncode})')
+
+
+def set_section(path, heading, text):
+    """Put `text` (starting with the `## ` line `heading`) in the report at `path`: in place
+    of the section under that heading (up to the next `## ` heading), else at the end."""
+    try:
+        with open(path) as fh:
+            body = fh.read()
+    except OSError:
+        body = ''
+    if heading in body:
+        before, after = body.split(heading, 1)
+        after = after[after.index('\n## ') + 1:] if '\n## ' in after else ''
+        body = before.rstrip('\n') + '\n\n' + text.rstrip('\n') + '\n' + \
+            ('\n' + after if after else '')
+    else:
+        body = body.rstrip('\n') + '\n\n' + text.rstrip('\n') + '\n'
+    with open(path, 'w') as fh:
+        fh.write(body)
 
 
 def replace_section(path, heading, text):

@@ -31,6 +31,8 @@ def main():
     parser.add_argument('--rate', type=float, default=1000.0)
     parser.add_argument('--out', default='')
     args = parser.parse_args()
+    from hapticsub_ros.nodes import transport
+    transport.configure()      # the transport the nodes use (HAPTICSUB_DDS_TRANSPORT picks)
     rclpy.init()
     executor = EventsExecutor() if args.executor == 'events' else SingleThreadedExecutor()
     q = qos(args.qos)

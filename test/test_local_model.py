@@ -210,3 +210,26 @@ def _alive(pid):
         return False
     except OSError:
         return os.path.exists(f'/proc/{pid}')
+
+
+def test_the_force_curve_is_computed_once_and_read_back(tmp_path, monkeypatch):
+    """ForceCurve.of_node keeps its statics in a file (core/disk_cache.py): a second start
+    reads the same curve without a solve; another stiffness is another file."""
+    from hapticsub_ros.core import lut_calibration
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.local_model import ForceCurve
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))
+    scene = load_scene('flat_patch')
+    coarse = scene.build_mesh(load_tissue(scene.tissue))
+    first = ForceCurve.of_node(coarse, scene.contact_node)
+    assert len(list((tmp_path / 'hapticsub_ros' / 'force_curves').iterdir())) == 1
+
+    class NoSolve:
+        def __init__(self, *_args):
+            raise AssertionError('solved again')
+    monkeypatch.setattr(lut_calibration, 'Calibrator', NoSolve)
+    again = ForceCurve.of_node(coarse, scene.contact_node)
+    assert np.array_equal(again.forces, first.forces)
+    coarse.node_kh *= 2.0
+    with pytest.raises(AssertionError, match='solved again'):
+        ForceCurve.of_node(coarse, scene.contact_node)

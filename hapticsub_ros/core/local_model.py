@@ -160,11 +160,25 @@ class ForceCurve:
     @classmethod
     def of_node(cls, coarse, node, *, samples=25):
         """The coarse mesh's curve at `node`, pressed along its inward normal to one
-        element size (statics; about 0.3 s on the shipped scenes)."""
+        element size (statics, 0.3-0.6 s on the shipped scenes: computed once a machine and
+        kept, core/disk_cache.py, keyed on the mesh, its constants and the node)."""
+        from hapticsub_ros.core import disk_cache
+        key = (disk_cache.array_digest(coarse.node_rest, coarse.tri_nodes, coarse.node_kh,
+                                       coarse.edge_nodes, coarse.edge_km,
+                                       coarse.edge_rest_length), int(node), int(samples))
+        file = disk_cache.path('force_curve', key)
+        doc = disk_cache.read(file)
+        try:
+            return cls(doc['depths_m'], doc['forces_n'])
+        except (KeyError, TypeError, ValueError):
+            pass
         from hapticsub_ros.core.lut_calibration import Calibrator
         grid = np.linspace(0.0, 1.0, samples + 1)[1:]
         calibrator = Calibrator(coarse, node)
-        return cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
+        depths, forces = grid * calibrator.element_size, calibrator.coarse_force(grid)
+        disk_cache.write(file, {'depths_m': [float(d) for d in depths],
+                                'forces_n': [float(f) for f in forces]})
+        return cls(depths, forces)
 
 
 def lowered(f, dx, dy, dz):

@@ -18,14 +18,12 @@ x/L. `SpreadTable` interpolates log s linearly in log |w|^2 between 1, 0.68 and 
 the power law of the midpoint (log s proportional to log |w|^2) below 1/2, inside a
 triangle (the centroid: 1/3), and interpolates linearly in x/L.
 """
-import hashlib
-import json
 import math
-import os
 import warnings
 
 import numpy as np
 
+from hapticsub_ros.core import disk_cache
 from hapticsub_ros.core.lut import _interp
 
 # x/L at which the spread is calibrated; between them it is interpolated linearly.
@@ -34,53 +32,26 @@ GRID = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)
 KNOTS = (0.5, 0.68)
 
 
-# Bump when what a cached spread means changes; a change of any core module's source makes
-# another key too (`cache_path`).
-CACHE_FORMAT = 1
-
-
-def _core_digest():
-    """A hash of the core package's sources: the calibrated spread depends on the step."""
-    digest = hashlib.sha256()
-    here = os.path.dirname(os.path.abspath(__file__))
-    for name in sorted(os.listdir(here)):
-        if name.endswith('.py'):
-            with open(os.path.join(here, name), 'rb') as fh:
-                digest.update(fh.read())
-    return digest.hexdigest()
-
-
 def cache_path(key):
-    """The file a spread calibrated for `key` (everything it depends on) is kept in, under
-    `config.user_dir('spread')`: computed once a machine, not at every node start."""
-    from hapticsub_ros.core.config import user_dir
-    name = hashlib.sha256(repr((CACHE_FORMAT, _core_digest(), key)).encode()).hexdigest()
-    return os.path.join(user_dir('spread'), f'{name[:32]}.json')
+    """The file a spread calibrated for `key` (everything it depends on) is kept in
+    (core/disk_cache.py): computed once a machine, not at every node start."""
+    return disk_cache.path('spread', key)
 
 
 def load_spread(path):
     """The SpreadTable kept at `path`, or None (none there, or unreadable)."""
+    doc = disk_cache.read(path)
     try:
-        with open(path, encoding='utf-8') as fh:
-            doc = json.load(fh)
         return SpreadTable(doc['x_over_l'], doc['at_mid'], doc['at_third'])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (KeyError, TypeError, ValueError):
         return None
 
 
 def store_spread(path, table):
-    """Keep `table` at `path` (atomically: a reader never sees half a file); a folder that
-    cannot be written only costs the next start its calibration."""
-    doc = {'x_over_l': table.x_over_l.tolist(), 'at_mid': table.at_mid.tolist(),
-           'at_third': table.at_third.tolist()}
-    try:
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        tmp = f'{path}.{os.getpid()}.tmp'
-        with open(tmp, 'w', encoding='utf-8') as fh:
-            json.dump(doc, fh)
-        os.replace(tmp, path)
-    except OSError:
-        pass
+    """Keep `table` at `path` (disk_cache.write: atomic, an unwritable folder no error)."""
+    disk_cache.write(path, {'x_over_l': table.x_over_l.tolist(),
+                            'at_mid': table.at_mid.tolist(),
+                            'at_third': table.at_third.tolist()})
 
 
 def power_spread(gamma):

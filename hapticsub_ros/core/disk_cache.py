@@ -1,0 +1,69 @@
+"""What a node's start-up computes once a machine, kept in files (JSON).
+
+A node start must not recompute what only depends on files that did not change: the point
+contact's calibrated spread (seconds), the local force model's static curve (about 0.5 s).
+Each is kept under `config.user_dir(kind)` in a file named by a hash of everything it
+depends on (the `key` its caller gives) and of the core package's sources, so a change of
+the step, the statics or the calibration makes another name and the old file is ignored.
+A file that cannot be read is a miss; one that cannot be written only costs the next start
+the computation. Writes are atomic (a reader never sees half a file).
+"""
+import hashlib
+import json
+import os
+
+# Bump when what a kept result means changes without a source change of the core.
+FORMAT = 1
+_DIGEST = []
+
+
+def core_digest():
+    """A hash of the core package's sources (once a process)."""
+    if not _DIGEST:
+        digest = hashlib.sha256()
+        here = os.path.dirname(os.path.abspath(__file__))
+        for name in sorted(os.listdir(here)):
+            if name.endswith('.py'):
+                with open(os.path.join(here, name), 'rb') as fh:
+                    digest.update(fh.read())
+        _DIGEST.append(digest.hexdigest())
+    return _DIGEST[0]
+
+
+def path(kind, key):
+    """The file of the result of `kind` computed for `key` (a repr-able value)."""
+    from hapticsub_ros.core.config import user_dir
+    name = hashlib.sha256(repr((FORMAT, core_digest(), kind, key)).encode()).hexdigest()
+    return os.path.join(user_dir(kind), f'{name[:32]}.json')
+
+
+def read(file):
+    """The document kept at `file`, or None."""
+    try:
+        with open(file, encoding='utf-8') as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return None
+
+
+def write(file, doc):
+    """Keep `doc` at `file`; an unwritable folder is no error."""
+    try:
+        os.makedirs(os.path.dirname(file), exist_ok=True)
+        tmp = f'{file}.{os.getpid()}.tmp'
+        with open(tmp, 'w', encoding='utf-8') as fh:
+            json.dump(doc, fh)
+        os.replace(tmp, file)
+    except OSError:
+        pass
+
+
+def array_digest(*arrays):
+    """A hash of arrays' bytes (the constants a result depends on)."""
+    import numpy as np
+    digest = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        digest.update(str(a.dtype).encode() + str(a.shape).encode())
+        digest.update(a.tobytes())
+    return digest.hexdigest()
