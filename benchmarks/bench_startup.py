@@ -13,6 +13,7 @@ Run:  .venv/bin/python benchmarks/bench_startup.py [--repeats 5] [--out docs/ben
 """
 import argparse
 import os
+import pathlib
 import random
 import re
 import subprocess
@@ -58,15 +59,18 @@ def _first_force(log, since_ns, timeout_s=60.0):
     raise RuntimeError('no force came back within 60 s')
 
 
-def restarts(choice, repeats):
+def restarts(choice, repeats, code=None):
     """[(start to ready, ready to first force)] [s] of `repeats` restarted simulations,
-    answering one pressing driver, all with the transport `choice`."""
+    answering one pressing driver, all with the transport `choice`; with `code` (a source
+    tree, a worktree of an earlier commit), both nodes run that tree's package."""
     from hapticsub_ros.nodes import transport
     from hapticsub_ros.tools.relay import node
     env = dict(transport.undo(os.environ), HAPTICSUB_DDS_TRANSPORT=choice)
+    if code:
+        env['PYTHONPATH'] = code
     folder = tempfile.mkdtemp(prefix='restarts-')
-    log = os.path.join(folder, 'force.bin')
-    driver = subprocess.Popen(node('device_driver', force_log=log, trajectory='press',
+    log = pathlib.Path(folder) / 'force.bin'
+    driver = subprocess.Popen(node('device_driver', force_log=str(log), trajectory='press',
                                    depth=0.005, ramp_s=0.2, hold_s=100000.0,
                                    wait_subscribers=0, wait_timeout_s=0.0, passivity=False),
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -90,7 +94,7 @@ def restarts(choice, repeats):
     return out
 
 
-def restart_table(repeats):
+def restart_table(repeats, against=None):
     lines = ['', '## A restarted simulation answers a pressing driver', '',
              'A device driver presses 5 mm into the flat patch and holds; a simulation is '
              'started, answers, and is killed (SIGKILL), '
@@ -100,11 +104,16 @@ def restart_table(repeats):
              '| transport | start to ready | ready to first force | start to first force |',
              '| --- | --- | --- | --- |']
     results = {'udp': [], 'fastdds': []}
+    if against:
+        results[f'{against} (its code)'] = []
+        restarts('fastdds', 1, against)     # its numba cache and spread file filled first
     rounds = max(1, repeats // 3)
     for r in range(rounds):
         for choice in results:
-            results[choice] += restarts(choice, repeats // rounds if r < rounds - 1 else
-                                        repeats - (rounds - 1) * (repeats // rounds))
+            code = against if choice not in ('udp', 'fastdds') else None
+            results[choice] += restarts('fastdds' if code else choice,
+                                        repeats // rounds if r < rounds - 1 else
+                                        repeats - (rounds - 1) * (repeats // rounds), code)
     for choice, rows in results.items():
         a = np.array(rows)
         cells = [f'{np.median(c):.2f} ({c.min():.2f}, {c.max():.2f})'
@@ -121,12 +130,15 @@ def main():
     parser.add_argument('--restarts', type=int, default=6,
                         help='restarted simulations per transport (0: none)')
     parser.add_argument('--only-restarts', action='store_true')
+    parser.add_argument('--against', default='',
+                        help="a source tree (a worktree of an earlier commit) whose nodes' "
+                        'restarts are timed in the same run, interleaved')
     args = parser.parse_args()
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 101)))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     startup('flat_patch')  # fill numba's cache once, as any installed system has it
     if args.only_restarts:
-        print('\n'.join(restart_table(args.restarts)))
+        print('\n'.join(restart_table(args.restarts, args.against)))
         return
     lines = ['# Start-up time of the simulation node', '',
              f'Command: `.venv/bin/python benchmarks/bench_startup.py --repeats {args.repeats}`',
@@ -138,7 +150,7 @@ def main():
         lines.append(f'| {scene} | {what} | {np.median(t):.2f} ({min(t):.2f}, {max(t):.2f}) |')
         print(lines[-1], flush=True)
     if args.restarts:
-        lines += restart_table(args.restarts)
+        lines += restart_table(args.restarts, args.against)
     emit('\n'.join(lines) + '\n', args.out)
 
 

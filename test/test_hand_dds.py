@@ -269,7 +269,8 @@ def test_repeated_kills_of_the_peer_each_end_the_force_within_timeout_and_ramp(t
     print(f'{kills} kills; answered after (s): median {np.median(answers):.3f}, max '
           f'{max(answers):.3f}; the ROS loop: {stats.get("stalls", "?")} stalls over 100 ms, '
           f'{stats.get("stalls_over_20ms", "?")} over 20 ms, longest tick gap '
-          f'{stats.get("longest_tick_gap_ms", float("nan")):.1f} ms; participant rebuilds '
+          f'{stats.get("longest_tick_gap_ms", float("nan")):.1f} ms (where the time of the '
+          f'longest went, ms: {stats.get("worst_stalls_ms", [])[:3]}); participant rebuilds '
           f'{stats.get("participant_rebuilds", "?")}')
 
 

@@ -230,6 +230,9 @@ def test_the_force_curve_is_computed_once_and_read_back(tmp_path, monkeypatch):
     monkeypatch.setattr(lut_calibration, 'Calibrator', NoSolve)
     again = ForceCurve.of_node(coarse, scene.contact_node)
     assert np.array_equal(again.forces, first.forces)
+    assert np.array_equal(again.slopes, first.slopes) and again.depth_max == first.depth_max
+    for d in np.linspace(-0.001, 1.2 * first.depth_max, 57):
+        assert again.force(d) == first.force(d) and again.slope(d) == first.slope(d)
     coarse.node_kh *= 2.0
     with pytest.raises(AssertionError, match='solved again'):
         ForceCurve.of_node(coarse, scene.contact_node)

@@ -127,13 +127,27 @@ class ForceCurve:
             raise ValueError('force curve samples must have increasing depths and finite '
                              'forces')
         spline = CubicSpline(d, f)
-        self.depth_max = float(d[-1])
-        self.grid = np.linspace(0.0, self.depth_max, points)
-        self.forces = spline(self.grid)
-        self.slopes = spline(self.grid, 1)
-        self._step = self.depth_max / (points - 1)
+        grid = np.linspace(0.0, float(d[-1]), points)
+        self._tabulate(float(d[-1]), spline(grid), spline(grid, 1))
+
+    def _tabulate(self, depth_max, forces, slopes):
+        self.depth_max = depth_max
+        self.grid = np.linspace(0.0, depth_max, len(forces))
+        self.forces, self.slopes = np.asarray(forces, float), np.asarray(slopes, float)
+        self._step = depth_max / (len(forces) - 1)
         self._slopes = self.slopes.tolist()
         self._forces = self.forces.tolist()
+
+    @classmethod
+    def tabulated(cls, depth_max, forces, slopes):
+        """The curve from its tabulated grid (what `of_node` keeps): no spline, no scipy."""
+        curve = cls.__new__(cls)
+        if not (depth_max > 0 and len(forces) == len(slopes) >= 2 and
+                np.isfinite(forces).all() and np.isfinite(slopes).all()):
+            raise ValueError('a tabulated force curve needs a positive depth and finite '
+                             'forces and slopes of one length')
+        curve._tabulate(float(depth_max), forces, slopes)
+        return curve
 
     def slope(self, depth):
         """dFc/dd at `depth` [N/m] (depth <= 0: the slope at the surface)."""
@@ -168,17 +182,18 @@ class ForceCurve:
                                        coarse.edge_rest_length), int(node), int(samples))
         file = disk_cache.path('force_curve', key)
         doc = disk_cache.read(file)
-        try:
-            return cls(doc['depths_m'], doc['forces_n'])
+        try:   # the tabulated grid: a start that reads it imports no scipy (0.45 s)
+            return cls.tabulated(doc['depth_max_m'], doc['forces_n'], doc['slopes_n_per_m'])
         except (KeyError, TypeError, ValueError):
             pass
         from hapticsub_ros.core.lut_calibration import Calibrator
         grid = np.linspace(0.0, 1.0, samples + 1)[1:]
         calibrator = Calibrator(coarse, node)
-        depths, forces = grid * calibrator.element_size, calibrator.coarse_force(grid)
-        disk_cache.write(file, {'depths_m': [float(d) for d in depths],
-                                'forces_n': [float(f) for f in forces]})
-        return cls(depths, forces)
+        curve = cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
+        disk_cache.write(file, {'depth_max_m': curve.depth_max,
+                                'forces_n': curve.forces.tolist(),
+                                'slopes_n_per_m': curve.slopes.tolist()})
+        return curve
 
 
 def lowered(f, dx, dy, dz):

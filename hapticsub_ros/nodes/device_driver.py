@@ -14,7 +14,7 @@ DOC = ('Publishes stylus/pose at rate_hz from the chosen backend (scripted, bag,
 
 
 def make_node(carry=None):
-    """The node; `carry` when the runner rebuilds a deaf one (driver_node.Carry)."""
+    """The node; `carry` when the runner rebuilds a deaf one (driver_health.Carry)."""
     from hapticsub_ros.nodes.driver_node import DeviceDriver
     return DeviceDriver(carry)
 

@@ -9,7 +9,6 @@ import math
 import os
 import time
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -23,41 +22,18 @@ from hapticsub_ros.core.local_model import FIELDS, LABEL
 from hapticsub_ros.devices import force_process as fp
 from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface
-from hapticsub_ros.nodes.deaf_watch import DeafWatch
+from hapticsub_ros.nodes.driver_diagnostics import DriverDiagnostics
+from hapticsub_ros.nodes.driver_health import DEAF_AFTER_ANSWERS, Deafness, Health
 from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelSubscription
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common
 from hapticsub_ros.nodes.runner import until_shutdown
-from hapticsub_ros.nodes.stats import RateMeter, RoundTrips, SchedStat, StallCauses, health
+from hapticsub_ros.nodes.stats import RateMeter, RoundTrips
 
 # Run-time changes that the force loop takes at its next tick (docs/safety.md), by the
 # name ForceProcess.configure gives them.
 SAFETY = {'max_force_n': 'max_force', 'wrench_timeout_s': 'timeout_s',
           'ramp_down_s': 'ramp_s'}
-# What a rebuilt driver takes over from the one whose participant went deaf (hand_over).
-CARRIED = ('started_ns', 'waiting', 'ticks', 'round_trips', 'poses', 'wrenches', 'buttons',
-           'peak_wrench', 'bad_models', 'last_model_ns', 'stalls', 'longest_stall_ms',
-           'stalls_reported', 'longest_gap_ms', 'stalls_over_20ms', 'stall_causes', 'watch',
-           'rebuilds',
-           'last_rebuild', 'last_rebuild_ns')
-# A test's way to make the ROS side deaf on purpose (test_hand_dds.py): after this many
-# answers it drops every wrench and model, as a participant that no longer hears its peer
-# does, until the participant is rebuilt. Not a parameter: no user should set it.
-DEAF_AFTER_ANSWERS = 'HAPTICSUB_TEST_DEAF_AFTER_ANSWERS'
-
-
-class Carry:
-    """What outlives a rebuilt driver node: the force loop process (the hand's force never
-    stops being commanded), the parameters as they are now, the counters."""
-
-    def __init__(self, loop, parameters, state):
-        self.loop, self.parameters, self.state = loop, parameters, state
-
-    def close(self):
-        """A rebuild that failed: the loop zeroes the force and closes the device."""
-        self.loop.close()
-
-
-class DeviceDriver(Node):
+class DeviceDriver(Deafness, DriverDiagnostics, Node):
     """Stylus poses out, wrenches and force models in; the force loop in its process."""
 
     def __init__(self, carry=None):
@@ -98,13 +74,7 @@ class DeviceDriver(Node):
         self.peak_wrench = 0.0
         self.bad_models = 0
         self.last_model_ns = None
-        self.last_tick_ns = None
-        self.stalls, self.longest_stall_ms = 0, 0.0
-        self.stalls_reported = 0
-        self.longest_gap_ms, self.stalls_over_20ms = 0.0, 0
-        self.schedstat, self.stall_causes, self.last_sched = SchedStat(), StallCauses(), None
-        self.watch = DeafWatch(declare(self, 'deaf_after_s'))
-        self.rebuilds, self.last_rebuild, self.last_rebuild_ns = 0, '', 0
+        self.health = Health(declare(self, 'deaf_after_s'))
         self.last_pose_ns = 0
         self.rebuild_reason = None
         self.deaf, self.deaf_after = False, int(os.environ.get(DEAF_AFTER_ANSWERS, '0'))
@@ -112,8 +82,8 @@ class DeviceDriver(Node):
             for key, value in carry.state.items():
                 setattr(self, key, value)
             self.deaf_after = 0     # the fault a test injects is spent
-            self.get_logger().warning(
-                f'new participant {self.rebuilds} is up; the force loop ran on meanwhile')
+            self.get_logger().warning(f'new participant {self.health.rebuilds} is up; the '
+                                      'force loop ran on meanwhile')
         self.create_timer(1.0 / self.rate_hz, until_shutdown(self.tick))
         self.create_timer(1.0, until_shutdown(self.publish_diagnostics))
         self.create_timer(0.25, until_shutdown(self.watch_deafness))
@@ -208,31 +178,15 @@ class DeviceDriver(Node):
                                                          float(force[1]), float(force[2])))
 
     def _watch_stalls(self, now_ns):
-        """The longest gap between ticks, a count of those over 20 ms (the target with two
-        busy processes, docs/benchmarks/latency.md), what the thread did meanwhile (the
-        kernel's schedstat: on a CPU, runnable but waiting for one, or neither: blocked on
-        a lock such as the GIL, or in a system call), and a log line for one over 100 ms
-        (nothing of this process ran)."""
-        sched = self.schedstat.read()
-        if self.last_tick_ns is None:
-            self.last_tick_ns, self.last_sched = now_ns, sched
-            return
-        gap = now_ns - self.last_tick_ns
-        self.longest_gap_ms = max(self.longest_gap_ms, gap * 1e-6)
-        if gap > 20_000_000:
-            self.stalls_over_20ms += 1
-            self.stall_causes.add(gap, sched, self.last_sched)
-        self.last_sched = sched
-        if gap > 100_000_000:
-            # docs/safety.md: a publish can block inside Fast DDS when a peer is killed; the
-            # force loop's process went on.
-            gap_ms = (now_ns - self.last_tick_ns) * 1e-6
-            self.stalls += 1
-            self.longest_stall_ms = max(self.longest_stall_ms, gap_ms)
+        """Ticks over 20 ms apart are stalls (counted, their time split: driver_health.py);
+        one over 100 ms is logged: nothing of this process ran meanwhile."""
+        gap_ms = self.health.tick(now_ns)
+        if gap_ms is not None:
+            # A publish could block inside Fast DDS when a peer was killed (shared memory,
+            # docs/safety.md); the force loop's process went on.
             self.get_logger().warning(
                 f'the ROS loop stalled for {gap_ms:.0f} ms (the force loop runs in its own '
                 'process and ramps a stale model out on its own)')
-        self.last_tick_ns = now_ns
 
     def publish_sample(self, sample):
         """One stylus sample out as stylus/pose (and stylus/buttons when they changed)."""
@@ -252,45 +206,6 @@ class DeviceDriver(Node):
             joy.header.frame_id = self.frame
             joy.buttons = [int(b) for b in sample.buttons]
             self.joy_pub.publish(joy)
-
-    def _heard(self):
-        """Note an answer for the deafness watch; False while a test's fault drops it."""
-        if self.deaf_after:
-            self.deaf_after -= 1
-            self.deaf = self.deaf_after == 0
-        if self.deaf:
-            return False
-        self.watch.answered(time.monotonic_ns())
-        return True
-
-    def watch_deafness(self):
-        """Four times a second: a simulation matched both ways that answers none of the
-        poses going out means this participant no longer hears it (or it no longer hears
-        us): say so on /diagnostics and in the log, and have the runner build a fresh
-        participant (nodes/runner.py); the force loop goes on, at zero force by then."""
-        now = time.monotonic_ns()
-        matched = self.pose_pub.get_subscription_count() > 0 and (
-            self.wrench_sub.get_publisher_count() > 0 or
-            self.model_sub.get_publisher_count() > 0)
-        sending = now - self.last_pose_ns < 500_000_000
-        reason = self.watch.check(now, matched=matched, sending=sending)
-        if reason is None:
-            return
-        self.rebuilds += 1
-        self.last_rebuild, self.last_rebuild_ns = reason, now
-        self.get_logger().error(f'deaf: {reason}; recreating the ROS participant '
-                                f'(rebuild {self.rebuilds}); the force stays at zero')
-        self.publish_diagnostics()
-        self.rebuild_reason = reason
-
-    def hand_over(self):
-        """Carry for the rebuilt node; this one's destroy_node then leaves the loop open."""
-        self.watch.rebuilt()
-        params = [p for name, p in self._parameters.items()
-                  if name != 'use_sim_time' or p.value]
-        carry = Carry(self.loop, params, {k: getattr(self, k) for k in CARRIED})
-        self.loop = None
-        return carry
 
     def on_wrench(self, data):
         if not self._heard():
@@ -317,62 +232,6 @@ class DeviceDriver(Node):
         self.last_model_ns = self.get_clock().now().nanoseconds
         self.loop.set_model(values, self.last_model_ns)
 
-    def counts(self):
-        loop = self.loop
-        return {'clamped': loop.counter(fp.CLAMPED),
-                'dropped': loop.counter(fp.DROPPED) + self.bad_models,
-                'passivity_steps': loop.counter(fp.PASSIVE_STEPS),
-                'energy_to_hand_j': loop.energy,
-                'force_loop_ticks': loop.counter(fp.TICKS),
-                'force_loop_longest_gap_ms': loop.longest_gap_ms}
-
-    def diagnostic_values(self, now_ns):
-        """The key-value pairs of one diagnostics message."""
-        c = self.counts()
-        values = {'pose_rate_hz': self.poses.rate(now_ns),
-                  'wrench_rate_hz': self.wrenches.rate(now_ns),
-                  'round_trip_p50_us': self.round_trips.percentile(50),
-                  'round_trip_p99_us': self.round_trips.percentile(99),
-                  'force_model': self.force_model,
-                  'commanded_force_n': float(np.linalg.norm(self.loop.output)),
-                  'clamped_ticks': c['clamped'],
-                  'loop_stalls_over_100ms': self.stalls,
-                  'loop_stalls_over_20ms': self.stalls_over_20ms,
-                  'longest_tick_gap_ms': self.longest_gap_ms,
-                  'participant_rebuilds': self.rebuilds,
-                  'last_rebuild_reason': self.last_rebuild,
-                  'longest_stall_ms': self.longest_stall_ms,
-                  'dropped_wrenches_or_models': c['dropped'],
-                  'energy_to_hand_j': c['energy_to_hand_j'],
-                  'passivity_active_ticks': c['passivity_steps'],
-                  'force_loop_longest_gap_ms': c['force_loop_longest_gap_ms']}
-        for key in ('peak_force_n', 'continuous_force_n'):
-            if key in self.loop.info:
-                values[f'device_{key}'] = self.loop.info[key]
-        if self.loop.info:
-            values['device_servo_errors'] = self.loop.counter(fp.SERVO_ERRORS)
-        return values
-
-    def publish_diagnostics(self):
-        self.old_model_sub.poll()
-        now_ns = self.get_clock().now().nanoseconds
-        values = self.diagnostic_values(now_ns)
-        last = self.loop.counter(fp.WRENCH_NS) if self.force_model == 'echo' or \
-            self.last_model_ns is None else self.last_model_ns
-        stale = last > 0 and now_ns - last > self.loop.floats[fp.F_TIMEOUT] * 1e9
-        stall = self.longest_stall_ms if self.stalls > self.stalls_reported else 0.0
-        self.stalls_reported = self.stalls
-        level, message = health(pose_rate_hz=values['pose_rate_hz'],
-                                expected_hz=self.rate_hz, wrench_stale=stale, stall_ms=stall,
-                                deaf=self.last_rebuild if time.monotonic_ns() -
-                                self.last_rebuild_ns < 10_000_000_000 else '')
-        msg = DiagnosticArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [convert.status(f'hapticsub: {self.get_fully_qualified_name()}',
-                                     self.get_fully_qualified_name(), values,
-                                     level=level, message=message)]
-        self.diag_pub.publish(msg)
-
     def destroy_node(self):
         if self.loop is not None:
             c = self.counts()
@@ -382,13 +241,7 @@ class DeviceDriver(Node):
                     json.dump({'round_trip_us': self.round_trips.all,
                                'answered': self.round_trips.count,
                                'poses': self.poses.count, 'wrenches': self.wrenches.count,
-                               'peak_wrench_n': self.peak_wrench, 'stalls': self.stalls,
-                               'longest_stall_ms': self.longest_stall_ms,
-                               'stalls_over_20ms': self.stalls_over_20ms,
-                               'longest_tick_gap_ms': self.longest_gap_ms,
-                               'stall_causes_ms': self.stall_causes.totals(),
-                               'worst_stalls_ms': self.stall_causes.worst,
-                               'participant_rebuilds': self.rebuilds,
+                               'peak_wrench_n': self.peak_wrench, **self.health.stats(),
                                'force_model': self.force_model,
                                'lost_samples': self.loop.lost_samples, **c}, fh)
         return super().destroy_node()
