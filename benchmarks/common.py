@@ -46,14 +46,19 @@ def start_simulation(env=None, **params):
     raise RuntimeError(f'simulation {params} ended before ready (exit {proc.returncode})')
 
 
+def _report(path):
+    """The report at `path` ('' when there is none yet)."""
+    try:
+        with open(path) as fh:
+            return fh.read()
+    except OSError:
+        return ''
+
+
 def set_section(path, heading, text):
     """Put `text` (starting with the `## ` line `heading`) in the report at `path`: in place
     of the section under that heading (up to the next `## ` heading), else at the end."""
-    try:
-        with open(path) as fh:
-            body = fh.read()
-    except OSError:
-        body = ''
+    body = _report(path)
     if heading in body:
         before, after = body.split(heading, 1)
         after = after[after.index('\n## ') + 1:] if '\n## ' in after else ''
@@ -68,11 +73,7 @@ def set_section(path, heading, text):
 def replace_section(path, heading, text):
     """Write `text` (starting with `heading`) as the last section of the report at `path`,
     in place of the one under that heading (the rest of the report is kept)."""
-    try:
-        with open(path) as fh:
-            body = fh.read()
-    except OSError:
-        body = ''
+    body = _report(path)
     if heading in body:
         body = body[:body.index(heading)]
     with open(path, 'w') as fh:

@@ -4,6 +4,10 @@ Starts the simulation and the device driver with the same choices as `hapticsub 
 (namespace, backend, bag_path, params_file, tissue, scene), and stops both when either
 exits. Run the calibration node first if the tissue has no table for the scene. With
 `rviz:=true` RViz shows the mesh and the wrench (config/hapticsub.rviz).
+
+Each node applies the package's DDS transport itself at start (UDPv4 with the reach of
+ROS_AUTOMATIC_DISCOVERY_RANGE, unless a profile or transport of the user's is set:
+hapticsub_ros/nodes/transport.py, docs/nodes.md "Surviving restarted peers").
 """
 import os
 

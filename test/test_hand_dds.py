@@ -345,6 +345,11 @@ def test_a_deaf_driver_says_so_and_recreates_its_participant(tmp_path):
         assert np.diff(meanwhile['t']).max() < 0.2e9
         values = {kv.key: kv.value for kv in deaf_status()[-1].values}
         assert values['participant_rebuilds'] == '1' and values['last_rebuild_reason']
+        print(f'deaf driver: force zero {(zero_from - told) * 1e-9:.2f} s after the first '
+              f'answer; heard again {(back - zero_from) * 1e-9:.2f} s after that (the watch '
+              f'waits deaf_after_s, 4 s, then rebuilds); the force loop ticked '
+              f'{len(meanwhile)} times meanwhile, its longest gap '
+              f'{np.diff(meanwhile["t"]).max() * 1e-6:.1f} ms')
     finally:
         if peer is not None and peer.poll() is None:
             peer.kill()

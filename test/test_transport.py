@@ -73,31 +73,27 @@ def test_a_bad_choice_names_the_variable():
         configured(HAPTICSUB_DDS_TRANSPORT='tcp')
 
 
+def _open_files(pid):
+    """What the process's file descriptors point to."""
+    targets = set()
+    for fd in glob.glob(f'/proc/{pid}/fd/*'):
+        try:
+            targets.add(os.readlink(fd))
+        except OSError:
+            pass
+    return targets
+
+
 def _shared_memory_files(pid):
     """Fast DDS shared-memory files the process maps or holds open."""
     maps = {line.split()[-1] for line in open(f'/proc/{pid}/maps')
             if '/dev/shm/fastrtps' in line}
-    fds = set()
-    for fd in glob.glob(f'/proc/{pid}/fd/*'):
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith('/dev/shm/fastrtps'):
-            fds.add(target)
-    return maps | fds
+    return maps | {t for t in _open_files(pid) if t.startswith('/dev/shm/fastrtps')}
 
 
 def _udp_addresses(pid):
     """Local IPv4 addresses of the UDP sockets the process holds (/proc/net/udp)."""
-    inodes = set()
-    for fd in glob.glob(f'/proc/{pid}/fd/*'):
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith('socket:['):
-            inodes.add(target[8:-1])
+    inodes = {t[8:-1] for t in _open_files(pid) if t.startswith('socket:[')}
     found = set()
     with open(f'/proc/{pid}/net/udp') as f:
         next(f)
