@@ -44,6 +44,21 @@ def test_a_start_up_a_ctrl_c_cut_short_exits_zero(error, capsys):
     assert 'context is invalid' not in err and 'Traceback' not in err
 
 
+def test_a_node_created_after_the_ctrl_c_shut_rclpy_down_exits_zero(capsys):
+    """The real sequence, not a stand-in: rclpy's SIGINT handler shut the default context
+    down (rclpy.try_shutdown replaces it by an uninitialised one), then the node's creation
+    raises rclpy's NotInitializedException: an interrupted start-up, exit 0, one line."""
+    import rclpy
+    interrupts = runner._Interrupts()
+
+    def factory():
+        interrupts.count += 1
+        rclpy.try_shutdown()
+        return rclpy.create_node('too_late')
+    assert _spin(factory, interrupts) == 0
+    assert 'Traceback' not in capsys.readouterr().err
+
+
 @pytest.mark.parametrize('error', [RuntimeError('a bug in the node'), ValueError('bad shape'),
                                    HapticsubError("scene 'nowhere' not found")])
 def test_an_error_the_ctrl_c_did_not_cause_is_one_line_and_exit_one(error, capsys):

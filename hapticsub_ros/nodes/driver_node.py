@@ -33,6 +33,8 @@ from hapticsub_ros.nodes.stats import RateMeter, RoundTrips
 # name ForceProcess.configure gives them.
 SAFETY = {'max_force_n': 'max_force', 'wrench_timeout_s': 'timeout_s',
           'ramp_down_s': 'ramp_s'}
+
+
 class DeviceDriver(Deafness, DriverDiagnostics, Node):
     """Stylus poses out, wrenches and force models in; the force loop in its process."""
 

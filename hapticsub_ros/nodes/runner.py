@@ -68,11 +68,14 @@ def run(node_factory, *, name, doc, args=None):
         from .interface import help_text
         print(USAGE.format(name=name, doc=doc, params=help_text(name)))
         return 0
-    from hapticsub_ros.nodes import transport
-    transport.configure()   # before rcl reads the environment: UDPv4, unless the user chose
     interrupts = _Interrupts()
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, interrupts)
+    try:
+        from hapticsub_ros.nodes import transport
+        transport.configure()   # before rcl reads the environment: UDPv4, unless the user chose
+    except KeyboardInterrupt:   # a Ctrl-C this early: nothing started, nothing to clean up
+        return 0
     started = _init(name, argv, interrupts)
     if started is not True:
         return started
@@ -110,7 +113,11 @@ def _init(name, argv, interrupts):
 
 # What rclpy raises from a call made after its context was shut down under it (a Ctrl-C's
 # own handler does that): the type names, and the words of the messages that wrap them.
-SHUTDOWN_ERRORS = ('RCLError', 'InvalidHandle', 'ExternalShutdownException')
+# NotInitializedException: rclpy.try_shutdown replaces a shut default context by a new,
+# uninitialised one, so a node created just after the Ctrl-C finds "rclpy.init() has not
+# been called".
+SHUTDOWN_ERRORS = ('RCLError', 'InvalidHandle', 'ExternalShutdownException',
+                   'NotInitializedException')
 SHUTDOWN_WORDS = ('context is invalid', 'context is not valid', 'rcl_shutdown',
                   'context must be initialized', 'context was shutdown',
                   'has been shutdown', 'destruction was requested')

@@ -36,6 +36,10 @@ def node(name, **params):
 
 LOG = np.dtype([('t', '<i8'), ('v', '<f8', 6)])
 GAP_S = 0.05   # a stream that paused this long, or a release this late, did not flow
+ANSWER_LATE_S = 0.06   # an answer this much older than the two delays: the relay, or the
+# simulation, was behind (idle, the relay's own Python work adds 30-40 ms at the median)
+QUEUE = 50             # messages a relay reader holds: a backlog of 50 ms at most
+KEPT_UP = 0.75         # a simulation that answered fewer of the poses was starved
 
 
 def flowing(t, gaps, settle_s):
@@ -59,12 +63,19 @@ def read_log(path):
 class Relay:
     """Carries the driver's poses (domain A) to the simulation (domain B) and its wrenches
     and force models back, each message `delay_s` later: a network with that one-way
-    delay. Raw bytes, released by a 1 kHz timer in each domain."""
+    delay. Raw bytes, released by a 1 kHz timer in each domain.
 
-    def __init__(self, domain_a, domain_b, delay_s, *, loss=0.0, seed=0):
+    `answers` names the answer topics carried back (default both; a driver in `local`
+    mode needs only the force model, in `echo` only the wrench: fewer streams keep a
+    Python relay up with its messages on a loaded machine). A reader's queue holds
+    QUEUE messages: a relay that falls behind drops the oldest (a lossy network), it
+    does not let the delay grow."""
+
+    def __init__(self, domain_a, domain_b, delay_s, *, loss=0.0, seed=0,
+                 answers=('tissue/wrench', 'tissue/force_model')):
         import rclpy
         from geometry_msgs.msg import PoseStamped, WrenchStamped
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64MultiArray
 
@@ -74,12 +85,14 @@ class Relay:
         self.contexts, self.executors, self.nodes = [], [], []
         transport.configure()
         qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                         history=HistoryPolicy.KEEP_LAST, depth=1000)
+                         history=HistoryPolicy.KEEP_LAST, depth=QUEUE)
         for side, domain in (('a', domain_a), ('b', domain_b)):
             ctx = rclpy.Context()
             rclpy.init(context=ctx, domain_id=domain)
             n = rclpy.create_node(f'relay_{side}', context=ctx)
-            ex = SingleThreadedExecutor(context=ctx)
+            # EventsExecutor: SingleThreadedExecutor's ~0.2 ms a callback could not keep
+            # up with 2-3 streams at 1 kHz, and the backlog added 40-100 ms to the delay.
+            ex = EventsExecutor(context=ctx)
             ex.add_node(n)
             self.contexts.append(ctx)
             self.executors.append(ex)
@@ -88,19 +101,32 @@ class Relay:
         self.queues = {}
         self.last_arrival, self.max_gap_ns, self.max_late_ns = {}, {}, 0
         self.first_arrival = {}
+        self.counts = {}       # messages taken, by topic
         # Pauses of a stream, or late releases, over GAP_S: (from, to) on the wall clock
         # [ns, time.time_ns, the force log's clock], to judge a run where it flowed.
         self.gaps = []
+        # The age of each answer as the relay releases it to the driver: now minus the
+        # stamp of the pose it answers [ns] (the driver stamps poses on the wall clock).
+        self.ages = []
+        from hapticsub_ros.nodes.convert import ModelBytes, read_wrench
+        model_in = ModelBytes()
+        self.stamp_of = {
+            'tissue/force_model': lambda data: (model_in.parse(data) or (0, [0, 0]))[1][:2],
+            'tissue/wrench': lambda data: (read_wrench(data) or (0, 0))[:2]}
         self.routes = [('stylus/pose', PoseStamped, a, b),
                        ('tissue/wrench', WrenchStamped, b, a),
                        ('tissue/force_model', Float64MultiArray, b, a)]
+        self.answers = [t for t in ('tissue/force_model', 'tissue/wrench') if t in answers]
         for topic, kind, src, dst in self.routes:
+            # Every publisher exists (the driver waits until it sees them matched); only
+            # the carried topics are read.
             pub = dst.create_publisher(kind, topic, qos)
             queue = []
             self.queues[topic] = (queue, pub)
-            src.create_subscription(
-                kind, topic, lambda data, q=queue, t=topic: self._take(t, q, data), qos,
-                raw=True)
+            if topic == 'stylus/pose' or topic in self.answers:
+                src.create_subscription(
+                    kind, topic, lambda data, q=queue, t=topic: self._take(t, q, data), qos,
+                    raw=True)
         for n in self.nodes:
             n.create_timer(0.001, self.release)
         self.running = True
@@ -111,6 +137,7 @@ class Relay:
 
     def _take(self, topic, queue, data):
         now = time.monotonic_ns()
+        self.counts[topic] = self.counts.get(topic, 0) + 1
         last = self.last_arrival.get(topic)
         self.first_arrival.setdefault(topic, now)
         if last is not None:
@@ -130,17 +157,29 @@ class Relay:
         worst = max([self.max_late_ns, *self.max_gap_ns.values()], default=0)
         # The first answer must follow the first pose within the round trip: a simulation
         # that was starved at the start leaves the first part of the press unanswered.
-        first = self.first_arrival
-        if 'stylus/pose' in first and 'tissue/force_model' in first:
-            worst = max(worst, first['tissue/force_model'] - first['stylus/pose']
-                        - self.delay_ns)
+        first, answer = self.first_arrival, self.answers[0]
+        if 'stylus/pose' in first and answer in first:
+            worst = max(worst, first[answer] - first['stylus/pose'] - self.delay_ns)
         else:
             worst = max(worst, 10 ** 10)
-        return worst > limit_s * 1e9
+        if self.ages:     # answers that came later than the round trip's two delays
+            worst = max(worst, max(self.ages) - 2 * self.delay_ns)
+        return worst > limit_s * 1e9 or self.answered() < KEPT_UP
+
+    def answered(self):
+        """The share of the relayed poses the simulation answered: below 1 when it could
+        not keep up (its pose queue dropped the oldest)."""
+        poses = self.counts.get('stylus/pose', 0)
+        return self.counts.get(self.answers[0], 0) / poses if poses else 0.0
 
     def stats(self):
+        ages = np.array(self.ages or [0]) * 1e-6
         return {'max_gap_ms': {k: v * 1e-6 for k, v in self.max_gap_ns.items()},
-                'max_release_late_ms': self.max_late_ns * 1e-6, 'gaps': list(self.gaps)}
+                'max_release_late_ms': self.max_late_ns * 1e-6, 'gaps': list(self.gaps),
+                'counts': dict(self.counts), 'answered': self.answered(),
+                'model_age_ms': {'p50': float(np.percentile(ages, 50)),
+                                 'p99': float(np.percentile(ages, 99)),
+                                 'max': float(ages.max())}}
 
     def simulation_matched(self):
         """The simulation (domain B) takes the relayed poses and answers into the relay."""
@@ -156,14 +195,31 @@ class Relay:
 
     def release(self):
         now = time.monotonic_ns()
-        for queue, pub in self.queues.values():
+        for topic, (queue, pub) in self.queues.items():
             while queue and now - queue[0][0] >= self.delay_ns:
                 late = now - queue[0][0] - self.delay_ns
                 self.max_late_ns = max(self.max_late_ns, late)
                 if late > GAP_S * 1e9:
                     wall = time.time_ns()
                     self.gaps.append((wall - late, wall))
-                pub.publish(queue.pop(0)[1])
+                data = queue.pop(0)[1]
+                if topic in self.stamp_of:
+                    self._age(topic, data)
+                pub.publish(data)
+
+    def _age(self, topic, data):
+        """Note the age of an answer released now; one older than the round trip's two
+        delays and ANSWER_LATE_S answers a machine that was behind: from its pose's stamp to
+        now, the streams did not flow."""
+        sec, nanosec = self.stamp_of[topic](data)
+        if not sec:
+            return
+        stamp = int(sec) * 1_000_000_000 + int(nanosec)
+        wall = time.time_ns()
+        age = wall - stamp
+        self.ages.append(age)
+        if age > 2 * self.delay_ns + ANSWER_LATE_S * 1e9:
+            self.gaps.append((stamp, wall))
 
     def close(self):
         import rclpy
@@ -186,7 +242,8 @@ def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', l
     log.unlink(missing_ok=True)   # the driver appends: a repeated run starts afresh
     env_a = dict(os.environ, ROS_DOMAIN_ID=str(domain_a))
     env_b = dict(os.environ, ROS_DOMAIN_ID=str(domain_b))
-    relay = Relay(domain_a, domain_b, delay_s, loss=loss)
+    relay = Relay(domain_a, domain_b, delay_s, loss=loss,
+                  answers=('tissue/force_model',) if mode == 'local' else ('tissue/wrench',))
     sim = subprocess.Popen(node('simulation', run_duration_s=60.0), env=env_b,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
     # The relay's endpoints in domain A stand for the simulation: the driver would start
