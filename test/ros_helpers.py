@@ -37,10 +37,11 @@ def executable(name):
     return os.path.join(BIN, name)
 
 
-def start(args, **kwargs):
-    """Start a process with the whole environment passed through (the ROS wheels'
-    bootstrapper needs LD_LIBRARY_PATH and its guard variable together)."""
-    return subprocess.Popen(args, env=dict(os.environ), stdout=subprocess.PIPE,
+def start(args, env=None, **kwargs):
+    """Start a process with the whole environment (default os.environ) passed through (the
+    ROS wheels' bootstrapper needs LD_LIBRARY_PATH and its guard variable together)."""
+    return subprocess.Popen(args, env=dict(os.environ if env is None else env),
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kwargs)
 
 

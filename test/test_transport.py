@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from ros_helpers import ROOT, stop
+from ros_helpers import ROOT, start, stop
 
 from hapticsub_ros.nodes import transport
 from hapticsub_ros.nodes.deaf_watch import DeafWatch
@@ -167,3 +167,28 @@ def test_the_watch_finds_deafness_only_when_matched_sending_and_quiet():
     assert watch.after_ns == 5 * s
     watch.answered(30 * s)
     assert watch.after_ns == 2 * s
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize('reach', ['LOCALHOST', 'SUBNET'])
+@pytest.mark.parametrize('publisher', ['ours', 'theirs'])
+def test_nodes_on_the_udp_transport_talk_to_ros_tools_on_fast_dds_default(reach, publisher):
+    """docs/nodes.md: a process on the package's transport and one on Fast DDS's own default
+    (shared memory and UDP, what `ros2 topic echo` uses) hear each other, both ways, with
+    either discovery range."""
+    user = dict(transport.undo(os.environ), ROS_AUTOMATIC_DISCOVERY_RANGE=reach)
+    ours = dict(user)
+    transport.configure(ours)
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' in ours
+    theirs = dict(user, HAPTICSUB_DDS_TRANSPORT='fastdds')
+    pub_env, sub_env = (ours, theirs) if publisher == 'ours' else (theirs, ours)
+    topic = f'transport_check_{os.getpid()}_{reach}_{publisher}'
+    pub = start([sys.executable, os.path.join(ROOT, 'test', 'pub_child.py'), topic],
+                env=pub_env)
+    try:
+        sub = subprocess.run([sys.executable, os.path.join(ROOT, 'test', 'sub_child.py'),
+                              topic, '3', '30'], env=sub_env, capture_output=True, text=True,
+                             timeout=60)
+    finally:
+        stop(pub)
+    assert sub.returncode == 0, (sub.stdout, sub.stderr)
