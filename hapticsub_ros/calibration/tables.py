@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, ShapeReference, \
-    SolveError, check_force, choose_ratio_for_shape
+    SolveError, check_forces, choose_ratio_for_shape
 from hapticsub_ros.core.config import _parse_lut
 from hapticsub_ros.core.lut import LookupTable
 from hapticsub_ros.core.statics import StaticsError
@@ -86,15 +86,12 @@ def sampled_node_errors(coarse, node, count, table, rings, *, every=5):
         fc = cal.coarse_force(grid)
         out[other] = {}
         for k in rings:
-            errors = []
-            for x, f in zip(grid, fc):
-                try:
-                    errors.append(abs(check_force(cal, k, x, *lut(k, x, int(valence[other]),
-                                                                   node=other)) / f - 1.0))
-                except StaticsError as exc:
-                    raise SolveError(f'{k} rings, table check at node {other}, x/L = {x:g}: '
-                                     f'{exc}') from None
-            out[other][k] = max(errors)
+            points = [(x, *lut(k, x, int(valence[other]), node=other)) for x in grid]
+            try:
+                forces = check_forces(cal, k, points)
+            except StaticsError as exc:
+                raise SolveError(f'{k} rings, table check at node {other}: {exc}') from None
+            out[other][k] = max(abs(f / c - 1.0) for f, c in zip(forces, fc))
     return out
 
 
@@ -191,12 +188,9 @@ def flat_table_error(cal, tissue, grid, rings=(1, 2)):
     for k in rings:
         if k not in table.kh_scale:
             continue
-        errors = []
-        for x, f in zip(grid, fc):
-            kh = float(np.interp(x, table.x_over_l, table.kh_scale[k]))
-            km = float(np.interp(x, table.x_over_l, table.km_scale[k]))
-            errors.append(check_force(cal, k, x, kh, km) / f - 1.0)
-        out[k] = np.array(errors)
+        points = [(x, float(np.interp(x, table.x_over_l, table.kh_scale[k])),
+                   float(np.interp(x, table.x_over_l, table.km_scale[k]))) for x in grid]
+        out[k] = np.array(check_forces(cal, k, points)) / fc - 1.0
     return out
 
 

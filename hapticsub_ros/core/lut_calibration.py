@@ -9,9 +9,14 @@ constant K'm are chosen so that the subdivided mesh needs the same force (paper 
 - `eq5`: K'h = Kh N / N' (paper eq. 5); solve for K'm.
 - `kh_unchanged`: K'h = Kh; solve for K'm.
 
-Each unknown is found with Brent's bracketing method on the force residual, which is
-monotone in the unknown; where no bracket exists within the search range the point is
-reported as having no solution (NaN in the table) instead of a wrong value.
+Each unknown is found by Newton's method on the equilibrium and the force condition together
+(core.press_newton: the constant is one more unknown), continued along the depth grid from
+the last depth's solution. Where that does not reach a stable equilibrium at the target
+force, Brent's bracketing method on the force residual (monotone in the unknown), with a
+full equilibrium solve per trial value, takes over: the search both solvers are held to
+(`Calibrator(solver='brent')` uses only it). Where no bracket exists within the search
+range the point is reported as having no solution (NaN in the table) instead of a wrong
+value.
 """
 from dataclasses import dataclass, field
 import datetime
@@ -21,6 +26,7 @@ from scipy.optimize import brentq
 
 from hapticsub_ros import __version__
 from hapticsub_ros.core.errors import HapticsubError
+from hapticsub_ros.core.press_newton import AreaLaw, BorderedPress, Unconverged
 from hapticsub_ros.core.statics import FLOOR_FACTOR, FORCE_RTOL, HessianPattern, \
     StaticsError, node_force, solve_static
 from hapticsub_ros.core.subdivision import Topology, refine
@@ -53,29 +59,76 @@ class PressProblem:
         Unit push direction (the inward normal of the coarse mesh at the node).
     """
 
-    def __init__(self, mesh, node, direction):
+    def __init__(self, mesh, node, direction, *, solver='newton'):
+        if solver not in SOLVERS:
+            raise ValueError(f'solver must be one of {SOLVERS}, got {solver!r}')
         self.mesh = mesh
         self.node = int(node)
         self.direction = np.asarray(direction, dtype=np.float64)
+        self.solver = solver
+        self._bordered = None   # press_newton.BorderedPress of this mesh (solver 'newton')
         self._guess = {}
         self._pattern = None   # statics.HessianPattern of this mesh and node, built once
         self.solves = 0
 
-    def solve(self, depth):
-        """Equilibrium positions at `depth` [m] with the current constants, warm-started
-        from the last equilibrium at this depth (or the nearest depth solved so far)."""
-        target = self.mesh.node_rest[self.node] + depth * self.direction
-        key = round(depth, 15)
-        x0 = self._guess.get(key)
-        if x0 is None and self._guess:
-            x0 = self._guess[min(self._guess, key=lambda d: abs(d - key))]
+    @property
+    def pattern(self):
+        """The statics.HessianPattern of this mesh with the node held (built once)."""
         if self._pattern is None:
             free = np.ones(self.mesh.n_nodes, dtype=bool)
             free[self.node] = False
             self._pattern = HessianPattern(self.mesh, np.repeat(free, 3))
+        return self._pattern
+
+    def bordered(self):
+        """The press_newton.BorderedPress of this problem (built once)."""
+        if self._bordered is None:
+            self._bordered = BorderedPress(getattr(self, 'refinement', None), self.node,
+                                           self.pattern, mesh=self.mesh)
+        return self._bordered
+
+    def target(self, depth):
+        """The held node's position at `depth` [m]."""
+        return self.mesh.node_rest[self.node] + depth * self.direction
+
+    def predicted(self, depth, solved):
+        """A start for the equilibrium at `depth` from `solved` ({depth: positions}): the
+        one at this depth, else the displacement extrapolated linearly from the two
+        nearest depths (continuation along the grid), else the nearest one's scaled to
+        this depth; None when nothing is solved."""
+        key = round(depth, 15)
+        if key in solved:
+            return solved[key]
+        if not solved:
+            return None
+        near = sorted(solved, key=lambda d: abs(d - key))[:2]
+        rest = self.mesh.node_rest
+        u1 = solved[near[0]] - rest
+        if len(near) == 1 or near[0] == near[1]:
+            return rest + u1 * (key / near[0]) if near[0] else rest + u1
+        u2 = solved[near[1]] - rest
+        return rest + u1 + (u1 - u2) * (key - near[0]) / (near[0] - near[1])
+
+    def solve(self, depth):
+        """Equilibrium positions at `depth` [m] with the current constants, warm-started
+        from the last equilibrium at this depth (or one predicted from the depths solved so
+        far)."""
+        target = self.target(depth)
+        key = round(depth, 15)
+        x0 = self.predicted(depth, self._guess)
+        if self.solver == 'newton':
+            try:
+                pos = self.bordered().equilibrium(target, self.mesh.node_rest if x0 is None
+                                                  else x0)
+            except Unconverged:
+                pass
+            else:
+                self._guess[key] = pos
+                self.solves += 1
+                return pos
         try:
             result = solve_static(self.mesh, [self.node], target[None, :], x0=x0,
-                                  pattern=self._pattern)
+                                  pattern=self.pattern)
         except StaticsError:
             # From a start far from this equilibrium (another constant's, another depth's)
             # a very stiff mesh can defeat Newton's method: load in steps from rest.
@@ -97,11 +150,64 @@ class PressProblem:
 class AreaProblem(PressProblem):
     """The press on the locally subdivided mesh, with the area's constants as unknowns."""
 
-    def __init__(self, refinement, node, direction, kh, km):
-        super().__init__(refinement.mesh, node, direction)
+    def __init__(self, refinement, node, direction, kh, km, *, solver='newton'):
         self.refinement = refinement
+        super().__init__(refinement.mesh, node, direction, solver=solver)
         self.kh = kh
         self.km = km
+        self._paths = {}        # AreaLaw -> {depth: (s, equilibrium)}
+        self.newton_points = 0  # points the bordered Newton solve found
+        self.fallbacks = {}     # points left to the bracketing search: {reason: count}
+
+    def find(self, depth, target, law, guess, *, low, high):
+        """The scale s of `law` (core.press_newton.AreaLaw) at which the press to `depth`
+        [m] needs `target` [N]: Newton's method on the bordered system from the depths
+        solved so far, else Brent's search around `guess`. Raises NoSolution when no s in
+        [low, high] gives the force, StaticsError when the search's equilibrium fails."""
+        key = round(depth, 15)
+        path = self._paths.setdefault(law, {})
+        if self.solver == 'newton':
+            s0, x0 = self._start(depth, path, law, guess)
+            if x0 is not None:
+                try:
+                    out = self.bordered().solve(self.target(depth), target, law, s0, x0,
+                                               force_rtol=ROOT_RTOL)
+                except Unconverged as exc:
+                    why = str(exc).split(' (')[0]
+                    self.fallbacks[why] = self.fallbacks.get(why, 0) + 1
+                else:
+                    if low <= out.s <= high:
+                        path[key] = (out.s, out.pos)
+                        self._guess[key] = out.pos
+                        self.newton_points += 1
+                        return out.s
+                    self.fallbacks['outside the range'] = \
+                        self.fallbacks.get('outside the range', 0) + 1
+        scales = lambda v: law.scales(v)  # noqa: E731
+        s = _solve_monotone(lambda v: self.force_with(depth, scales(v)[0] * self.kh,
+                                                      scales(v)[1] * self.km),
+                            target, guess, low=low, high=high)
+        self.set_constants(scales(s)[0] * self.kh, scales(s)[1] * self.km)
+        path[key] = (s, self.solve(depth))
+        return s
+
+    def _start(self, depth, path, law, guess):
+        """(s, positions) to start Newton from: extrapolated along `path` where it has two
+        depths, else `guess` with the equilibrium at `guess` (solved from the nearest)."""
+        key = round(depth, 15)
+        if key in path:
+            return path[key]
+        near = sorted(path, key=lambda d: abs(d - key))[:2]
+        if len(near) == 2:
+            (s1, _), (s2, _) = path[near[0]], path[near[1]]
+            s = s1 + (s1 - s2) * (key - near[0]) / (near[0] - near[1])
+            pos = self.predicted(depth, {d: path[d][1] for d in near})
+            return (s if s > 0.0 else s1), pos
+        self.set_constants(law.scales(guess)[0] * self.kh, law.scales(guess)[1] * self.km)
+        try:
+            return guess, self.solve(depth)
+        except StaticsError:
+            return guess, None
 
     def set_constants(self, kh_area, km_area):
         """K'h on the area's nodes and K'm on its edges [N/m]."""
@@ -118,6 +224,7 @@ class AreaProblem(PressProblem):
 # set by the physics, not by where Brent happened to stop: perturbing the problem at
 # round-off then moves the table by ~1e-10, not by the bracket's width.
 ROOT_RTOL = 1e-12
+SOLVERS = ('newton', 'brent')
 
 
 def _solve_monotone(fn, target, guess, *, low=1e-4, high=1e4, rtol=ROOT_RTOL):
@@ -180,15 +287,17 @@ class Calibrator:
         Contact node (the flat patch's centre, the hemisphere's pole, a sampled node).
     """
 
-    def __init__(self, coarse, node=0):
+    def __init__(self, coarse, node=0, *, solver='newton', topology=None):
         self.coarse = coarse
+        self.solver = solver
         self.node = int(node)
         self.kh = float(coarse.node_kh[node])
         self.km = float(np.mean(coarse.edge_km))
         self.element_size = coarse.element_size()
         self.direction = -coarse.vertex_normals()[node]
-        self.topology = Topology(coarse.node_rest, coarse.tri_nodes)
-        self._coarse_problem = PressProblem(coarse.copy(), node, self.direction)
+        self.topology = topology or Topology(coarse.node_rest, coarse.tri_nodes)
+        self._coarse_problem = PressProblem(coarse.copy(), node, self.direction,
+                                            solver=solver)
         self._areas = {}
 
     def area(self, rings):
@@ -196,7 +305,8 @@ class Calibrator:
         if rings not in self._areas:
             ref = refine(self.coarse, self.topology,
                          self.topology.ring_triangles(self.node, rings))
-            self._areas[rings] = AreaProblem(ref, self.node, self.direction, self.kh, self.km)
+            self._areas[rings] = AreaProblem(ref, self.node, self.direction, self.kh, self.km,
+                                             solver=self.solver)
         return self._areas[rings]
 
     def coarse_force(self, x_over_l):
@@ -213,15 +323,13 @@ class Calibrator:
 
     def solve_fixed_ratio(self, rings, depth, target, q, guess=1.0):
         """K'h / Kh with K'm = q K'h that reproduces `target` [N] at `depth` [m]."""
-        area = self.area(rings)
-        return _solve_monotone(lambda s: area.force_with(depth, s * self.kh, q * s * self.kh),
-                               target, guess)
+        law = AreaLaw(0.0, 1.0, 0.0, q * self.kh / self.km)
+        return self.area(rings).find(depth, target, law, guess, low=1e-4, high=1e4)
 
     def solve_km(self, rings, depth, target, kh_area, guess=1.0):
         """K'm / Km with K'h = kh_area that reproduces `target` [N] at `depth` [m]."""
-        area = self.area(rings)
-        return _solve_monotone(lambda s: area.force_with(depth, kh_area, s * self.km),
-                               target, guess, low=1e-6, high=1e4)
+        law = AreaLaw(kh_area / self.kh, 0.0, 0.0, 1.0)
+        return self.area(rings).find(depth, target, law, guess, low=1e-6, high=1e4)
 
     def run(self, x_over_l, *, rings=(1, 2), ratios=None, methods=('fixed_ratio',),
             unchanged=False):
@@ -312,10 +420,21 @@ class Calibrator:
 
 def check_force(calibrator, rings, x_over_l, kh_scale, km_scale):
     """Force of the subdivided mesh with the given scales, solved afresh [N] (for tests)."""
+    return check_forces(calibrator, rings, [(x_over_l, kh_scale, km_scale)])[0]
+
+
+def check_forces(calibrator, rings, points):
+    """Forces [N] of the subdivided mesh at `points` [(x / L, K'h / Kh, K'm / Km), ...], each
+    solved on a fresh copy of the mesh (none of the calibration's solutions is reused), the
+    points in order, each started from the last's equilibrium."""
     area = calibrator.area(rings)
-    fresh = PressProblem(area.refinement.mesh.copy(), calibrator.node, calibrator.direction)
-    area.refinement.scale_area(kh_scale, km_scale, mesh=fresh.mesh)
-    return fresh.force(x_over_l * calibrator.element_size)
+    fresh = PressProblem(area.refinement.mesh.copy(), calibrator.node, calibrator.direction,
+                         solver=calibrator.solver)
+    out = []
+    for x_over_l, kh_scale, km_scale in points:
+        area.refinement.scale_area(kh_scale, km_scale, mesh=fresh.mesh)
+        out.append(fresh.force(x_over_l * calibrator.element_size))
+    return out
 
 
 def lut_entry(calibration, rings_list, q):
@@ -343,7 +462,7 @@ class ShapeReference:
         topo = calibrator.topology
         ref = refine(calibrator.coarse, topo, np.ones(len(topo.faces), dtype=bool))
         self.area = AreaProblem(ref, calibrator.node, calibrator.direction, calibrator.kh,
-                                calibrator.km)
+                                calibrator.km, solver=calibrator.solver)
         self._cache = {}
 
     def displacement(self, x_over_l, target_force):
@@ -353,9 +472,8 @@ class ShapeReference:
             cal = self.cal
             depth = x_over_l * cal.element_size
             q = cal.km / cal.kh
-            s = _solve_monotone(lambda v: self.area.force_with(depth, v * cal.kh,
-                                                               q * v * cal.kh),
-                                target_force, 1.0)
+            law = AreaLaw(0.0, 1.0, 0.0, q * cal.kh / cal.km)
+            s = self.area.find(depth, target_force, law, 1.0, low=1e-4, high=1e4)
             self.area.set_constants(s * cal.kh, q * s * cal.kh)
             pos = self.area.solve(depth)
             self._cache[key] = pos - self.area.mesh.node_rest

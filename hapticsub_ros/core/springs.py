@@ -193,6 +193,52 @@ def incidence_csr(n_nodes, edge_nodes):
     return offsets, ids[order].astype(np.int32)
 
 
+@nb.njit(**JIT)
+def stopping_measures(pos, rest, kh, edges, rest_len, km, node_term):
+    """(floor, scale) of an equilibrium's stopping rule at `pos` [N] (statics.residual_floor
+    and statics.force_scale say what they mean), in one pass; `node_term` (N,) is work space.
+
+    floor = eps max_i [Kh_i (|x_i| + |x0_i|) + sum over i's edges Km_e (l_e + r_e)];
+    scale = max(max_i Kh_i |x_i - x0_i|, max_e Km_e |l_e - r_e|).
+    """
+    n = pos.shape[0]
+    scale = 0.0
+    for i in range(n):
+        a2 = 0.0
+        b2 = 0.0
+        d2 = 0.0
+        for d in range(3):
+            a2 += pos[i, d] * pos[i, d]
+            b2 += rest[i, d] * rest[i, d]
+            t = pos[i, d] - rest[i, d]
+            d2 += t * t
+        node_term[i] = kh[i] * (np.sqrt(a2) + np.sqrt(b2))
+        f = kh[i] * np.sqrt(d2)
+        if f > scale:
+            scale = f
+    for e in range(edges.shape[0]):
+        i, j = edges[e, 0], edges[e, 1]
+        _dx, _dy, _dz, l2 = edge_delta(pos, i, j)
+        length = np.sqrt(l2)
+        term = km[e] * (length + rest_len[e])
+        node_term[i] += term
+        node_term[j] += term
+        f = km[e] * abs(length - rest_len[e])
+        if f > scale:
+            scale = f
+    top = 0.0
+    for i in range(n):
+        if node_term[i] > top:
+            top = node_term[i]
+    return np.finfo(np.float64).eps * top, scale
+
+
+def stopping_measures_of(mesh, pos):
+    """`stopping_measures` of a `Mesh` at `pos`: (round-off floor, largest spring force) [N]."""
+    return stopping_measures(pos, mesh.node_rest, mesh.node_kh, mesh.edge_nodes,
+                             mesh.edge_rest_length, mesh.edge_km, np.empty(mesh.n_nodes))
+
+
 def internal_forces(mesh, pos=None, *, damping=True):
     """(N, 3) total internal force of a `Mesh` at `pos` (default: its own positions): home
     and mesh springs, and with `damping` the velocity damping of its own velocities [N]."""

@@ -16,7 +16,8 @@ import scipy.sparse.linalg as spla
 
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.integrators import Stepper
-from hapticsub_ros.core.springs import edge_stiffness, internal_forces, node_force, potential
+from hapticsub_ros.core.springs import edge_stiffness, internal_forces, node_force, potential, \
+    stopping_measures_of
 
 
 class StaticsError(HapticsubError, RuntimeError):
@@ -70,25 +71,13 @@ def residual_floor(mesh, pos):
     nodes is returned). How close a machine gets to it depends on its rounding (FMA, vector
     width, the compiler's order of the sums), so no stopping rule may sit on it.
     """
-    eps = np.finfo(np.float64).eps
-    e = mesh.edge_nodes
-    length = np.linalg.norm(pos[e[:, 1]] - pos[e[:, 0]], axis=1)
-    edge_term = mesh.edge_km * (length + mesh.edge_rest_length)
-    node_term = mesh.node_kh * (np.linalg.norm(pos, axis=1)
-                                + np.linalg.norm(mesh.node_rest, axis=1))
-    node_term += np.bincount(e[:, 0], edge_term, mesh.n_nodes)
-    node_term += np.bincount(e[:, 1], edge_term, mesh.n_nodes)
-    return eps * float(node_term.max())
+    return stopping_measures_of(mesh, pos)[0]
 
 
 def force_scale(mesh, pos):
     """The largest spring force present at `pos` [N]: Kh |x - x0| over the home springs and
     Km |l - r| over the mesh springs (what the relative stopping rule is taken of)."""
-    e = mesh.edge_nodes
-    length = np.linalg.norm(pos[e[:, 1]] - pos[e[:, 0]], axis=1)
-    mesh_f = mesh.edge_km * np.abs(length - mesh.edge_rest_length)
-    home_f = mesh.node_kh * np.linalg.norm(pos - mesh.node_rest, axis=1)
-    return float(max(mesh_f.max(initial=0.0), home_f.max(initial=0.0)))
+    return stopping_measures_of(mesh, pos)[1]
 
 
 class HessianPattern:
