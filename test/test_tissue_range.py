@@ -73,8 +73,17 @@ def test_a_failed_solve_is_one_line_naming_tissue_scene_rings_and_depth(monkeypa
             raise StaticsError('no equilibrium after 300 Newton iterations (test)')
         return real(mesh, *args, **kwargs)
     monkeypatch.setattr(calibration, 'solve_static', failing)
+    from hapticsub_ros.core import press_newton
+
+    def unconverged(self, *args, **kwargs):   # the Newton path fails too: the search runs
+        if self.mesh.n_nodes > 127:
+            raise press_newton.Unconverged('test')
+        return real_equilibrium(self, *args, **kwargs)
+    real_equilibrium = press_newton.BorderedPress.equilibrium
+    monkeypatch.setattr(press_newton.BorderedPress, 'solve', unconverged)
+    monkeypatch.setattr(press_newton.BorderedPress, 'equilibrium', unconverged)
     argv = ['calibrate', '--tissue', 'paper_default', '--scene', 'flat_patch', '--rings', '1',
-            '--points', '40', '--output', str(tmp_path / 'T.yaml')]
+            '--points', '40', '--output', str(tmp_path / 'T.yaml'), '--jobs', '1']
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and 'Traceback' not in err

@@ -6,11 +6,15 @@ import os
 
 import numpy as np
 
-from hapticsub_ros.calibration.tables import SHAPE_CANDIDATES, node_corrections_entry, \
-    sampled_node_errors, valence_representatives
+from hapticsub_ros.calibration.progress import Progress
+from hapticsub_ros.calibration.tables import NODE_GRID, SHAPE_CANDIDATES, check_points, \
+    node_correction_classes, node_corrections_from_rows, sample_nodes, \
+    valence_representatives
+from hapticsub_ros.calibration.work import Task, Work
 from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, SolveError, \
     choose_ratio_for_shape, default_grid, lut_entry
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.lut import table_inputs
 from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.statics import StaticsError
@@ -18,6 +22,11 @@ from hapticsub_ros.core.statics import StaticsError
 
 class CalibrationError(HapticsubError, RuntimeError):
     """The calibration could not produce a complete table."""
+
+
+# Depths checked per sampled node (every 5th of 50, and the node grid's 16 midpoints): the
+# progress's estimate before the table, which sets the exact count, is done.
+CHECK_POINTS = 26
 
 
 def parse_ratio(text):
@@ -35,79 +44,148 @@ def parse_ratio(text):
 
 
 def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings=(1, 2, 3),
-                     points=50, ratio='paper', log=print):
+                     points=50, ratio='paper', log=print, jobs=None, progress=None,
+                     force=False):
     """Calibrate `tissue_name` on `scene_name`, write the tissue file; return its path.
 
-    The file keeps the tissue's tables for other scenes and replaces this scene's.
+    The file keeps the tissue's tables for other scenes and replaces this scene's. When the
+    file to write already holds this scene's table for the same inputs (mesh, constants,
+    ring counts, grid, ratio: `core.lut.table_inputs`), nothing is recomputed unless `force`
+    (a report, when asked for, is still written). `jobs`: processes (default: the cores
+    available). Nothing is written before the table is complete: a Ctrl-C
+    (KeyboardInterrupt) or an error leaves every file as it was.
     """
     if points < 40:
         raise ConfigError(f'points must be >= 40 (the table grid), got {points}')
     tissue = load_tissue(tissue_name)
     scene = load_scene(scene_name)
+    progress = progress or Progress(log)
     try:
         return _calibrate(tissue, scene, output=output, report_dir=report_dir, rings=rings,
-                          points=points, ratio=ratio, log=log)
+                          points=points, ratio=ratio, log=log, jobs=jobs, progress=progress,
+                          force=force)
     except (SolveError, StaticsError) as exc:
         raise CalibrationError(f'calibrating tissue {tissue.name} ({tissue.path}) on scene '
                                f'{scene.name}: {exc}') from None
+    finally:
+        progress.abandon()
 
 
-def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log):
+def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, jobs,
+               progress, force):
     coarse = scene.build_mesh(tissue)
     cal = Calibrator(coarse, scene.contact_node)
     grid = default_grid(points)
     q = _ratio(cal, ratio, max(rings), log)
+    path = output or default_output(tissue, log)
+    current = _table_in(path, scene.name)
+    wanted = table_inputs(coarse, tissue, scene.contact_node, rings, grid, q)
+    if not force and current is not None and current.inputs == wanted:
+        log(f'{path}: the table for {scene.name} is up to date (inputs {wanted["fingerprint"]}:'
+            ' the same mesh, constants, ring counts, grid and ratio); nothing recomputed '
+            '(--force recomputes it)')
+        if report_dir:
+            from hapticsub_ros.calibration.report import write_report  # matplotlib: only here
+            write_report(report_dir, cal, scene, tissue, grid, log=log, progress=progress)
+        return path
+    contact = scene.contact_node
+    valence = np.diff(coarse.neighbours()[0])
+    classes_at = valence_representatives(coarse, contact)
     log(f'calibrating {tissue.name} on {scene.name}: {coarse.n_nodes} nodes, '
         f'L = {cal.element_size * 1e3:.2f} mm, rings {list(rings)}, q = {q:g}, '
         f'{points} points')
-    result = cal.run(grid, rings=rings, ratios=[q])
-    try:
-        table = lut_entry(result, rings, q)
-    except NoSolution as exc:
-        raise CalibrationError(f'{tissue.path} on {scene.path}: {exc}') from None
-    table['provenance'].update(scene=scene.name, scene_file=os.path.basename(scene.path),
-                               geometry={k: v for k, v in scene.geometry.items()},
-                               ratio_mode=str(ratio))
-    valence = np.diff(coarse.neighbours()[0])
-    table['provenance']['contact_valence'] = int(valence[scene.contact_node])
-    classes = {}
-    for v, node in valence_representatives(coarse, scene.contact_node).items():
-        log(f'calibrating valence {v} at node {node}')
-        other = Calibrator(coarse, node).run(grid, rings=rings, ratios=[q])
-        try:
-            classes[v] = lut_entry(other, rings, q)
-        except NoSolution as exc:
-            raise CalibrationError(f'{tissue.path} on {scene.path}, node {node}: {exc}') \
-                from None
-        table['provenance'].setdefault('valence_nodes', {})[int(v)] = int(node)
-    if classes:
-        table['by_valence'] = {f'valence_{v}': {k: e for k, e in entry.items()
-                                                if k.startswith('ring')}
-                               for v, entry in sorted(classes.items())}
+    per_table = len(grid) * (1 + len(rings))
+    tasks = [Task('table', contact, (grid, tuple(rings), q), per_table, 'contact node')]
+    tasks += [Task('table', node, (grid, tuple(rings), q), per_table, f'valence {v} node')
+              for v, node in sorted(classes_at.items())]
+    groups, corrections = [], None
     if scene.node_corrections and scene.rings in rings:
-        calibrated = [scene.contact_node] + list(table['provenance'].get('valence_nodes',
-                                                                         {}).values())
-        table.update(node_corrections_entry(coarse, table, scene.rings, q, calibrated,
-                                            log=log))
-        table['provenance']['node_corrections'] = table.pop('_provenance')
-    if scene.calibration_samples > 1:
-        spread = sampled_node_errors(coarse, scene.contact_node, scene.calibration_samples,
-                                     table, rings)
-        for node, errors in spread.items():
-            log(f'table used at node {node} (valence {valence[node]}): force error up to ' +
-                ', '.join(f'{e * 100:.2f}% ({k} rings)' for k, e in errors.items()))
-        table['provenance']['sampled_node_max_force_error'] = {
-            int(n): {f'rings_{k}': float(e) for k, e in errors.items()}
-            for n, errors in spread.items()}
+        groups, corrections = node_correction_classes(
+            coarse, [contact] + list(classes_at.values()))
+        if corrections.get('skipped'):
+            log(f"node corrections skipped: {corrections['skipped']}")
+        else:
+            log(f"node corrections: {corrections['interior_nodes']} interior nodes, "
+                f"{len(groups)} classes to calibrate, {scene.rings} rings, {len(NODE_GRID)} "
+                'depths each')
+        tasks += [Task('factors', g[0], (scene.rings, NODE_GRID, q), 2 * len(NODE_GRID),
+                       f'node {g[0]}') for g in groups]
+    samples = sample_nodes(coarse, contact, scene.calibration_samples)[1:] \
+        if scene.calibration_samples > 1 else []
+    progress = progress or Progress(log)
+    # The checks at the sampled nodes come once the table is done: planned now, so that
+    # the time left counts them (each: the coarse press and the rings, ~CHECK_POINTS depths).
+    check_estimate = len(samples) * CHECK_POINTS * (1 + len(rings))
+    progress.plan(check_estimate)
+    with Work(coarse, jobs, progress) as work:
+        results = work.run(tasks)
+        main, others = results[0], results[1:1 + len(classes_at)]
+        try:
+            table = lut_entry(main, rings, q)
+        except NoSolution as exc:
+            raise CalibrationError(f'{tissue.path} on {scene.path}: {exc}') from None
+        table['provenance'].update(scene=scene.name,
+                                   scene_file=os.path.basename(scene.path),
+                                   geometry={k: v for k, v in scene.geometry.items()},
+                                   ratio_mode=str(ratio))
+        table['provenance']['contact_valence'] = int(valence[contact])
+        by_class = {}
+        for (v, node), other in zip(sorted(classes_at.items()), others):
+            try:
+                by_class[v] = lut_entry(other, rings, q)
+            except NoSolution as exc:
+                raise CalibrationError(f'{tissue.path} on {scene.path}, node {node}: '
+                                       f'{exc}') from None
+            table['provenance'].setdefault('valence_nodes', {})[int(v)] = int(node)
+        if by_class:
+            table['by_valence'] = {f'valence_{v}': {k: e for k, e in entry.items()
+                                                    if k.startswith('ring')}
+                                   for v, entry in sorted(by_class.items())}
+        if corrections is not None:
+            rows = results[1 + len(classes_at):]
+            entry = node_corrections_from_rows(coarse, table, scene.rings, groups, rows,
+                                               log=log) if groups else \
+                {'_provenance': dict(corrections, grid_points=len(NODE_GRID),
+                                     rings=int(scene.rings))}
+            entry['_provenance'].pop('interior_nodes', None)
+            table.update(entry)
+            table['provenance']['node_corrections'] = table.pop('_provenance')
+        if samples:
+            checks = []
+            for n in samples:
+                points, at = check_points(coarse, n, table, rings)
+                checks.append(Task('check', n, (points, at), len(at) * (1 + len(rings)),
+                                   f'table check at node {n}'))
+            progress.plan(sum(t.solves for t in checks) - check_estimate)
+            spread = dict(zip(samples, work.run(checks, plan=False)))
+            for node, errors in spread.items():
+                log(f'table used at node {node} (valence {valence[node]}): force error up '
+                    'to ' + ', '.join(f'{e * 100:.2f}% ({k} rings)' for k, e in errors.items()))
+            table['provenance']['sampled_node_max_force_error'] = {
+                int(n): {f'rings_{k}': float(e) for k, e in errors.items()}
+                for n, errors in spread.items()}
+    table['inputs'] = wanted
     luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
     luts[scene.name] = table
     luts = dict(sorted(luts.items()))
-    path = write_tissue(output or default_output(tissue, log), tissue, luts)
+    progress.finish('table calibrated')
+    path = write_tissue(path, tissue, luts)
     log(f'wrote {path}')
     if report_dir:
         from hapticsub_ros.calibration.report import write_report  # matplotlib: only here
-        write_report(report_dir, cal, scene, tissue, grid, log=log)
+        write_report(report_dir, cal, scene, tissue, grid, log=log, progress=progress)
     return path
+
+
+def _table_in(path, scene_name):
+    """The table `path` holds for `scene_name` (config.LutTable), None when it holds none
+    or cannot be read (then it is recomputed and the file rewritten)."""
+    if not os.path.exists(path):
+        return None
+    try:
+        return load_tissue(path).lut.get(scene_name)
+    except ConfigError:
+        return None
 
 
 def default_output(tissue, log=print):

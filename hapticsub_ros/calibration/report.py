@@ -22,13 +22,24 @@ def _fmt(v):
     return '' if not np.isfinite(v) else f'{v:.9g}'
 
 
-def write_report(folder, cal, scene, tissue, grid, *, log=print, shape_points=10):
-    """Write force_curve.csv, calibration_ring{1,2}.csv, shape.csv, figures into `folder`."""
+def write_report(folder, cal, scene, tissue, grid, *, log=print, shape_points=10,
+                 progress=None):
+    """Write force_curve.csv, calibration_ring{1,2}.csv, shape.csv, figures into `folder`.
+
+    `progress` (progress.Progress) is advanced per point of the report's sweeps."""
     os.makedirs(folder, exist_ok=True)
     km_over_kh = cal.km / cal.kh
     ratios = sorted(set(PAPER_RATIOS) | {km_over_kh}, reverse=True)
+    step = None
+    if progress is not None:
+        # the coarse press, then per ring count: each ratio, eq. 5, K'h unchanged and the
+        # unchanged constants (about one solve a point each)
+        progress.plan(len(grid) * (1 + 2 * (len(ratios) + 3)))
+        step = lambda k, x: progress.advance(  # noqa: E731
+            1.0, f'report, ' + (f'{k} rings' if k else 'coarse press') + f', x/L {x:.2f}')
     res = cal.run(grid, rings=(1, 2), ratios=ratios,
-                  methods=('fixed_ratio', 'eq5', 'kh_unchanged'), unchanged=True)
+                  methods=('fixed_ratio', 'eq5', 'kh_unchanged'), unchanged=True,
+                  progress=step)
     with open(os.path.join(folder, 'force_curve.csv'), 'w', newline='') as fh:
         w = csv.writer(fh)
         w.writerow(['x_over_l', 'coarse_n', 'ring1_unchanged_n', 'ring2_unchanged_n'])
@@ -68,6 +79,8 @@ def write_report(folder, cal, scene, tissue, grid, *, log=print, shape_points=10
     summary = _summary(res, ratios, shapes, flat, cal)
     with open(os.path.join(folder, 'summary.md'), 'w') as fh:
         fh.write(f'# Calibration report: {tissue.name} on {scene.name}\n\n' + summary)
+    if progress is not None:
+        progress.finish('report written')
     log(f'wrote report to {folder}')
     return res, shapes, flat
 

@@ -2,8 +2,6 @@
 per-node factors, and the tables the report compares (flat-patch table on a curved scene,
 shape error by ratio). Pure numerics over `core.lut_calibration`; the job and the report use them.
 """
-import time
-
 import numpy as np
 
 from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, ShapeReference, \
@@ -70,28 +68,27 @@ def valence_representatives(coarse, contact, *, margin=2):
     return out
 
 
-def sampled_node_errors(coarse, node, count, table, rings, *, every=5):
-    """Largest force error of the scene's table (the class of each node's valence, times
-    the node's factor where the table has one) used at the other sampled nodes: {node:
-    {rings: relative error}}. Checked at every `every`-th grid point and, where the table has node
+def check_points(coarse, node, table, rings, *, every=5):
+    """What `sampled_node_errors` checks at `node`: ({rings: [(x / L, K'h / Kh, K'm / Km)]},
+    grid) of the scene's table (the class of the node's valence, times the node's factor
+    where the table has one), at every `every`-th grid point and, where the table has node
     factors, half-way between their grid points (where their interpolation is worst)."""
     lut = LookupTable(_parse_lut('calibration', 'lut.', table))
-    valence = np.diff(coarse.neighbours()[0])
+    valence = int(np.diff(coarse.neighbours()[0])[node])
     grid = lut.grid[::every]
     if lut.node_grid is not None:
         grid = np.union1d(grid, 0.5 * (lut.node_grid[1:] + lut.node_grid[:-1]))
+    return {k: [(x, *lut(k, x, valence, node=node)) for x in grid] for k in rings}, grid
+
+
+def sampled_node_errors(coarse, node, count, table, rings, *, every=5):
+    """Largest force error of the scene's table used at the other sampled nodes: {node:
+    {rings: relative error}} (`check_points` says where it is checked)."""
+    from hapticsub_ros.calibration.work import Task, run_task
     out = {}
     for other in sample_nodes(coarse, node, count)[1:]:
-        cal = Calibrator(coarse, other)
-        fc = cal.coarse_force(grid)
-        out[other] = {}
-        for k in rings:
-            points = [(x, *lut(k, x, int(valence[other]), node=other)) for x in grid]
-            try:
-                forces = check_forces(cal, k, points)
-            except StaticsError as exc:
-                raise SolveError(f'{k} rings, table check at node {other}: {exc}') from None
-            out[other][k] = max(abs(f / c - 1.0) for f, c in zip(forces, fc))
+        points, grid = check_points(coarse, other, table, rings, every=every)
+        out[other] = run_task(coarse, Task('check', other, (points, grid), 0, ''))
     return out
 
 
@@ -117,49 +114,40 @@ def symmetry_classes(coarse, nodes):
     return list(groups.values())
 
 
-def node_corrections_entry(coarse, table, rings, q, calibrated, *, grid=NODE_GRID,
-                           max_classes=1000, log=print):
-    """The `node_corrections` of a table: for every interior node not already calibrated
-    (nor symmetric to one), its own K'h / Kh over its class table's on `grid`.
-
-    Returns {'node_corrections': mapping, '_provenance': dict}; nodes whose press has no
-    solution keep their class table (listed under 'uncorrected').
-    """
-    t0 = time.monotonic()
-    lut = LookupTable(_parse_lut('calibration', 'lut.', table))
+def node_correction_classes(coarse, calibrated, *, max_classes=1000):
+    """The node classes the `node_corrections` calibrate: (groups, provenance). Every
+    interior node not already calibrated (nor symmetric to one), grouped by
+    `symmetry_classes`; no groups (provenance 'skipped') beyond `max_classes`."""
     topo = Topology(coarse.node_rest, coarse.tri_nodes)
     boundary = set(np.unique(topo.edges[topo.boundary_edge]).tolist())
-    valence = np.diff(coarse.neighbours()[0])
     nodes = [n for n in range(coarse.n_nodes) if n not in boundary]
     groups = [g for g in symmetry_classes(coarse, nodes)
               if not set(g) & {int(c) for c in calibrated}]
+    prov = {'interior_nodes': len(nodes), 'classes': len(groups)}
+    if len(groups) > max_classes:
+        prov['skipped'] = f'{len(groups)} node classes > {max_classes}'
+        return [], prov
+    return groups, prov
+
+
+def node_corrections_from_rows(coarse, table, rings, groups, rows, *, grid=NODE_GRID,
+                               log=print):
+    """The `node_corrections` of a table from each class's K'h / Kh on `grid` (`rows`, None
+    where the class's press has no solution): the class's own over its valence class
+    table's. Returns {'node_corrections': mapping, '_provenance': dict}; nodes without a
+    solution keep their class table (listed under 'uncorrected')."""
+    lut = LookupTable(_parse_lut('calibration', 'lut.', table))
+    valence = np.diff(coarse.neighbours()[0])
     prov = {'grid_points': len(grid), 'rings': int(rings), 'classes': len(groups),
             'uncorrected': []}
-    if len(groups) > max_classes:
-        log(f'node corrections skipped: {len(groups)} node classes (> {max_classes})')
-        prov['skipped'] = f'{len(groups)} node classes > {max_classes}'
-        return {'_provenance': prov}
-    log(f'node corrections: {len(nodes)} interior nodes, {len(groups)} classes to calibrate, '
-        f'{rings} rings, {len(grid)} depths each')
     factors = {}
-    for group in groups:
-        n = group[0]
-        cal = Calibrator(coarse, n)
-        row = []
-        try:
-            for x, f in zip(grid, cal.coarse_force(grid)):
-                base = lut(rings, x, int(valence[n]))[0]
-                try:
-                    row.append(cal.solve_fixed_ratio(rings, x * cal.element_size, f, q,
-                                                     guess=base) / base)
-                except StaticsError as exc:
-                    raise SolveError(f'{rings} rings, node factor of node {n}, x/L = {x:g}: '
-                                     f'{exc}') from None
-        except NoSolution:
+    for group, row in zip(groups, rows):
+        if row is None:
             prov['uncorrected'].extend(group)
             continue
+        base = np.array([lut(rings, x, int(valence[group[0]]))[0] for x in grid])
         for m in group:
-            factors[m] = row
+            factors[m] = list(np.asarray(row) / base)
     prov['nodes'] = len(factors)  # (no run time here: the file must not depend on it)
     if not prov['uncorrected']:
         del prov['uncorrected']   # an empty list has no type as a ROS parameter
@@ -167,12 +155,24 @@ def node_corrections_entry(coarse, table, rings, q, calibrated, *, grid=NODE_GRI
         spread = np.array(list(factors.values()))
         prov['factor_range'] = [float(spread.min()), float(spread.max())]
         log(f'node factors {spread.min():.4f} .. {spread.max():.4f} over {len(factors)} '
-            f'nodes ({time.monotonic() - t0:.1f} s)')
+            f'nodes')
     doc = {'mesh_fingerprint': coarse.fingerprint(), 'x_over_l': [float(x) for x in grid],
            f'ring{rings}': {f'node_{m}': [round(float(v), 9) for v in factors[m]]
                             for m in sorted(factors)}}
     return {'node_corrections': doc, '_provenance': prov} if factors else \
         {'_provenance': prov}
+
+
+def node_corrections_entry(coarse, table, rings, q, calibrated, *, grid=NODE_GRID,
+                           max_classes=1000, log=print):
+    """The `node_corrections` of a table, computed here in one process (the job spreads the
+    same tasks over the cores: calibration/work.py)."""
+    from hapticsub_ros.calibration.work import Task, run_task
+    groups, _prov = node_correction_classes(coarse, calibrated, max_classes=max_classes)
+    if not groups:
+        return {'_provenance': dict(_prov, grid_points=len(grid), rings=int(rings))}
+    rows = [run_task(coarse, Task('factors', g[0], (rings, grid, q), 0, '')) for g in groups]
+    return node_corrections_from_rows(coarse, table, rings, groups, rows, grid=grid, log=log)
 
 
 def flat_table_error(cal, tissue, grid, rings=(1, 2)):

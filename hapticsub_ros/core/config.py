@@ -166,6 +166,7 @@ class LutTable:
     node_x_over_l: np.ndarray = None
     by_node: dict = field(default_factory=dict)
     node_mesh: str = ''  # Mesh.fingerprint() of the mesh the node factors belong to
+    inputs: dict = field(default_factory=dict)  # what it was calibrated for (lut.table_inputs)
 
 
 @dataclass
@@ -261,8 +262,12 @@ def _parse_lut(path, where, table):
                                                 len(grid))
     node_grid, by_node, node_mesh = _parse_node_corrections(path, where, table, kh)
     prov = table.get('provenance', {})
+    inputs = _get(path, table, 'inputs', dict, required=False, default={}, where=where)
+    for key in ('mesh', 'fingerprint'):
+        if inputs and not isinstance(inputs.get(key), str):
+            raise ConfigError(f"{path}: key '{where}inputs.{key}' must be a string")
     return LutTable(grid, kh, km, prov if isinstance(prov, dict) else {}, by_valence,
-                    node_grid, by_node, node_mesh)
+                    node_grid, by_node, node_mesh, dict(inputs))
 
 
 def _parse_node_corrections(path, where, table, kh):

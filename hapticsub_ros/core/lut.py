@@ -24,6 +24,29 @@ def _interp(xp, fp, x):
     return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (x - xp[j]) + fp[j]
 
 
+def table_inputs(coarse, tissue, contact_node, rings, grid, ratio):
+    """What a scene's table depends on, as its `inputs` key: the mesh (Mesh.fingerprint: its
+    triangles and rest positions), the constants Kh and Km [N/m], the ratio q = K'm / K'h,
+    the contact node, the ring counts and the x / L grid, with a hash of them all."""
+    import hashlib
+    import json
+    items = {'mesh': coarse.fingerprint(), 'home_stiffness': float(tissue.home_stiffness),
+             'mesh_stiffness': float(tissue.mesh_stiffness), 'ratio_km_over_kh': float(ratio),
+             'contact_node': int(contact_node), 'rings': [int(k) for k in rings],
+             'grid_points': int(len(grid)),
+             'grid_range': [float(grid[0]), float(grid[-1])]}
+    digest = hashlib.sha256(json.dumps(items, sort_keys=True).encode()).hexdigest()[:16]
+    return dict(items, fingerprint=digest)
+
+
+STALE_NAMES = {'mesh': 'the mesh', 'home_stiffness': 'home_stiffness [N/m]',
+               'mesh_stiffness': 'mesh_stiffness [N/m]', 'contact_node': 'the contact node'}
+
+
+class StaleTable(ConfigError):
+    """The table was calibrated for other inputs than the scene and tissue in use."""
+
+
 class LookupTable:
     """Run-time look-up of the subdivided area's spring constants.
 
@@ -110,6 +133,27 @@ class LookupTable:
                 f'{self.table.node_mesh}, the scene\'s mesh is {mesh.fingerprint()}: the '
                 'table was calibrated on another mesh (recalibrate the tissue on this scene)')
 
+    def check_inputs(self, coarse, tissue, scene, *, command=None):
+        """Raise StaleTable, naming what changed and the command that refreshes the table,
+        when it was calibrated on another mesh, other constants or another contact node
+        than `coarse`, `tissue` and `scene`'s. A table without an `inputs` key (written
+        before they were recorded) is returned as False: it cannot be checked."""
+        inputs = getattr(self.table, 'inputs', None) or {}
+        if not inputs:
+            return False
+        now = {'mesh': coarse.fingerprint(), 'home_stiffness': float(tissue.home_stiffness),
+               'mesh_stiffness': float(tissue.mesh_stiffness),
+               'contact_node': int(scene.contact_node)}
+        changed = [f'{STALE_NAMES[k]} {inputs.get(k)!r} -> {v!r}' for k, v in now.items()
+                   if inputs.get(k) != v]
+        if changed:
+            mode = self.table.provenance.get('ratio_mode')
+            raise StaleTable(
+                f"{self.source}: the table is stale (key 'inputs'): it was calibrated for "
+                f"other inputs ({'; '.join(changed)}); refresh it with: "
+                f"{command or refresh_command(tissue, scene, dict(inputs, ratio_mode=mode))}")
+        return True
+
     def without_node_factors(self):
         """This table for another mesh of the same element size (the class tables only)."""
         import dataclasses
@@ -125,3 +169,21 @@ class LookupTable:
                               f"(run: hapticsub calibrate --tissue {tissue.name} "
                               f"--scene {scene_name})")
         return cls(tissue.lut[scene_name], source=f'{tissue.path}: lut.{scene_name}')
+
+
+def refresh_command(tissue, scene, inputs):
+    """The `hapticsub calibrate` command that recomputes a table with the same ring counts
+    and grid."""
+    import shlex
+    cmd = ['hapticsub', 'calibrate', '--tissue', tissue.path or tissue.name, '--scene',
+           scene.path if getattr(scene, 'path', '') else scene.name]
+    rings = inputs.get('rings')
+    if rings and list(rings) != [1, 2, 3]:
+        cmd += ['--rings'] + [str(k) for k in rings]
+    points = inputs.get('grid_points')
+    if points and int(points) != 50:
+        cmd += ['--points', str(int(points))]
+    ratio = inputs.get('ratio_mode')
+    if ratio and ratio != 'paper':
+        cmd += ['--ratio', str(ratio)]
+    return ' '.join(shlex.quote(c) for c in cmd)

@@ -309,9 +309,9 @@ class Calibrator:
                                              solver=self.solver)
         return self._areas[rings]
 
-    def coarse_force(self, x_over_l):
+    def coarse_force(self, x_over_l, progress=None):
         """Fc at each x / L [N] (paper Figure 5); a failed solve is raised as SolveError
-        naming the node and x / L."""
+        naming the node and x / L. `progress(0, x)` is called after each."""
         out = []
         for x in x_over_l:
             try:
@@ -319,6 +319,8 @@ class Calibrator:
             except StaticsError as exc:
                 raise SolveError(f'coarse mesh, node {self.node}, x/L = {x:g}: {exc}') \
                     from None
+            if progress is not None:
+                progress(0, float(x))
         return np.array(out)
 
     def solve_fixed_ratio(self, rings, depth, target, q, guess=1.0):
@@ -332,7 +334,7 @@ class Calibrator:
         return self.area(rings).find(depth, target, law, guess, low=1e-6, high=1e4)
 
     def run(self, x_over_l, *, rings=(1, 2), ratios=None, methods=('fixed_ratio',),
-            unchanged=False):
+            unchanged=False, progress=None):
         """Calibrate on the grid `x_over_l`.
 
         Parameters
@@ -344,10 +346,12 @@ class Calibrator:
             Any of 'fixed_ratio', 'eq5', 'kh_unchanged'.
         unchanged : bool
             Also record the subdivided mesh's force with unchanged constants.
+        progress : callable, optional
+            progress(rings, x / L) after each point solved (rings 0: the coarse press).
         """
         grid = np.asarray(x_over_l, dtype=np.float64)
         ratios = [self.km / self.kh] if ratios is None else list(ratios)
-        fc = self.coarse_force(grid)
+        fc = self.coarse_force(grid, progress)
         out = Calibration(x_over_l=grid, element_size=self.element_size, coarse_force=fc)
         for k in rings:
             area = self.area(k)
@@ -356,23 +360,26 @@ class Calibrator:
             if unchanged:
                 out.unchanged_force[k] = np.array([
                     area.force_with(x * self.element_size, self.kh, self.km) for x in grid])
+                if progress is not None:
+                    progress(k, float(grid[-1]))
             if 'fixed_ratio' in methods:
                 for q in ratios:
                     out.fixed_ratio[(k, q)] = self._sweep(
                         grid, fc, lambda d, f, g, q=q, k=k: self.solve_fixed_ratio(
                             k, d, f, q, g), lambda s, q=q: (s, q * s * self.kh / self.km),
-                        what=('fixed_ratio', k, q), reasons=out.no_solution)
+                        what=('fixed_ratio', k, q), reasons=out.no_solution,
+                        progress=progress)
             if 'eq5' in methods:
                 kh5 = self.kh * n / n_prime
                 out.eq5[k] = self._sweep(
                     grid, fc, lambda d, f, g, k=k: self.solve_km(k, d, f, kh5, g),
                     lambda s: (n / n_prime, s), what=('eq5', k), reasons=out.no_solution,
-                    tolerate=True)
+                    tolerate=True, progress=progress)
             if 'kh_unchanged' in methods:
                 out.kh_unchanged[k] = self._sweep(
                     grid, fc, lambda d, f, g, k=k: self.solve_km(k, d, f, self.kh, g),
                     lambda s: (1.0, s), what=('kh_unchanged', k), reasons=out.no_solution,
-                    tolerate=True)
+                    tolerate=True, progress=progress)
         out.provenance = {
             'contact_node': self.node, 'element_size': self.element_size,
             'coarse_nodes': int(self.coarse.n_nodes), 'rings': list(rings),
@@ -385,7 +392,7 @@ class Calibrator:
         return out
 
     def _sweep(self, grid, fc, solve, to_scales, *, what=('fixed_ratio',), reasons=None,
-               tolerate=False):
+               tolerate=False, progress=None):
         """Solve each grid point, continuing from the previous root; NaN where none.
 
         `what` = (method, rings[, q]) names the sweep in errors and in `reasons`, which
@@ -400,6 +407,8 @@ class Calibrator:
         label = ', '.join([f'{what[1]} rings' if len(what) > 1 else '', what[0]] +
                           [f'q = {v:g}' for v in what[2:]]).lstrip(', ')
         for i, x in enumerate(grid):
+            if progress is not None and i:
+                progress(what[1], float(grid[i - 1]))
             try:
                 s = solve(x * self.element_size, fc[i], guess)
             except NoSolution as exc:
@@ -415,6 +424,8 @@ class Calibrator:
                 continue
             guess = s
             kh_s[i], km_s[i] = to_scales(s)
+        if progress is not None and len(grid):
+            progress(what[1], float(grid[-1]))
         return kh_s, km_s
 
 

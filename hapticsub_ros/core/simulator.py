@@ -309,6 +309,10 @@ class Simulator:
         return None
 
 
+class StaleTableWarning(UserWarning):
+    """A table that cannot be checked against the inputs it was calibrated for."""
+
+
 def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
     """A Simulator for a loaded Scene and Tissue, with the tissue's table for the scene.
 
@@ -330,6 +334,11 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
             raise ConfigError(f"{tissue.path}: key 'lut.{scene.name}.ring{rings}_kh_scale' is "
                               f'missing (the scene asks for {rings} rings)')
         lut.check_mesh(coarse)
+        if not lut.check_inputs(coarse, tissue, scene):
+            import warnings
+            warnings.warn(f'{lut.source}: the table records no inputs (written before they '
+                          'were), so whether it is stale cannot be checked; recalibrate to '
+                          'record them', StaleTableWarning, stacklevel=2)
         scales, bound = lut, lut.bound(rings)
     options = dict(kwargs)
     if 'contact_model' in options:

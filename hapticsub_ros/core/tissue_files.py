@@ -67,6 +67,8 @@ def lut_to_document(table):
         for k, per in sorted(table.by_node.items()):
             doc['node_corrections'][f'ring{k}'] = {
                 f'node_{n}': [round(float(x), 9) for x in per[n]] for n in sorted(per)}
+    if table.inputs:
+        doc['inputs'] = dict(table.inputs)
     if table.provenance:
         doc['provenance'] = table.provenance
     return doc

@@ -42,4 +42,7 @@ class Calibration(Node):
         except HapticsubError as exc:
             self.get_logger().error(str(exc))
             self.exit_code = 1
+        except KeyboardInterrupt:
+            self.get_logger().warning('calibration interrupted; nothing was written')
+            raise
         self.finished = True

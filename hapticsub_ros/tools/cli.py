@@ -53,6 +53,10 @@ def _live_commands(sub):
     cal.add_argument('--ratio', default='paper',
                      help="K'm/K'h: 'paper' (= Km/Kh), 'shape' (chosen to keep the "
                           'deformation shape) or a number')
+    cal.add_argument('--jobs', type=int, default=0,
+                     help='processes to use (default: every core available)')
+    cal.add_argument('--force', action='store_true',
+                     help='recompute the table even when its inputs have not changed')
     cal.set_defaults(func=_calibrate)
 
     rec = sub.add_parser('record', help="record the package's topics from the network "
@@ -108,8 +112,13 @@ def _offline_commands(sub):
 
 def _calibrate(args):
     from hapticsub_ros.calibration.job import calibrate_tissue
-    calibrate_tissue(args.tissue, args.scene, output=args.output, report_dir=args.report,
-                     rings=tuple(args.rings), points=args.points, ratio=args.ratio)
+    try:
+        calibrate_tissue(args.tissue, args.scene, output=args.output, report_dir=args.report,
+                         rings=tuple(args.rings), points=args.points, ratio=args.ratio,
+                         jobs=args.jobs or None, force=args.force)
+    except KeyboardInterrupt:
+        print('hapticsub calibrate: interrupted; nothing was written', file=sys.stderr)
+        return 130
     return 0
 
 

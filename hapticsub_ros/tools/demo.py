@@ -27,10 +27,17 @@ def environment():
 def ensure_calibrated(bringup, tissue_name, scene_name, log=print):
     """Run the calibration node when the tissue has no table for the scene."""
     from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.lut import LookupTable, StaleTable
     tissue, scene = load_tissue(tissue_name), load_scene(scene_name)
     if scene.name in tissue.lut and scene.rings in tissue.lut[scene.name].kh_scale:
-        return 0
-    log(f'[demo] {tissue.name} has no table for {scene.name}: calibrating')
+        try:
+            LookupTable.for_scene(tissue, scene.name).check_inputs(scene.build_mesh(tissue),
+                                                                   tissue, scene)
+            return 0
+        except StaleTable as exc:
+            log(f'[demo] {exc}: calibrating')
+    else:
+        log(f'[demo] {tissue.name} has no table for {scene.name}: calibrating')
     return bringup.run_once('calibration', {'tissue': tissue_name, 'scene': scene_name})
 
 
