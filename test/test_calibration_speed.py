@@ -180,3 +180,27 @@ def test_an_up_to_date_table_is_not_recomputed(tmp_path):
     doc = yaml.safe_load(before)['/**']['ros__parameters']['lut']
     assert all('fingerprint' in doc[s]['inputs'] for s in ('flat_patch', 'hemisphere',
                                                           'organ_cap'))
+
+
+@pytest.mark.slow
+@pytest.mark.dds
+def test_ctrl_c_stops_the_calibration_node_and_it_writes_nothing(tmp_path):
+    """A ROS node's Ctrl-C is counted, not raised inside the executor's callback: the job
+    asks at every step and stops there (progress.Interrupted)."""
+    out = tmp_path / 'out.yaml'
+    proc = subprocess.Popen([executable('calibration'), '--ros-args', '-p',
+                             'tissue:=paper_default', '-p', 'scene:=organ_cap', '-p',
+                             f'output:={out}'], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    seen = ''
+    deadline = time.monotonic() + 120
+    while 'calibrating paper_default on organ_cap' not in seen and time.monotonic() < deadline:
+        seen += proc.stdout.readline()
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    rest, _ = proc.communicate(timeout=60)
+    assert time.monotonic() - t0 < 10.0, 'the calibration ran on after the Ctrl-C'
+    assert 'calibration interrupted; nothing was written' in seen + rest, seen + rest
+    assert 'Traceback' not in seen + rest
+    assert not out.exists() and os.listdir(tmp_path) == []

@@ -84,10 +84,7 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
         log(f'{path}: the table for {scene.name} is up to date (inputs {wanted["fingerprint"]}:'
             ' the same mesh, constants, ring counts, grid and ratio); nothing recomputed '
             '(--force recomputes it)')
-        if report_dir:
-            from hapticsub_ros.calibration.report import write_report  # matplotlib: only here
-            write_report(report_dir, cal, scene, tissue, grid, log=log, progress=progress)
-        return path
+        return _report(report_dir, cal, scene, tissue, grid, log, progress, path)
     contact = scene.contact_node
     valence = np.diff(coarse.neighbours()[0])
     classes_at = valence_representatives(coarse, contact)
@@ -129,18 +126,7 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
                                    geometry={k: v for k, v in scene.geometry.items()},
                                    ratio_mode=str(ratio))
         table['provenance']['contact_valence'] = int(valence[contact])
-        by_class = {}
-        for (v, node), other in zip(sorted(classes_at.items()), others):
-            try:
-                by_class[v] = lut_entry(other, rings, q)
-            except NoSolution as exc:
-                raise CalibrationError(f'{tissue.path} on {scene.path}, node {node}: '
-                                       f'{exc}') from None
-            table['provenance'].setdefault('valence_nodes', {})[int(v)] = int(node)
-        if by_class:
-            table['by_valence'] = {f'valence_{v}': {k: e for k, e in entry.items()
-                                                    if k.startswith('ring')}
-                                   for v, entry in sorted(by_class.items())}
+        _class_tables(table, others, classes_at, rings, q, tissue, scene)
         if corrections is not None:
             rows = results[1 + len(classes_at):]
             entry = node_corrections_from_rows(coarse, table, scene.rings, groups, rows,
@@ -151,19 +137,7 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
             table.update(entry)
             table['provenance']['node_corrections'] = table.pop('_provenance')
         if samples:
-            checks = []
-            for n in samples:
-                points, at = check_points(coarse, n, table, rings)
-                checks.append(Task('check', n, (points, at), len(at) * (1 + len(rings)),
-                                   f'table check at node {n}'))
-            progress.plan(sum(t.solves for t in checks) - check_estimate)
-            spread = dict(zip(samples, work.run(checks, plan=False)))
-            for node, errors in spread.items():
-                log(f'table used at node {node} (valence {valence[node]}): force error up '
-                    'to ' + ', '.join(f'{e * 100:.2f}% ({k} rings)' for k, e in errors.items()))
-            table['provenance']['sampled_node_max_force_error'] = {
-                int(n): {f'rings_{k}': float(e) for k, e in errors.items()}
-                for n, errors in spread.items()}
+            _check_samples(work, coarse, samples, table, rings, check_estimate, log)
     table['inputs'] = wanted
     luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
     luts[scene.name] = table
@@ -171,10 +145,50 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
     progress.finish('table calibrated')
     path = write_tissue(path, tissue, luts)
     log(f'wrote {path}')
+    return _report(report_dir, cal, scene, tissue, grid, log, progress, path)
+
+
+def _report(report_dir, cal, scene, tissue, grid, log, progress, path):
+    """Write the report when asked for; return the tissue file's `path`."""
     if report_dir:
         from hapticsub_ros.calibration.report import write_report  # matplotlib: only here
         write_report(report_dir, cal, scene, tissue, grid, log=log, progress=progress)
     return path
+
+
+def _class_tables(table, others, classes_at, rings, q, tissue, scene):
+    """Add the valence classes' tables (`others`, Calibration results) to `table`."""
+    by_class = {}
+    for (v, node), other in zip(sorted(classes_at.items()), others):
+        try:
+            by_class[v] = lut_entry(other, rings, q)
+        except NoSolution as exc:
+            raise CalibrationError(f'{tissue.path} on {scene.path}, node {node}: {exc}') \
+                from None
+        table['provenance'].setdefault('valence_nodes', {})[int(v)] = int(node)
+    if by_class:
+        table['by_valence'] = {f'valence_{v}': {k: e for k, e in entry.items()
+                                                if k.startswith('ring')}
+                               for v, entry in sorted(by_class.items())}
+
+
+def _check_samples(work, coarse, samples, table, rings, estimate, log):
+    """The finished table used at the sampled nodes: their largest force errors, logged and
+    kept in the provenance (`estimate`: the solves planned for them before)."""
+    valence = np.diff(coarse.neighbours()[0])
+    checks = []
+    for n in samples:
+        points, at = check_points(coarse, n, table, rings)
+        checks.append(Task('check', n, (points, at), len(at) * (1 + len(rings)),
+                           f'table check at node {n}'))
+    work.progress.plan(sum(t.solves for t in checks) - estimate)
+    spread = dict(zip(samples, work.run(checks, plan=False)))
+    for node, errors in spread.items():
+        log(f'table used at node {node} (valence {valence[node]}): force error up to ' +
+            ', '.join(f'{e * 100:.2f}% ({k} rings)' for k, e in errors.items()))
+    table['provenance']['sampled_node_max_force_error'] = {
+        int(n): {f'rings_{k}': float(e) for k, e in errors.items()}
+        for n, errors in spread.items()}
 
 
 def _table_in(path, scene_name):

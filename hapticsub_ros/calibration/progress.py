@@ -14,6 +14,10 @@ DRAW_EVERY_S = 0.1    # the bar redrawn at most this often
 BAR_WIDTH = 28
 
 
+class Interrupted(KeyboardInterrupt):
+    """Progress.cancelled said stop (handled as a Ctrl-C: nothing is written)."""
+
+
 def _duration(seconds):
     if seconds < 60.0:
         return f'{seconds:.0f} s'
@@ -31,9 +35,14 @@ class Progress:
         Draw a bar on `stream` (default: when `stream` is a terminal and `log` is print).
     clock : callable
         Seconds, monotonic (tests pass their own).
+    cancelled : callable or None
+        Asked at every step: True raises Interrupted (a ROS node's Ctrl-C, which rclpy's
+        executor does not raise inside a callback).
     """
 
-    def __init__(self, log=print, *, bar=None, stream=None, clock=time.monotonic):
+    def __init__(self, log=print, *, bar=None, stream=None, clock=time.monotonic,
+                 cancelled=None):
+        self.cancelled = cancelled
         self.log = log
         self.stream = sys.stderr if stream is None else stream
         if bar is None:
@@ -54,6 +63,8 @@ class Progress:
 
     def advance(self, solves, where=None):
         """`solves` more done; `where` says what is being solved now."""
+        if self.cancelled is not None and self.cancelled():
+            raise Interrupted('the calibration was interrupted')
         self.done = min(self.total, self.done + float(solves))
         if where:
             self.where = where

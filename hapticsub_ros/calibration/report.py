@@ -80,7 +80,7 @@ def write_report(folder, cal, scene, tissue, grid, *, log=print, shape_points=10
     with open(os.path.join(folder, 'summary.md'), 'w') as fh:
         fh.write(f'# Calibration report: {tissue.name} on {scene.name}\n\n' + summary)
     if progress is not None:
-        progress.finish('report written')
+        progress.finish('table and report done')
     log(f'wrote report to {folder}')
     return res, shapes, flat
 

@@ -20,8 +20,9 @@ import scipy.sparse.linalg as spla
 
 
 @nb.njit(cache=True)
-def _symbolic(n, ap, ai, perm, pinv, lp, parent, lnz, flag):
+def _symbolic(ap, ai, perm, pinv, lp, parent, lnz, flag):
     """Elimination tree `parent` and column counts `lnz` of L for P A P^T; fills lp."""
+    n = perm.shape[0]
     for k in range(n):
         parent[k] = -1
         flag[k] = k
@@ -42,9 +43,15 @@ def _symbolic(n, ap, ai, perm, pinv, lp, parent, lnz, flag):
 
 
 @nb.njit(cache=True)
-def _numeric(n, ap, ai, ax, perm, pinv, lp, parent, lnz, li, lx, d, y, pattern, flag):
-    """Numeric LDL^T of P A P^T (up-looking, row k of L from a sparse triangular solve).
-    Returns the count of pivots d[k] <= 0 (0: positive definite)."""
+def _numeric(structure, ax, factors, work):
+    """Numeric LDL^T of P A P^T (up-looking, row k of L from a sparse triangular solve):
+    `structure` = (ap, ai, perm, pinv, lp, parent) of the pattern, `ax` A's values, the
+    factors (li, lx, d) filled, `work` = (lnz, y, pattern, flag). Returns the count of
+    pivots d[k] <= 0 (0: positive definite)."""
+    ap, ai, perm, pinv, lp, parent = structure
+    li, lx, d = factors
+    lnz, y, pattern, flag = work
+    n = perm.shape[0]
     bad = 0
     for k in range(n):
         y[k] = 0.0
@@ -88,8 +95,9 @@ def _numeric(n, ap, ai, ax, perm, pinv, lp, parent, lnz, li, lx, d, y, pattern, 
 
 
 @nb.njit(cache=True)
-def _solve(n, perm, lp, li, lx, d, b, out):
+def _solve(perm, lp, li, lx, d, b, out):
     """out = A^-1 b from the factors of P A P^T."""
+    n = perm.shape[0]
     x = np.empty(n)
     for k in range(n):
         x[k] = b[perm[k]]
@@ -142,7 +150,7 @@ class LdlPattern:
         lp = np.zeros(n + 1, dtype=np.int64)
         parent = np.zeros(n, dtype=np.int64)
         lnz = np.zeros(n, dtype=np.int64)
-        _symbolic(n, self.indptr, self.indices, perm, np.argsort(perm).astype(np.int64), lp,
+        _symbolic(self.indptr, self.indices, perm, np.argsort(perm).astype(np.int64), lp,
                   parent, lnz, np.zeros(n, dtype=np.int64))
         return lp, parent, lnz
 
@@ -160,10 +168,11 @@ class Ldl:
         self.li = np.empty(pattern.nnz_l, dtype=np.int64)
         self.lx = np.empty(pattern.nnz_l)
         self.d = np.empty(n)
-        self.non_positive = _numeric(
-            n, pattern.indptr, pattern.indices, values, pattern.perm, pattern.pinv,
-            pattern.lp, pattern.parent, np.zeros(n, dtype=np.int64), self.li, self.lx,
-            self.d, np.zeros(n), np.zeros(n, dtype=np.int64), np.full(n, -1, dtype=np.int64))
+        structure = (pattern.indptr, pattern.indices, pattern.perm, pattern.pinv, pattern.lp,
+                     pattern.parent)
+        work = (np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n, dtype=np.int64),
+                np.full(n, -1, dtype=np.int64))
+        self.non_positive = _numeric(structure, values, (self.li, self.lx, self.d), work)
         self.positive = self.non_positive == 0
 
     def solve(self, b):
@@ -172,6 +181,6 @@ class Ldl:
             raise ValueError('the matrix is not positive definite')
         out = np.empty(self.pattern.n)
         p = self.pattern
-        _solve(p.n, p.perm, p.lp, self.li, self.lx, self.d,
+        _solve(p.perm, p.lp, self.li, self.lx, self.d,
                np.ascontiguousarray(b, dtype=np.float64), out)
         return out

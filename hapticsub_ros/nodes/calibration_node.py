@@ -7,10 +7,12 @@ import sys
 from rclpy.node import Node
 
 from hapticsub_ros.calibration.job import calibrate_tissue
+from hapticsub_ros.calibration.progress import Progress
 from hapticsub_ros.core.config import load_tissue
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.nodes import interface
 from hapticsub_ros.nodes.params import declare, declare_tissue, resolve_tissue
+from hapticsub_ros.nodes.runner import interrupted
 
 
 class Calibration(Node):
@@ -35,14 +37,15 @@ class Calibration(Node):
     def _run_once(self):
         self._timer.cancel()
         try:
+            log = self.get_logger().info
             calibrate_tissue(self.tissue, self.scene, output=self.output,
                              report_dir=self.report_dir, rings=tuple(self.rings),
-                             points=int(self.points), ratio=self.ratio,
-                             log=self.get_logger().info)
+                             points=int(self.points), ratio=self.ratio, log=log,
+                             progress=Progress(log, bar=False, cancelled=interrupted))
         except HapticsubError as exc:
             self.get_logger().error(str(exc))
             self.exit_code = 1
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:   # progress.Interrupted: a Ctrl-C reached the node
             self.get_logger().warning('calibration interrupted; nothing was written')
-            raise
+            self.exit_code = 130
         self.finished = True

@@ -43,6 +43,15 @@ class _Interrupts:
             raise KeyboardInterrupt
 
 
+_CURRENT = None   # the running node's _Interrupts
+
+
+def interrupted():
+    """True once a Ctrl-C (SIGINT) reached the node that `run` runs: for a callback that
+    works long (the calibration) to stop at its next step."""
+    return bool(_CURRENT is not None and _CURRENT.count)
+
+
 def wants_debug(argv):
     """True with --debug before any --ros-args block, or HAPTICSUB_DEBUG=1."""
     user = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
@@ -69,6 +78,8 @@ def run(node_factory, *, name, doc, args=None):
         print(USAGE.format(name=name, doc=doc, params=help_text(name)))
         return 0
     interrupts = _Interrupts()
+    global _CURRENT
+    _CURRENT = interrupts
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, interrupts)
     try:
