@@ -122,3 +122,24 @@ def test_a_callback_that_fails_because_the_context_went_down_ends_quietly():
     assert runner.until_shutdown(publish)() is None
     with pytest.raises(ValueError):
         runner.until_shutdown(broken)()
+
+
+def test_a_ctrl_c_lost_in_the_console_scripts_imports_still_ends_the_start_up(capsys,
+                                                                               monkeypatch):
+    """Python drops a KeyboardInterrupt raised inside some callbacks (importlib's module-lock
+    weakref callback among them); the package's handler counts the Ctrl-C, and run() ends
+    the start-up before anything is built."""
+    import hapticsub_ros
+    assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    with pytest.raises(KeyboardInterrupt):
+        hapticsub_ros._counting_default_handler(signal.SIGINT, None)
+    assert hapticsub_ros.EARLY_SIGINTS[0] >= 1
+    built = []
+    saved = signal.getsignal(signal.SIGINT)
+    try:
+        assert runner.run(lambda: built.append(1), name='simulation', doc='',
+                          args=['simulation']) == 0
+    finally:
+        signal.signal(signal.SIGINT, saved)
+        hapticsub_ros.EARLY_SIGINTS[0] = 0
+    assert built == [] and runner.INTERRUPTED in capsys.readouterr().err

@@ -62,7 +62,7 @@ def test_a_failed_solve_is_one_line_naming_tissue_scene_rings_and_depth(monkeypa
     """A solve that really fails ends `hapticsub calibrate` with one line (exit 2) naming
     the tissue, scene, ring count, x/L and what did not converge; --debug shows the
     traceback."""
-    import hapticsub_ros.core.lut_calibration as calibration
+    import hapticsub_ros.core.press_problems as calibration
     from hapticsub_ros.tools import cli
     from hapticsub_ros.calibration.job import CalibrationError
     from hapticsub_ros.core.statics import StaticsError

@@ -82,6 +82,10 @@ def run(node_factory, *, name, doc, args=None):
     _CURRENT = interrupts
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, interrupts)
+    from hapticsub_ros import EARLY_SIGINTS
+    if EARLY_SIGINTS[0]:   # a Ctrl-C during the console script's imports, lost there
+        print(f'{name}: {INTERRUPTED}', file=sys.stderr)
+        return 0
     try:
         from hapticsub_ros.nodes import transport
         transport.configure()   # before rcl reads the environment: UDPv4, unless the user chose
