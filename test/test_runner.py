@@ -129,8 +129,14 @@ def test_a_ctrl_c_lost_in_the_console_scripts_imports_still_ends_the_start_up(ca
     """Python drops a KeyboardInterrupt raised inside some callbacks (importlib's module-lock
     weakref callback among them); the package's handler counts the Ctrl-C, and run() ends
     the start-up before anything is built."""
+    import subprocess
+    import sys
     import hapticsub_ros
-    assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    installed = subprocess.run(   # a fresh interpreter: importing the package installs it
+        [sys.executable, '-c', 'import signal, hapticsub_ros; print(signal.getsignal('
+         'signal.SIGINT) is hapticsub_ros._counting_default_handler)'],
+        capture_output=True, text=True, timeout=60)
+    assert installed.stdout.strip() == 'True', installed.stderr
     with pytest.raises(KeyboardInterrupt):
         hapticsub_ros._counting_default_handler(signal.SIGINT, None)
     assert hapticsub_ros.EARLY_SIGINTS[0] >= 1
