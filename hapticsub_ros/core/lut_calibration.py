@@ -146,10 +146,12 @@ class Calibrator:
             n, n_prime = area.refinement.n_area_coarse, area.refinement.n_area_fine
             out.n_area[k] = (n, n_prime)
             if unchanged:
-                out.unchanged_force[k] = np.array([
-                    area.force_with(x * self.element_size, self.kh, self.km) for x in grid])
-                if progress is not None:
-                    progress(k, float(grid[-1]))
+                forces = []
+                for x in grid:
+                    forces.append(area.force_with(x * self.element_size, self.kh, self.km))
+                    if progress is not None:
+                        progress(k, float(x))
+                out.unchanged_force[k] = np.array(forces)
             if 'fixed_ratio' in methods:
                 for q in ratios:
                     out.fixed_ratio[(k, q)] = self._sweep(
