@@ -109,7 +109,6 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
                        f'node {g[0]}') for g in groups]
     samples = sample_nodes(coarse, contact, scene.calibration_samples)[1:] \
         if scene.calibration_samples > 1 else []
-    progress = progress or Progress(log)
     # The checks at the sampled nodes come once the table is done: planned now, so that
     # the time left counts them (each: the coarse press and the rings, ~CHECK_POINTS depths).
     check_estimate = len(samples) * CHECK_POINTS * (1 + len(rings))
