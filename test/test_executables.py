@@ -126,10 +126,11 @@ def test_a_ctrl_c_during_the_wheels_re_exec_is_kept(tmp_path):
     assert result.returncode == -signal.SIGINT, (result.returncode, result.stderr)
     assert not marker.exists()
     # Without a Ctrl-C the same start runs the program, and leaves SIGINT unblocked with
-    # Python's handler in place.
+    # Python's handler in place, as the guard's: it raises KeyboardInterrupt as Python's and
+    # notes the Ctrl-C (sigint_guard.SEEN) for a node's runner.
     check = ('import signal; assert signal.SIGINT not in signal.pthread_sigmask('
-             'signal.SIG_BLOCK, []); assert signal.getsignal(signal.SIGINT) is '
-             'signal.default_int_handler; ' + script)
+             'signal.SIG_BLOCK, []); assert signal.getsignal(signal.SIGINT).__name__ == '
+             '"_seen"; ' + script)
     result = subprocess.run([os.path.join(os.path.dirname(sys.executable), 'python'), '-c',
                              check], env=env, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr

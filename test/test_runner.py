@@ -132,11 +132,18 @@ def test_a_ctrl_c_lost_in_the_console_scripts_imports_still_ends_the_start_up(ca
     import subprocess
     import sys
     import hapticsub_ros
-    installed = subprocess.run(   # a fresh interpreter: importing the package installs it
-        [sys.executable, '-c', 'import signal, hapticsub_ros; print(signal.getsignal('
-         'signal.SIGINT) is hapticsub_ros._counting_default_handler)'],
-        capture_output=True, text=True, timeout=60)
-    assert installed.stdout.strip() == 'True', installed.stderr
+    # A fresh interpreter of the environment: the .pth guard's handler notes a Ctrl-C in
+    # the environment; importing the package keeps it (it replaces only Python's default).
+    code = ('import os, signal, time, hapticsub_ros\n'
+            'assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler\n'
+            'try:\n    os.kill(os.getpid(), signal.SIGINT)\n    time.sleep(5)\n'
+            'except KeyboardInterrupt:\n'
+            '    print(os.environ.get("_HAPTICSUB_SIGINT_SEEN"), hapticsub_ros.EARLY_SIGINTS)')
+    installed = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                               timeout=60)
+    assert installed.stdout.split()[:1] in (['1'], ['None']), (installed.stdout,
+                                                              installed.stderr)
+    assert installed.stdout.strip() in ('1 [0]', 'None [1]'), installed.stdout
     with pytest.raises(KeyboardInterrupt):
         hapticsub_ros._counting_default_handler(signal.SIGINT, None)
     assert hapticsub_ros.EARLY_SIGINTS[0] >= 1
@@ -149,3 +156,20 @@ def test_a_ctrl_c_lost_in_the_console_scripts_imports_still_ends_the_start_up(ca
         signal.signal(signal.SIGINT, saved)
         hapticsub_ros.EARLY_SIGINTS[0] = 0
     assert built == [] and runner.INTERRUPTED in capsys.readouterr().err
+
+
+def test_a_ctrl_c_the_venvs_guard_saw_before_the_runner_ends_the_start_up(capsys,
+                                                                           monkeypatch):
+    """The .pth guard's handler notes a Ctrl-C in the environment (sigint_guard.SEEN)."""
+    from hapticsub_ros.nodes.sigint_guard import SEEN
+    monkeypatch.setenv(SEEN, '1')
+    built = []
+    saved = signal.getsignal(signal.SIGINT)
+    try:
+        assert runner.run(lambda: built.append(1), name='simulation', doc='',
+                          args=['simulation']) == 0
+    finally:
+        signal.signal(signal.SIGINT, saved)
+    assert built == [] and runner.INTERRUPTED in capsys.readouterr().err
+    import os
+    assert SEEN not in os.environ

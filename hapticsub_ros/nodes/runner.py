@@ -83,7 +83,9 @@ def run(node_factory, *, name, doc, args=None):
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, interrupts)
     from hapticsub_ros import EARLY_SIGINTS
-    if EARLY_SIGINTS[0]:   # a Ctrl-C during the console script's imports, lost there
+    from hapticsub_ros.nodes.sigint_guard import SEEN
+    # A Ctrl-C during the interpreter's start-up or the console script's imports, lost there
+    if os.environ.pop(SEEN, None) or EARLY_SIGINTS[0]:
         print(f'{name}: {INTERRUPTED}', file=sys.stderr)
         return 0
     try:

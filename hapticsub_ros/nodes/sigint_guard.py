@@ -13,7 +13,9 @@ bootstrapper's (site runs them in name order). In the interpreter that is about 
 replaced it blocks SIGINT, so the kernel keeps a Ctrl-C pending across the exec, and marks
 the environment. In the interpreter after the exec it sees the mark and unblocks SIGINT with
 the default action in place: a Ctrl-C held across the exec ends the process by SIGINT,
-like any program interrupted before it started; then Python's own handler comes back.
+like any program interrupted before it started; then Python's own handler comes back. In
+every interpreter of the environment Python's default handler is then replaced by one that
+also notes the Ctrl-C in the environment (SEEN) before it raises KeyboardInterrupt.
 Nothing else changes, and a Python without the bootstrapper's `.pth` is left alone.
 
 `./run setup` calls `python -m hapticsub_ros.nodes.sigint_guard install`.
@@ -26,12 +28,19 @@ PTH_NAME = '00-hapticsub-sigint-guard.pth'
 BOOTSTRAPPER_PTH = 'ros_wheels_bootstrapper.pth'
 GUARD = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'   # the bootstrapper's own "already re-executed"
 HELD = '_HAPTICSUB_SIGINT_HELD'            # ours: SIGINT was blocked for the exec
+# Set by the guard's handler when a Ctrl-C came after the exec and before a node's runner
+# took SIGINT over: Python drops a KeyboardInterrupt raised inside some callbacks (importlib's
+# module-lock weakref callback), and runner.run ends such a start-up (nodes/runner.py).
+SEEN = '_HAPTICSUB_SIGINT_SEEN'
 
 # The code of the .pth line. `bootstrapper` is the absolute path of the bootstrapper's .pth:
 # with that wheel gone, the line does nothing. A SIGINT that was ignored when the process
 # started (a background job) stays ignored. HAPTICSUB_TEST_SIGINT_IN_BOOTSTRAP=1 sends the
 # process a SIGINT inside the window, for the tests.
 CODE = '''
+def _seen(signum, frame):
+    os.environ[{seen!r}] = '1'
+    raise KeyboardInterrupt
 if not os.environ.get({guard!r}):
     if os.path.exists({bootstrapper!r}):
         signal.pthread_sigmask(signal.SIG_BLOCK, {{signal.SIGINT}})
@@ -45,12 +54,14 @@ elif os.environ.pop({held!r}, None) == '1':
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {{signal.SIGINT}})
     if previous is not None:
         signal.signal(signal.SIGINT, previous)
+if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    signal.signal(signal.SIGINT, _seen)
 '''
 
 
 def pth_text(site_dir):
     """The guard's .pth file text for the site-packages folder `site_dir`."""
-    code = CODE.format(guard=GUARD, held=HELD,
+    code = CODE.format(guard=GUARD, held=HELD, seen=SEEN,
                        bootstrapper=os.path.join(site_dir, BOOTSTRAPPER_PTH))
     # site exec()s a .pth line that starts with 'import'.
     return f'import os, signal; exec({code!r})\n'
