@@ -1,5 +1,6 @@
 """hapticsub_ros: teleoperated soft-tissue simulation with haptic subdivision."""
 import signal as _signal
+import sys as _sys
 import threading as _threading
 
 __version__ = '0.1.0'
@@ -8,13 +9,15 @@ __version__ = '0.1.0'
 # default handler, whose KeyboardInterrupt is lost where it lands in a callback that Python
 # ignores ("Exception ignored in ... _get_module_lock.<locals>.cb", during the console
 # script's imports): the node then ran on. This handler raises the same KeyboardInterrupt
-# and counts it, so that runner.run ends a start-up whose Ctrl-C it could not catch. It
-# replaces only Python's own default, in the main thread.
-EARLY_SIGINTS = [0]
+# and counts it in sys.SIGINTS_SEEN (process-local; the venv's guard .pth,
+# nodes/sigint_guard.py, installs its twin before any import), so that runner.run ends a
+# start-up whose Ctrl-C it could not catch. It replaces only Python's own default, in the
+# main thread.
+SIGINTS_SEEN = '_hapticsub_sigints'
 
 
 def _counting_default_handler(signum, frame):
-    EARLY_SIGINTS[0] += 1
+    setattr(_sys, SIGINTS_SEEN, getattr(_sys, SIGINTS_SEEN, 0) + 1)
     raise KeyboardInterrupt
 
 

@@ -124,52 +124,51 @@ def test_a_callback_that_fails_because_the_context_went_down_ends_quietly():
         runner.until_shutdown(broken)()
 
 
-def test_a_ctrl_c_lost_in_the_console_scripts_imports_still_ends_the_start_up(capsys,
-                                                                               monkeypatch):
+def _start_up_ends_at_once(capsys):
+    """runner.run returns 0 with its interrupted line, never building the node."""
+    built = []
+    saved = signal.getsignal(signal.SIGINT)
+    try:
+        assert runner.run(lambda: built.append(1), name='simulation', doc='',
+                          args=['simulation']) == 0
+    finally:
+        signal.signal(signal.SIGINT, saved)
+    assert built == [] and runner.INTERRUPTED in capsys.readouterr().err
+
+
+def test_a_ctrl_c_lost_in_the_console_scripts_imports_still_ends_the_start_up(capsys):
     """Python drops a KeyboardInterrupt raised inside some callbacks (importlib's module-lock
-    weakref callback among them); the package's handler counts the Ctrl-C, and run() ends
-    the start-up before anything is built."""
+    weakref callback among them); the venv guard's handler, or the package's, counts the
+    Ctrl-C, and run() ends the start-up before anything is built."""
     import subprocess
     import sys
     import hapticsub_ros
-    # A fresh interpreter of the environment: the .pth guard's handler notes a Ctrl-C in
-    # the environment; importing the package keeps it (it replaces only Python's default).
-    code = ('import os, signal, time, hapticsub_ros\n'
+    # A fresh interpreter of the environment: the .pth guard's handler counts a Ctrl-C;
+    # importing the package keeps it (it replaces only Python's default).
+    code = ('import os, signal, sys, time, hapticsub_ros\n'
             'assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler\n'
             'try:\n    os.kill(os.getpid(), signal.SIGINT)\n    time.sleep(5)\n'
             'except KeyboardInterrupt:\n'
-            '    print(os.environ.get("_HAPTICSUB_SIGINT_SEEN"), hapticsub_ros.EARLY_SIGINTS)')
-    installed = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                               timeout=60)
-    assert installed.stdout.split()[:1] in (['1'], ['None']), (installed.stdout,
-                                                              installed.stderr)
-    assert installed.stdout.strip() in ('1 [0]', 'None [1]'), installed.stdout
+            '    print(getattr(sys, hapticsub_ros.SIGINTS_SEEN, 0))')
+    fresh = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                           timeout=60)
+    assert fresh.stdout.strip() == '1', (fresh.stdout, fresh.stderr)
     with pytest.raises(KeyboardInterrupt):
         hapticsub_ros._counting_default_handler(signal.SIGINT, None)
-    assert hapticsub_ros.EARLY_SIGINTS[0] >= 1
-    built = []
-    saved = signal.getsignal(signal.SIGINT)
-    try:
-        assert runner.run(lambda: built.append(1), name='simulation', doc='',
-                          args=['simulation']) == 0
-    finally:
-        signal.signal(signal.SIGINT, saved)
-        hapticsub_ros.EARLY_SIGINTS[0] = 0
-    assert built == [] and runner.INTERRUPTED in capsys.readouterr().err
+    assert getattr(sys, hapticsub_ros.SIGINTS_SEEN) >= 1
+    _start_up_ends_at_once(capsys)
+    assert getattr(sys, hapticsub_ros.SIGINTS_SEEN) == 0   # read once
 
 
-def test_a_ctrl_c_the_venvs_guard_saw_before_the_runner_ends_the_start_up(capsys,
-                                                                           monkeypatch):
-    """The .pth guard's handler notes a Ctrl-C in the environment (sigint_guard.SEEN)."""
-    from hapticsub_ros.nodes.sigint_guard import SEEN
-    monkeypatch.setenv(SEEN, '1')
-    built = []
-    saved = signal.getsignal(signal.SIGINT)
-    try:
-        assert runner.run(lambda: built.append(1), name='simulation', doc='',
-                          args=['simulation']) == 0
-    finally:
-        signal.signal(signal.SIGINT, saved)
-    assert built == [] and runner.INTERRUPTED in capsys.readouterr().err
+def test_a_ctrl_c_the_venvs_guard_counted_before_the_runner_ends_the_start_up(capsys,
+                                                                               monkeypatch):
+    """The count is the process's own (sys), never inherited by the processes it starts."""
     import os
-    assert SEEN not in os.environ
+    import subprocess
+    import sys
+    from hapticsub_ros.nodes.sigint_guard import SEEN
+    monkeypatch.setattr(sys, SEEN, 1, raising=False)
+    child = subprocess.run([sys.executable, '-c', f'import sys; print(getattr(sys, {SEEN!r}, 0))'],
+                           capture_output=True, text=True, timeout=60, env=dict(os.environ))
+    assert child.stdout.strip() == '0', child.stderr
+    _start_up_ends_at_once(capsys)

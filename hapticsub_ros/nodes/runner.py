@@ -82,10 +82,11 @@ def run(node_factory, *, name, doc, args=None):
     _CURRENT = interrupts
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, interrupts)
-    from hapticsub_ros import EARLY_SIGINTS
-    from hapticsub_ros.nodes.sigint_guard import SEEN
+    from hapticsub_ros import SIGINTS_SEEN
     # A Ctrl-C during the interpreter's start-up or the console script's imports, lost there
-    if os.environ.pop(SEEN, None) or EARLY_SIGINTS[0]:
+    # (counted by the venv's guard or the package's handler)
+    if getattr(sys, SIGINTS_SEEN, 0):
+        setattr(sys, SIGINTS_SEEN, 0)
         print(f'{name}: {INTERRUPTED}', file=sys.stderr)
         return 0
     try:

@@ -15,7 +15,7 @@ the environment. In the interpreter after the exec it sees the mark and unblocks
 the default action in place: a Ctrl-C held across the exec ends the process by SIGINT,
 like any program interrupted before it started; then Python's own handler comes back. In
 every interpreter of the environment Python's default handler is then replaced by one that
-also notes the Ctrl-C in the environment (SEEN) before it raises KeyboardInterrupt.
+also counts the Ctrl-C (sys.SEEN) before it raises KeyboardInterrupt.
 Nothing else changes, and a Python without the bootstrapper's `.pth` is left alone.
 
 `./run setup` calls `python -m hapticsub_ros.nodes.sigint_guard install`.
@@ -28,18 +28,20 @@ PTH_NAME = '00-hapticsub-sigint-guard.pth'
 BOOTSTRAPPER_PTH = 'ros_wheels_bootstrapper.pth'
 GUARD = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'   # the bootstrapper's own "already re-executed"
 HELD = '_HAPTICSUB_SIGINT_HELD'            # ours: SIGINT was blocked for the exec
-# Set by the guard's handler when a Ctrl-C came after the exec and before a node's runner
-# took SIGINT over: Python drops a KeyboardInterrupt raised inside some callbacks (importlib's
-# module-lock weakref callback), and runner.run ends such a start-up (nodes/runner.py).
-SEEN = '_HAPTICSUB_SIGINT_SEEN'
+# Counted by the guard's handler, as an attribute of sys (process-local), when a Ctrl-C came
+# after the exec and before a node's runner took SIGINT over: Python drops a
+# KeyboardInterrupt raised inside some callbacks (importlib's module-lock weakref callback),
+# and runner.run ends such a start-up (nodes/runner.py). The package's own handler
+# (hapticsub_ros/__init__.py) counts in the same place.
+from hapticsub_ros import SIGINTS_SEEN as SEEN  # noqa: E402 - the one name of that count
 
 # The code of the .pth line. `bootstrapper` is the absolute path of the bootstrapper's .pth:
 # with that wheel gone, the line does nothing. A SIGINT that was ignored when the process
 # started (a background job) stays ignored. HAPTICSUB_TEST_SIGINT_IN_BOOTSTRAP=1 sends the
 # process a SIGINT inside the window, for the tests.
 CODE = '''
-def _seen(signum, frame):
-    os.environ[{seen!r}] = '1'
+def _seen(signum, frame, _sys=sys):
+    setattr(_sys, {seen!r}, getattr(_sys, {seen!r}, 0) + 1)
     raise KeyboardInterrupt
 if not os.environ.get({guard!r}):
     if os.path.exists({bootstrapper!r}):
@@ -64,7 +66,7 @@ def pth_text(site_dir):
     code = CODE.format(guard=GUARD, held=HELD, seen=SEEN,
                        bootstrapper=os.path.join(site_dir, BOOTSTRAPPER_PTH))
     # site exec()s a .pth line that starts with 'import'.
-    return f'import os, signal; exec({code!r})\n'
+    return f'import os, signal, sys; exec({code!r})\n'
 
 
 
