@@ -27,19 +27,42 @@ SECTION = '## Calibration across the tissue range'
 
 
 class NewtonCounter:
-    """Counts the solves and Newton iterations of statics.solve_static (patched in)."""
+    """Counts the equilibrium solves of the press problems and their Newton iterations:
+    statics.solve_static (the search's) and the bordered Newton solves (press_newton),
+    patched in until `restore`."""
 
     def __init__(self):
-        import hapticsub_ros.core.lut_calibration as calibration
-        self.module, self.original = calibration, calibration.solve_static
+        import hapticsub_ros.core.press_problems as problems
+        from hapticsub_ros.core.press_newton import BorderedPress
+        self.module, self.original = problems, problems.solve_static
+        self.bordered = {name: getattr(BorderedPress, name) for name in ('solve',
+                                                                         'equilibrium')}
         self.solves = self.iterations = 0
-        calibration.solve_static = self
+        problems.solve_static = self
+        for name, method in self.bordered.items():
+            setattr(BorderedPress, name, self._counted(method))
+
+    def _counted(self, method):
+        def counted(press, *args, **kwargs):
+            before = press.iterations
+            try:
+                return method(press, *args, **kwargs)
+            finally:
+                self.solves += 1
+                self.iterations += press.iterations - before
+        return counted
 
     def __call__(self, *args, **kwargs):
         result = self.original(*args, **kwargs)
         self.solves += 1
         self.iterations += result.iterations
         return result
+
+    def restore(self):
+        from hapticsub_ros.core.press_newton import BorderedPress
+        self.module.solve_static = self.original
+        for name, method in self.bordered.items():
+            setattr(BorderedPress, name, method)
 
 
 def loaded_force(cal, rings, x_over_l, kh_scale, km_scale, steps=12):
@@ -66,10 +89,11 @@ def run_case(case, folder):
     tissue, scene = write_case(folder, case)
     counter = NewtonCounter()
     t0 = time.perf_counter()
+    # one process: the counter's patches do not reach a helper process
     calibrate_tissue(tissue, scene, report_dir=os.path.join(folder, f'{case}_report'),
-                     log=lambda *_: None)
+                     log=lambda *_: None, jobs=1)
     seconds = time.perf_counter() - t0
-    counter.module.solve_static = counter.original
+    counter.restore()
     sc, ti = load_scene(scene), load_tissue(tissue)
     coarse = sc.build_mesh(ti)
     lut = LookupTable.for_scene(ti, sc.name)

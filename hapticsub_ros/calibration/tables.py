@@ -4,11 +4,10 @@ shape error by ratio). Pure numerics over `core.lut_calibration`; the job and th
 """
 import numpy as np
 
-from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, ShapeReference, \
-    SolveError, check_forces, choose_ratio_for_shape
+from hapticsub_ros.core.lut_calibration import ShapeReference, check_forces, \
+    choose_ratio_for_shape
 from hapticsub_ros.core.config import _parse_lut
 from hapticsub_ros.core.lut import LookupTable
-from hapticsub_ros.core.statics import StaticsError
 from hapticsub_ros.core.subdivision import Topology
 
 SHAPE_CANDIDATES = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -69,27 +68,17 @@ def valence_representatives(coarse, contact, *, margin=2):
 
 
 def check_points(coarse, node, table, rings, *, every=5):
-    """What `sampled_node_errors` checks at `node`: ({rings: [(x / L, K'h / Kh, K'm / Km)]},
-    grid) of the scene's table (the class of the node's valence, times the node's factor
-    where the table has one), at every `every`-th grid point and, where the table has node
-    factors, half-way between their grid points (where their interpolation is worst)."""
+    """What the job checks of a finished table at a sampled `node`: ({rings: [(x / L,
+    K'h / Kh, K'm / Km)]}, grid) of the scene's table (the class of the node's valence,
+    times the node's factor where the table has one), at every `every`-th grid point and,
+    where the table has node factors, half-way between their grid points (where their
+    interpolation is worst)."""
     lut = LookupTable(_parse_lut('calibration', 'lut.', table))
     valence = int(np.diff(coarse.neighbours()[0])[node])
     grid = lut.grid[::every]
     if lut.node_grid is not None:
         grid = np.union1d(grid, 0.5 * (lut.node_grid[1:] + lut.node_grid[:-1]))
     return {k: [(x, *lut(k, x, valence, node=node)) for x in grid] for k in rings}, grid
-
-
-def sampled_node_errors(coarse, node, count, table, rings, *, every=5):
-    """Largest force error of the scene's table used at the other sampled nodes: {node:
-    {rings: relative error}} (`check_points` says where it is checked)."""
-    from hapticsub_ros.calibration.work import Task, run_task
-    out = {}
-    for other in sample_nodes(coarse, node, count)[1:]:
-        points, grid = check_points(coarse, other, table, rings, every=every)
-        out[other] = run_task(coarse, Task('check', other, (points, grid), 0, ''))
-    return out
 
 
 # The node factors' grid. The factors are smooth in x / L (on the shipped curved meshes
@@ -161,18 +150,6 @@ def node_corrections_from_rows(coarse, table, rings, groups, rows, *, grid=NODE_
                             for m in sorted(factors)}}
     return {'node_corrections': doc, '_provenance': prov} if factors else \
         {'_provenance': prov}
-
-
-def node_corrections_entry(coarse, table, rings, q, calibrated, *, grid=NODE_GRID,
-                           max_classes=1000, log=print):
-    """The `node_corrections` of a table, computed here in one process (the job spreads the
-    same tasks over the cores: calibration/work.py)."""
-    from hapticsub_ros.calibration.work import Task, run_task
-    groups, _prov = node_correction_classes(coarse, calibrated, max_classes=max_classes)
-    if not groups:
-        return {'_provenance': dict(_prov, grid_points=len(grid), rings=int(rings))}
-    rows = [run_task(coarse, Task('factors', g[0], (rings, grid, q), 0, '')) for g in groups]
-    return node_corrections_from_rows(coarse, table, rings, groups, rows, grid=grid, log=log)
 
 
 def flat_table_error(cal, tissue, grid, rings=(1, 2)):

@@ -151,11 +151,10 @@ class AreaProblem(PressProblem):
                         return out.s
                     self.fallbacks['outside the range'] = \
                         self.fallbacks.get('outside the range', 0) + 1
-        scales = lambda v: law.scales(v)  # noqa: E731
-        s = _solve_monotone(lambda v: self.force_with(depth, scales(v)[0] * self.kh,
-                                                      scales(v)[1] * self.km),
+        s = _solve_monotone(lambda v: self.force_with(depth, law.scales(v)[0] * self.kh,
+                                                      law.scales(v)[1] * self.km),
                             target, guess, low=low, high=high)
-        self.set_constants(scales(s)[0] * self.kh, scales(s)[1] * self.km)
+        self.set_constants(law.scales(s)[0] * self.kh, law.scales(s)[1] * self.km)
         path[key] = (s, self.solve(depth))
         return s
 
