@@ -4,7 +4,9 @@ import subprocess
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the colcon workspace
+PACKAGE_DIR = os.path.join(ROOT, 'hapticsub_ros')          # the ament_python package
+INTERFACES_DIR = os.path.join(ROOT, 'hapticsub_interfaces')  # its messages' package
 BIN = os.path.dirname(sys.executable)
 
 

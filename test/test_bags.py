@@ -16,9 +16,9 @@ from hapticsub_ros.recording.session import SessionWriter, make_session, record_
     replay, sim_settings
 from hapticsub_ros.devices.scripted import ScriptedStylus
 
-from ros_helpers import ROOT, executable
+from ros_helpers import PACKAGE_DIR, ROOT, executable
 
-BAGS = os.path.join(ROOT, 'bags')
+BAGS = os.path.join(PACKAGE_DIR, 'bags')
 SESSIONS = sorted(d for d in os.listdir(BAGS) if os.path.isdir(os.path.join(BAGS, d)))
 
 

@@ -13,7 +13,7 @@ from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.lut import LookupTable
 
 from meshes import patch
-from ros_helpers import executable
+from ros_helpers import PACKAGE_DIR, executable
 
 SCENES = ['flat_patch', 'hemisphere']
 TISSUES = ['paper_default', 'soft_fat', 'stiff_muscle']
@@ -209,7 +209,7 @@ SMALL_SCENE = """scene:
 def test_node_and_offline_tool_write_identical_files(tmp_path):
     scene = tmp_path / 'small_patch.yaml'
     scene.write_text(SMALL_SCENE)
-    tissue = os.path.join(os.path.dirname(__file__), '..', 'config', 'tissues', 'soft_fat.yaml')
+    tissue = os.path.join(PACKAGE_DIR, 'config', 'tissues', 'soft_fat.yaml')
     offline, node = tmp_path / 'offline.yaml', tmp_path / 'node.yaml'
     result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', tissue,
                              '--scene', str(scene), '--output', str(offline), '--rings', '1',
@@ -301,7 +301,7 @@ def test_missing_table_is_calibrated_by_the_calibration_node_before_bring_up(tmp
     scene = tmp_path / 'small_patch.yaml'
     scene.write_text(SMALL_SCENE)
     tissue = tmp_path / 'fresh.yaml'
-    src = os.path.join(os.path.dirname(__file__), '..', 'config', 'tissues', 'soft_fat.yaml')
+    src = os.path.join(PACKAGE_DIR, 'config', 'tissues', 'soft_fat.yaml')
     doc = yaml.safe_load(open(src))
     doc['/**']['ros__parameters'].pop('lut')
     tissue.write_text(yaml.safe_dump(doc))

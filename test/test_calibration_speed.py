@@ -20,9 +20,9 @@ from hapticsub_ros.core.ldl import LdlPattern
 from hapticsub_ros.core.lut import StaleTable
 from hapticsub_ros.core.lut_calibration import Calibrator
 
-from ros_helpers import ROOT, executable
+from ros_helpers import PACKAGE_DIR, executable
 
-TISSUES = os.path.join(ROOT, 'config', 'tissues')
+TISSUES = os.path.join(PACKAGE_DIR, 'config', 'tissues')
 
 
 @pytest.mark.parametrize('tissue', ['paper_default', 'stiff_muscle', 'soft_fat'])

@@ -149,7 +149,7 @@ def test_bag_backend_replays_recorded_poses_at_the_recorded_pace():
     import os
     from hapticsub_ros.recording.bags import read_poses
     from hapticsub_ros.devices.bag import BagStylus
-    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    bag = os.path.join(PACKAGE_DIR, 'bags', 'press_flat_patch')
     log, _stamps, positions = read_poses(bag)
     stylus = BagStylus(bag, rate=2.0)
     seen = []
@@ -174,7 +174,7 @@ def test_bag_backend_after_a_late_read(pace):
     import os
     from hapticsub_ros.recording.bags import read_poses
     from hapticsub_ros.devices.bag import BagStylus
-    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    bag = os.path.join(PACKAGE_DIR, 'bags', 'press_flat_patch')
     _log, _stamps, positions = read_poses(bag)
     stylus = BagStylus(bag, pace=pace)
     seen, index, t, reads = [], [], 0, 0
@@ -198,7 +198,7 @@ def test_bag_backend_after_a_late_read(pace):
 def test_bag_backend_rejects_an_unknown_pace():
     import os
     from hapticsub_ros.devices.bag import BagStylus
-    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    bag = os.path.join(PACKAGE_DIR, 'bags', 'press_flat_patch')
     with pytest.raises(ValueError, match="pace must be one of sequence, clock, got 'fast'"):
         BagStylus(bag, pace='fast')
 

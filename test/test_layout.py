@@ -13,9 +13,9 @@ import re
 
 import pytest
 
-from ros_helpers import ROOT
+from ros_helpers import PACKAGE_DIR, ROOT
 
-PACKAGE = os.path.join(ROOT, 'hapticsub_ros')
+PACKAGE = os.path.join(PACKAGE_DIR, 'hapticsub_ros')   # the Python package
 LAYERS = {'core': 0, 'recording': 1, 'calibration': 1, 'devices': 2, 'nodes': 3, 'tools': 4}
 MAX_LINES = 80
 
@@ -27,7 +27,7 @@ def modules():
         for name in files:
             if name.endswith('.py'):
                 path = os.path.join(root, name)
-                rel = os.path.relpath(path, ROOT)[:-3].replace(os.sep, '.')
+                rel = os.path.relpath(path, PACKAGE_DIR)[:-3].replace(os.sep, '.')
                 out[rel[:-len('.__init__')] if rel.endswith('.__init__') else rel] = path
     return out
 
@@ -42,7 +42,7 @@ def imports(path):
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ''
             if node.level:   # relative: resolve against the importing package
-                pkg = os.path.relpath(os.path.dirname(path), ROOT).replace(os.sep, '.')
+                pkg = os.path.relpath(os.path.dirname(path), PACKAGE_DIR).replace(os.sep, '.')
                 base = '.'.join(pkg.split('.')[:len(pkg.split('.')) - node.level + 1]
                                 + ([base] if base else []))
             names.append(base)
@@ -121,10 +121,9 @@ def test_the_package_root_imports_nothing_of_the_package():
 
 
 def _python_files():
-    for folder in ('hapticsub_ros', 'benchmarks', 'test', 'launch'):
+    for folder in ('hapticsub_ros', 'benchmarks', 'test'):   # the first holds setup.py, launch/
         for root, _dirs, files in os.walk(os.path.join(ROOT, folder)):
             yield from (os.path.join(root, f) for f in files if f.endswith('.py'))
-    yield os.path.join(ROOT, 'setup.py')
 
 
 def test_no_function_is_longer_than_80_lines():
@@ -220,8 +219,9 @@ def test_no_test_module_imports_benchmarks():
 # paths; `pkg/msg/Type` is an interface name. `core/local_model.Passivity` and
 # `hapticsub_ros.core.mesh.icosphere` cite a module and a name defined in it;
 # `test/test_x.py::test_y` a test in a file. Paths resolve against the files git tracks
-# (what a clean clone has), from the repository, the citing file's folder or the package.
-FOLDERS = {'hapticsub_ros', 'docs', 'config', 'bags', 'test', 'benchmarks', 'launch', 'msg',
+# (what a clean clone has), from the workspace, the citing file's folder, either package's
+# folder or the Python package.
+FOLDERS = {'hapticsub_ros', 'hapticsub_interfaces', 'docs', 'config', 'bags', 'test', 'benchmarks', 'launch', 'msg',
            'resource', 'core', 'devices', 'nodes', 'recording', 'calibration', 'tools'}
 TOKEN = re.compile(r'(?<![\w/.$<{*-])((?:\.\./|\./)*[A-Za-z_][\w.-]*(?:/[\w.<>{}*-]+)+/?'
                    r'(?:::\w+)?|[A-Za-z_][\w-]*\.(?:md|py)(?:::\w+)?'
@@ -289,7 +289,7 @@ def _resolves(token, where, files):
         parts = token.split('.')
         for k in range(len(parts), 0, -1):   # the longest prefix that is a module
             rel = '/'.join(parts[:k])
-            for candidate in (rel + '.py', rel + '/__init__.py'):
+            for candidate in (f'hapticsub_ros/{rel}.py', f'hapticsub_ros/{rel}/__init__.py'):
                 if candidate in files:
                     rest = parts[k:]
                     return not rest or rest[0].startswith('__') or _defines(
@@ -300,7 +300,8 @@ def _resolves(token, where, files):
     if INTERFACE.match(token):
         return True
     here = os.path.relpath(os.path.dirname(where), ROOT)
-    for base in ('', here, 'hapticsub_ros'):
+    for base in ('', here, 'hapticsub_ros', 'hapticsub_ros/hapticsub_ros',
+                 'hapticsub_interfaces'):
         rel = os.path.normpath(os.path.join(base, token))
         if rel in files:
             return not test or _defines(os.path.join(ROOT, rel), test)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ros_helpers import executable, start, stop, wait_for
+from ros_helpers import PACKAGE_DIR, executable, start, stop, wait_for
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
@@ -297,7 +297,7 @@ def test_bad_pose_queue_depth_is_named():
 
 
 def test_bad_bag_pace_is_named():
-    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    bag = os.path.join(PACKAGE_DIR, 'bags', 'press_flat_patch')
     result = subprocess.run(node('device_driver', backend='bag', bag_path=bag,
                                  bag_pace='fast'), capture_output=True, text=True, timeout=120)
     assert result.returncode == 1
@@ -600,7 +600,7 @@ def test_live_bag_replay_through_the_nodes_reproduces_the_recorded_forces(ros_co
     the forces equal the recorded ones exactly until the first drop and stay close after)."""
     from hapticsub_ros.recording.bags import read_frames
     from hapticsub_ros.recording.session import replay
-    bag = os.path.join(os.path.dirname(__file__), '..', 'bags', 'press_flat_patch')
+    bag = os.path.join(PACKAGE_DIR, 'bags', 'press_flat_patch')
     original = read_frames(bag)
     live_bag = tmp_path / 'live'
     listener = Listener(ros_context)
@@ -1005,7 +1005,7 @@ def test_a_tissue_params_file_loads_that_tissue_and_its_constants_are_parameters
     import rclpy
     from rcl_interfaces.srv import GetParameters
     from hapticsub_ros.core.config import load_tissue
-    path = os.path.join(os.path.dirname(__file__), '..', 'config', 'tissues',
+    path = os.path.join(PACKAGE_DIR, 'config', 'tissues',
                         'stiff_muscle.yaml')
     expected = load_tissue(path)
     sim = start([executable('simulation'), '--ros-args', '--params-file', path])

@@ -20,8 +20,10 @@ at 20 ms one way, a linear model with the static tangent stiffness tracked the s
 4-10x better than a secant F0/d0 or a slope fitted to the simulation's recent answers (the
 final loop's figures: docs/benchmarks/latency.md).
 
-Nothing here imports ROS: the nodes carry `LocalForceModel.to_list()` in a
-std_msgs/Float64MultiArray (layout in docs/nodes.md) and rebuild it with `from_list`.
+Nothing here imports ROS: the nodes carry `LocalForceModel.to_list()` as a
+hapticsub_interfaces/msg/LocalForceModel (nodes/convert.LocalModelBytes; the old
+std_msgs/Float64MultiArray of FIELDS for one release: docs/nodes.md) and rebuild it with
+`from_list`.
 """
 import math
 
@@ -41,16 +43,19 @@ FIELDS = ('stamp_sec', 'stamp_nanosec',       # the pose this model answers
           'sx', 'sy', 'sz',                    # surface point s: the contact node at rest [m]
           'nx', 'ny', 'nz',                    # outward unit normal n there
           'stiffness',                         # k = dFc/dd at d0 [N/m]
-          'active')                            # 1: render the model; 0: render zero
+          'active')                            # the message's kind: 1 plane, 0 none
 SIZE = len(FIELDS)
+#: The kinds a driver renders (LocalForceModel.msg's KIND_*); any other is refused.
+KIND_NONE, KIND_PLANE = 0, 1
 
 
 class LocalForceModel:
     """One local force model (see the module text). All plain floats: evaluated at 1 kHz."""
 
-    __slots__ = ('stamp_ns', 'p', 'force', 's', 'n', 'stiffness', 'active', 'depth0')
+    __slots__ = ('stamp_ns', 'p', 'force', 's', 'n', 'stiffness', 'active', 'depth0',
+                 'valid_for_s')
 
-    def __init__(self, stamp_ns, p, force, s, n, stiffness, active=True):
+    def __init__(self, stamp_ns, p, force, s, n, stiffness, active=True, valid_for_s=0.0):
         self.stamp_ns = int(stamp_ns)
         self.p = tuple(float(v) for v in p)
         self.force = tuple(float(v) for v in force)
@@ -58,6 +63,9 @@ class LocalForceModel:
         self.n = tuple(float(v) for v in n)
         self.stiffness = float(stiffness)
         self.active = bool(active)
+        # How long after its arrival the model may be rendered [s]; 0: the driver's own
+        # timeout (the driver keeps the shorter of the two).
+        self.valid_for_s = float(valid_for_s)
         self.depth0 = max(0.0, self.depth(*self.p))
 
     def depth(self, x, y, z):
@@ -88,10 +96,11 @@ class LocalForceModel:
                 self.stiffness, 1.0 if self.active else 0.0]
 
     @classmethod
-    def from_list(cls, values, label=LABEL):
-        """A model from Float64MultiArray data; InputError naming what is wrong (a wrong
-        label or length, a non-finite value, a normal that is not a unit vector, a
-        negative stiffness): the caller drops it and counts it."""
+    def from_list(cls, values, label=LABEL, valid_for_s=0.0):
+        """A model from FIELDS values; InputError naming what is wrong (a wrong label or
+        length, a non-finite value, a kind other than KIND_NONE or KIND_PLANE, a normal
+        that is not a unit vector, a negative stiffness or validity): the caller drops it
+        and counts it."""
         if label != LABEL:
             raise InputError(f'force model label {label!r}, expected {LABEL!r}')
         if len(values) != SIZE:
@@ -107,8 +116,12 @@ class LocalForceModel:
             raise InputError(f'force model stiffness {v[14]} is negative')
         if v[0] < 0 or not 0 <= v[1] < 1e9:
             raise InputError(f'force model stamp {v[0]}, {v[1]} is not a time')
+        if v[15] not in (KIND_NONE, KIND_PLANE):
+            raise InputError(f'force model kind {v[15]:g} is not one this driver renders')
+        if not (valid_for_s >= 0.0 and math.isfinite(valid_for_s)):
+            raise InputError(f'force model valid_for {valid_for_s} s is not a duration')
         return cls(int(v[0]) * 1_000_000_000 + int(v[1]), v[2:5], v[5:8], v[8:11], n, v[14],
-                   v[15] != 0.0)
+                   v[15] == KIND_PLANE, valid_for_s)
 
 
 class ForceCurve:

@@ -66,6 +66,7 @@ class ForceCommand:
         self.max_rate = float(max_rate)
         self.output = np.zeros(3)
         self.last_wrench_ns = None
+        self.valid_ns = 0          # the last input's own validity [ns]; 0: the timeout's
         self.last_update_ns = None
         self.stale_since_ns = None
         self._target = (0.0, 0.0, 0.0)
@@ -119,16 +120,20 @@ class ForceCommand:
         self._target = self._clamp(fx, fy, fz)
         return True
 
-    def fresh(self, now_ns):
-        """New input from the simulation arrived at `now_ns` (it ends a stale ramp)."""
+    def fresh(self, now_ns, valid_for_s=0.0):
+        """New input from the simulation arrived at `now_ns` (it ends a stale ramp). It is
+        stale after the timeout, or after `valid_for_s` when that is shorter (0: no
+        limit of its own)."""
         self.last_wrench_ns = now_ns
+        self.valid_ns = int(valid_for_s * 1e9)
         if self.enabled:
             self.stale_since_ns = None
 
     def update(self, now_ns):
         """The force to command at `now_ns` [N] (plain floats: this runs at 1 kHz)."""
+        window = self.timeout_ns if not 0 < self.valid_ns < self.timeout_ns else self.valid_ns
         fresh = self.enabled and self.last_wrench_ns is not None and \
-            now_ns - self.last_wrench_ns <= self.timeout_ns
+            now_ns - self.last_wrench_ns <= window
         out = self._out
         if fresh:
             goal = self._target

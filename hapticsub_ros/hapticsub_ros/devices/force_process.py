@@ -37,8 +37,8 @@ HEAD, FINISHED, CLAMPED, DROPPED, TICKS, STALLS, SERVO_ERRORS, HEARTBEAT = range
 OUT_SEQ, PASSIVE_STEPS, MODELS = 24, 25, 26
 # float64 slots
 F_MAX, F_TIMEOUT, F_RAMP, F_ENABLED = range(4)
-F_MODEL = 8                    # 16 values: core/local_model.FIELDS
-F_WRENCH = 24                  # 3
+F_MODEL = 8                    # 17 values: core/local_model.FIELDS, then valid_for [s]
+F_WRENCH = 25                  # 3
 F_OUT = 32                     # 3: the commanded force
 F_ENERGY, F_LONGEST_GAP_MS = 35, 36
 
@@ -58,7 +58,7 @@ _RING_NS0 = 8 * (_INTS + _FLOATS)
 _RING0 = 8 * (_INTS + _FLOATS + RING)
 _INT = struct.Struct('<q')
 _VEC = struct.Struct('<3d')
-_MODEL = struct.Struct('<16d')
+_MODEL = struct.Struct('<17d')
 _SAMPLE_STRUCT = struct.Struct(f'<{_SAMPLE}d')
 
 
@@ -143,9 +143,10 @@ class ForceProcess:
         _INT.pack_into(buf, 8 * ns_slot, now_ns)
         ints[seq_slot] += 1
 
-    def set_model(self, values, now_ns):
-        """Contact model data (core/local_model.FIELDS) that arrived at `now_ns`."""
-        self._stamped(MODEL_SEQ, _MODEL, F_MODEL, values, MODEL_NS, now_ns)
+    def set_model(self, values, now_ns, valid_for_s=0.0):
+        """A force model (core/local_model.FIELDS) that arrived at `now_ns`, to be rendered
+        at most `valid_for_s` [s] (0: the timeout's)."""
+        self._stamped(MODEL_SEQ, _MODEL, F_MODEL, (*values, valid_for_s), MODEL_NS, now_ns)
 
     def set_wrench(self, force, now_ns):
         """A wrench (fx, fy, fz) that arrived at `now_ns`."""
@@ -262,10 +263,11 @@ class _Loop:
         if self._read(ENABLE_SEQ, lambda: got.update(enabled=bool(f[F_ENABLED]))):
             self.command.set_enabled(got['enabled'], now_ns)
         if self._read(MODEL_SEQ, lambda: got.update(
-                model=(f[F_MODEL:F_MODEL + 16].tolist(), int(ints[MODEL_NS])))):
+                model=(f[F_MODEL:F_MODEL + 17].tolist(), int(ints[MODEL_NS])))):
             values, at_ns = got['model']
             try:
-                self.hand.set_model(LocalForceModel.from_list(values), at_ns)
+                self.hand.set_model(LocalForceModel.from_list(values[:16],
+                                                              valid_for_s=values[16]), at_ns)
             except InputError:
                 self.hand.bad_models += 1
                 self.command.dropped += 1

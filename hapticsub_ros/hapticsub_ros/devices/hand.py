@@ -8,7 +8,8 @@ enable_force).
 
 - `local` (default): the force of the last force model at the device's position now
   (core/local_model.py). The model's age is what counts as stale: a model older than the
-  timeout ramps out like a stale wrench. Until the first model arrives, wrenches are
+  timeout (or the model's own validity, when it is shorter) ramps out like a stale
+  wrench. Until the first model arrives, wrenches are
   rendered as in `echo` (a simulation that sends no models still works).
 - `echo`: the last wrench as it came (no local model; kept for comparison).
 """
@@ -58,7 +59,7 @@ class HandForce:
             return
         with self._lock:
             self.model = model
-            self.command.fresh(now_ns)
+            self.command.fresh(now_ns, model.valid_for_s)
 
     def set_wrench(self, force, now_ns):
         """A wrench arrived at `now_ns`: rendered in `echo` mode, and in `local` mode as long

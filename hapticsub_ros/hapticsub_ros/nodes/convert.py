@@ -169,10 +169,85 @@ def status(name, hardware_id, values, *, level=0, message='ok'):
     return st
 
 
+def _model_layout(string_bytes):
+    """Byte offsets (kind, valid_for, the 13 float64) of a LocalForceModel whose frame id
+    takes `string_bytes` (its NUL included), by CDR's rules: the body starts after the
+    4-byte encapsulation header, and each field is aligned to its size from there."""
+    def aligned(offset, size):
+        return offset + (-(offset - 4)) % size
+    kind = 16 + string_bytes                  # header: stamp (8), length (4), the string
+    valid_for = aligned(kind + 1, 4)          # builtin_interfaces/Duration: int32, uint32
+    floats = aligned(valid_for + 8, 8)
+    return kind, valid_for, floats, floats + 8 * 13
+
+
+class LocalModelBytes:
+    """tissue/local_force_model (hapticsub_interfaces/msg/LocalForceModel) kept serialised
+    both ways, from and to core/local_model.FIELDS values: a render packs a copy of one
+    template, a parse reads the fields where CDR puts them (`_model_layout`, checked here
+    against rclpy's own serialisation); other encodings go through rclpy's deserialiser.
+    Padding bytes are zero here; rclpy leaves them as they were in memory.
+
+    The 13 float64 after `valid_for` are FIELDS[2:15] in order: position, force, anchor,
+    normal, stiffness; `kind` is FIELDS' `active`.
+    """
+
+    def __init__(self, frame=FRAME):
+        from rclpy.serialization import serialize_message
+        from hapticsub_interfaces.msg import LocalForceModel
+        msg = LocalForceModel(kind=0x5A, stiffness=StampedBytes.SENTINELS[6])
+        msg.header.frame_id = frame
+        msg.valid_for.sec, msg.valid_for.nanosec = 0x1234567, 0x2345678
+        for i, vec in enumerate((msg.position, msg.force, msg.anchor, msg.normal)):
+            vec.x, vec.y, vec.z = (1e300 / (3 * i + k + 7.0) for k in range(3))
+        raw = bytearray(serialize_message(msg))
+        kind, valid_for, floats, end = _model_layout(len(frame.encode()) + 1)
+        if raw[0:2] != b'\x00\x01' or len(raw) != end or raw[kind] != 0x5A or \
+                struct.unpack_from('<iI', raw, valid_for) != (0x1234567, 0x2345678) or \
+                struct.unpack_from('<d', raw, end - 8)[0] != StampedBytes.SENTINELS[6]:
+            raise RuntimeError('unexpected LocalForceModel serialisation')
+        self.template, self.offsets = raw, (kind, valid_for, floats)
+        self._body = struct.Struct(f'<B{valid_for - kind - 1}xiI{floats - valid_for - 8}x13d')
+
+    def render(self, values, valid_for_s=0.0):
+        """Serialised LocalForceModel of FIELDS `values`, valid `valid_for_s` [s]."""
+        out = bytearray(self.template)
+        sec, nanosec = divmod(int(round(valid_for_s * 1e9)), 1_000_000_000)
+        _STAMP.pack_into(out, 4, int(values[0]), int(values[1]))
+        self._body.pack_into(out, self.offsets[0], int(values[15]), sec, nanosec,
+                             *values[2:15])
+        return bytes(out)
+
+    @staticmethod
+    def parse(data):
+        """(FIELDS values, valid_for [s]) of received bytes; None when they are no
+        LocalForceModel (a broken peer: the caller drops and counts them). The values
+        themselves are checked by core/local_model.LocalForceModel.from_list."""
+        if len(data) >= 16 and data[0] == 0 and data[1] <= 1:   # plain CDR, either order
+            end = '<' if data[1] == 1 else '>'
+            sec, nanosec, length = struct.unpack_from(end + 'iII', data, 4)
+            kind, valid_for, floats, size = _model_layout(length)
+            if length > 0 and size == len(data):
+                vs, vn = struct.unpack_from(end + 'iI', data, valid_for)
+                return [float(sec), float(nanosec),
+                        *struct.unpack_from(f'{end}13d', data, floats),
+                        float(data[kind])], vs + vn * 1e-9
+        from rclpy.serialization import deserialize_message
+        from hapticsub_interfaces.msg import LocalForceModel
+        try:
+            m = deserialize_message(data, LocalForceModel)
+        except Exception:  # noqa: BLE001 - rclpy raises several types for malformed bytes
+            return None
+        return [float(m.header.stamp.sec), float(m.header.stamp.nanosec),
+                m.position.x, m.position.y, m.position.z, m.force.x, m.force.y, m.force.z,
+                m.anchor.x, m.anchor.y, m.anchor.z, m.normal.x, m.normal.y, m.normal.z,
+                m.stiffness, float(m.kind)], m.valid_for.sec + m.valid_for.nanosec * 1e-9
+
+
 class ModelBytes:
-    """A tissue/force_model message (std_msgs/Float64MultiArray, one dimension labelled
-    core/local_model.LABEL, FIELDS in order) kept serialised: a render packs the values in
-    place of the data."""
+    """The deprecated tissue/force_model message (std_msgs/Float64MultiArray, one
+    dimension labelled core/local_model.LABEL, FIELDS in order) kept serialised: a render
+    packs the values in place of the data."""
 
     def __init__(self):
         from rclpy.serialization import serialize_message

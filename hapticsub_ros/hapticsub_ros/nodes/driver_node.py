@@ -1,4 +1,5 @@
-"""The device driver node class: stylus/pose out; tissue/wrench and tissue/force_model in.
+"""The device driver node class: stylus/pose out; tissue/wrench and tissue/local_force_model
+in.
 
 Imported by `nodes/device_driver.py`'s main() only after `--help` (this module imports
 rclpy). The hand's force loop runs in a process of its own (devices/force_process.py),
@@ -15,10 +16,9 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Joy
-from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 
-from hapticsub_ros.core.local_model import FIELDS, LABEL
+from hapticsub_interfaces.msg import LocalForceModel
 from hapticsub_ros.devices import force_process as fp
 from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface
@@ -104,10 +104,10 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
         # Raw bytes both ways (convert.StampedBytes): the 1 kHz loop builds no messages.
         self.wrench_sub = self.create_subscription(WrenchStamped, 'tissue/wrench',
                                                    self.on_wrench, best_effort, raw=True)
-        self.model_in = convert.ModelBytes()
-        self.model_sub = self.create_subscription(Float64MultiArray, FORCE_MODEL_TOPIC,
+        self.model_sub = self.create_subscription(LocalForceModel, FORCE_MODEL_TOPIC,
                                                   self.on_model, best_effort, raw=True)
-        self.old_model_sub = OldModelSubscription(self, best_effort, self.on_model, self.model_sub)
+        self.old_model_sub = OldModelSubscription(self, best_effort, self.take_model,
+                                                  self.model_sub)
         self.frame = convert.frame_id(self.get_namespace(), declare(self, 'base_frame'))
         self.pose_out = convert.pose_bytes(self.frame)
         self.force_out = convert.wrench_bytes(self.frame)
@@ -224,15 +224,19 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
         self.loop.set_wrench(force, self.get_clock().now().nanoseconds)
 
     def on_model(self, data):
+        parsed = convert.LocalModelBytes.parse(data)
+        self.take_model(*(parsed if parsed is not None else (None, 0.0)))
+
+    def take_model(self, values, valid_for_s):
+        """A force model's FIELDS values (None: malformed bytes) to the force loop, which
+        checks the values themselves (core/local_model.LocalForceModel.from_list)."""
         if not self._heard():
             return
-        parsed = self.model_in.parse(data)
-        label, values = parsed if parsed is not None else ('', ())
-        if label != LABEL or len(values) != len(FIELDS):
-            self.bad_models += 1   # the loop checks the values themselves
+        if values is None:
+            self.bad_models += 1
             return
         self.last_model_ns = self.get_clock().now().nanoseconds
-        self.loop.set_model(values, self.last_model_ns)
+        self.loop.set_model(values, self.last_model_ns, valid_for_s)
 
     def destroy_node(self):
         if self.loop is not None:

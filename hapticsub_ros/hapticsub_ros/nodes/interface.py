@@ -52,6 +52,9 @@ class Topic:
     rate: str
 
 
+# A topic of the last release, made only while a peer of that release is in the graph.
+DEPRECATED = 'deprecated: only while the graph holds an old '
+
 COMMON = (
     Param('run_duration_s', 0.0, 'stop after this long; 0 runs until shut down', 's', 0.0, 1e9),
     Param('executor', 'events', 'EventsExecutor, or SingleThreadedExecutor for comparison',
@@ -123,8 +126,10 @@ DEVICE_DRIVER_TOPICS = (
     Topic('stylus/force_command', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           '100 Hz echo of the commanded force'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'in', SENSOR, 'one per pose'),
-    Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'in', SENSOR,
+    Topic('tissue/local_force_model', 'hapticsub_interfaces/msg/LocalForceModel', 'in', SENSOR,
           'one per pose'),
+    Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'in', SENSOR,
+          DEPRECATED + 'publisher'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',
           '1 Hz'),
 )
@@ -159,8 +164,10 @@ SIMULATION_TOPICS = (
           '1 kHz'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           'one per pose, stamped with it'),
+    Topic('tissue/local_force_model', 'hapticsub_interfaces/msg/LocalForceModel', 'out',
+          SENSOR, 'one per pose, with its wrench (below)'),
     Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'out', SENSOR,
-          'one per pose, with its wrench (layout: below)'),
+          DEPRECATED + 'subscriber'),
     Topic('tissue/mesh', 'visualization_msgs/msg/Marker', 'out',
           'reliable, transient local, depth 1', 'mesh_rate_hz, only while subscribed'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',

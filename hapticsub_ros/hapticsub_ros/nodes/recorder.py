@@ -8,7 +8,7 @@ TOPICS = {
     'stylus/buttons': 'sensor_msgs/msg/Joy',
     'stylus/force_command': 'geometry_msgs/msg/WrenchStamped',
     'tissue/wrench': 'geometry_msgs/msg/WrenchStamped',
-    'tissue/force_model': 'std_msgs/msg/Float64MultiArray',
+    'tissue/local_force_model': 'hapticsub_interfaces/msg/LocalForceModel',
     'tissue/mesh': 'visualization_msgs/msg/Marker',
 }
 
@@ -44,7 +44,7 @@ class Recorder:
         self.subscriptions = {}
         for topic, msgtype in self.topics.items():
             self.bag.add_topic(topic, msgtype)
-            best_effort = topic in ('stylus/pose', 'tissue/wrench', 'tissue/force_model',
+            best_effort = topic in ('stylus/pose', 'tissue/wrench', 'tissue/local_force_model',
                                     'stylus/force_command')
             qos = qos_profile_sensor_data if best_effort else QoSProfile(
                 depth=10, reliability=ReliabilityPolicy.RELIABLE)

@@ -1,4 +1,4 @@
-"""The simulation node class: stylus/pose in, tissue/wrench and tissue/force_model out.
+"""The simulation node class: stylus/pose in, tissue/wrench and tissue/local_force_model out.
 
 Imported by `nodes/simulation.py`'s main() only after `--help` (this module imports rclpy).
 The physics is `core.simulator.Simulator`; this class converts messages and keeps counts.
@@ -12,9 +12,10 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
+
+from hapticsub_interfaces.msg import LocalForceModel
 
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
@@ -115,10 +116,10 @@ class Simulation(Node):
         """Publishers, subscriptions, timers and services."""
         best_effort = qos_profile_sensor_data
         self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench', best_effort)
-        self.model_pub = self.create_publisher(Float64MultiArray, FORCE_MODEL_TOPIC,
-                                               best_effort)
+        self.frame = convert.frame_id(self.get_namespace(), declare(self, 'base_frame'))
+        self.model_pub = self.create_publisher(LocalForceModel, FORCE_MODEL_TOPIC, best_effort)
         self.old_model_pub = OldModelPublisher(self, best_effort)
-        self.model_out = convert.ModelBytes()
+        self.model_out = convert.LocalModelBytes(self.frame)
         pose_qos = QoSProfile(depth=declare(self, 'pose_queue_depth'),
                               reliability=ReliabilityPolicy.BEST_EFFORT,
                               durability=DurabilityPolicy.VOLATILE)
@@ -138,7 +139,6 @@ class Simulation(Node):
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.mesh_pub = self.create_publisher(Marker, 'tissue/mesh', latched)
             self.create_timer(1.0 / self.mesh_rate, until_shutdown(self.publish_mesh))
-        self.frame = convert.frame_id(self.get_namespace(), declare(self, 'base_frame'))
         self.wrench_out = convert.wrench_bytes(self.frame)
         self.create_service(Trigger, '~/reset', self.on_reset)
 
@@ -163,10 +163,10 @@ class Simulation(Node):
                 f'released (re-anchor {self.sim.counters.reanchors})')
         wrench = self.wrench_out.render(sec, nanosec, force[0], force[1], force[2])
         self.wrench_pub.publish(wrench)
-        model = self.model_out.render(
-            model_of(self.sim, self.curve, tip, force, stamp).to_list())
+        values = model_of(self.sim, self.curve, tip, force, stamp).to_list()
+        model = self.model_out.render(values)
         self.model_pub.publish(model)
-        self.old_model_pub.publish(model)
+        self.old_model_pub.publish(values)
         dt_us = (time.perf_counter_ns() - t0) * 1e-3
         if self.recorder is not None:
             self.record(data, stamp, tip, wrench, force, dt_us, model)

@@ -1,8 +1,11 @@
 """rosbag2 recording and replay through rosbags (no rosbag2 wheel exists).
 
 Bags are mcap (default) or sqlite3 rosbag2 folders that any rosbag2 reader opens. The
-package's own recorded types (`msg/HapticFrame.msg`, `msg/SubdivisionEvent.msg`) are
-registered with rosbags' typestore; mcap bags carry their schema text.
+workspace's own types (hapticsub_interfaces/msg: HapticFrame, SubdivisionEvent,
+LocalForceModel) are registered with rosbags' typestore from their .msg files; every
+connection of a bag carries its type's full definition and RIHS01 type hash, so that
+`ros2 bag play` and Foxglove decode it without this package. Bags recorded before the
+types moved call them hapticsub_ros/msg/...: those names are registered too, for replay.
 
 Flush policy: a recording is written in segments of `segment_s` seconds (default 1 s). Each
 segment is a finished storage file, moved into the bag folder and listed in metadata.yaml
@@ -14,6 +17,7 @@ writer thread appends them and closes segments, so that the 10-30 ms a segment's
 takes (metadata YAML, file moves) never lands in a haptic callback.
 """
 import collections
+import functools
 import os
 import shutil
 import struct
@@ -29,39 +33,59 @@ from hapticsub_ros.core.errors import HapticsubError
 
 STORAGES = ('mcap', 'sqlite3')
 _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
-PACKAGE_TYPES = ('HapticFrame', 'SubdivisionEvent')
+PACKAGE_TYPES = ('HapticFrame', 'SubdivisionEvent', 'LocalForceModel')
+INTERFACES = 'hapticsub_interfaces'
+OLD_PACKAGE = 'hapticsub_ros'    # where bags of the last release say the types are
 
 
 class BagError(HapticsubError, RuntimeError):
     """A bag that cannot be read or written; the message names the bag."""
 
 
-def _msg_folder():
-    return os.path.join(package_root(), 'msg')
+def msg_folder():
+    """hapticsub_interfaces' msg/ folder: the workspace's source, else its install share."""
+    source = os.path.join(os.path.dirname(package_root()), INTERFACES, 'msg')
+    if os.path.isdir(source):
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return os.path.join(get_package_share_directory(INTERFACES), 'msg')
+    except (ImportError, LookupError):
+        raise BagError(f'{INTERFACES} is not installed (no {source}, and the ament index '
+                       f'does not know it): build the workspace with colcon') from None
+
+
+@functools.lru_cache(maxsize=1)
+def _definitions():
+    from rosbags.typesys import get_types_from_msg
+    types = {}
+    for name in PACKAGE_TYPES:
+        with open(os.path.join(msg_folder(), f'{name}.msg'), encoding='utf-8') as fh:
+            text = fh.read()
+        for package in (INTERFACES, OLD_PACKAGE):
+            types.update(get_types_from_msg(text, f'{package}/msg/{name}'))
+    return types
 
 
 def typestore():
-    """The Jazzy typestore of rosbags with the package's own types registered."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    """The Jazzy typestore of rosbags with the workspace's types registered (under their
+    old names too: bags of the last release)."""
+    from rosbags.typesys import Stores, get_typestore
     store = get_typestore(Stores.ROS2_JAZZY)
-    types = {}
-    for name in PACKAGE_TYPES:
-        with open(os.path.join(_msg_folder(), f'{name}.msg'), encoding='utf-8') as fh:
-            types.update(get_types_from_msg(fh.read(), f'hapticsub_ros/msg/{name}'))
-    store.register(types)
+    store.register(_definitions())
     return store
 
 
 # CDR (little endian) of HapticFrame, packed by hand: it is written every haptic step, and
 # rosbags' generic serialiser costs tens of microseconds. test_bags.py checks the bytes
-# against rosbags' own serialisation.
+# against rosbags' serialisation and the generated class's (rclpy).
 _FRAME = struct.Struct('<4s iI 3d 3d i 4x d i 4x d d d d')
 _CDR_LE = b'\x00\x01\x00\x00'
 
 
 def pack_haptic_frame(sec, nanosec, stylus, force, contact, depth, rings, kh, km, step_us,
                       energy):
-    """CDR bytes of one hapticsub_ros/msg/HapticFrame."""
+    """CDR bytes of one hapticsub_interfaces/msg/HapticFrame."""
     return _FRAME.pack(_CDR_LE, sec, nanosec, stylus[0], stylus[1], stylus[2], force[0],
                        force[1], force[2], contact, depth, rings, kh, km, step_us, energy)
 

@@ -1,9 +1,12 @@
 """Recorded sessions: make one offline, write it as a bag, replay it against this build.
 
-A session bag holds `haptic/frame` (hapticsub_ros/msg/HapticFrame, one per haptic step, in
-the order the simulation processed them), `stylus/pose` and `tissue/wrench` (the live
-topics), `haptic/event` (SubdivisionEvent), and in metadata.yaml's custom_data the scene and
-tissue files' full text, so the replay uses exactly the constants of the recording.
+A session bag holds `haptic/frame` (hapticsub_interfaces/msg/HapticFrame, one per haptic
+step, in the order the simulation processed them), `stylus/pose`, `tissue/wrench` and
+`tissue/local_force_model` (the live topics), `haptic/event` (SubdivisionEvent), and in
+metadata.yaml's custom_data the scene and tissue files' full text, so the replay uses
+exactly the constants of the recording. Bags of the last release call the types
+hapticsub_ros/msg/... and carry the force model as a std_msgs/Float64MultiArray on
+`tissue/force_model` (or `tissue/contact_model`): replay reads them too.
 """
 import json
 import os
@@ -17,13 +20,14 @@ from hapticsub_ros.recording.bags import BagError, BagRecorder, bag_info, pack_h
 from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.simulator import build_simulator
 
-TOPICS = {'haptic/frame': 'hapticsub_ros/msg/HapticFrame',
-          'haptic/event': 'hapticsub_ros/msg/SubdivisionEvent',
+MODEL_TOPIC = 'tissue/local_force_model'
+TOPICS = {'haptic/frame': 'hapticsub_interfaces/msg/HapticFrame',
+          'haptic/event': 'hapticsub_interfaces/msg/SubdivisionEvent',
           'stylus/pose': 'geometry_msgs/msg/PoseStamped',
           'tissue/wrench': 'geometry_msgs/msg/WrenchStamped',
-          'tissue/force_model': 'std_msgs/msg/Float64MultiArray'}
-# Bags recorded before the force model's topic was renamed carry it under this name.
-OLD_MODEL_TOPIC = 'tissue/contact_model'
+          MODEL_TOPIC: 'hapticsub_interfaces/msg/LocalForceModel'}
+# Where older bags carry the force model (std_msgs/Float64MultiArray of FIELDS), newest first.
+OLD_MODEL_TOPICS = ('tissue/force_model', 'tissue/contact_model')
 
 
 def _read(path):
@@ -68,7 +72,7 @@ class SessionWriter:
         store = self._ts.types
         self._pose = store['geometry_msgs/msg/PoseStamped']
         self._wrench = store['geometry_msgs/msg/WrenchStamped']
-        self._event = store['hapticsub_ros/msg/SubdivisionEvent']
+        self._event = store['hapticsub_interfaces/msg/SubdivisionEvent']
         self._types = store
         # rosbags builds a type's serialiser on its first use (milliseconds): build them now,
         # not in the haptic step that first records an event.
@@ -76,20 +80,24 @@ class SessionWriter:
                                TOPICS['haptic/event'])
         self._ts.serialize_cdr(self._pose_msg(0, np.zeros(3)), TOPICS['stylus/pose'])
         self._ts.serialize_cdr(self._wrench_msg(0, np.zeros(3)), TOPICS['tissue/wrench'])
-        self._ts.serialize_cdr(self._model_msg([0.0] * 16), TOPICS['tissue/force_model'])
+        self._ts.serialize_cdr(self._model_msg([0.0] * 16), TOPICS[MODEL_TOPIC])
 
-    def _model_msg(self, values):
-        from hapticsub_ros.core.local_model import LABEL
+    def _model_msg(self, values, valid_for_s=0.0):
+        """A rosbags LocalForceModel of FIELDS `values` (core/local_model.FIELDS)."""
         t = self._types
-        dim = t['std_msgs/msg/MultiArrayDimension'](label=LABEL, size=len(values),
-                                                    stride=len(values))
-        return t['std_msgs/msg/Float64MultiArray'](
-            layout=t['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0),
-            data=np.asarray(values, dtype=np.float64))
+        point, vector = t['geometry_msgs/msg/Point'], t['geometry_msgs/msg/Vector3']
+        v = [float(x) for x in values]
+        sec, nanosec = divmod(int(round(valid_for_s * 1e9)), 1_000_000_000)
+        return t[TOPICS[MODEL_TOPIC]](
+            header=self._header(int(v[0]) * 1_000_000_000 + int(v[1])), kind=int(v[15]),
+            valid_for=t['builtin_interfaces/msg/Duration'](sec=sec, nanosec=nanosec),
+            position=point(x=v[2], y=v[3], z=v[4]), force=vector(x=v[5], y=v[6], z=v[7]),
+            anchor=point(x=v[8], y=v[9], z=v[10]), normal=vector(x=v[11], y=v[12], z=v[13]),
+            stiffness=v[14])
 
     def model(self, log_ns, values):
         """Record the local force model sent with a step's wrench."""
-        self.bag.write_message('tissue/force_model', log_ns, self._model_msg(values))
+        self.bag.write_message(MODEL_TOPIC, log_ns, self._model_msg(values))
 
     def _header(self, stamp_ns):
         Time = self._types['builtin_interfaces/msg/Time']
@@ -188,16 +196,27 @@ def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap'):
     return k
 
 
+def model_values(msg):
+    """core/local_model.FIELDS values of a recorded force model: a LocalForceModel, or the
+    Float64MultiArray of older bags."""
+    if hasattr(msg, 'data'):
+        return np.asarray(msg.data, dtype=np.float64)
+    return np.array([msg.header.stamp.sec, msg.header.stamp.nanosec,
+                     *(getattr(getattr(msg, v), a) for v in ('position', 'force', 'anchor',
+                                                             'normal') for a in 'xyz'),
+                     msg.stiffness, msg.kind], dtype=np.float64)
+
+
 def _recorded_models(path, topics, sim, scene):
     """({stamp_ns: the local force model's values}, the scene's force curve) as recorded
-    (under the topic's old name in bags from before its rename); ({}, None) without."""
-    topic = next((t for t in ('tissue/force_model', OLD_MODEL_TOPIC) if t in topics), None)
+    (under an old topic in bags of earlier releases); ({}, None) without."""
+    topic = next((t for t in (MODEL_TOPIC, *OLD_MODEL_TOPICS) if t in topics), None)
     if topic is None:
         return {}, None
     from hapticsub_ros.core.local_model import ForceCurve
     models = {}
     for _, m in read_topic(path, topic):
-        values = np.asarray(m.data, dtype=np.float64)
+        values = model_values(m)
         models[int(values[0]) * 1_000_000_000 + int(values[1])] = values
     return models, ForceCurve.of_node(sim.coarse, scene.contact_node)
 

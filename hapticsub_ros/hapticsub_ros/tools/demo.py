@@ -203,7 +203,8 @@ def run_bench(args):
     """`hapticsub bench`: the core benchmark table (see benchmarks/bench_core.py)."""
     import runpy
     from hapticsub_ros.core.config import package_root
-    script = os.path.join(package_root(), 'benchmarks', 'bench_core.py')
+    # benchmarks/ sits at the workspace's root, beside the package's folder.
+    script = os.path.join(os.path.dirname(package_root()), 'benchmarks', 'bench_core.py')
     if not os.path.isfile(script):
         print('hapticsub bench: benchmarks/ is not installed with the package; run it from '
               'a checkout', file=sys.stderr)
