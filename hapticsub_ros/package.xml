@@ -13,7 +13,10 @@
 
   <!-- One exec_depend per import of the package (rosdep keys); test/test_packaging.py reads
        the imports and fails on one that is not declared. The openhaptics backend needs the
-       device vendor's OpenHaptics runtime (libHD.so), which has no rosdep key. -->
+       device vendor's OpenHaptics runtime (libHD.so), which has no rosdep key.
+       hapticsub_interfaces is this workspace's message package (../hapticsub_interfaces):
+       colcon builds it first. -->
+  <depend>hapticsub_interfaces</depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

@@ -25,7 +25,7 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/launch', glob('launch/*.launch.py')),
-    ] + tree('config') + tree('msg') + tree('bags'),
+    ] + tree('config') + tree('bags'),
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='hapticsub_ros maintainers',

@@ -120,3 +120,14 @@ def ros_context():
         yield context
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture(scope='session')
+def demo_run(tmp_path_factory):
+    """The README's main job (`hapticsub demo`), run once a session for the tests that look at
+    what it did: (CompletedProcess with its output, its output folder)."""
+    from ros_helpers import executable
+    out = tmp_path_factory.mktemp('demo') / 'demo'
+    result = subprocess.run([executable('hapticsub'), 'demo', '--out', str(out)],
+                            env=dict(os.environ), capture_output=True, text=True, timeout=300)
+    return result, out

@@ -1,8 +1,9 @@
 """A stand-in simulation for the kill test: answers every stylus pose with a local force
 model of a 1 N contact at that pose. It starts rclpy at once but creates its endpoints only
 when a line arrives on stdin, so the test can have the next peer ready while it kills this
-one. Its one argument, if given, is the model's topic (a simulation of the last release
-published `tissue/contact_model`)."""
+one. It publishes hapticsub_interfaces/msg/LocalForceModel on tissue/local_force_model; its
+one argument, if given, is the topic of the deprecated std_msgs/Float64MultiArray model that
+a simulation of the last release published instead (`tissue/force_model`)."""
 import sys
 
 import rclpy
@@ -10,6 +11,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64MultiArray
 
+from hapticsub_interfaces.msg import LocalForceModel as LocalForceModelMsg
 from hapticsub_ros.core.local_model import LocalForceModel
 from hapticsub_ros.nodes import convert
 
@@ -19,10 +21,13 @@ def main():
     node = rclpy.create_node('model_peer')
     print('up', flush=True)
     sys.stdin.readline()
-    topic = sys.argv[1] if len(sys.argv) > 1 else 'tissue/force_model'
-    pub = node.create_publisher(Float64MultiArray, topic,
-                                qos_profile_sensor_data)
-    out = convert.ModelBytes()
+    if len(sys.argv) > 1:
+        pub = node.create_publisher(Float64MultiArray, sys.argv[1], qos_profile_sensor_data)
+        render = convert.ModelBytes().render
+    else:
+        pub = node.create_publisher(LocalForceModelMsg, 'tissue/local_force_model',
+                                    qos_profile_sensor_data)
+        render = convert.LocalModelBytes().render
 
     first = [True]
 
@@ -36,7 +41,7 @@ def main():
         sec, nanosec, (x, y, z) = parsed
         model = LocalForceModel(sec * 1_000_000_000 + nanosec, (x, y, z), (0.0, 0.0, 1.0),
                                 (x, y, z + 0.01), (0.0, 0.0, 1.0), 0.0)
-        pub.publish(out.render(model.to_list()))
+        pub.publish(render(model.to_list()))
 
     node.create_subscription(PoseStamped, 'stylus/pose', on_pose, qos_profile_sensor_data,
                              raw=True)

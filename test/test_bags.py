@@ -109,12 +109,12 @@ def test_replay_check_prints_the_first_difference_and_exits_one(tmp_path):
 def test_haptic_frame_packing_is_byte_identical_to_rosbags():
     ts = typestore()
     t = ts.types
-    msg = t['hapticsub_ros/msg/HapticFrame'](
+    msg = t['hapticsub_interfaces/msg/HapticFrame'](
         stamp=t['builtin_interfaces/msg/Time'](sec=12, nanosec=345),
         stylus=t['geometry_msgs/msg/Point'](x=0.1, y=-0.2, z=0.3),
         force=t['geometry_msgs/msg/Vector3'](x=1.0, y=2.0, z=3.0), contact_node=-1,
         depth=0.004, rings=2, kh_area=55.0, km_area=44.0, step_time_us=12.5, energy=1e-3)
-    expected = bytes(ts.serialize_cdr(msg, 'hapticsub_ros/msg/HapticFrame'))
+    expected = bytes(ts.serialize_cdr(msg, 'hapticsub_interfaces/msg/HapticFrame'))
     packed = pack_haptic_frame(12, 345, (0.1, -0.2, 0.3), (1.0, 2.0, 3.0), -1, 0.004, 2,
                                55.0, 44.0, 12.5, 1e-3)
     assert packed == expected
@@ -143,7 +143,7 @@ def test_a_mesh_file_scene_session_carries_its_mesh(tmp_path):
 def test_recorder_segments_every_second_and_reads_back_whole(tmp_path, background):
     bag = tmp_path / 'seg'
     rec = BagRecorder(str(bag), segment_s=0.2, background=background)
-    rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
+    rec.add_topic('haptic/frame', 'hapticsub_interfaces/msg/HapticFrame')
     for k in range(60):
         rec.write('haptic/frame', 1_000_000_000 + k * 10_000_000, pack_haptic_frame(
             1, k, (0.0, 0.0, float(k)), (0.0, 0.0, 1.0), 0, 0.0, 0, 1.0, 1.0, 1.0, 0.0))
@@ -163,7 +163,7 @@ def test_recorder_segments_every_second_and_reads_back_whole(tmp_path, backgroun
 
 def test_background_recorder_counts_what_overflows_its_queue_and_keeps_the_rest(tmp_path):
     rec = BagRecorder(str(tmp_path / 'q'), background=True, max_queue=10)
-    rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
+    rec.add_topic('haptic/frame', 'hapticsub_interfaces/msg/HapticFrame')
     frame = pack_haptic_frame(1, 0, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0, 0.0, 0, 1.0, 1.0,
                               1.0, 0.0)
     with rec._lock:  # the writer thread is held: the queue fills
@@ -176,7 +176,7 @@ def test_background_recorder_counts_what_overflows_its_queue_and_keeps_the_rest(
 
 def test_background_recorder_failure_reaches_the_caller(tmp_path):
     rec = BagRecorder(str(tmp_path / 'f'), background=True)
-    rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
+    rec.add_topic('haptic/frame', 'hapticsub_interfaces/msg/HapticFrame')
     with pytest.raises(KeyError):
         rec.write('no/such/topic', 1, b'')
     with rec._lock:
@@ -195,7 +195,7 @@ CRASHER = """
 import sys, time
 from hapticsub_ros.recording.bags import BagRecorder, pack_haptic_frame
 rec = BagRecorder(sys.argv[1], segment_s=0.25)
-rec.add_topic('haptic/frame', 'hapticsub_ros/msg/HapticFrame')
+rec.add_topic('haptic/frame', 'hapticsub_interfaces/msg/HapticFrame')
 k = 0
 while True:
     rec.write('haptic/frame', 10**9 + k * 10**6, pack_haptic_frame(
@@ -299,6 +299,11 @@ def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, 
         'flat_patch', trajectory='press', ramp_s=0.2, hold_s=0.1))
     r = replay(str(bag))
     assert r['models'] == steps and r['models_ok'] and r['model_max_error'] == 0.0
+    from hapticsub_ros.recording.bags import bag_info
+    topics, _ = bag_info(str(bag))   # the workspace's generated types, under their new names
+    assert topics['tissue/local_force_model'][0] == 'hapticsub_interfaces/msg/LocalForceModel'
+    assert topics['haptic/frame'][0] == 'hapticsub_interfaces/msg/HapticFrame'
+    assert 'tissue/force_model' not in topics
     slope = local_model.ForceCurve.slope
     monkeypatch.setattr(local_model.ForceCurve, 'slope',
                         lambda self, depth: 1.001 * slope(self, depth))

@@ -30,15 +30,16 @@ def test_old_python_names_still_work_and_warn():
 
 @pytest.mark.dds
 def test_a_driver_of_the_last_release_gets_models_on_the_old_topic(ros_context, tmp_path):
-    """A subscriber of tissue/contact_model in the graph: the simulation publishes the local
-    force model there too, and says that the topic is deprecated."""
+    """A subscriber of tissue/force_model (std_msgs/Float64MultiArray) in the graph: the
+    simulation publishes the local force model there too, the same values as on
+    tissue/local_force_model, and says that the topic is deprecated."""
     from rclpy.qos import qos_profile_sensor_data
     from geometry_msgs.msg import PoseStamped
     from std_msgs.msg import Float64MultiArray
     from hapticsub_ros.core.local_model import LABEL
     rig = PoseRig(ros_context, 'old_driver', tmp_path / 'sim.json')
     old = []
-    rig.node.create_subscription(Float64MultiArray, 'tissue/contact_model', old.append,
+    rig.node.create_subscription(Float64MultiArray, 'tissue/force_model', old.append,
                                  qos_profile_sensor_data)
     try:
         rig.wait_matched()
@@ -56,16 +57,17 @@ def test_a_driver_of_the_last_release_gets_models_on_the_old_topic(ros_context, 
     finally:
         code, err = rig.close()
     assert code == 0, err
-    assert 'tissue/contact_model is deprecated' in err, err[-2000:]
+    assert 'tissue/force_model (std_msgs/Float64MultiArray) is deprecated' in err, err[-2000:]
 
 
 @pytest.mark.dds
 def test_a_simulation_of_the_last_release_is_heard_on_the_old_topic(tmp_path):
-    """Only a publisher of tissue/contact_model: the driver listens there, renders its
-    models (1 N at the hand) and says that the topic is deprecated."""
+    """Only a publisher of tissue/force_model (std_msgs/Float64MultiArray): the driver
+    listens there, renders its models (1 N at the hand) and says that the topic is
+    deprecated."""
     from hapticsub_ros.tools.relay import read_log
     peer = subprocess.Popen([sys.executable, os.path.join(ROOT, 'test', 'model_peer.py'),
-                             'tissue/contact_model'], stdin=subprocess.PIPE,
+                             'tissue/force_model'], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                             env=dict(os.environ))
     log = tmp_path / 'force.bin'
@@ -91,5 +93,5 @@ def test_a_simulation_of_the_last_release_is_heard_on_the_old_topic(tmp_path):
         peer.kill()
         peer.wait(10)
     assert code == 0, err
-    assert 'tissue/contact_model is deprecated' in err, err[-2000:]
+    assert 'tissue/force_model (std_msgs/Float64MultiArray) is deprecated' in err, err[-2000:]
     assert np.isfinite(read_log(log)['v']).all()

@@ -6,6 +6,7 @@ from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.devices.openhaptics import OpenHapticsMissing, OpenHapticsStylus, \
     base_to_device_force, device_to_base, sample_from_transform
 from hapticsub_ros.devices.scripted import ScriptedStylus
+from ros_helpers import PACKAGE_DIR
 
 MS = 1_000_000
 

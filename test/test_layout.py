@@ -228,6 +228,7 @@ TOKEN = re.compile(r'(?<![\w/.$<{*-])((?:\.\./|\./)*[A-Za-z_][\w.-]*(?:/[\w.<>{}
                    r'|hapticsub_ros(?:\.\w+)+)(?![\w/])')
 GENERATED = {'summary.md'}   # written by the demo and the calibration report, not shipped
 INTERFACE = re.compile(r'^\w+/(msg|srv|action)/\w+$')
+OWN_INTERFACE = re.compile(r'^hapticsub_interfaces/(?:msg/)?(\w+)$')   # must be a .msg here
 OUTSIDE = ('DESIGN.md', 'MEASURED.md')   # the project's notes outside the repository
 
 
@@ -297,6 +298,9 @@ def _resolves(token, where, files):
         return False
     if '/' not in token:
         return token in _basenames(files) or token in GENERATED
+    own = OWN_INTERFACE.match(token)
+    if own:
+        return f'hapticsub_interfaces/msg/{own.group(1)}.msg' in files
     if INTERFACE.match(token):
         return True
     here = os.path.relpath(os.path.dirname(where), ROOT)
@@ -346,11 +350,13 @@ def test_the_path_check_catches_what_it_is_for():
     where = os.path.join(ROOT, 'README.md')
     for stale in ('hapticsub_ros/session.py', 'hapticsub_ros.session', 'docs/nope.md',
                   'core/springs.no_such_kernel', 'hapticsub_ros.core.mesh.no_such_function',
-                  'test/test_layout.py::test_no_such_test', 'calibration_job.py'):
+                  'test/test_layout.py::test_no_such_test', 'calibration_job.py',
+                  'hapticsub_interfaces/msg/NoSuchMessage', 'hapticsub_interfaces/Nope'):
         assert not _resolves(stale, where, files), stale
     for live in ('hapticsub_ros/recording/session.py', 'hapticsub_ros.core.mesh.icosphere',
                  'core/springs.spring_terms', 'test/test_layout.py::test_no_import_cycle',
-                 'numpy_baseline.py', 'hapticsub_ros/msg/HapticFrame'):
+                 'numpy_baseline.py', 'hapticsub_interfaces/msg/HapticFrame',
+                 'hapticsub_interfaces/LocalForceModel', 'std_msgs/msg/Header'):
         assert _resolves(live, where, files), live
 
 

@@ -458,12 +458,10 @@ def assert_clean_output(text):
 
 
 @pytest.mark.slow
-def test_the_demo_runs_and_stops_every_node_cleanly(tmp_path):
+def test_the_demo_runs_and_stops_every_node_cleanly(demo_run):
     """The README's main job end to end: exit 0, its summary written, and no node printed a
     traceback or a FATAL line while it stopped them (Ctrl-C to the simulation at the end)."""
-    out = tmp_path / 'demo'
-    result = subprocess.run([executable('hapticsub'), 'demo', '--out', str(out)],
-                            env=dict(os.environ), capture_output=True, text=True, timeout=300)
+    result, out = demo_run
     text = result.stdout + result.stderr
     assert result.returncode == 0, text[-4000:]
     assert (out / 'summary.md').exists()

@@ -222,7 +222,8 @@ class LocalModelBytes:
     def parse(data):
         """(FIELDS values, valid_for [s]) of received bytes; None when they are no
         LocalForceModel (a broken peer: the caller drops and counts them). The values
-        themselves are checked by core/local_model.LocalForceModel.from_list."""
+        themselves are checked by LocalForceModel.from_list
+        (core/local_model.py)."""
         if len(data) >= 16 and data[0] == 0 and data[1] <= 1:   # plain CDR, either order
             end = '<' if data[1] == 1 else '>'
             sec, nanosec, length = struct.unpack_from(end + 'iII', data, 4)

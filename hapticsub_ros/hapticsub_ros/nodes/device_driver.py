@@ -6,7 +6,7 @@ from hapticsub_ros.nodes.runner import run
 
 DOC = ('Publishes stylus/pose at rate_hz from the chosen backend (scripted, bag, openhaptics)\n'
        'and commands the device force: by default each tick renders the last\n'
-       'local force model (tissue/force_model) at the device position now (force_model local;\n'
+       'local force model (tissue/local_force_model) at the device position now (force_model local;\n'
        'echo renders '
        'tissue/wrench as it came), clamped to max_force_n, rate-limited, passivity-controlled,\n'
        'and ramped to zero when nothing new arrives within wrench_timeout_s. The force loop\n'

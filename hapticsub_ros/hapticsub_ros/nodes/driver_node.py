@@ -229,7 +229,8 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
 
     def take_model(self, values, valid_for_s):
         """A force model's FIELDS values (None: malformed bytes) to the force loop, which
-        checks the values themselves (core/local_model.LocalForceModel.from_list)."""
+        checks the values themselves (LocalForceModel.from_list,
+        core/local_model.py)."""
         if not self._heard():
             return
         if values is None:

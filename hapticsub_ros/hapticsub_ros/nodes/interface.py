@@ -107,7 +107,7 @@ DEVICE_DRIVER = (
           "[N] there, 7 little-endian values (int64, 6 float64) ('' = no)"),
     Param('wait_subscribers', 1, 'hold a finite script until this many stylus/pose '
           'subscribers and a tissue/wrench publisher (with force_model local: and a '
-          'tissue/force_model one) are matched; 0: no hold', '', 0, 100),
+          'tissue/local_force_model one) are matched; 0: no hold', '', 0, 100),
     Param('wait_timeout_s', 20.0, 'start the script anyway after this long', 's', 0.0, 3600.0),
     Param('deaf_after_s', 4.0, 'a simulation matched both ways that answers none of the '
           'poses for this long means this participant went deaf: reported, and the ROS side '

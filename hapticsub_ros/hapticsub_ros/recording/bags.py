@@ -1,11 +1,11 @@
 """rosbag2 recording and replay through rosbags (no rosbag2 wheel exists).
 
 Bags are mcap (default) or sqlite3 rosbag2 folders that any rosbag2 reader opens. The
-workspace's own types (hapticsub_interfaces/msg: HapticFrame, SubdivisionEvent,
+workspace's own types (hapticsub_interfaces' HapticFrame, SubdivisionEvent,
 LocalForceModel) are registered with rosbags' typestore from their .msg files; every
 connection of a bag carries its type's full definition and RIHS01 type hash, so that
 `ros2 bag play` and Foxglove decode it without this package. Bags recorded before the
-types moved call them hapticsub_ros/msg/...: those names are registered too, for replay.
+types moved call them hapticsub_ros/msg/<Name>: those names are registered too, for replay.
 
 Flush policy: a recording is written in segments of `segment_s` seconds (default 1 s). Each
 segment is a finished storage file, moved into the bag folder and listed in metadata.yaml

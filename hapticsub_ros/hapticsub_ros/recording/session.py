@@ -5,7 +5,7 @@ step, in the order the simulation processed them), `stylus/pose`, `tissue/wrench
 `tissue/local_force_model` (the live topics), `haptic/event` (SubdivisionEvent), and in
 metadata.yaml's custom_data the scene and tissue files' full text, so the replay uses
 exactly the constants of the recording. Bags of the last release call the types
-hapticsub_ros/msg/... and carry the force model as a std_msgs/Float64MultiArray on
+hapticsub_ros/msg/<Name> and carry the force model as a std_msgs/Float64MultiArray on
 `tissue/force_model` (or `tissue/contact_model`): replay reads them too.
 """
 import json

@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from hapticsub_ros.nodes import transport
+from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC
 
 BIN = os.path.dirname(__import__('sys').executable)
 
@@ -72,12 +73,12 @@ class Relay:
     does not let the delay grow."""
 
     def __init__(self, domain_a, domain_b, delay_s, *, loss=0.0, seed=0,
-                 answers=('tissue/wrench', 'tissue/force_model')):
+                 answers=('tissue/wrench', FORCE_MODEL_TOPIC)):
         import rclpy
         from geometry_msgs.msg import PoseStamped, WrenchStamped
         from rclpy.experimental import EventsExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from std_msgs.msg import Float64MultiArray
+        from hapticsub_interfaces.msg import LocalForceModel
 
         self.delay_ns = int(delay_s * 1e9)
         self.loss = float(loss)
@@ -108,15 +109,15 @@ class Relay:
         # The age of each answer as the relay releases it to the driver: now minus the
         # stamp of the pose it answers [ns] (the driver stamps poses on the wall clock).
         self.ages = []
-        from hapticsub_ros.nodes.convert import ModelBytes, read_wrench
-        model_in = ModelBytes()
+        from hapticsub_ros.nodes.convert import LocalModelBytes, read_wrench
         self.stamp_of = {
-            'tissue/force_model': lambda data: (model_in.parse(data) or (0, [0, 0]))[1][:2],
+            FORCE_MODEL_TOPIC:
+                lambda data: (LocalModelBytes.parse(data) or ([0, 0], 0))[0][:2],
             'tissue/wrench': lambda data: (read_wrench(data) or (0, 0))[:2]}
         self.routes = [('stylus/pose', PoseStamped, a, b),
                        ('tissue/wrench', WrenchStamped, b, a),
-                       ('tissue/force_model', Float64MultiArray, b, a)]
-        self.answers = [t for t in ('tissue/force_model', 'tissue/wrench') if t in answers]
+                       (FORCE_MODEL_TOPIC, LocalForceModel, b, a)]
+        self.answers = [t for t in (FORCE_MODEL_TOPIC, 'tissue/wrench') if t in answers]
         for topic, kind, src, dst in self.routes:
             # Every publisher exists (the driver waits until it sees them matched); only
             # the carried topics are read.
@@ -186,7 +187,7 @@ class Relay:
         _, pose_pub = self.queues['stylus/pose']
         b = self.nodes[1]
         return pose_pub.get_subscription_count() > 0 and \
-            b.count_publishers('tissue/force_model') > 0 and \
+            b.count_publishers(FORCE_MODEL_TOPIC) > 0 and \
             b.count_publishers('tissue/wrench') > 0
 
     def _spin(self, ex):
@@ -243,7 +244,7 @@ def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', l
     env_a = dict(os.environ, ROS_DOMAIN_ID=str(domain_a))
     env_b = dict(os.environ, ROS_DOMAIN_ID=str(domain_b))
     relay = Relay(domain_a, domain_b, delay_s, loss=loss,
-                  answers=('tissue/force_model',) if mode == 'local' else ('tissue/wrench',))
+                  answers=(FORCE_MODEL_TOPIC,) if mode == 'local' else ('tissue/wrench',))
     sim = subprocess.Popen(node('simulation', run_duration_s=60.0), env=env_b,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
     # The relay's endpoints in domain A stand for the simulation: the driver would start
