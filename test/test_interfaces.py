@@ -100,6 +100,16 @@ def test_the_simulations_model_bytes_are_the_generated_serialisation(frame):
             rendered
 
 
+def test_the_simulations_1khz_render_of_a_model_object_is_the_same_bytes():
+    """render_model(m), which the pose callback uses, is render(m.to_list(), valid_for)."""
+    out = LocalModelBytes('left/stylus_base')
+    for seed, kind, valid in ((9, KIND_PLANE, 0.0), (10, KIND_NONE, 0.03)):
+        m = Model.from_list(model_values(seed, kind), valid_for_s=valid)
+        assert out.render_model(m) == out.render(m.to_list(), valid)
+        got, got_valid = LocalModelBytes.parse(out.render_model(m))
+        assert got == m.to_list() and got_valid == pytest.approx(valid, abs=1e-9)
+
+
 @pytest.mark.parametrize('frame', FRAMES)
 def test_the_driver_reads_what_the_generated_class_serialises(frame):
     """What the driver takes from the wire (LocalModelBytes.parse) is, field by field, what

@@ -183,10 +183,11 @@ def _model_layout(string_bytes):
 
 class LocalModelBytes:
     """tissue/local_force_model (hapticsub_interfaces/msg/LocalForceModel) kept serialised
-    both ways, from and to core/local_model.FIELDS values: a render packs a copy of one
-    template, a parse reads the fields where CDR puts them (`_model_layout`, checked here
-    against rclpy's own serialisation); other encodings go through rclpy's deserialiser.
-    Padding bytes are zero here; rclpy leaves them as they were in memory.
+    both ways, from and to core/local_model.FIELDS values: a render packs the whole message
+    in one struct, a parse reads the fields where CDR puts them (`_model_layout`, checked at
+    construction against rclpy's own serialisation of a probe, every byte but the padding);
+    other encodings go through rclpy's deserialiser. Padding bytes are zero here; rclpy
+    leaves them as they were in memory.
 
     The 13 float64 after `valid_for` are FIELDS[2:15] in order: position, force, anchor,
     normal, stiffness; `kind` is FIELDS' `active`.
@@ -197,26 +198,45 @@ class LocalModelBytes:
         from hapticsub_interfaces.msg import LocalForceModel
         msg = LocalForceModel(kind=0x5A, stiffness=StampedBytes.SENTINELS[6])
         msg.header.frame_id = frame
-        msg.valid_for.sec, msg.valid_for.nanosec = 0x1234567, 0x2345678
+        msg.valid_for.sec, msg.valid_for.nanosec = 0x123, 0x2345678   # 291.036984440 s
         for i, vec in enumerate((msg.position, msg.force, msg.anchor, msg.normal)):
             vec.x, vec.y, vec.z = (1e300 / (3 * i + k + 7.0) for k in range(3))
         raw = bytearray(serialize_message(msg))
-        kind, valid_for, floats, end = _model_layout(len(frame.encode()) + 1)
-        if raw[0:2] != b'\x00\x01' or len(raw) != end or raw[kind] != 0x5A or \
-                struct.unpack_from('<iI', raw, valid_for) != (0x1234567, 0x2345678) or \
-                struct.unpack_from('<d', raw, end - 8)[0] != StampedBytes.SENTINELS[6]:
+        text = frame.encode()
+        kind, valid_for, floats, end = _model_layout(len(text) + 1)
+        # The whole message in one pack: encapsulation, stamp, the frame (length, bytes,
+        # NUL), kind, padding, valid_for, padding, 13 float64.
+        self._all = struct.Struct(f'<4siII{len(text) + 1}sB{valid_for - kind - 1}xiI'
+                                  f'{floats - valid_for - 8}x13d')
+        self._pack = self._all.pack
+        self._cdr, self._length, self._text = bytes(raw[0:4]), len(text) + 1, text + b'\x00'
+        probe = self.render([0, 0, *struct.unpack_from('<13d', raw, floats), 0x5A],
+                            0x123 + 0x2345678 * 1e-9)
+        padding = set(range(kind + 1, valid_for)) | set(range(valid_for + 8, floats))
+        if raw[0:2] != b'\x00\x01' or len(raw) != end or len(probe) != end or any(
+                probe[k] != raw[k] for k in range(end) if k not in padding):
             raise RuntimeError('unexpected LocalForceModel serialisation')
-        self.template, self.offsets = raw, (kind, valid_for, floats)
-        self._body = struct.Struct(f'<B{valid_for - kind - 1}xiI{floats - valid_for - 8}x13d')
 
     def render(self, values, valid_for_s=0.0):
         """Serialised LocalForceModel of FIELDS `values`, valid `valid_for_s` [s]."""
-        out = bytearray(self.template)
-        sec, nanosec = divmod(int(round(valid_for_s * 1e9)), 1_000_000_000)
-        _STAMP.pack_into(out, 4, int(values[0]), int(values[1]))
-        self._body.pack_into(out, self.offsets[0], int(values[15]), sec, nanosec,
-                             *values[2:15])
-        return bytes(out)
+        sec, nanosec, px, py, pz, fx, fy, fz, sx, sy, sz, nx, ny, nz, k, kind = values
+        vs = vn = 0
+        if valid_for_s:
+            vs, vn = divmod(int(round(valid_for_s * 1e9)), 1_000_000_000)
+        return self._pack(self._cdr, int(sec), int(nanosec), self._length, self._text,
+                          int(kind), vs, vn, px, py, pz, fx, fy, fz, sx, sy, sz, nx, ny, nz, k)
+
+    def render_model(self, m):
+        """Serialised LocalForceModel of a core/local_model.LocalForceModel `m` (the same
+        bytes as `render(m.to_list(), m.valid_for_s)`, without the list: the 1 kHz path)."""
+        sec, nanosec = divmod(m.stamp_ns, 1_000_000_000)
+        vs = vn = 0
+        if m.valid_for_s:
+            vs, vn = divmod(int(round(m.valid_for_s * 1e9)), 1_000_000_000)
+        (px, py, pz), (fx, fy, fz), (sx, sy, sz), (nx, ny, nz) = m.p, m.force, m.s, m.n
+        return self._pack(self._cdr, sec, nanosec, self._length, self._text,
+                          1 if m.active else 0, vs, vn, px, py, pz, fx, fy, fz, sx, sy, sz,
+                          nx, ny, nz, m.stiffness)
 
     @staticmethod
     def parse(data):

@@ -32,11 +32,11 @@ class OldModelPublisher:
             self.pub = self.node.create_publisher(Float64MultiArray, OLD_FORCE_MODEL_TOPIC,
                                                   self.qos)
 
-    def publish(self, values):
-        """Publish the model (core/local_model.FIELDS values) on the old topic too, once it
-        has a subscriber."""
+    def publish(self, model):
+        """Publish the model (a core/local_model.LocalForceModel) on the old topic too, once
+        it has a subscriber."""
         if self.pub is not None:
-            self.pub.publish(self.out.render(values))
+            self.pub.publish(self.out.render(model.to_list()))
 
 
 class OldModelSubscription:

@@ -163,10 +163,10 @@ class Simulation(Node):
                 f'released (re-anchor {self.sim.counters.reanchors})')
         wrench = self.wrench_out.render(sec, nanosec, force[0], force[1], force[2])
         self.wrench_pub.publish(wrench)
-        values = model_of(self.sim, self.curve, tip, force, stamp).to_list()
-        model = self.model_out.render(values)
+        local = model_of(self.sim, self.curve, tip, force, stamp)
+        model = self.model_out.render_model(local)
         self.model_pub.publish(model)
-        self.old_model_pub.publish(values)
+        self.old_model_pub.publish(local)
         dt_us = (time.perf_counter_ns() - t0) * 1e-3
         if self.recorder is not None:
             self.record(data, stamp, tip, wrench, force, dt_us, model)
