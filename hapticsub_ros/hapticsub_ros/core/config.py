@@ -319,6 +319,7 @@ class Scene:
     origin: tuple = (0.0, 0.0, 0.0)
     contact_node: int = 0
     contact: str = 'node'
+    tool_radius: float = 0.0      # a ball-tipped tool's radius [m] (core/ball.py); 0: a point
     calibration_samples: int = 1
     node_corrections: bool = True
     outputs: dict = field(default_factory=dict)
@@ -357,6 +358,19 @@ def _samples(path, s):
     if not 1 <= n <= 20:
         raise ConfigError(f"{path}: key 'scene.calibration_samples' must be in 1..20, got {n}")
     return n
+
+
+def _tool_radius(path, s):
+    """The scene's `tool: {radius: R}` [m] (0 without the key)."""
+    tool = _get(path, s, 'tool', dict, required=False, default={}, where='scene.')
+    for key in tool:
+        if key != 'radius':
+            raise ConfigError(f"{path}: key 'scene.tool.{key}' is unknown (radius)")
+    radius = _get(path, tool, 'radius', float, required=False, default=0.0,
+                  where='scene.tool.')
+    if radius < 0.0:
+        raise ConfigError(f"{path}: key 'scene.tool.radius' must be >= 0 [m], got {radius:g}")
+    return radius
 
 
 def load_scene(name_or_path):
@@ -406,7 +420,8 @@ def load_scene(name_or_path):
                  origin=tuple(float(v) for v in origin),
                  contact_node=_get(path, s, 'contact_node', int, required=False, default=0,
                                    where=w),
-                 contact=contact, calibration_samples=_samples(path, s),
+                 contact=contact, tool_radius=_tool_radius(path, s),
+                 calibration_samples=_samples(path, s),
                  node_corrections=_get(path, s, 'node_corrections', bool, required=False,
                                        default=True, where=w),
                  outputs={'mesh': True, **{k: v for k, v in outputs.items()

@@ -69,6 +69,9 @@ class NodeContact:
     def prepare(self, cfg, coarse_cfg, node):
         """Nothing to build ahead of a contact."""
 
+    def release(self):
+        """A contact ended or moved: nothing kept from step to step."""
+
 
 class PointContact:
     """The surface point under the tip held (see the module docstring)."""
@@ -105,6 +108,9 @@ class PointContact:
         """Build the surfaces of a contact at `node` ahead of contact (none is searched out
         in the haptic loop); `coarse_cfg` when subdivision is off."""
         self.surfaces(cfg if cfg is not None else coarse_cfg, node)
+
+    def release(self):
+        """A contact ended or moved: nothing kept from step to step."""
 
     def hold(self, cfg, node, tip):
         """The Hold of a contact at coarse `node` for `tip` (3,) [m] in `cfg`."""
@@ -144,10 +150,12 @@ class ContactTracker:
     """
 
     def __init__(self, coarse, coarse_normals, element_size, *, switch_margin, contact_range,
-                 subdivides):
+                 subdivides, radius=0.0):
         self.rest, self.normals = coarse.node_rest, coarse_normals
         self.margin = float(switch_margin) * element_size
-        self.reach = float(contact_range) * element_size
+        # A ball tool of `radius` [m]: the tip is its centre, its lowest point what touches.
+        self.radius = float(radius)
+        self.reach = float(contact_range) * element_size + self.radius
         self.kind = 0 if subdivides else 1      # which name of EVENTS
         self.node = -1
 
@@ -157,9 +165,11 @@ class ContactTracker:
         return node, dist
 
     def depth(self, node, tip):
-        """Penetration of `tip` below the coarse rest surface at `node` [m]."""
+        """Penetration of `tip` (a ball's lowest point) below the coarse rest surface at
+        `node` [m]."""
         r, n = self.rest[node], self.normals[node]
-        return (r[0] - tip[0]) * n[0] + (r[1] - tip[1]) * n[1] + (r[2] - tip[2]) * n[2]
+        return (r[0] - tip[0]) * n[0] + (r[1] - tip[1]) * n[1] + (r[2] - tip[2]) * n[2] + \
+            self.radius
 
     def update(self, tip, armed):
         """(event or '', whether the tip may start a contact from now on) for `tip`; moves

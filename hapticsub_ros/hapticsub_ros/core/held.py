@@ -6,6 +6,13 @@ implicit step solves its system projected by P with y's part of dv fixed; the sy
 step moves y to its target by the smallest mass-weighted correction. One node of weight 1
 is a node held at its target (P zeroes its row), so a held node and a held point are one
 code path. No held node: every function here does nothing.
+
+A ball tool's held set (`model.Held` with normals) holds each node k on a plane of its own,
+n_k . x_k = goal_k, sliding freely along it: per node the projector P_k = I - n_k n_k^T, the
+implicit step's dv along n_k fixed so that the node lands on the plane, the symplectic step's
+normal coordinate moved to it over the sub-steps. Node k pushes on the ball with
+p_k = -n_k . f_k (f_k: its spring forces, which press it against the ball, towards the
+centre); the reaction is sum_k max(0, p_k) (-n_k) (frictionless, unilateral).
 """
 import numba as nb
 import numpy as np
@@ -55,9 +62,41 @@ def from_point(rest, found, normal, along, held):
     normalise(rest, held.nodes, found.weights[:k], offset, held.weights, held.target)
 
 
+@nb.njit(inline='always', **FAST)
+def is_ball(held):
+    """True for a ball's held set (per-node normals)."""
+    return held.normals.shape[0] > 0
+
+
+@nb.njit(inline='always', **FAST)
+def _along(y, held, k):
+    """n_k . y[nodes[k]]: node k's component of y along its normal."""
+    i = held.nodes[k]
+    n = held.normals
+    return n[k, 0] * y[i, 0] + n[k, 1] * y[i, 1] + n[k, 2] * y[i, 2]
+
+
+@nb.njit(**FAST)
+def begin(pos, held, start):
+    """Where the held set is at a step's start: the weighted point into `start` (3,), or
+    each ball node's normal coordinate into held.starts."""
+    if is_ball(held):
+        for k in range(held.nodes.shape[0]):
+            held.starts[k] = _along(pos, held, k)
+    else:
+        weighted_point(pos, held, start)
+
+
 @nb.njit(**FAST)
 def project(y, held):
     """y <- P y on the held nodes: what is left once the held point's part is taken out."""
+    if is_ball(held):
+        for k in range(held.nodes.shape[0]):
+            t = _along(y, held, k)
+            i = held.nodes[k]
+            for d in range(3):
+                y[i, d] -= held.normals[k, d] * t
+        return
     for d in range(3):
         t = 0.0
         for k in range(held.nodes.shape[0]):
@@ -97,7 +136,15 @@ def _point(y, held, d):
 @nb.njit(**FAST)
 def fix_dv(state, held, h):
     """The warm start dv with y's part set so that y lands on the target after the step:
-    dv_k += w_k ((target - y) / h - y(v) - y(dv))."""
+    dv_k += w_k ((target - y) / h - y(v) - y(dv)); a ball node's part along n_k so that it
+    lands on its plane: dv_k += n_k ((goal_k - n_k . x_k) / h - n_k . v_k - n_k . dv_k)."""
+    if is_ball(held):
+        for k in range(held.nodes.shape[0]):
+            step = (held.goals[k] - _along(state.node_pos, held, k)) / h - \
+                _along(state.node_vel, held, k) - _along(state.node_dv, held, k)
+            for c in range(3):
+                state.node_dv[held.nodes[k], c] += held.normals[k, c] * step
+        return
     for c in range(3):
         y = _point(state.node_pos, held, c)
         yv = _point(state.node_vel, held, c)
@@ -115,15 +162,17 @@ def first_residual(work, held, h, sums):
     res, zvec, pvec, force, qvec = work.res, work.zvec, work.pvec, work.force, work.qvec
     project(res, held)
     precondition(work, held)
-    for c in range(3):
-        t = 0.0
+    if is_ball(held):
         for k in range(held.nodes.shape[0]):
             i = held.nodes[k]
-            t += held.weights[k] * (h * (force[i, c] - h * qvec[i, c]))
-        for k in range(held.nodes.shape[0]):
-            i = held.nodes[k]
-            pb = h * (force[i, c] - h * qvec[i, c]) - held.weights[k] * t
-            sums[0] += pb * pb
+            along_b = 0.0
+            for c in range(3):
+                along_b += held.normals[k, c] * h * (force[i, c] - h * qvec[i, c])
+            for c in range(3):
+                pb = h * (force[i, c] - h * qvec[i, c]) - held.normals[k, c] * along_b
+                sums[0] += pb * pb
+    else:
+        _point_bnorm(work, held, h, sums)
     for k in range(held.nodes.shape[0]):
         i = held.nodes[k]
         for c in range(3):
@@ -133,8 +182,30 @@ def first_residual(work, held, h, sums):
 
 
 @nb.njit(**FAST)
+def _point_bnorm(work, held, h, sums):
+    """|P b|^2 of the held point's nodes into sums[0]."""
+    force, qvec = work.force, work.qvec
+    for c in range(3):
+        t = 0.0
+        for k in range(held.nodes.shape[0]):
+            i = held.nodes[k]
+            t += held.weights[k] * (h * (force[i, c] - h * qvec[i, c]))
+        for k in range(held.nodes.shape[0]):
+            i = held.nodes[k]
+            pb = h * (force[i, c] - h * qvec[i, c]) - held.weights[k] * t
+            sums[0] += pb * pb
+
+
+@nb.njit(**FAST)
 def snap(pos, held):
-    """Take the round-off left out of y: x_k += w_k (target - y)."""
+    """Take the round-off left out of y: x_k += w_k (target - y) (a ball node:
+    x_k += n_k (goal_k - n_k . x_k))."""
+    if is_ball(held):
+        for k in range(held.nodes.shape[0]):
+            gap = held.goals[k] - _along(pos, held, k)
+            for c in range(3):
+                pos[held.nodes[k], c] += held.normals[k, c] * gap
+        return
     for c in range(3):
         y = _point(pos, held, c)
         for k in range(held.nodes.shape[0]):
@@ -145,8 +216,18 @@ def snap(pos, held):
 def move_point(state, model, held, start, t, hs):
     """Put y at start + (target - start) t by the smallest mass-weighted move of the held
     nodes (x_k += w_k / m_k delta / sum_j w_j^2 / m_j), their velocities with it (a
-    position projection over a sub-step of hs [s])."""
+    position projection over a sub-step of hs [s]). A ball node's normal coordinate goes
+    from held.starts[k] to its goal the same way, each node on its own."""
     pos, vel, mass = state.node_pos, state.node_vel, model.node_mass
+    if is_ball(held):
+        for k in range(held.nodes.shape[0]):
+            goal = held.starts[k] + (held.goals[k] - held.starts[k]) * t
+            gap = goal - _along(pos, held, k)
+            for d in range(3):
+                move = held.normals[k, d] * gap
+                pos[held.nodes[k], d] += move
+                vel[held.nodes[k], d] += move / hs
+        return
     denom = 0.0
     for k in range(held.nodes.shape[0]):
         denom += held.weights[k] * held.weights[k] / mass[held.nodes[k]]
@@ -162,8 +243,20 @@ def move_point(state, model, held, start, t, hs):
 @nb.njit(**JIT)
 def reaction(model, pos, held):
     """sum_k w_k f_k [N], f_k all spring forces on node k (`springs.node_spring_pull`):
-    what holding the point takes."""
+    what holding the point takes. A ball: sum_k max(0, p_k) (-n_k) with p_k = -n_k . f_k,
+    each node's push on the ball, stored in held.pushes (a node that would pull the ball,
+    p_k <= 0, gives nothing and is released by the contact before the next step)."""
     out = np.zeros(3)
+    if is_ball(held):
+        for k in range(held.nodes.shape[0]):
+            fx, fy, fz = node_spring_pull(held.nodes[k], model, pos)
+            n = held.normals
+            p = -(n[k, 0] * fx + n[k, 1] * fy + n[k, 2] * fz)
+            held.pushes[k] = p
+            if p > 0.0:
+                for d in range(3):
+                    out[d] -= p * n[k, d]
+        return out
     for k in range(held.nodes.shape[0]):
         fx, fy, fz = node_spring_pull(held.nodes[k], model, pos)
         out[0] += held.weights[k] * fx

@@ -19,8 +19,8 @@ from hapticsub_ros.core.active import freeze_inactive, update_active
 from hapticsub_ros.core.choices import INTEGRATORS
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.implicit import implicit_hold, implicit_step
-from hapticsub_ros.core.model import Held, StepSettings, SymplecticWork, TissueState, cg_work, \
-    fast, full_active_set, nothing_held, sleep_set
+from hapticsub_ros.core.model import Held, StepSettings, SymplecticWork, TissueState, \
+    ball_held, cg_work, fast, full_active_set, nothing_held, sleep_set
 from hapticsub_ros.core.symplectic import stable_substeps as _substeps, \
     symplectic_hold, symplectic_steps
 
@@ -162,7 +162,7 @@ class Stepper:
         self._update, self._freeze = fast(update_active), fast(freeze_inactive)
         self._reaction, self._normalise = fast(hold.reaction), fast(hold.normalise)
         self._one = Held(np.zeros(1, dtype=np.int64), np.ones(1), np.zeros(3))
-        self._points = {}
+        self._points, self._balls = {}, {}
         self._free = nothing_held()
         self.last_cg_iterations = 0
 
@@ -247,6 +247,14 @@ class Stepper:
                                           np.zeros(3))
         return held
 
+    def ball_buffer(self, k):
+        """A ball's `model.Held` of k nodes to fill (`model.ball_held`), the same object for
+        every step of that size."""
+        held = self._balls.get(k)
+        if held is None:
+            held = self._balls[k] = ball_held(k)
+        return held
+
     def point_held(self, nodes, weights, offset):
         """The `model.Held` of `step_point` (its buffers reused from step to step)."""
         held = self.held_buffer(len(nodes))
@@ -259,7 +267,8 @@ class Stepper:
         """True when the next step of `held` goes the whole-mesh path (see `threads`)."""
         return self.threads is not None and self.method == 'implicit' and \
             self.active.size[0] == len(self.model.node_rest) and \
-            len(self.model.node_rest) >= self.full_min_nodes and len(held.nodes) <= 1
+            len(self.model.node_rest) >= self.full_min_nodes and len(held.nodes) <= 1 and \
+            held.normals.shape[0] == 0
 
     def advance(self, held):
         """One step holding `held` (a `model.Held`, weights normalised)."""

@@ -294,8 +294,10 @@ def model_of(sim, curve, tip, force, stamp_ns):
             return LocalForceModel(stamp_ns, tip, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                                 (0.0, 0.0, 1.0), 0.0, active=False)
         node, force = near, (0.0, 0.0, 0.0)
-    s = sim.coarse.node_rest[node]
     n = sim.coarse_normals[node]
+    # A ball tool of radius R: the anchor moves out by R along the normal, so that the
+    # model's depth n . (s - x) of the ball's centre x is its lowest point's.
+    s = sim.coarse.node_rest[node] + sim.tracker.radius * n
     depth = sim.tracker.depth(node, tip)
     return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(depth))
 

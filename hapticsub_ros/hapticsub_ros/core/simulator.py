@@ -15,9 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hapticsub_ros.core.ball import check_radius, make_holder
 from hapticsub_ros.core.configurations import ConfigurationCache, TableScales
 from hapticsub_ros.core.guard import DivergenceGuard
-from hapticsub_ros.core.contacts import ContactTracker, make_contact, push_only
+from hapticsub_ros.core.contacts import ContactTracker, push_only
 from hapticsub_ros.core.input_filter import ACCEPTED, DROPPED, JUMPED, REANCHORED, \
     InputFilter
 from hapticsub_ros.core.point_spread import power_spread
@@ -91,13 +92,16 @@ class Simulator:
     energy_limit : float or None
         Divergence guard [J]: above it the simulator resets to rest. Default: the energy
         of every node displaced by 10 element sizes, sum(Kh) (10 L)^2 / 2.
+    tool_radius : float
+        A ball-tipped tool of this radius [m] (`ball.py`): the tip is its centre, and every
+        node it would enter is held on its surface. 0: the point (`contact_kind`).
     """
 
     def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
                  scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
                  sleep_min_nodes=1000, max_jump=0.05, max_speed=5.0, reanchor_after=3,
                  energy_limit=None, contact_range=1.0, contact_kind='node',
-                 point_spread=0.0):
+                 point_spread=0.0, tool_radius=0.0):
         self.coarse = coarse
         self.h = float(h)
         self.rings = int(rings)
@@ -116,11 +120,13 @@ class Simulator:
         self.filter = InputFilter(max_jump=max_jump, max_speed=max_speed,
                                   reanchor_after=reanchor_after)
         spread = point_spread if callable(point_spread) else power_spread(float(point_spread))
-        self.holder = make_contact(contact_kind, coarse, self.coarse_normals, spread,
-                                   self.element_size)
+        self.contact_choice, self.tool_radius = contact_kind, check_radius(tool_radius)
+        self.holder = make_holder(contact_kind, coarse, self.coarse_normals, spread,
+                                  self.element_size, self.tool_radius)
         self.tracker = ContactTracker(coarse, self.coarse_normals, self.element_size,
                                       switch_margin=switch_margin,
-                                      contact_range=contact_range, subdivides=self.rings > 0)
+                                      contact_range=contact_range, subdivides=self.rings > 0,
+                                      radius=self.tool_radius)
         self.configs = ConfigurationCache(coarse, self.topology, self.rings, h=self.h,
                                           method=method, scale_bound=scale_bound,
                                           active_tol=self.active_tol)
@@ -135,8 +141,8 @@ class Simulator:
 
     @property
     def contact_kind(self):
-        """What the tip holds: 'node' or 'point' (`choices.CONTACTS`)."""
-        return self.holder.name
+        """'node' or 'point' (`choices.CONTACTS`); a ball (`tool_radius` > 0) holds instead."""
+        return self.contact_choice
 
     @property
     def config(self):
@@ -233,6 +239,7 @@ class Simulator:
         event, filt.armed = tracker.update(tip, filt.armed)
         if tracker.node != before:
             self.configs.switch(tracker.node)
+            self.holder.release()
         if event:
             self._count(event)
         return event
@@ -248,6 +255,7 @@ class Simulator:
         event = self.tracker.release()
         if event:
             self.configs.switch(-1)
+            self.holder.release()
             self._count(event)
 
     def _hold(self, cfg, info, tip):
@@ -278,6 +286,7 @@ class Simulator:
         self.tracker.node = -1
         self.filter.reset(armed=not from_outside)
         self.configs.reset()
+        self.holder.release()
 
     def energy(self):
         """(potential, kinetic) energy of the current state [J], at the constants stepped."""
@@ -288,16 +297,7 @@ class Simulator:
         """Compile (or load from cache) every kernel a session runs and build the contact
         configurations (all of them up to `precompute_up_to` coarse nodes), so that the
         first contact never stalls the haptic loop; then back to rest with zero counters."""
-        if self.coarse.n_nodes <= precompute_up_to:
-            self.precompute()
-        node = int(np.argmax(self.coarse.node_rest[:, 2]))
-        tip = self.coarse.node_rest[node] - 1e-4 * self.coarse_normals[node]
-        for target in (tip, tip + 1e-3 * self.coarse_normals[node]):
-            for _ in range(3):
-                self.step(target)
-                self.energy()  # recorded with every step when recording
-        self.reset()
-        self.counters = Counters()
+        _warm_up(self, precompute_up_to)
 
     def missing_node_factors(self):
         """The ring counts the table has node factors for, when it has some but not for
@@ -309,24 +309,50 @@ class Simulator:
         return None
 
 
+def _warm_up(sim, precompute_up_to):
+    """`Simulator.warm_up`: a touch 0.1 mm deep at the highest node, and back."""
+    if sim.coarse.n_nodes <= precompute_up_to:
+        sim.precompute()
+    node = int(np.argmax(sim.coarse.node_rest[:, 2]))
+    normal = sim.coarse_normals[node]
+    tip = sim.coarse.node_rest[node] + (sim.tool_radius - 1e-4) * normal   # a ball's centre
+    for target in (tip, tip + 1e-3 * normal):
+        for _ in range(3):
+            sim.step(target)
+            sim.energy()  # recorded with every step when recording
+    sim.reset()
+    sim.counters = Counters()
+
+
 class StaleTableWarning(UserWarning):
     """A table that cannot be checked against the inputs it was calibrated for."""
 
 
-def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
+def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None, **kwargs):
     """A Simulator for a loaded Scene and Tissue, with the tissue's table for the scene.
 
     `contact_kind` ('node' or 'point', default the scene's `contact`) says what the tip
     holds; the point contact's spread is calibrated against the nodal press once a process,
     unless `point_spread` is given. `contact_model` is its old name (deprecated).
-    Other keywords go to `Simulator`. Raises config.ConfigError (naming the tissue file and
-    key) when subdivision is on and the tissue has no table for this scene or ring count.
+    `tool_radius` [m] (default the scene's `tool.radius`, else 0) makes the tip a ball
+    (`ball.py`). Other keywords go to `Simulator`. Raises config.ConfigError (naming the
+    tissue file and key) when subdivision is on and the tissue has no table for this scene
+    or ring count, or for this tool.
     """
     from hapticsub_ros.core.config import ConfigError
     from hapticsub_ros.core.lut import LookupTable
 
     coarse = scene.build_mesh(tissue)
     rings = scene.rings if rings is None else int(rings)
+    radius = check_radius(scene.tool_radius if tool_radius is None else tool_radius)
+    if radius and rings:
+        # The tables are calibrated for the point: a ball's subdivided area would not keep
+        # the coarse force (the table has no R/L coordinate yet). Never run uncalibrated.
+        raise ConfigError(f"{tissue.path}: key 'lut.{scene.name}' has no table for a ball "
+                          f'tool (tool radius {radius:g} m); a ball runs on the coarse mesh '
+                          'only: set rings to 0')
+    if radius:
+        kwargs['tool_radius'] = radius
     scales, bound = unchanged_scales, (1.0, 1.0)
     if rings:
         lut = LookupTable.for_scene(tissue, scene.name)
@@ -354,7 +380,7 @@ def build_simulator(scene, tissue, *, rings=None, method=None, **kwargs):
         return Simulator(coarse, h=scene.time_step, rings=rings, method=method, scales=scales,
                          scale_bound=bound, contact_kind=kind, point_spread=point_spread,
                          **options)
-    if contact == 'point' and spread is None:
+    if contact == 'point' and spread is None and not radius:   # a ball holds no point
         from hapticsub_ros.core.point_spread import cache_path, load_spread, point_spreads, \
             store_spread
         # Everything the calibrated press depends on, the whole table included.

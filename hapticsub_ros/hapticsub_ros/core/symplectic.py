@@ -56,7 +56,7 @@ def symplectic_steps(model, state, held, settings, work, active):
     nodes, elist, n_nodes, n_edges = active.nodes, active.edges, active.size[0], \
         active.size[1]
     start = work.start
-    hold.weighted_point(pos, held, start)
+    hold.begin(pos, held, start)
     for s in range(n_sub):
         # Home springs, then mesh springs (eq. 2) on the active set.
         for ii in range(n_nodes):

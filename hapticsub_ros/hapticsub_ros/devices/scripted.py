@@ -1,7 +1,9 @@
 """Scripted stylus: deterministic trajectories as functions of time (no hardware).
 
 All positions are in stylus_base [m]; the surface point is `point` with outward normal
-`normal`. Time t counts from the first read [s].
+`normal`. Time t counts from the first read [s]. With a ball tool of `tool_radius` R the
+position is the ball's centre, R above the point whose depth the script gives (the ball's
+lowest point).
 - press: hover `approach` above the surface, move down to `depth` below it in `ramp_s`,
   hold `hold_s`, come back up in `ramp_s`, hover `idle_s`; then finished.
 - sweep: start above the surface, go down to `depth`, slide `sweep_length` along
@@ -45,6 +47,7 @@ def scene_arguments(scene, **overrides):
         if scene.geometry['type'] == 'hemisphere':
             radius = float(scene.geometry.get('radius', 0.1))
     args.setdefault('sweep_length', float(np.clip(4 * args['depth'] + 0.04, 0.0, 0.1)))
+    args.setdefault('tool_radius', scene.tool_radius if scene is not None else 0.0)
     return dict(args, point=np.asarray(point, dtype=float).tolist(),
                 normal=np.asarray(normal, dtype=float).tolist(), surface_radius=radius)
 
@@ -61,7 +64,7 @@ class ScriptedStylus:
                  depth=0.015, approach=0.005, ramp_s=1.0, hold_s=1.0, idle_s=0.3,
                  direction=(1.0, 0.0, 0.0), sweep_length=0.06, surface_radius=0.0,
                  frequency_hz=1.0, cycles=3, walk_radius=0.01, walk_step=2e-5, seed=0,
-                 duration_s=3.0):
+                 duration_s=3.0, tool_radius=0.0):
         if trajectory not in TRAJECTORIES:
             raise InputError(f'trajectory must be one of {TRAJECTORIES}, got {trajectory!r}')
         self.trajectory = trajectory
@@ -73,6 +76,7 @@ class ScriptedStylus:
         self.ramp_s, self.hold_s, self.idle_s = float(ramp_s), float(hold_s), float(idle_s)
         self.sweep_length = float(sweep_length)
         self.surface_radius = float(surface_radius)
+        self.tool_radius = float(tool_radius)
         self.frequency_hz, self.cycles = float(frequency_hz), int(cycles)
         self.walk_radius, self.walk_step = float(walk_radius), float(walk_step)
         self.seed = int(seed)
@@ -144,8 +148,8 @@ class ScriptedStylus:
         return self._walk[k]
 
     def position_at(self, t):
-        """Tip position at time t [s] in stylus_base [m]."""
-        depth = self.depth_at(t)
+        """Tip position at time t [s] in stylus_base [m] (a ball's centre)."""
+        depth = self.depth_at(t) - self.tool_radius
         tangent = self.tangential_at(t)
         if self.surface_radius > 0.0 and np.any(tangent):
             # Follow a sphere of that radius whose top is `point`: keep the depth constant.

@@ -143,6 +143,9 @@ SIMULATION = (
     Param('contact', '', "'' = the scene's; point: the surface point under the tip is held "
           '(a slide has no bumps); node: the nearest node (the paper)',
           choices=('',) + CONTACTS),
+    Param('tool_radius_m', -1.0, "radius of a ball-tipped tool (-1 = the scene's "
+          'tool.radius, else 0: a point); a ball runs on the coarse mesh (rings 0)', 'm',
+          -1.0, 1.0),
     Param('mesh_rate_hz', 30.0, 'tissue/mesh rate while subscribed', 'Hz', 0.1, 240.0),
     Param('record_bag', '', "record every haptic step, pose and wrench into this new bag "
           "folder ('' = no)"),

@@ -17,6 +17,7 @@ from visualization_msgs.msg import Marker
 
 from hapticsub_interfaces.msg import LocalForceModel
 
+from hapticsub_ros.core.ball import check_radius
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
 from hapticsub_ros.core.mesh import MeshError
@@ -37,12 +38,15 @@ def load_simulator(node):
     rings = declare(node, 'rings')
     integrator = declare(node, 'integrator')
     contact = declare(node, 'contact')
+    radius = declare(node, 'tool_radius_m')
     tissue_name = resolve_tissue(node, tissue_name, sys.argv)
     try:
         scene = load_scene(scene_name)
         tissue = load_tissue(tissue_name or scene.tissue)
         sim = build_simulator(scene, tissue, rings=None if rings < 0 else rings,
-                              method=integrator or None, contact_kind=contact or None)
+                              method=integrator or None, contact_kind=contact or None,
+                              tool_radius=None if radius == -1.0 else
+                              check_radius(radius, 'tool_radius_m'))
     except (ConfigError, MeshError, ValueError) as exc:
         raise SystemExit(str(exc)) from None
     declare_tissue(node, tissue)

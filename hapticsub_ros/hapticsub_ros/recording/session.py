@@ -39,7 +39,8 @@ def sim_settings(sim):
     """What a simulator was built with beyond its scene file (the simulation node's `rings`,
     `integrator` and `contact` parameters override the scene's): recorded in a session bag
     so that its replay builds the same simulator."""
-    return {'rings': sim.rings, 'integrator': sim.method, 'contact': sim.contact_kind}
+    return {'rings': sim.rings, 'integrator': sim.method, 'contact': sim.contact_kind,
+            'tool_radius': sim.tool_radius}
 
 
 class SessionWriter:
@@ -161,9 +162,10 @@ def record_step(writer, sim, log_ns, stamp_ns, tip, force, step_us, live=True):
                      sim.counters.steps)
 
 
-def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap'):
+def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap',
+                 tool_radius=None):
     """Simulate a session offline (exact 1 ms steps) and write it as a bag; return the
-    number of steps.
+    number of steps. `tool_radius` [m]: a ball tool (default the scene's).
 
     `stylus` is a stylus backend (devices/base.py's protocol: `read(now_ns)` returns a
     sample, None once finished), for instance `ScriptedStylus.for_scene(scene)`: recording
@@ -171,7 +173,7 @@ def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap'):
     """
     scene = load_scene(scene_name)
     tissue = load_tissue(tissue_name or scene.tissue)
-    sim = build_simulator(scene, tissue)
+    sim = build_simulator(scene, tissue, tool_radius=tool_radius)
     writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0,
                            settings=sim_settings(sim))
     from hapticsub_ros.core.local_model import ForceCurve, model_of
@@ -259,7 +261,8 @@ def replay(path, *, tolerance=None, sim_override=None):
         settings = json.loads(custom.get('hapticsub.settings', '{}'))
         sim = build_simulator(scene, tissue, rings=settings.get('rings'),
                               method=settings.get('integrator'),
-                              contact_kind=settings.get('contact'))
+                              contact_kind=settings.get('contact'),
+                              tool_radius=settings.get('tool_radius'))
     recorded = frames['force']
     peak = float(np.linalg.norm(recorded, axis=1).max())
     tol = tolerance if tolerance is not None else 1e-6 * peak + 1e-12

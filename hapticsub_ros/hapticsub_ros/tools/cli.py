@@ -96,6 +96,9 @@ def _offline_commands(sub):
     mk.add_argument('--frequency-hz', type=float, default=None, help='poke (default 1.0)')
     mk.add_argument('--cycles', type=int, default=None, help='poke (default 3)')
     mk.add_argument('--storage', default='mcap', choices=['mcap', 'sqlite3'])
+    mk.add_argument('--tool-radius', type=float, default=None,
+                    help="[m] a ball-tipped tool of this radius (default: the scene's "
+                         'tool.radius, else 0: a point); a ball runs on the coarse mesh')
     mk.set_defaults(func=_make_session)
 
     bench = sub.add_parser('bench', help='time the haptic step and subdivision events')
@@ -186,9 +189,10 @@ def _make_session(args):
     stylus = ScriptedStylus.for_scene(args.scene, trajectory=args.trajectory, depth=args.depth,
                                       ramp_s=args.ramp_s, hold_s=args.hold_s,
                                       sweep_length=args.sweep_length,
-                                      frequency_hz=args.frequency_hz, cycles=args.cycles)
+                                      frequency_hz=args.frequency_hz, cycles=args.cycles,
+                                      tool_radius=args.tool_radius)
     steps = make_session(args.out, args.scene, stylus, tissue_name=args.tissue,
-                         storage=args.storage)
+                         storage=args.storage, tool_radius=args.tool_radius)
     print(f'wrote {args.out}: {steps} haptic steps')
     return 0
 

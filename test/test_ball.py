@@ -1,0 +1,161 @@
+"""The ball-tipped tool (core/ball.py): the step's per-node sliding constraint, and the
+settled press of the coarse mesh against an independent static solve written here."""
+import numpy as np
+import pytest
+
+from hapticsub_ros.core.ball import BallContact, check_radius
+from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.errors import InputError
+from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.mesh import flat_patch, make_mesh
+from hapticsub_ros.core.simulator import Simulator
+
+
+def static_ball_press(mesh, centre, radius, start):
+    """The coarse mesh's static equilibrium with the ball at `centre`: the springs' energy
+    sum Kh/2 |x - x0|^2 + sum Km/2 (l - r)^2 minimised with every node kept out of the ball
+    by a penalty kappa/2 (R - |x - c|)^2, by damped Newton steps on the dense Hessian (its
+    indefinite parts clamped, as a compressed spring's transverse term and the penalty's
+    curvature: a descent direction still, and the gradient is exact). The ball comes down
+    from `start` in four stages (no node is ever deep inside, where the penalty's direction
+    is undefined), then kappa is raised from 1e4 to 1e8 N/m (a node then lies about 0.01 um
+    inside); returns (positions, force on the ball [N])."""
+    x0, edges = mesh.node_rest, mesh.edge_nodes
+    kh, km, rest = mesh.node_kh, mesh.edge_km, mesh.edge_rest_length
+    n = len(x0)
+
+    def energy_grad(x, c, kappa):
+        grad = kh[:, None] * (x - x0)
+        energy = 0.5 * float(np.sum(kh * np.sum((x - x0) ** 2, axis=1)))
+        d = x[edges[:, 1]] - x[edges[:, 0]]
+        length = np.linalg.norm(d, axis=1)
+        energy += 0.5 * float(np.sum(km * (length - rest) ** 2))
+        pull = (km * (length - rest) / length)[:, None] * d
+        np.add.at(grad, edges[:, 0], -pull)
+        np.add.at(grad, edges[:, 1], pull)
+        off = x - c
+        dist = np.linalg.norm(off, axis=1)
+        gap = np.maximum(0.0, radius - dist)
+        energy += 0.5 * kappa * float(np.sum(gap ** 2))
+        grad -= (kappa * gap / dist)[:, None] * off
+        return energy, grad, off / dist[:, None], gap
+
+    def hessian(x, unit, gap, kappa):
+        hess = np.zeros((n, n, 3, 3))
+        inside = (gap > 0.0)[:, None, None] * kappa * np.einsum('ia,ib->iab', unit, unit)
+        hess[np.arange(n), np.arange(n)] += kh[:, None, None] * np.eye(3) + inside
+        i, j = edges[:, 0], edges[:, 1]
+        d = x[j] - x[i]
+        length = np.linalg.norm(d, axis=1)
+        u = d / length[:, None]
+        block = km[:, None, None] * (np.maximum(0.0, 1.0 - rest / length)[:, None, None] *
+                                     np.eye(3) + (rest / length)[:, None, None] *
+                                     np.einsum('ea,eb->eab', u, u))
+        np.add.at(hess, (i, i), block)
+        np.add.at(hess, (j, j), block)
+        np.add.at(hess, (i, j), -block)
+        np.add.at(hess, (j, i), -block)
+        return hess.transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
+
+    x = x0.copy()
+    final = np.asarray(centre, dtype=np.float64)
+    stages = [(start + (final - start) * t, 1e4, 1e-4) for t in (0.25, 0.5, 0.75)]
+    stages += [(final, k, 1e-4) for k in (1e4, 1e5, 1e6, 1e7)] + [(final, 1e8, 1e-8)]
+    for c, kappa, tol in stages:          # tol: the largest force left unbalanced [N]
+        for _ in range(100):
+            energy, grad, unit, gap = energy_grad(x, c, kappa)
+            if np.abs(grad).max() < tol:
+                break
+            step = -np.linalg.solve(hessian(x, unit, gap, kappa), grad.ravel()).reshape(n, 3)
+            t = 1.0
+            while energy_grad(x + t * step, c, kappa)[0] > energy and t > 1e-3:
+                t *= 0.5
+            x = x + t * step
+    _, _, unit, gap = energy_grad(x, final, kappa)
+    return x, -np.sum((kappa * gap)[:, None] * unit, axis=0)
+
+
+def settle(sim, centre_at, steps=1500, ramp=600):
+    """Press along the ramp to `centre_at(1)` and hold; the last force [N]."""
+    for k in range(steps):
+        force = sim.step(centre_at(min(1.0, (k + 1) / ramp)))
+    return force
+
+
+@pytest.fixture(scope='module')
+def patch():
+    scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
+    return scene, tissue, scene.build_mesh(tissue)
+
+
+@pytest.mark.parametrize('ratio, depth, shift', [(0.5, 0.015, (0.0, 0.0)),
+                                                 (1.0, 0.02, (0.2, 0.1)),
+                                                 (1.5, 0.025, (0.0, 0.0))])
+@pytest.mark.parametrize('method', ['implicit', 'symplectic'])
+def test_a_settled_ball_press_is_the_independent_static_solve(patch, ratio, depth, shift,
+                                                              method):
+    """R/L = 0.5, 1 (off the node) and 1.5 pressed 15-25 mm into the coarse flat patch and
+    held: the force within 1% of the static solve above, no node inside the ball by more
+    than 0.1 mm, and the force on the ball equal to the home springs' total (the mesh
+    springs' forces cancel: the balance of the whole mesh)."""
+    scene, tissue, coarse = patch
+    L = coarse.element_size()
+    radius = ratio * L
+    s = coarse.node_rest[scene.contact_node]
+    bottom = s + np.array([shift[0] * L, shift[1] * L, -depth])
+    centre = bottom + np.array([0.0, 0.0, radius])
+    sim = Simulator(scene.build_mesh(tissue), rings=0, method=method, tool_radius=radius)
+    above = centre + np.array([0.0, 0.0, 2e-3])
+    force = settle(sim, lambda t: above + (centre - above) * t)
+    x, expected = static_ball_press(coarse, centre, radius, above)
+    assert np.linalg.norm(force - expected) <= 0.01 * np.linalg.norm(expected), \
+        (force, expected)
+    pos = sim.positions()
+    inside = radius - np.linalg.norm(pos - centre, axis=1)
+    assert inside.max() <= 1e-4
+    home = np.sum(coarse.node_kh[:, None] * (pos - coarse.node_rest), axis=0)
+    np.testing.assert_allclose(force, -home, atol=1e-3 * np.linalg.norm(force))
+    touching = int(np.sum(inside > -1e-6))
+    assert touching >= (3 if ratio > 1 else 1)
+    assert np.abs(pos - x).max() < 5e-4
+
+
+def test_the_ball_holds_a_node_on_its_plane_and_lets_it_slide():
+    """One step of the ball's held set: the node lands on its plane n . x = goal, and its
+    motion along the plane is the springs' (not held back): its tangential velocity equals
+    that of the same step with the node free, to first order."""
+    v, f = flat_patch(2, 0.03)
+    mesh = make_mesh(v, f, kh=60.0, km=60.0, mass=1e-3, damping=0.2)
+    mesh.node_pos[0] += [0.002, 0.0, -0.004]        # displaced: its springs pull it back
+    stepper = Stepper(mesh, 1e-3, method='implicit')
+    held = stepper.ball_buffer(1)
+    held.nodes[0] = 0
+    held.normals[0] = [0.0, 0.0, -1.0]              # the ball above, its plane at z = -5 mm
+    held.goals[0] = 0.005
+    force = stepper.hold(held)
+    assert mesh.node_pos[0, 2] == pytest.approx(-0.005, abs=1e-12)
+    assert mesh.node_vel[0, 0] < 0.0                # sliding back towards rest in x
+    assert force[2] > 0.0 and force[0] == force[1] == 0.0   # only the normal part
+    assert held.pushes[0] == pytest.approx(force[2])
+
+
+def test_a_node_that_would_pull_the_ball_is_released():
+    """The ball lifted off quickly: the nodes stop pushing and the held set empties; the
+    force is never a pull."""
+    scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
+    sim = Simulator(scene.build_mesh(tissue), rings=0, method='implicit', tool_radius=0.03)
+    s = sim.coarse.node_rest[0]
+    centre = s + np.array([0.0, 0.0, 0.03 - 0.01])
+    settle(sim, lambda t: centre + np.array([0.0, 0.0, 0.002 * (1 - t)]), steps=600)
+    for k in range(200):     # up 0.1 mm a step, faster than the tissue relaxes
+        force = sim.step(centre + np.array([0.0, 0.0, 1e-4 * (k + 1)]))
+        assert force[2] >= 0.0
+    assert force[2] == 0.0 and sim.contact < 0
+
+
+@pytest.mark.parametrize('bad', [-0.001, float('nan'), float('inf'), 'big'])
+def test_a_bad_radius_is_one_line_naming_the_key(bad):
+    with pytest.raises(InputError, match='tool.radius'):
+        check_radius(bad)
+    with pytest.raises(InputError, match='tool.radius'):
+        BallContact(bad, np.zeros((1, 3)), np.zeros((1, 3)))
