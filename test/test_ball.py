@@ -8,6 +8,7 @@ from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.integrators import Stepper
 from hapticsub_ros.core.mesh import flat_patch, make_mesh
+from hapticsub_ros.core.model import GOAL, PUSH
 from hapticsub_ros.core.simulator import Simulator
 
 
@@ -130,13 +131,13 @@ def test_the_ball_holds_a_node_on_its_plane_and_lets_it_slide():
     stepper = Stepper(mesh, 1e-3, method='implicit')
     held = stepper.ball_buffer(1)
     held.nodes[0] = 0
-    held.normals[0] = [0.0, 0.0, -1.0]              # the ball above, its plane at z = -5 mm
-    held.goals[0] = 0.005
+    held.planes[0, :3] = [0.0, 0.0, -1.0]           # the ball above, its plane at z = -5 mm
+    held.planes[0, GOAL] = 0.005
     force = stepper.hold(held)
     assert mesh.node_pos[0, 2] == pytest.approx(-0.005, abs=1e-12)
     assert mesh.node_vel[0, 0] < 0.0                # sliding back towards rest in x
     assert force[2] > 0.0 and force[0] == force[1] == 0.0   # only the normal part
-    assert held.pushes[0] == pytest.approx(force[2])
+    assert held.planes[0, PUSH] == pytest.approx(force[2])
 
 
 def test_a_node_that_would_pull_the_ball_is_released():
@@ -159,3 +160,48 @@ def test_a_bad_radius_is_one_line_naming_the_key(bad):
         check_radius(bad)
     with pytest.raises(InputError, match='tool.radius'):
         BallContact(bad, np.zeros((1, 3)), np.zeros((1, 3)))
+
+
+def test_a_ball_with_subdivision_is_refused_at_start_naming_the_file(tmp_path):
+    """The tables have no R/L coordinate yet: a ball with subdivision would not keep the
+    coarse force, so it is refused, never run uncalibrated in silence; the scene key is
+    read and a bad one named."""
+    from hapticsub_ros.core.config import ConfigError
+    from hapticsub_ros.core.simulator import build_simulator
+    scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
+    with pytest.raises(ConfigError, match='no table for a ball'):
+        build_simulator(scene, tissue, tool_radius=0.01)
+    assert build_simulator(scene, tissue, rings=0, tool_radius=0.01).tool_radius == 0.01
+    path = tmp_path / 'ball.yaml'
+    for tool, ok in (('{radius: 0.01}', True), ('{radius: -0.01}', False),
+                     ('{radius: .nan}', False), ('{size: 0.01}', False)):
+        path.write_text('scene:\n  geometry: {type: flat_patch}\n  tissue: paper_default\n'
+                        f'  rings: 0\n  tool: {tool}\n')
+        if ok:
+            assert load_scene(str(path)).tool_radius == 0.01
+        else:
+            with pytest.raises(ConfigError, match="scene.tool"):
+                load_scene(str(path))
+
+
+def test_a_ball_session_records_its_radius_and_replays(tmp_path):
+    """`make-session --tool-radius`: the script presses the ball's lowest point to its
+    depth, the bag records the radius in hapticsub.settings, and `replay --check` rebuilds
+    the ball from it (the embedded scene has none)."""
+    import json
+    from hapticsub_ros.devices.scripted import ScriptedStylus
+    from hapticsub_ros.recording.bags import bag_info
+    from hapticsub_ros.recording.session import make_session, replay
+    from hapticsub_ros.tools.cli import main as cli
+    scene = tmp_path / 'coarse_patch.yaml'
+    scene.write_text('scene:\n  name: flat_patch\n  geometry: {type: flat_patch, rings: 6, '
+                     'element_size: 0.03}\n  tissue: paper_default\n  rings: 0\n')
+    stylus = ScriptedStylus.for_scene(str(scene), depth=0.01, ramp_s=0.3, hold_s=0.2,
+                                      tool_radius=0.02)
+    assert stylus.position_at(0.3)[2] == pytest.approx(0.02 - 0.01)
+    bag = tmp_path / 'ball'
+    steps = make_session(str(bag), str(scene), stylus, tool_radius=0.02)
+    assert json.loads(bag_info(str(bag))[1]['hapticsub.settings'])['tool_radius'] == 0.02
+    result = replay(str(bag))
+    assert result['steps'] == steps and result['first_bad'] is None
+    assert cli(['replay', str(bag), '--check']) == 0

@@ -378,6 +378,10 @@ def test_the_public_api_keeps_its_names_and_signatures():
                       cg_max_iter=50, active_tol=None)
     force = stepper.step(0, mesh.node_rest[0] * 0.99)
     assert force.shape == (3,) and isinstance(stepper.last_cg_iterations, int)
+    from hapticsub_ros.core.simulator import Simulator, build_simulator
+    assert 'tool_radius' in inspect.signature(build_simulator).parameters
+    assert 'tool_radius' in inspect.signature(Simulator).parameters
+    assert callable(Simulator.positions)
     v2, f2 = loop_subdivide(*flat_patch(2, 0.03))
     assert len(f2) == 4 * len(flat_patch(2, 0.03)[1]) and len(edges_of(f2)) > 0
     assert np.isfinite(v2).all()

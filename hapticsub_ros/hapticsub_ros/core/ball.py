@@ -20,7 +20,7 @@ import numpy as np
 
 from hapticsub_ros.core.contacts import Hold, make_contact
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.model import fast
+from hapticsub_ros.core.model import GOAL, PUSH, fast
 from hapticsub_ros.core.springs import FAST
 
 #: A node this close outside the ball counts as touching it [m] (held nodes sit on their
@@ -41,11 +41,11 @@ def check_radius(radius, key='tool.radius'):
 
 
 @nb.njit(**FAST)
-def in_ball(pos, rest_normals, centre, radius, last_nodes, last_pushes, nodes, normals):
+def in_ball(pos, rest_normals, centre, radius, last_nodes, last_planes, nodes, normals):
     """The nodes the ball holds this step, into `nodes` / `normals` (capacity N); returns
     their count. Held: every node inside the ball (within SLACK of its surface: a node that
     slid along its tangent plane lies just outside), and every node of the last step's set
-    (`last_nodes`, with its pushes) that still pushes on it (p > 0). A node at the centre
+    (`last_nodes`, with its planes) that still pushes on it (p > 0). A node at the centre
     itself takes the inward rest normal."""
     count = 0
     reach = radius + SLACK
@@ -57,7 +57,7 @@ def in_ball(pos, rest_normals, centre, radius, last_nodes, last_pushes, nodes, n
         if not keep:
             for k in range(last_nodes.shape[0]):
                 if last_nodes[k] == i:
-                    keep = last_pushes[k] > 0.0
+                    keep = last_planes[k, PUSH] > 0.0
                     break
         if not keep:
             continue
@@ -98,14 +98,15 @@ class BallContact:
             scratch = self._scratch[n] = (np.zeros(n, dtype=np.int64), np.zeros((n, 3)))
         centre = np.asarray(tip, dtype=np.float64)
         last = self._last.get(id(cfg))
-        last_nodes, last_pushes = (last.nodes, last.pushes) if last is not None else \
-            (scratch[0][:0], np.zeros(0))
+        last_nodes, last_planes = (last.nodes, last.planes) if last is not None else \
+            (scratch[0][:0], np.zeros((0, 6)))
         count = self._in_ball(pos, cfg.rest_normals(), centre, self.radius, last_nodes,
-                              last_pushes, scratch[0], scratch[1])
+                              last_planes, scratch[0], scratch[1])
         held = cfg.stepper.ball_buffer(count)
         held.nodes[:] = scratch[0][:count]
-        held.normals[:] = scratch[1][:count]
-        held.goals[:] = held.normals @ centre + self.radius
+        planes = held.planes
+        planes[:, :3] = scratch[1][:count]
+        planes[:, GOAL] = planes[:, :3] @ centre + self.radius
         self._last[id(cfg)] = held
         normal = self.coarse_normals[node]
         depth = self.depth(self.coarse_rest[node], normal, centre)

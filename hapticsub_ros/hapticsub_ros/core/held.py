@@ -7,7 +7,7 @@ step moves y to its target by the smallest mass-weighted correction. One node of
 is a node held at its target (P zeroes its row), so a held node and a held point are one
 code path. No held node: every function here does nothing.
 
-A ball tool's held set (`model.Held` with normals) holds each node k on a plane of its own,
+A ball tool's held set (`model.Held` with planes) holds each node k on a plane of its own,
 n_k . x_k = goal_k, sliding freely along it: per node the projector P_k = I - n_k n_k^T, the
 implicit step's dv along n_k fixed so that the node lands on the plane, the symplectic step's
 normal coordinate moved to it over the sub-steps. Node k pushes on the ball with
@@ -17,6 +17,7 @@ centre); the reaction is sum_k max(0, p_k) (-n_k) (frictionless, unilateral).
 import numba as nb
 import numpy as np
 
+from hapticsub_ros.core.model import GOAL, PUSH, START
 from hapticsub_ros.core.springs import FAST, JIT, node_spring_pull
 
 
@@ -64,25 +65,25 @@ def from_point(rest, found, normal, along, held):
 
 @nb.njit(inline='always', **FAST)
 def is_ball(held):
-    """True for a ball's held set (per-node normals)."""
-    return held.normals.shape[0] > 0
+    """True for a ball's held set (per-node planes)."""
+    return held.planes.shape[0] > 0
 
 
 @nb.njit(inline='always', **FAST)
 def _along(y, held, k):
     """n_k . y[nodes[k]]: node k's component of y along its normal."""
     i = held.nodes[k]
-    n = held.normals
+    n = held.planes
     return n[k, 0] * y[i, 0] + n[k, 1] * y[i, 1] + n[k, 2] * y[i, 2]
 
 
 @nb.njit(**FAST)
 def begin(pos, held, start):
     """Where the held set is at a step's start: the weighted point into `start` (3,), or
-    each ball node's normal coordinate into held.starts."""
+    each ball node's normal coordinate into its plane's START."""
     if is_ball(held):
         for k in range(held.nodes.shape[0]):
-            held.starts[k] = _along(pos, held, k)
+            held.planes[k, START] = _along(pos, held, k)
     else:
         weighted_point(pos, held, start)
 
@@ -95,7 +96,7 @@ def project(y, held):
             t = _along(y, held, k)
             i = held.nodes[k]
             for d in range(3):
-                y[i, d] -= held.normals[k, d] * t
+                y[i, d] -= held.planes[k, d] * t
         return
     for d in range(3):
         t = 0.0
@@ -140,10 +141,10 @@ def fix_dv(state, held, h):
     lands on its plane: dv_k += n_k ((goal_k - n_k . x_k) / h - n_k . v_k - n_k . dv_k)."""
     if is_ball(held):
         for k in range(held.nodes.shape[0]):
-            step = (held.goals[k] - _along(state.node_pos, held, k)) / h - \
+            step = (held.planes[k, GOAL] - _along(state.node_pos, held, k)) / h - \
                 _along(state.node_vel, held, k) - _along(state.node_dv, held, k)
             for c in range(3):
-                state.node_dv[held.nodes[k], c] += held.normals[k, c] * step
+                state.node_dv[held.nodes[k], c] += held.planes[k, c] * step
         return
     for c in range(3):
         y = _point(state.node_pos, held, c)
@@ -167,9 +168,9 @@ def first_residual(work, held, h, sums):
             i = held.nodes[k]
             along_b = 0.0
             for c in range(3):
-                along_b += held.normals[k, c] * h * (force[i, c] - h * qvec[i, c])
+                along_b += held.planes[k, c] * h * (force[i, c] - h * qvec[i, c])
             for c in range(3):
-                pb = h * (force[i, c] - h * qvec[i, c]) - held.normals[k, c] * along_b
+                pb = h * (force[i, c] - h * qvec[i, c]) - held.planes[k, c] * along_b
                 sums[0] += pb * pb
     else:
         _point_bnorm(work, held, h, sums)
@@ -202,9 +203,9 @@ def snap(pos, held):
     x_k += n_k (goal_k - n_k . x_k))."""
     if is_ball(held):
         for k in range(held.nodes.shape[0]):
-            gap = held.goals[k] - _along(pos, held, k)
+            gap = held.planes[k, GOAL] - _along(pos, held, k)
             for c in range(3):
-                pos[held.nodes[k], c] += held.normals[k, c] * gap
+                pos[held.nodes[k], c] += held.planes[k, c] * gap
         return
     for c in range(3):
         y = _point(pos, held, c)
@@ -217,14 +218,15 @@ def move_point(state, model, held, start, t, hs):
     """Put y at start + (target - start) t by the smallest mass-weighted move of the held
     nodes (x_k += w_k / m_k delta / sum_j w_j^2 / m_j), their velocities with it (a
     position projection over a sub-step of hs [s]). A ball node's normal coordinate goes
-    from held.starts[k] to its goal the same way, each node on its own."""
+    from its START to its GOAL the same way, each node on its own."""
     pos, vel, mass = state.node_pos, state.node_vel, model.node_mass
     if is_ball(held):
         for k in range(held.nodes.shape[0]):
-            goal = held.starts[k] + (held.goals[k] - held.starts[k]) * t
+            start_k = held.planes[k, START]
+            goal = start_k + (held.planes[k, GOAL] - start_k) * t
             gap = goal - _along(pos, held, k)
             for d in range(3):
-                move = held.normals[k, d] * gap
+                move = held.planes[k, d] * gap
                 pos[held.nodes[k], d] += move
                 vel[held.nodes[k], d] += move / hs
         return
@@ -244,15 +246,15 @@ def move_point(state, model, held, start, t, hs):
 def reaction(model, pos, held):
     """sum_k w_k f_k [N], f_k all spring forces on node k (`springs.node_spring_pull`):
     what holding the point takes. A ball: sum_k max(0, p_k) (-n_k) with p_k = -n_k . f_k,
-    each node's push on the ball, stored in held.pushes (a node that would pull the ball,
+    each node's push on the ball, stored in its plane's PUSH (a node that would pull the ball,
     p_k <= 0, gives nothing and is released by the contact before the next step)."""
     out = np.zeros(3)
     if is_ball(held):
         for k in range(held.nodes.shape[0]):
             fx, fy, fz = node_spring_pull(held.nodes[k], model, pos)
-            n = held.normals
+            n = held.planes
             p = -(n[k, 0] * fx + n[k, 1] * fy + n[k, 2] * fz)
-            held.pushes[k] = p
+            held.planes[k, PUSH] = p
             if p > 0.0:
                 for d in range(3):
                     out[d] -= p * n[k, d]

@@ -268,7 +268,7 @@ class Stepper:
         return self.threads is not None and self.method == 'implicit' and \
             self.active.size[0] == len(self.model.node_rest) and \
             len(self.model.node_rest) >= self.full_min_nodes and len(held.nodes) <= 1 and \
-            held.normals.shape[0] == 0
+            held.planes.shape[0] == 0
 
     def advance(self, held):
         """One step holding `held` (a `model.Held`, weights normalised)."""

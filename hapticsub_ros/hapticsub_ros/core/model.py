@@ -45,32 +45,33 @@ class TissueState(NamedTuple):
     node_dv: np.ndarray    # (N, 3) float64: the implicit step's last velocity change [m/s]
 
 
-_NO_NORMALS = np.zeros((0, 3))
-_NO_VALUES = np.zeros(0)
+_NO_PLANES = np.zeros((0, 6))
+#: The columns of a ball's `Held.planes` after the normal n_k (columns 0-2).
+GOAL, START, PUSH = 3, 4, 5
 
 
 class Held(NamedTuple):
     """What the contact holds: the point y = sum_k weights[k] x[nodes[k]] goes to `target`;
-    or, with `normals` given (a ball tool), each node k on a plane of its own.
+    or, with `planes` given (a ball tool), each node k on a plane of its own.
 
     The weights are normalised (|weights| = 1), so that the constraint's projector on the
     held nodes is P = I - w w^T; one node of weight 1 is a node held at `target` (P zeroes
     its row). No node: nothing held.
 
-    Ball (normals of shape (k, 3)): node k's coordinate along its unit normal n_k goes to
-    goals[k] (n_k . x_k = goals[k]: the ball's surface, n_k pointing from the ball's centre
-    to the node), its tangential motion free: k one-dimensional constraints, the projector
-    P_k = I - n_k n_k^T per node (frictionless sliding). `weights` and `target` are then not
-    read; `starts` is the step's scratch and `pushes` its output (`held.reaction`).
+    Ball (planes of shape (k, 6)): node k's coordinate along its unit normal
+    n_k = planes[k, 0:3] goes to planes[k, GOAL] (n_k . x_k = goal: the ball's surface, n_k
+    pointing from the ball's centre to the node), its tangential motion free: k
+    one-dimensional constraints, the projector P_k = I - n_k n_k^T per node (frictionless
+    sliding). `weights` and `target` are then not read; planes[k, START] is the step's
+    scratch (n_k . x_k at its start) and planes[k, PUSH] its output, the node's push on the
+    ball -n_k . f_k [N] (`held.reaction`). One array for all of it: each array of a
+    NamedTuple costs its unboxing on every call of a kernel.
     """
 
     nodes: np.ndarray     # (k,) int64: held nodes
     weights: np.ndarray   # (k,) float64: their weights, |weights| = 1
     target: np.ndarray    # (3,) float64: where the weighted point goes [m]
-    normals: np.ndarray = _NO_NORMALS   # (k, 3) ball: unit normals n_k; (0, 3) otherwise
-    goals: np.ndarray = _NO_VALUES      # (k,) ball: n_k . x_k at the end of the step [m]
-    starts: np.ndarray = _NO_VALUES     # (k,) ball: n_k . x_k at the step's start [m]
-    pushes: np.ndarray = _NO_VALUES     # (k,) ball: -n_k . f_k after the step [N]
+    planes: np.ndarray = _NO_PLANES   # (k, 6) ball: n_k, goal [m], start [m], push [N]
 
 
 class StepSettings(NamedTuple):
@@ -143,9 +144,8 @@ def node_held(node, target):
 
 
 def ball_held(k):
-    """A ball's `Held` of k nodes to fill (normals, goals), weights 1."""
-    return Held(np.zeros(k, dtype=np.int64), np.ones(k), np.zeros(3), np.zeros((k, 3)),
-                np.zeros(k), np.zeros(k), np.zeros(k))
+    """A ball's `Held` of k nodes to fill (normals and goals of `planes`), weights 1."""
+    return Held(np.zeros(k, dtype=np.int64), np.ones(k), np.zeros(3), np.zeros((k, 6)))
 
 
 def full_active_set(n_nodes, n_edges):
