@@ -205,3 +205,26 @@ def test_a_ball_session_records_its_radius_and_replays(tmp_path):
     result = replay(str(bag))
     assert result['steps'] == steps and result['first_bad'] is None
     assert cli(['replay', str(bag), '--check']) == 0
+
+
+def test_the_device_model_of_a_ball_renders_the_balls_force_and_its_slope(patch, tmp_path,
+                                                                          monkeypatch):
+    """The local force model for the device (core/local_model.py) with a ball: its depth is
+    the ball's lowest point's, its stiffness the slope of the ball's own static curve
+    (ForceCurve.of_ball, here against the independent static solve), and at the answered
+    pose it renders the simulator's force."""
+    from hapticsub_ros.core.local_model import ForceCurve, model_of
+    monkeypatch.setenv('ROS_HOME', str(tmp_path))     # the curve computed, not read
+    scene, tissue, coarse = patch
+    radius, depth = 0.03, 0.02
+    curve = ForceCurve.of_ball(coarse, scene.contact_node, radius)
+    s = coarse.node_rest[scene.contact_node]
+    centre = s + np.array([0.0, 0.0, radius - depth])
+    _x, expected = static_ball_press(coarse, centre, radius, centre + [0.0, 0.0, 0.002])
+    assert curve.force(depth) == pytest.approx(expected[2], rel=5e-3)
+    sim = Simulator(scene.build_mesh(tissue), rings=0, method='implicit', tool_radius=radius)
+    force = settle(sim, lambda t: centre + np.array([0.0, 0.0, 0.002 * (1 - t)]))
+    model = model_of(sim, ForceCurve.of_simulator(sim, sim.contact), centre, force, 0)
+    assert np.allclose(model.force_at(*centre), force, rtol=1e-9, atol=1e-12)
+    deeper = model.force_at(*(centre - [0.0, 0.0, 1e-4]))
+    assert deeper[2] - force[2] == pytest.approx(curve.slope(depth) * 1e-4, rel=1e-6)

@@ -185,6 +185,50 @@ class ForceCurve:
         return self._forces[i] * (1.0 - w) + self._forces[i + 1] * w
 
     @classmethod
+    def of_simulator(cls, sim, node):
+        """The curve the simulator's contact at `node` feels: the ball's (`of_ball`) with a
+        ball tool, else the point's (`of_node`)."""
+        if sim.tool_radius:
+            return cls.of_ball(sim.coarse, node, sim.tool_radius)
+        return cls.of_node(sim.coarse, node)
+
+    @classmethod
+    def of_ball(cls, coarse, node, radius, *, samples=25, settle_steps=300):
+        """The coarse mesh's curve at `node` pressed by a ball of `radius` [m] (core/ball.py)
+        along its inward normal to one element size: the ball's lowest point moved to each
+        depth and held until the mesh is at rest, by the simulator's own step (0.2-0.5 s;
+        kept in a file like `of_node`'s, keyed on the radius too)."""
+        from hapticsub_ros.core import disk_cache
+        key = (disk_cache.array_digest(coarse.node_rest, coarse.tri_nodes, coarse.node_kh,
+                                       coarse.edge_nodes, coarse.edge_km,
+                                       coarse.edge_rest_length, coarse.node_mass,
+                                       coarse.node_damping), int(node), int(samples),
+               float(radius), int(settle_steps))
+        file = disk_cache.path('ball_force_curve', key)
+        doc = disk_cache.read(file)
+        try:
+            return cls.tabulated(doc['depth_max_m'], doc['forces_n'], doc['slopes_n_per_m'])
+        except (KeyError, TypeError, ValueError):
+            pass
+        from hapticsub_ros.core.simulator import Simulator
+        sim = Simulator(coarse.copy(), rings=0, method='implicit', tool_radius=radius,
+                        sleep_tol=None)
+        rest, normal = coarse.node_rest[node], sim.coarse_normals[node]
+        depths = np.linspace(0.0, 1.0, samples + 1)[1:] * sim.element_size
+        forces, last = [], 0.0
+        for depth in depths:
+            for k in range(settle_steps):    # a third of the steps to get there, then rest
+                d = last + (depth - last) * min(1.0, 3.0 * (k + 1) / settle_steps)
+                force = sim.step(rest + (radius - d) * normal)
+            forces.append(float(force @ normal))
+            last = depth
+        curve = cls(depths, forces)
+        disk_cache.write(file, {'depth_max_m': curve.depth_max,
+                                'forces_n': curve.forces.tolist(),
+                                'slopes_n_per_m': curve.slopes.tolist()})
+        return curve
+
+    @classmethod
     def of_node(cls, coarse, node, *, samples=25):
         """The coarse mesh's curve at `node`, pressed along its inward normal to one
         element size (statics, 0.3-0.6 s on the shipped scenes: computed once a machine and

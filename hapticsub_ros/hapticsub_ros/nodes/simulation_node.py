@@ -77,7 +77,7 @@ class Simulation(Node):
         # force, the pose, the surface and the static stiffness there. Computed before any
         # endpoint exists, so that the driver sees them all at once.
         started = time.perf_counter()
-        self.curve = ForceCurve.of_node(self.sim.coarse, self.scene.contact_node)
+        self.curve = ForceCurve.of_simulator(self.sim, self.scene.contact_node)
         curve_s = time.perf_counter() - started
         self._endpoints()
         self.malformed = 0

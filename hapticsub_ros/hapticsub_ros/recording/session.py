@@ -177,7 +177,7 @@ def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap',
     writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0,
                            settings=sim_settings(sim))
     from hapticsub_ros.core.local_model import ForceCurve, model_of
-    curve = ForceCurve.of_node(sim.coarse, scene.contact_node)
+    curve = ForceCurve.of_simulator(sim, scene.contact_node)
     t0 = 1_700_000_000_000_000_000
     k = 0
     try:
@@ -220,7 +220,7 @@ def _recorded_models(path, topics, sim, scene):
     for _, m in read_topic(path, topic):
         values = model_values(m)
         models[int(values[0]) * 1_000_000_000 + int(values[1])] = values
-    return models, ForceCurve.of_node(sim.coarse, scene.contact_node)
+    return models, ForceCurve.of_simulator(sim, scene.contact_node)
 
 
 def replay(path, *, tolerance=None, sim_override=None):
