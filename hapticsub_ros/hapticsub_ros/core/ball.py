@@ -112,6 +112,11 @@ class BallContact:
         depth = self.depth(self.coarse_rest[node], normal, centre)
         return Hold(held, max(0.0, depth), normal, [(1.0, node)])
 
+    def held_nodes(self, cfg):
+        """The nodes the ball held in `cfg`'s last step (node ids of its mesh)."""
+        last = self._last.get(id(cfg))
+        return [] if last is None else last.nodes.tolist()
+
     def prepare(self, cfg, coarse_cfg, node):
         """Nothing to build ahead of a contact."""
 
