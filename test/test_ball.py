@@ -172,6 +172,8 @@ def test_a_ball_with_subdivision_is_refused_at_start_naming_the_file(tmp_path):
     with pytest.raises(ConfigError, match='no table for a ball'):
         build_simulator(scene, tissue, tool_radius=0.01)
     assert build_simulator(scene, tissue, rings=0, tool_radius=0.01).tool_radius == 0.01
+    with pytest.raises(ConfigError, match="'scene.tool.radius'.*larger than half"):
+        build_simulator(scene, tissue, rings=0, tool_radius=0.2)   # the patch is 0.36 m
     path = tmp_path / 'ball.yaml'
     for tool, ok in (('{radius: 0.01}', True), ('{radius: -0.01}', False),
                      ('{radius: .nan}', False), ('{size: 0.01}', False)):

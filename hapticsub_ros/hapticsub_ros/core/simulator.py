@@ -351,6 +351,10 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
         raise ConfigError(f"{tissue.path}: key 'lut.{scene.name}' has no table for a ball "
                           f'tool (tool radius {radius:g} m); a ball runs on the coarse mesh '
                           'only: set rings to 0')
+    extent = float(np.ptp(coarse.node_rest, axis=0).max())
+    if radius > 0.5 * extent:
+        raise ConfigError(f"{scene.path or scene.name}: key 'scene.tool.radius' ({radius:g} m) "
+                          f'is larger than half the scene\'s mesh ({extent:g} m across)')
     if radius:
         kwargs['tool_radius'] = radius
     scales, bound = unchanged_scales, (1.0, 1.0)
