@@ -3,7 +3,7 @@ settled press of the coarse mesh against an independent static solve written her
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.ball import BallContact, check_radius
+from hapticsub_ros.core.ball import check_radius
 from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.integrators import Stepper
@@ -158,8 +158,28 @@ def test_a_node_that_would_pull_the_ball_is_released():
 def test_a_bad_radius_is_one_line_naming_the_key(bad):
     with pytest.raises(InputError, match='tool.radius'):
         check_radius(bad)
+    v, f = flat_patch(2, 0.03)
+    mesh = make_mesh(v, f, kh=60.0, km=60.0, mass=1e-3, damping=0.2)
     with pytest.raises(InputError, match='tool.radius'):
-        BallContact(bad, np.zeros((1, 3)), np.zeros((1, 3)))
+        Simulator(mesh, rings=0, tool_radius=bad)
+
+
+def test_a_ball_sliding_over_the_nodes_keeps_its_held_set_when_the_contact_moves(patch):
+    """Pressed 20 mm and slid 90 mm across the coarse flat patch: the contact moves from node
+    to node, and what the ball holds goes on (the set is forgotten only when the contact
+    ends): no 1 ms force step above 1% of the force."""
+    scene, tissue, _coarse = patch
+    radius = 0.03
+    sim = Simulator(scene.build_mesh(tissue), rings=0, method='implicit', tool_radius=radius)
+    forces, nodes = [], []
+    for k in range(3000):
+        x = -0.045 + 0.09 * max(0.0, (k - 1000) / 2000)
+        forces.append(np.linalg.norm(sim.step(np.array([x, 0.0, radius - 0.02 * min(1.0,
+                                                                                  k / 500)]))))
+        nodes.append(sim.contact)
+    forces = np.array(forces[1000:])
+    assert len(set(nodes[1000:])) >= 3                # it moved at least twice
+    assert np.abs(np.diff(forces)).max() <= 0.01 * forces.min()
 
 
 def test_a_ball_with_subdivision_is_refused_at_start_naming_the_file(tmp_path):

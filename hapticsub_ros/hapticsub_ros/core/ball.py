@@ -73,21 +73,21 @@ def in_ball(pos, rest_normals, centre, radius, last_nodes, last_planes, nodes, n
 
 
 class BallContact:
-    """The ball's contact behind the contacts' interface: `hold(cfg, node, tip)`."""
+    """The ball's contact behind the contacts' interface: `hold(cfg, node, tip)`. Its depth
+    is the tracker's (`contacts.ContactTracker` of the ball's radius)."""
 
     name = 'ball'
 
-    def __init__(self, radius, coarse_rest, coarse_normals):
-        self.radius = check_radius(radius)
-        self.coarse_rest, self.coarse_normals = coarse_rest, coarse_normals
+    def __init__(self, tracker):
+        self.tracker = tracker
+        self.radius = check_radius(tracker.radius)
         self._in_ball = fast(in_ball)
-        self._last = {}        # configuration -> the last step's held set
+        self._last = None      # (configuration, its last step's held set) during a contact
         self._scratch = {}     # node count -> (nodes, normals) buffers
 
-    def depth(self, rest, normal, centre):
-        """How far the ball's lowest point lies below the plane through `rest` with outward
-        `normal` [m] (negative: above)."""
-        return float(normal @ (rest - centre)) + self.radius
+    def _last_held(self, cfg):
+        """The held set of `cfg`'s last step in this contact, or None."""
+        return self._last[1] if self._last is not None and self._last[0] is cfg else None
 
     def hold(self, cfg, node, tip):
         """The Hold of the ball centred at `tip` (3,) [m] in `cfg`, at coarse `node`."""
@@ -97,7 +97,7 @@ class BallContact:
         if scratch is None:
             scratch = self._scratch[n] = (np.zeros(n, dtype=np.int64), np.zeros((n, 3)))
         centre = np.asarray(tip, dtype=np.float64)
-        last = self._last.get(id(cfg))
+        last = self._last_held(cfg)
         last_nodes, last_planes = (last.nodes, last.planes) if last is not None else \
             (scratch[0][:0], np.zeros((0, 6)))
         count = self._in_ball(pos, cfg.rest_normals(), centre, self.radius, last_nodes,
@@ -107,27 +107,26 @@ class BallContact:
         planes = held.planes
         planes[:, :3] = scratch[1][:count]
         planes[:, GOAL] = planes[:, :3] @ centre + self.radius
-        self._last[id(cfg)] = held
-        normal = self.coarse_normals[node]
-        depth = self.depth(self.coarse_rest[node], normal, centre)
-        return Hold(held, max(0.0, depth), normal, [(1.0, node)])
+        self._last = (cfg, held)
+        depth = self.tracker.depth(node, centre)
+        return Hold(held, max(0.0, depth), self.tracker.normals[node], [(1.0, node)])
 
     def held_nodes(self, cfg):
         """The nodes the ball held in `cfg`'s last step (node ids of its mesh)."""
-        last = self._last.get(id(cfg))
+        last = self._last_held(cfg)
         return [] if last is None else last.nodes.tolist()
 
     def prepare(self, cfg, coarse_cfg, node):
         """Nothing to build ahead of a contact."""
 
     def release(self):
-        """Forget the held sets (a contact ended: the next one starts from what is inside)."""
-        self._last.clear()
+        """The contact ended: the next one starts from what is inside the ball."""
+        self._last = None
 
 
-def make_holder(kind, coarse, coarse_normals, spread, element_size, tool_radius):
-    """What the tip holds: a ball of `tool_radius` [m] > 0, else the contact of `kind`
-    (`contacts.make_contact`)."""
-    if tool_radius:
-        return BallContact(tool_radius, coarse.node_rest, coarse_normals)
-    return make_contact(kind, coarse, coarse_normals, spread, element_size)
+def make_holder(kind, coarse, tracker, spread, element_size):
+    """What the tip holds: a ball when the tracker's radius is > 0, else the contact of
+    `kind` (`contacts.make_contact`)."""
+    if tracker.radius:
+        return BallContact(tracker)
+    return make_contact(kind, coarse, tracker.normals, spread, element_size)

@@ -121,12 +121,12 @@ class Simulator:
                                   reanchor_after=reanchor_after)
         spread = point_spread if callable(point_spread) else power_spread(float(point_spread))
         self.contact_choice, self.tool_radius = contact_kind, check_radius(tool_radius)
-        self.holder = make_holder(contact_kind, coarse, self.coarse_normals, spread,
-                                  self.element_size, self.tool_radius)
         self.tracker = ContactTracker(coarse, self.coarse_normals, self.element_size,
                                       switch_margin=switch_margin,
                                       contact_range=contact_range, subdivides=self.rings > 0,
                                       radius=self.tool_radius)
+        self.holder = make_holder(contact_kind, coarse, self.tracker, spread,
+                                  self.element_size)
         self.configs = ConfigurationCache(coarse, self.topology, self.rings, h=self.h,
                                           method=method, scale_bound=scale_bound,
                                           active_tol=self.active_tol)
@@ -239,7 +239,8 @@ class Simulator:
         event, filt.armed = tracker.update(tip, filt.armed)
         if tracker.node != before:
             self.configs.switch(tracker.node)
-            self.holder.release()
+            if tracker.node < 0:    # ended (a move keeps what the contact holds)
+                self.holder.release()
         if event:
             self._count(event)
         return event
