@@ -198,59 +198,60 @@ class ForceCurve:
         along its inward normal to one element size: the ball's lowest point moved to each
         depth and held until the mesh is at rest, by the simulator's own step (0.2-0.5 s;
         kept in a file like `of_node`'s, keyed on the radius too)."""
-        from hapticsub_ros.core import disk_cache
-        key = (disk_cache.array_digest(coarse.node_rest, coarse.tri_nodes, coarse.node_kh,
-                                       coarse.edge_nodes, coarse.edge_km,
-                                       coarse.edge_rest_length, coarse.node_mass,
-                                       coarse.node_damping), int(node), int(samples),
-               float(radius), int(settle_steps))
-        file = disk_cache.path('ball_force_curve', key)
-        doc = disk_cache.read(file)
-        try:
-            return cls.tabulated(doc['depth_max_m'], doc['forces_n'], doc['slopes_n_per_m'])
-        except (KeyError, TypeError, ValueError):
-            pass
-        from hapticsub_ros.core.simulator import Simulator
-        sim = Simulator(coarse.copy(), rings=0, method='implicit', tool_radius=radius,
-                        sleep_tol=None)
-        rest, normal = coarse.node_rest[node], sim.coarse_normals[node]
-        depths = np.linspace(0.0, 1.0, samples + 1)[1:] * sim.element_size
-        forces, last = [], 0.0
-        for depth in depths:
-            for k in range(settle_steps):    # a third of the steps to get there, then rest
-                d = last + (depth - last) * min(1.0, 3.0 * (k + 1) / settle_steps)
-                force = sim.step(rest + (radius - d) * normal)
-            forces.append(float(force @ normal))
-            last = depth
-        curve = cls(depths, forces)
-        disk_cache.write(file, {'depth_max_m': curve.depth_max,
-                                'forces_n': curve.forces.tolist(),
-                                'slopes_n_per_m': curve.slopes.tolist()})
-        return curve
+        def press():
+            from hapticsub_ros.core.simulator import Simulator
+            sim = Simulator(coarse.copy(), rings=0, method='implicit', tool_radius=radius,
+                            sleep_tol=None)
+            rest, normal = coarse.node_rest[node], sim.coarse_normals[node]
+            depths = np.linspace(0.0, 1.0, samples + 1)[1:] * sim.element_size
+            forces, last = [], 0.0
+            for depth in depths:
+                for k in range(settle_steps):   # a third of the steps to get there, then rest
+                    d = last + (depth - last) * min(1.0, 3.0 * (k + 1) / settle_steps)
+                    force = sim.step(rest + (radius - d) * normal)
+                forces.append(float(force @ normal))
+                last = depth
+            return cls(depths, forces)
+        key = (_mesh_digest(coarse, coarse.node_mass, coarse.node_damping), int(node),
+               int(samples), float(radius), int(settle_steps))
+        return cls._kept('ball_force_curve', key, press)
 
     @classmethod
     def of_node(cls, coarse, node, *, samples=25):
         """The coarse mesh's curve at `node`, pressed along its inward normal to one
         element size (statics, 0.3-0.6 s on the shipped scenes: computed once a machine and
         kept, core/disk_cache.py, keyed on the mesh, its constants and the node)."""
+        def press():
+            from hapticsub_ros.core.lut_calibration import Calibrator
+            grid = np.linspace(0.0, 1.0, samples + 1)[1:]
+            calibrator = Calibrator(coarse, node)
+            return cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
+        return cls._kept('force_curve', (_mesh_digest(coarse), int(node), int(samples)), press)
+
+    @classmethod
+    def _kept(cls, kind, key, compute):
+        """The curve `compute()` makes, kept as its tabulated grid in a file of `kind` named
+        by `key` (core/disk_cache.py): a start that reads it imports no scipy (0.45 s)."""
         from hapticsub_ros.core import disk_cache
-        key = (disk_cache.array_digest(coarse.node_rest, coarse.tri_nodes, coarse.node_kh,
-                                       coarse.edge_nodes, coarse.edge_km,
-                                       coarse.edge_rest_length), int(node), int(samples))
-        file = disk_cache.path('force_curve', key)
+        file = disk_cache.path(kind, key)
         doc = disk_cache.read(file)
-        try:   # the tabulated grid: a start that reads it imports no scipy (0.45 s)
+        try:
             return cls.tabulated(doc['depth_max_m'], doc['forces_n'], doc['slopes_n_per_m'])
         except (KeyError, TypeError, ValueError):
             pass
-        from hapticsub_ros.core.lut_calibration import Calibrator
-        grid = np.linspace(0.0, 1.0, samples + 1)[1:]
-        calibrator = Calibrator(coarse, node)
-        curve = cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
+        curve = compute()
         disk_cache.write(file, {'depth_max_m': curve.depth_max,
                                 'forces_n': curve.forces.tolist(),
                                 'slopes_n_per_m': curve.slopes.tolist()})
         return curve
+
+
+def _mesh_digest(coarse, *extra):
+    """A hash of a mesh's geometry and spring constants (and `extra` arrays)."""
+    from hapticsub_ros.core import disk_cache
+    return disk_cache.array_digest(coarse.node_rest, coarse.tri_nodes, coarse.node_kh,
+                                   coarse.edge_nodes, coarse.edge_km, coarse.edge_rest_length,
+                                   *extra)
 
 
 def lowered(f, dx, dy, dz):
