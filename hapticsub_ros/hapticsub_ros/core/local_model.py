@@ -47,6 +47,20 @@ FIELDS = ('stamp_sec', 'stamp_nanosec',       # the pose this model answers
 SIZE = len(FIELDS)
 #: The kinds a driver renders (LocalForceModel.msg's KIND_*); any other is refused.
 KIND_NONE, KIND_PLANE = 0, 1
+_VECTORS = ('position', 'force', 'anchor', 'normal')   # the message's fields FIELDS[2:14]
+
+
+def duration(seconds):
+    """(sec, nanosec) of a builtin_interfaces/Duration of `seconds` >= 0 (the validity)."""
+    return divmod(int(round(seconds * 1e9)), 1_000_000_000) if seconds else (0, 0)
+
+
+def message_values(m):
+    """(FIELDS values, valid_for [s]) of a hapticsub_interfaces/msg/LocalForceModel object,
+    by field name (rclpy's generated class or rosbags' alike)."""
+    return [float(m.header.stamp.sec), float(m.header.stamp.nanosec),
+            *(float(getattr(getattr(m, v), a)) for v in _VECTORS for a in 'xyz'),
+            float(m.stiffness), float(m.kind)], m.valid_for.sec + m.valid_for.nanosec * 1e-9
 
 
 class LocalForceModel:

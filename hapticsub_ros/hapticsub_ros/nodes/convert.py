@@ -8,6 +8,8 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from std_msgs.msg import ColorRGBA
 from geometry_msgs.msg import Point
 
+from hapticsub_ros.core.local_model import duration, message_values
+
 FRAME = 'stylus_base'
 
 
@@ -220,9 +222,7 @@ class LocalModelBytes:
     def render(self, values, valid_for_s=0.0):
         """Serialised LocalForceModel of FIELDS `values`, valid `valid_for_s` [s]."""
         sec, nanosec, px, py, pz, fx, fy, fz, sx, sy, sz, nx, ny, nz, k, kind = values
-        vs = vn = 0
-        if valid_for_s:
-            vs, vn = divmod(int(round(valid_for_s * 1e9)), 1_000_000_000)
+        vs, vn = duration(valid_for_s)
         return self._pack(self._cdr, int(sec), int(nanosec), self._length, self._text,
                           int(kind), vs, vn, px, py, pz, fx, fy, fz, sx, sy, sz, nx, ny, nz, k)
 
@@ -230,9 +230,7 @@ class LocalModelBytes:
         """Serialised LocalForceModel of a core/local_model.LocalForceModel `m` (the same
         bytes as `render(m.to_list(), m.valid_for_s)`, without the list: the 1 kHz path)."""
         sec, nanosec = divmod(m.stamp_ns, 1_000_000_000)
-        vs = vn = 0
-        if m.valid_for_s:
-            vs, vn = divmod(int(round(m.valid_for_s * 1e9)), 1_000_000_000)
+        vs, vn = duration(m.valid_for_s)
         (px, py, pz), (fx, fy, fz), (sx, sy, sz), (nx, ny, nz) = m.p, m.force, m.s, m.n
         return self._pack(self._cdr, sec, nanosec, self._length, self._text,
                           1 if m.active else 0, vs, vn, px, py, pz, fx, fy, fz, sx, sy, sz,
@@ -256,13 +254,9 @@ class LocalModelBytes:
         from rclpy.serialization import deserialize_message
         from hapticsub_interfaces.msg import LocalForceModel
         try:
-            m = deserialize_message(data, LocalForceModel)
+            return message_values(deserialize_message(data, LocalForceModel))
         except Exception:  # noqa: BLE001 - rclpy raises several types for malformed bytes
             return None
-        return [float(m.header.stamp.sec), float(m.header.stamp.nanosec),
-                m.position.x, m.position.y, m.position.z, m.force.x, m.force.y, m.force.z,
-                m.anchor.x, m.anchor.y, m.anchor.z, m.normal.x, m.normal.y, m.normal.z,
-                m.stiffness, float(m.kind)], m.valid_for.sec + m.valid_for.nanosec * 1e-9
 
 
 class ModelBytes:

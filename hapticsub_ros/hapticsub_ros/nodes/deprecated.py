@@ -46,7 +46,6 @@ class OldModelSubscription:
     def __init__(self, node, qos, callback, current):
         self.node, self.qos, self.callback, self.current = node, qos, callback, current
         self.sub = None
-        self.bad = 0
 
     def poll(self):
         """Look at the graph (once a second)."""

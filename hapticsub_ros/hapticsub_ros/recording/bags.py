@@ -36,6 +36,7 @@ _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 PACKAGE_TYPES = ('HapticFrame', 'SubdivisionEvent', 'LocalForceModel')
 INTERFACES = 'hapticsub_interfaces'
 OLD_PACKAGE = 'hapticsub_ros'    # where bags of the last release say the types are
+OLD_TYPES = ('HapticFrame', 'SubdivisionEvent')   # the types those bags hold
 
 
 class BagError(HapticsubError, RuntimeError):
@@ -62,7 +63,7 @@ def _definitions():
     for name in PACKAGE_TYPES:
         with open(os.path.join(msg_folder(), f'{name}.msg'), encoding='utf-8') as fh:
             text = fh.read()
-        for package in (INTERFACES, OLD_PACKAGE):
+        for package in (INTERFACES, OLD_PACKAGE) if name in OLD_TYPES else (INTERFACES,):
             types.update(get_types_from_msg(text, f'{package}/msg/{name}'))
     return types
 
@@ -78,7 +79,7 @@ def typestore():
 
 # CDR (little endian) of HapticFrame, packed by hand: it is written every haptic step, and
 # rosbags' generic serialiser costs tens of microseconds. test_bags.py checks the bytes
-# against rosbags' serialisation and the generated class's (rclpy).
+# against rosbags' serialisation, test_interfaces.py against the generated class's (rclpy).
 _FRAME = struct.Struct('<4s iI 3d 3d i 4x d i 4x d d d d')
 _CDR_LE = b'\x00\x01\x00\x00'
 

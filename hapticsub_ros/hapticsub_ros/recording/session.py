@@ -18,6 +18,7 @@ import numpy as np
 from hapticsub_ros.recording.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
     read_frames, read_topic
 from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.local_model import ForceCurve, duration, message_values, model_of
 from hapticsub_ros.core.simulator import build_simulator
 
 MODEL_TOPIC = 'tissue/local_force_model'
@@ -88,7 +89,7 @@ class SessionWriter:
         t = self._types
         point, vector = t['geometry_msgs/msg/Point'], t['geometry_msgs/msg/Vector3']
         v = [float(x) for x in values]
-        sec, nanosec = divmod(int(round(valid_for_s * 1e9)), 1_000_000_000)
+        sec, nanosec = duration(valid_for_s)
         return t[TOPICS[MODEL_TOPIC]](
             header=self._header(int(v[0]) * 1_000_000_000 + int(v[1])), kind=int(v[15]),
             valid_for=t['builtin_interfaces/msg/Duration'](sec=sec, nanosec=nanosec),
@@ -176,7 +177,6 @@ def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap',
     sim = build_simulator(scene, tissue, tool_radius=tool_radius)
     writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0,
                            settings=sim_settings(sim))
-    from hapticsub_ros.core.local_model import ForceCurve, model_of
     curve = ForceCurve.of_simulator(sim, scene.contact_node)
     t0 = 1_700_000_000_000_000_000
     k = 0
@@ -203,10 +203,7 @@ def model_values(msg):
     Float64MultiArray of older bags."""
     if hasattr(msg, 'data'):
         return np.asarray(msg.data, dtype=np.float64)
-    return np.array([msg.header.stamp.sec, msg.header.stamp.nanosec,
-                     *(getattr(getattr(msg, v), a) for v in ('position', 'force', 'anchor',
-                                                             'normal') for a in 'xyz'),
-                     msg.stiffness, msg.kind], dtype=np.float64)
+    return np.array(message_values(msg)[0], dtype=np.float64)
 
 
 def _recorded_models(path, topics, sim, scene):
@@ -215,7 +212,6 @@ def _recorded_models(path, topics, sim, scene):
     topic = next((t for t in (MODEL_TOPIC, *OLD_MODEL_TOPICS) if t in topics), None)
     if topic is None:
         return {}, None
-    from hapticsub_ros.core.local_model import ForceCurve
     models = {}
     for _, m in read_topic(path, topic):
         values = model_values(m)
@@ -281,7 +277,6 @@ def replay(path, *, tolerance=None, sim_override=None):
         produced[i] = np.full(3, np.nan) if force is None else force
         errors[i] = np.linalg.norm(produced[i] - recorded[i]) if force is not None else np.inf
         if force is not None and stamp in models:
-            from hapticsub_ros.core.local_model import model_of
             again = np.array(model_of(sim, curve, tip, force, stamp).to_list())
             # Relative to each field's size: forces, metres, N/m side by side.
             model_errors.append(float(np.max(np.abs(again - models[stamp])
