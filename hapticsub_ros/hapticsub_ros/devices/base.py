@@ -131,7 +131,7 @@ class ForceCommand:
 
     def update(self, now_ns):
         """The force to command at `now_ns` [N] (plain floats: this runs at 1 kHz)."""
-        window = self.timeout_ns if not 0 < self.valid_ns < self.timeout_ns else self.valid_ns
+        window = min(self.timeout_ns, self.valid_ns) if self.valid_ns > 0 else self.timeout_ns
         fresh = self.enabled and self.last_wrench_ns is not None and \
             now_ns - self.last_wrench_ns <= window
         out = self._out

@@ -24,6 +24,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
+from hapticsub_ros.core.local_model import SIZE
 from hapticsub_ros.devices.backends import make_backend
 from hapticsub_ros.devices.base import StylusSample
 
@@ -37,8 +38,9 @@ HEAD, FINISHED, CLAMPED, DROPPED, TICKS, STALLS, SERVO_ERRORS, HEARTBEAT = range
 OUT_SEQ, PASSIVE_STEPS, MODELS = 24, 25, 26
 # float64 slots
 F_MAX, F_TIMEOUT, F_RAMP, F_ENABLED = range(4)
-F_MODEL = 8                    # 17 values: core/local_model.FIELDS, then valid_for [s]
-F_WRENCH = 25                  # 3
+MODEL_SLOTS = SIZE + 1           # core/local_model.FIELDS, then valid_for [s]
+F_MODEL = 8                    # MODEL_SLOTS of them
+F_WRENCH = F_MODEL + MODEL_SLOTS   # 3 (slot 25, below F_OUT)
 F_OUT = 32                     # 3: the commanded force
 F_ENERGY, F_LONGEST_GAP_MS = 35, 36
 
@@ -58,7 +60,7 @@ _RING_NS0 = 8 * (_INTS + _FLOATS)
 _RING0 = 8 * (_INTS + _FLOATS + RING)
 _INT = struct.Struct('<q')
 _VEC = struct.Struct('<3d')
-_MODEL = struct.Struct('<17d')
+_MODEL = struct.Struct(f'<{MODEL_SLOTS}d')
 _SAMPLE_STRUCT = struct.Struct(f'<{_SAMPLE}d')
 
 
@@ -263,11 +265,11 @@ class _Loop:
         if self._read(ENABLE_SEQ, lambda: got.update(enabled=bool(f[F_ENABLED]))):
             self.command.set_enabled(got['enabled'], now_ns)
         if self._read(MODEL_SEQ, lambda: got.update(
-                model=(f[F_MODEL:F_MODEL + 17].tolist(), int(ints[MODEL_NS])))):
+                model=(f[F_MODEL:F_MODEL + MODEL_SLOTS].tolist(), int(ints[MODEL_NS])))):
             values, at_ns = got['model']
             try:
-                self.hand.set_model(LocalForceModel.from_list(values[:16],
-                                                              valid_for_s=values[16]), at_ns)
+                self.hand.set_model(LocalForceModel.from_list(values[:SIZE],
+                                                              valid_for_s=values[SIZE]), at_ns)
             except InputError:
                 self.hand.bad_models += 1
                 self.command.dropped += 1
