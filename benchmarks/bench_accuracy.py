@@ -1,4 +1,4 @@
-"""Error against run time: coarse, local 1-3 rings, global subdivision once and twice.
+"""Error against run time: coarse, local 1-3 rings and auto, global subdivision once and twice.
 
 Run:  .venv/bin/python benchmarks/bench_accuracy.py [--quick] [--out docs/benchmarks/error_vs_runtime.md]
 
@@ -23,6 +23,7 @@ from hapticsub_ros.core.lut_calibration import AreaProblem, PressProblem, _solve
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
 from hapticsub_ros.core.lut import LookupTable  # noqa: E402
 from hapticsub_ros.core.mesh import flat_patch, make_mesh  # noqa: E402
+from hapticsub_ros.core.ring_choice import RingChooser  # noqa: E402
 from hapticsub_ros.core.simulator import Simulator  # noqa: E402
 from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
 
@@ -35,7 +36,7 @@ def scenes(quick):
     for name in ('flat_patch', 'hemisphere'):
         scene = load_scene(name)
         out.append((name, scene.build_mesh(tissue), LookupTable.for_scene(tissue, name),
-                    ('coarse', 1, 2, 3, 'global1', 'global2'), 'global2'))
+                    ('coarse', 1, 2, 3, 'auto', 'global1', 'global2'), 'global2'))
     rings = 20 if quick else 58
     v, f = flat_patch(rings, 0.03)
     big = make_mesh(v, f, kh=tissue.home_stiffness, km=tissue.mesh_stiffness,
@@ -47,7 +48,7 @@ def scenes(quick):
     # displacement reference is local 3 rings.
     out.append((f'flat_patch_{big.n_nodes}', big,
                 LookupTable.for_scene(tissue, 'flat_patch').without_node_factors(),
-                ('coarse', 1, 2, 3, 'global1'), 3))
+                ('coarse', 1, 2, 3, 'auto', 'global1'), 3))
     return out
 
 
@@ -121,6 +122,10 @@ def step_time(coarse, lut, level, scales, repeats):
     """Median and p99 [us] of Simulator.step holding x/L = 0.5."""
     if level == 'coarse':
         sim = Simulator(coarse, rings=0)
+    elif level == 'auto':
+        bound = tuple(max(lut.bound(k)[i] for k in (1, 2, 3)) for i in (0, 1))
+        sim = Simulator(coarse, rings='auto', scales=lut, scale_bound=bound)
+        sim.precompute([0])
     elif isinstance(level, int):
         sim = Simulator(coarse, rings=level, scales=lut, scale_bound=lut.bound(level))
         sim.precompute([0])
@@ -151,7 +156,7 @@ def run(quick):
         L = coarse.element_size()
         fc = [PressProblem(coarse.copy(), 0, -coarse.vertex_normals()[0]).force(x * L)
               for x in DEPTHS]
-        static_levels = levels[:levels.index(finest) + 1]
+        static_levels = [v for v in levels[:levels.index(finest) + 1] if v != 'auto']
         ref_problem, _ = level_problem(coarse, finest)
         reference_u = None
         near = np.flatnonzero(Topology(coarse.node_rest, coarse.tri_nodes).hops_from(0, 2)
@@ -169,6 +174,8 @@ def run(quick):
                     pos = problem.solve(x * L)
                     reference_u[x] = pos - problem.mesh.node_rest
                 errs[level] = static_errors(coarse, lut, level, fc, reference_u, near)
+        # `rings: auto` holds each depth with the count its chooser takes there (a point).
+        errs['auto'] = [errs[RingChooser().choose(x)][i] for i, x in enumerate(DEPTHS)]
         for level in levels:
             if level not in errs:
                 # Time the global level with the local 3-ring calibration of the middle depth.
@@ -195,7 +202,8 @@ def report(rows, quick, out_dir):
              f'x/L = {", ".join(str(d) for d in DEPTHS)} | force err. unchanged | '
              'displacement err. |', '| --- ' * 8 + '|']
     for name, level, nodes, method, med, p99, errs in rows:
-        label = {1: 'local 1 ring', 2: 'local 2 rings', 3: 'local 3 rings'}.get(level, level)
+        label = {1: 'local 1 ring', 2: 'local 2 rings', 3: 'local 3 rings',
+                 'auto': 'local auto (rings by depth)'}.get(level, level)
         cal = ', '.join('-' if not np.isfinite(e[0]) else f'{e[0] * 100:+.3f}%' for e in errs)
         unch = ', '.join('-' if not np.isfinite(e[1]) else f'{e[1] * 100:+.2f}%' for e in errs)
         disp = ', '.join('-' if not np.isfinite(e[2]) else 'ref' if e[2] < 1e-12
@@ -207,7 +215,9 @@ def report(rows, quick, out_dir):
               'no "global twice" level (about 164k nodes), and its global once level (41k '
               'nodes) is only timed: its static solves take too long for this benchmark; the '
               'displacement reference there is local 3 rings. Its local levels use the flat '
-              'patch\'s table (same L).']
+              'patch\'s table (same L). "local auto": `rings: auto` (core/ring_choice.py), '
+              'each depth with the count chosen there (x/L = 0.25: 1 ring, 0.5: 2, 1.0: 3), '
+              'its step timed at x/L = 0.5.']
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt

@@ -1,18 +1,26 @@
-"""The ball-tipped tool on the coarse mesh: its force against depth beside the point's, the
-shape it presses, the step time against the point's, and a figure of the two dimples.
+"""The ball-tipped tool: its force against depth on the coarse mesh and under 1, 2 and 3 rings
+of subdivision with the shipped tables, why radii between the shipped ones are not
+interpolated, the shape it presses, the step time against the point's, and a figure.
 
 Run:  .venv/bin/python benchmarks/bench_ball.py [--out docs/benchmarks/ball.md]
-Also writes docs/benchmarks/ball_mesh.png beside the report (with --out): the pressed
-section through the contact node for the point and two balls.
+Also writes docs/benchmarks/ball_mesh.png beside the report (with --out).
 
-- Force against depth: the ball's static curve (ForceCurve.of_ball: the simulator's step
-  held at each depth until at rest) at R/L = 1/3, 2/3, 1 and 1.5, the point's (R = 0:
-  ForceCurve.of_node, statics) beside it, on the flat patch and the hemisphere, at the
-  scenes' contact nodes. Coarse mesh only: subdivision with a ball needs a table with an
-  R/L coordinate, which the calibration cannot make yet.
-- The shape at x/L = 0.5: the deepest node's depth below the rest surface, and how many
-  nodes the ball holds.
-- The step: the default scene's coarse hot step (held at x/L = 0.4), point against ball, in
+- Force against depth (statics, core/ball_statics.py): the coarse mesh pressed by the ball
+  (its contact node held at the ball's lowest point, every other node kept out: the
+  calibration's target) at R/L = 0 (the point), 1/3, 1/2, 2/3, 1 and 1.5, on the flat patch
+  and the hemisphere, at the scenes' contact nodes; beside it the largest deviation over
+  the 50-point grid of the subdivided mesh pressed alike with the shipped table's constants
+  (fresh solves), for 1, 2 and 3 rings.
+- The running simulator (its free, frictionless ball, 2 rings), pressed and held at each
+  depth: its deviation from the coarse press. Where a free ball smaller than the fine
+  elements is pressed deeper than about its radius it slips off its node (a node pushed by a
+  convex obstacle is unstable once push / R exceeds its springs' tangential stiffness).
+- Interpolation: a table interpolated linearly in R/L between two shipped radii, checked
+  at radii between them: the reason such radii are refused (with the command that
+  calibrates them) instead of interpolated.
+- The shape at x/L = 0.5: the deepest node's depth and how many nodes the ball holds,
+  coarse and 2 rings.
+- The step: the default scene's 2-ring hot step (held at x/L = 0.4), point against balls, in
   one run, the cases taking turns.
 """
 import argparse
@@ -24,33 +32,50 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import emit, machine  # noqa: E402
+from hapticsub_ros.core.ball_statics import BallPress  # noqa: E402
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
-from hapticsub_ros.core.local_model import ForceCurve  # noqa: E402
+from hapticsub_ros.core.lut import LookupTable  # noqa: E402
+from hapticsub_ros.core.lut_calibration import Calibrator, check_forces  # noqa: E402
 from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
 
-RATIOS = (0.0, 1 / 3, 2 / 3, 1.0, 1.5)
+RATIOS = (0.0, 1 / 3, 0.5, 2 / 3, 1.0, 1.5)
 GRID = (0.1, 0.25, 0.5, 0.75, 1.0)     # x / L
+BETWEEN = ((0.8, 2 / 3, 1.0), (0.9, 2 / 3, 1.0), (1.25, 1.0, 1.5))   # R/L, its neighbours
 
 
-def curves(scene_name):
-    """{R/L: (forces [N] on GRID)} and L [m] on a scene's coarse mesh."""
-    scene = load_scene(scene_name)
-    coarse = scene.build_mesh(load_tissue(scene.tissue))
-    L = coarse.element_size()
-    out = {}
-    for ratio in RATIOS:
-        curve = ForceCurve.of_ball(coarse, scene.contact_node, ratio * L) if ratio else \
-            ForceCurve.of_node(coarse, scene.contact_node)
-        out[ratio] = [curve.force(x * L) for x in GRID]
-    return out, L
-
-
-def pressed(scene_name, ratio, x_over_l=0.5, steps=1500):
-    """The settled press of a ball R = ratio L (0: the point) to x/L: (simulator, centre)."""
-    scene = load_scene(scene_name)
+def _scene(name):
+    scene = load_scene(name)
     tissue = load_tissue(scene.tissue)
-    L = scene.build_mesh(tissue).element_size()
-    sim = build_simulator(scene, tissue, rings=0, tool_radius=ratio * L)
+    return scene, tissue, scene.build_mesh(tissue)
+
+
+def _table(tissue, scene, ratio):
+    lut = LookupTable.for_scene(tissue, scene.name)
+    return lut.for_ball(ratio, 1, '') if ratio else lut
+
+
+def static_rows(name):
+    """[(R/L, coarse forces on GRID [N], {rings: largest deviation on the table's grid})]."""
+    scene, tissue, coarse = _scene(name)
+    L = coarse.element_size()
+    rows = []
+    for ratio in RATIOS:
+        cal = Calibrator(coarse, scene.contact_node, tool_radius=ratio * L)
+        lut = _table(tissue, scene, ratio)
+        target = cal.coarse_force(lut.grid)
+        worst = {}
+        for k in (1, 2, 3):
+            pts = [(x, lut.kh[k][i], lut.km[k][i]) for i, x in enumerate(lut.grid)]
+            worst[k] = float(np.abs(np.array(check_forces(cal, k, pts)) / target - 1).max())
+        rows.append((ratio, [float(np.interp(x, lut.grid, target)) for x in GRID], worst))
+    return rows, L
+
+
+def pressed(name, ratio, x_over_l=0.5, rings=0, steps=1500):
+    """The settled press of a ball R = ratio L (0: the point) to x/L: (simulator, centre)."""
+    scene, tissue, coarse = _scene(name)
+    L = coarse.element_size()
+    sim = build_simulator(scene, tissue, rings=rings, tool_radius=ratio * L, sleep_tol=None)
     s, n = sim.coarse.node_rest[scene.contact_node], sim.coarse_normals[scene.contact_node]
     for k in range(steps):
         depth = x_over_l * L * min(1.0, (k + 1) / (steps / 3))
@@ -59,23 +84,60 @@ def pressed(scene_name, ratio, x_over_l=0.5, steps=1500):
     return sim, centre
 
 
-def shape(scene_name):
-    """[(R/L, deepest node's depth [mm], nodes held)] at x/L = 0.5."""
+def dynamic_rows(name, rings=2):
+    """[(R/L, deviation of the simulator's settled force from the coarse press on GRID)]."""
+    scene, _, coarse = _scene(name)
+    L, node = coarse.element_size(), scene.contact_node
     rows = []
-    for ratio in RATIOS:
-        sim, _centre = pressed(scene_name, ratio)
-        n = sim.coarse_normals[load_scene(scene_name).contact_node]
-        sink = (sim.coarse.node_rest - sim.positions()) @ n
-        held = sim.holder.held_nodes(sim.config) if ratio else None
-        rows.append((ratio, 1e3 * float(sink.max()),
-                     'a point' if held is None else str(len(held))))
+    for ratio in RATIOS[1:]:
+        press = BallPress(coarse.copy(), coarse.node_rest[node], -coarse.vertex_normals()[node],
+                          ratio * L, pin=node)
+        devs = []
+        for x in GRID:
+            sim, centre = pressed(name, ratio, x, rings=rings)
+            devs.append(float(np.linalg.norm(sim.step(centre)) / press.force(x * L) - 1.0))
+        rows.append((ratio, devs))
     return rows
 
 
-def step_times(rounds=6, steps=2000):
-    """{case: median hot step [us]} on the default scene's coarse mesh."""
+def interpolation_rows(name='flat_patch', rings=2):
+    """[(R/L, its neighbours, largest deviation on the grid of the linear interpolation)]."""
+    scene, tissue, coarse = _scene(name)
+    L = coarse.element_size()
+    rows = []
+    for ratio, low, high in BETWEEN:
+        a, b = _table(tissue, scene, low), _table(tissue, scene, high)
+        w = (ratio - low) / (high - low)
+        cal = Calibrator(coarse, scene.contact_node, tool_radius=ratio * L)
+        target = cal.coarse_force(a.grid)
+        pts = [(x, (1 - w) * a.kh[rings][i] + w * b.kh[rings][i],
+                (1 - w) * a.km[rings][i] + w * b.km[rings][i]) for i, x in enumerate(a.grid)]
+        dev = np.abs(np.array(check_forces(cal, rings, pts)) / target - 1)
+        rows.append((ratio, low, high, float(dev.max()), float(a.grid[int(np.argmax(dev))])))
+    return rows
+
+
+def shape(name):
+    """[(R/L, {rings: (deepest node's depth [mm], nodes held)})] at x/L = 0.5."""
+    rows = []
+    for ratio in RATIOS:
+        out = {}
+        for rings in (0, 2):
+            sim, _centre = pressed(name, ratio, rings=rings)
+            n = sim.coarse_normals[load_scene(name).contact_node]
+            rest = sim.config.mesh.node_rest
+            sink = (rest - sim.positions()) @ n
+            held = sim.holder.held_nodes(sim.config) if ratio else None
+            out[rings] = (1e3 * float(sink.max()), 'a point' if held is None else len(held))
+        rows.append((ratio, out))
+    return rows
+
+
+def step_times(rounds=6, steps=2000, rings=2):
+    """{case: median hot step [us]} on the default scene, `rings` rings."""
     cases = {'point': 0.0, 'ball R = L/2': 0.5, 'ball R = L': 1.0}
-    sims = {name: pressed('flat_patch', ratio, x_over_l=0.4) for name, ratio in cases.items()}
+    sims = {name: pressed('flat_patch', ratio, x_over_l=0.4, rings=rings)
+            for name, ratio in cases.items()}
     times = {name: [] for name in cases}
     for _ in range(rounds):
         for name, (sim, centre) in sims.items():
@@ -86,18 +148,17 @@ def step_times(rounds=6, steps=2000):
     return {name: float(np.median(t)) for name, t in times.items()}
 
 
-def figure(path):
-    """The flat patch pressed to x/L = 0.5 by the point and by balls R = L/2 and L: the
-    section through the contact node along y = 0 (the nodes on it, and the ball), side by
+def figure(path, rings=2):
+    """The flat patch pressed to x/L = 0.5 with 2 rings by the point and by a ball of R =
+    L/2: the section through the contact node along y = 0 (its nodes, and the ball), side by
     side."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharey=True)
-    for ax, (ratio, title) in zip(axes, ((0.0, 'point'), (0.5, 'ball, R = L/2'),
-                                         (1.0, 'ball, R = L'))):
-        sim, centre = pressed('flat_patch', ratio)
-        rest, pos = sim.coarse.node_rest * 1e3, sim.positions() * 1e3
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, (ratio, title) in zip(axes, ((0.0, 'point'), (0.5, 'ball, R = L/2'))):
+        sim, centre = pressed('flat_patch', ratio, rings=rings)
+        rest, pos = sim.config.mesh.node_rest * 1e3, sim.positions() * 1e3
         line = np.flatnonzero(np.abs(rest[:, 1]) < 1e-6)
         line = line[np.argsort(rest[line, 0])]
         ax.plot(rest[line, 0], rest[line, 2], 'k--', linewidth=0.8, label='rest')
@@ -105,7 +166,7 @@ def figure(path):
         if ratio:
             r, c = ratio * sim.element_size * 1e3, centre * 1e3
             ax.add_patch(plt.Circle((c[0], c[2]), r, fill=False, color='r'))
-        ax.set_title(f'{title}, x/L = 0.5 (coarse)')
+        ax.set_title(f'{title}, x/L = 0.5, {rings} rings')
         ax.set_xlabel('x [mm] (y = 0)')
         ax.set_xlim(-90, 90)
         ax.set_aspect('equal')
@@ -116,40 +177,61 @@ def figure(path):
     fig.savefig(path, dpi=110)
 
 
+def _pct(v):
+    return f'{100 * v:+.3f}%'
+
+
+def _force_section(name):
+    rows, L = static_rows(name)
+    lines = [f'## Force against depth, {name} (L = {L * 1e3:.1f} mm)', '',
+             'Coarse force [N] at five depths; then the largest deviation of the subdivided '
+             "mesh's force (the shipped table, statics) over the table's 50 depths.", '',
+             '| R / L | ' + ' | '.join(f'x/L = {x:g}' for x in GRID) +
+             ' | 1 ring | 2 rings | 3 rings |', '| --- |' + ' --- |' * (len(GRID) + 3)]
+    for ratio, forces, worst in rows:
+        lines.append(f'| {ratio:.3g} | ' + ' | '.join(f'{f:.4f}' for f in forces) + ' | ' +
+                     ' | '.join(f'{100 * worst[k]:.4f}%' for k in (1, 2, 3)) + ' |')
+    lines += ['', f'The running simulator ({name}, 2 rings, its free ball), pressed and held: '
+              'its force against the coarse press.', '',
+              '| R / L | ' + ' | '.join(f'x/L = {x:g}' for x in GRID) + ' |',
+              '| --- |' + ' --- |' * len(GRID)]
+    lines += [f'| {r:.3g} | ' + ' | '.join(_pct(d) for d in devs) + ' |'
+              for r, devs in dynamic_rows(name)]
+    lines += ['', f'## The shape at x/L = 0.5, {name}', '',
+              '| R / L | deepest node, coarse [mm] | nodes held, coarse | deepest node, 2 '
+              'rings [mm] | nodes held, 2 rings |', '| --- | --- | --- | --- | --- |']
+    lines += [f'| {r:.3g} | {o[0][0]:.2f} | {o[0][1]} | {o[2][0]:.2f} | {o[2][1]} |'
+              for r, o in shape(name)]
+    return lines + ['']
+
+
 def report():
-    lines = ['# The ball-tipped tool (coarse mesh)', '',
+    lines = ['# The ball-tipped tool', '',
              f'Machine: {machine()}. Command: `.venv/bin/python benchmarks/bench_ball.py '
              '--out docs/benchmarks/ball.md`.', '',
-             'Coarse mesh only: a ball with subdivision is refused until the tables have an '
-             'R/L coordinate (the calibration cannot make one yet), so the columns of 1, 2 '
-             'and 3 rings are not here. R = 0 is the point pressed at the node (statics).', '',
-             'What the tables show: while one node is held the ball presses as the point '
-             'does; a ball of R >= L takes more nodes once deep enough (more force). A ball '
-             'of R = L/3 pressed past about 2R slips off the node it holds (frictionless) '
-             'and goes between the coarse nodes, which hold it no more (the triangles do '
-             'not push: a node-only contact): on the coarse mesh use R >= 2L/3 or shallow '
-             'presses, until the subdivided area, whose nodes are L/2^rings apart, can take '
-             'the ball.', '']
-    for scene in ('flat_patch', 'hemisphere'):
-        table, L = curves(scene)
-        lines += [f'## Force against depth [N], {scene} (L = {L * 1e3:.1f} mm)', '',
-                  '| R / L | ' + ' | '.join(f'x/L = {x:g}' for x in GRID) + ' |',
-                  '| --- |' + ' --- |' * len(GRID)]
-        for ratio, forces in table.items():
-            lines.append(f'| {ratio:.3g} | ' + ' | '.join(f'{f:.4f}' for f in forces) + ' |')
-        lines += ['', f'## The shape at x/L = 0.5, {scene}', '',
-                  '| R / L | deepest node [mm] | nodes held |', '| --- | --- | --- |']
-        lines += [f'| {r:.3g} | {d:.2f} | {c} |' for r, d, c in shape(scene)]
-        lines.append('')
+             'R = 0 is the point pressed at the node. The target of the calibration '
+             '(`hapticsub calibrate --tool-radius`) is the coarse mesh pressed by the same '
+             'ball to the same depth, its contact node held at the ball\'s lowest point '
+             '(core/ball_statics.py).', '']
+    for name in ('flat_patch', 'hemisphere'):
+        lines += _force_section(name)
+    lines += ['## Radii between the shipped ones (flat patch, 2 rings)', '',
+              'A table interpolated linearly in R/L between the two shipped radii around '
+              'R, checked at R (statics, the 50 depths). The scales change with R where the '
+              "ball's footprint meets another ring of fine nodes, at a depth that moves with "
+              'R: so such a radius is refused, with the command that calibrates it (seconds '
+              'on the flat patch).', '',
+              '| R / L | between | largest deviation | at x/L |', '| --- | --- | --- | --- |']
+    lines += [f'| {r:.3g} | {a:.3g} and {b:.3g} | {100 * d:.2f}% | {x:.2f} |'
+              for r, a, b, d, x in interpolation_rows()]
     times = step_times()
     base = times['point']
-    lines += ['## The step (flat patch, coarse, held at x/L = 0.4)', '',
+    lines += ['', '## The step (flat patch, 2 rings, held at x/L = 0.4)', '',
               '| tool | median hot step [us] | / point |', '| --- | --- | --- |']
     lines += [f'| {name} | {t:.1f} | {t / base:.2f} |' for name, t in times.items()]
-    lines += ['', 'The section through the contact node (y = 0) pressed to x/L = 0.5: the '
-              'point, and balls of R = L/2 and L, each holding the contact node alone; the '
-              'coarse edges from it cut through the larger ball (a node-only contact on '
-              'elements of the ball\'s size).', '', '![point and ball](ball_mesh.png)', '']
+    lines += ['', 'The section through the contact node (y = 0) pressed to x/L = 0.5 with 2 '
+              'rings: the point\'s spike beside the ball\'s dimple.', '',
+              '![point and ball](ball_mesh.png)', '']
     return '\n'.join(lines)
 
 

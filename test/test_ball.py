@@ -182,15 +182,24 @@ def test_a_ball_sliding_over_the_nodes_keeps_its_held_set_when_the_contact_moves
     assert np.abs(np.diff(forces)).max() <= 0.01 * forces.min()
 
 
-def test_a_ball_with_subdivision_is_refused_at_start_naming_the_file(tmp_path):
-    """The tables have no R/L coordinate yet: a ball with subdivision would not keep the
-    coarse force, so it is refused, never run uncalibrated in silence; the scene key is
+def test_a_ball_without_a_calibrated_table_is_refused_at_start_with_the_command(tmp_path):
+    """A ball with subdivision runs only on a table calibrated for it: a tissue without
+    ball tables, or a radius beyond the largest calibrated one, is refused at start with
+    the command that makes the table (never run uncalibrated in silence); the scene key is
     read and a bad one named."""
     from hapticsub_ros.core.config import ConfigError
     from hapticsub_ros.core.simulator import build_simulator
     scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
-    with pytest.raises(ConfigError, match='no table for a ball'):
-        build_simulator(scene, tissue, tool_radius=0.01)
+    L = scene.build_mesh(tissue).element_size()
+    assert build_simulator(scene, tissue, tool_radius=0.5 * L).tool_radius == 0.5 * L
+    with pytest.raises(ConfigError, match=r"key 'ball.radius_over_l'.*R/L = 1.6 \(calibrated "
+                                          r"for R/L = 0.3333, 0.5, 0.6667, 1, 1.5\); make it "
+                                          r"with: hapticsub calibrate --tissue .* --scene .* "
+                                          r"--tool-radius .*1.5L 0.048$"):
+        build_simulator(scene, tissue, tool_radius=1.6 * L)
+    with pytest.raises(ConfigError, match=r"none calibrated\); make it with: hapticsub "
+                                          r"calibrate .*soft_fat.*--tool-radius 0.015$"):
+        build_simulator(scene, load_tissue('soft_fat'), tool_radius=0.5 * L)
     assert build_simulator(scene, tissue, rings=0, tool_radius=0.01).tool_radius == 0.01
     with pytest.raises(ConfigError, match="'scene.tool.radius'.*larger than half"):
         build_simulator(scene, tissue, rings=0, tool_radius=0.2)   # the patch is 0.36 m

@@ -1,6 +1,6 @@
 """The ball-tipped tool over DDS: the radius set through a scene file and through the
-simulation's `tool_radius_m`, a press answered with the ball's wrench and a mesh the ball
-does not enter."""
+simulation's `tool_radius_m`, a press on the 2-ring subdivided patch (the shipped ball
+table) answered with the ball's wrench and a mesh the ball does not enter."""
 import time
 
 import numpy as np
@@ -50,7 +50,7 @@ def _offline(scene_name):
     from hapticsub_ros.core.config import load_scene, load_tissue
     from hapticsub_ros.core.simulator import build_simulator
     scene = load_scene(scene_name)
-    sim = build_simulator(scene, load_tissue(scene.tissue), rings=0, tool_radius=RADIUS)
+    sim = build_simulator(scene, load_tissue(scene.tissue), tool_radius=RADIUS)
     for centre in _centres():
         force = sim.step(centre)
     return force
@@ -63,11 +63,11 @@ def test_a_ball_press_over_dds_gives_the_balls_wrench_and_mesh(ros_context, tmp_
     if how == 'scene_file':
         scene = tmp_path / 'ball_patch.yaml'
         scene.write_text('scene:\n  name: flat_patch\n  geometry: {type: flat_patch, rings: 6, '
-                         'element_size: 0.03}\n  tissue: paper_default\n  rings: 0\n'
+                         'element_size: 0.03}\n  tissue: paper_default\n  rings: 2\n'
                          f'  tool: {{radius: {RADIUS}}}\n  outputs: {{mesh: true}}\n')
         params = {'scene': str(scene)}
     else:
-        params = {'rings': 0, 'tool_radius_m': RADIUS}
+        params = {'tool_radius_m': RADIUS}
     rig = PoseRig(ros_context, f'ball_{how}', tmp_path / 'sim.json', **params)
     markers = []
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -84,5 +84,6 @@ def test_a_ball_press_over_dds_gives_the_balls_wrench_and_mesh(ros_context, tmp_
     assert np.linalg.norm(force - expected) <= 1e-3 * np.linalg.norm(expected), \
         (force, expected)
     assert expected[2] > 0.5
+    assert len(points) > 3 * 216     # more triangles than the coarse mesh has (216)
     centre = _centres()[-1]
     assert np.linalg.norm(points - centre, axis=1).min() >= RADIUS - 1e-4

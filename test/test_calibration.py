@@ -213,15 +213,18 @@ def test_node_and_offline_tool_write_identical_files(tmp_path):
     offline, node = tmp_path / 'offline.yaml', tmp_path / 'node.yaml'
     result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', tissue,
                              '--scene', str(scene), '--output', str(offline), '--rings', '1',
-                             '--points', '40'], capture_output=True, text=True, timeout=300)
+                             '--points', '40', '--tool-radius', '0.5L'],
+                            capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     result = subprocess.run([executable('calibration'), '--ros-args', '-p', f'tissue:={tissue}',
                              '-p', f'scene:={scene}', '-p', f'output:={node}',
-                             '-p', 'rings:=[1]', '-p', 'points:=40'],
+                             '-p', 'rings:=[1]', '-p', 'points:=40',
+                             '-p', "tool_radius:=['0.5L']"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert offline.read_bytes() == node.read_bytes()
-    assert 'small_patch' in load_tissue(str(node)).lut
+    table = load_tissue(str(node)).lut['small_patch']
+    assert sorted(table.by_radius) == [0.5] and 1 in table.by_radius[0.5][0]
 
 
 @pytest.mark.slow

@@ -6,6 +6,8 @@ import os
 
 import numpy as np
 
+from hapticsub_ros.calibration.ball_job import ball_inputs, ball_section, ball_tasks, \
+    parse_radii
 from hapticsub_ros.calibration.progress import Progress
 from hapticsub_ros.calibration.tables import NODE_GRID, SHAPE_CANDIDATES, check_points, \
     node_correction_classes, node_corrections_from_rows, sample_nodes, \
@@ -45,15 +47,17 @@ def parse_ratio(text):
 
 def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings=(1, 2, 3),
                      points=50, ratio='paper', log=print, jobs=None, progress=None,
-                     force=False):
+                     force=False, tool_radii=()):
     """Calibrate `tissue_name` on `scene_name`, write the tissue file; return its path.
 
     The file keeps the tissue's tables for other scenes and replaces this scene's. When the
     file to write already holds this scene's table for the same inputs (mesh, constants,
     ring counts, grid, ratio: `core.lut.table_inputs`), nothing is recomputed unless `force`
     (a report, when asked for, is still written). `jobs`: processes (default: the cores
-    available). Nothing is written before the table is complete: a Ctrl-C
-    (KeyboardInterrupt) or an error leaves every file as it was.
+    available). `tool_radii`: ball tools to calibrate too (`ball_job.parse_radii`: metres or
+    multiples of L such as '0.5L'); the scene's ball tables become these. Nothing is
+    written before the table is complete: a Ctrl-C (KeyboardInterrupt) or an error leaves
+    every file as it was.
     """
     if points < 40:
         raise ConfigError(f'points must be >= 40 (the table grid), got {points}')
@@ -63,7 +67,7 @@ def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings
     try:
         return _calibrate(tissue, scene, output=output, report_dir=report_dir, rings=rings,
                           points=points, ratio=ratio, log=log, jobs=jobs, progress=progress,
-                          force=force)
+                          force=force, tool_radii=tool_radii)
     except (SolveError, StaticsError) as exc:
         raise CalibrationError(f'calibrating tissue {tissue.name} ({tissue.path}) on scene '
                                f'{scene.name}: {exc}') from None
@@ -72,7 +76,7 @@ def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings
 
 
 def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, jobs,
-               progress, force):
+               progress, force, tool_radii=()):
     coarse = scene.build_mesh(tissue)
     cal = Calibrator(coarse, scene.contact_node)
     grid = default_grid(points)
@@ -80,17 +84,59 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
     path = output or default_output(tissue, log)
     current = _table_in(path, scene.name)
     wanted = table_inputs(coarse, tissue, scene.contact_node, rings, grid, q)
-    if not force and current is not None and current.inputs == wanted:
+    ratios = parse_radii(tool_radii, cal.element_size)
+    ball_wanted = ball_inputs(wanted, ratios) if ratios else None
+    point_fresh = not force and current is not None and current.inputs == wanted
+    ball_fresh = not ratios or (not force and current is not None
+                                and current.ball_inputs == ball_wanted)
+    if point_fresh and ball_fresh:
         log(f'{path}: the table for {scene.name} is up to date (inputs {wanted["fingerprint"]}:'
-            ' the same mesh, constants, ring counts, grid and ratio); nothing recomputed '
-            '(--force recomputes it)')
+            ' the same mesh, constants, ring counts, grid and ratio' +
+            (', and the ball radii' if ratios else '') + '); nothing recomputed (--force '
+            'recomputes it)')
         return _report(report_dir, cal, scene, tissue, grid, log, progress, path)
-    contact = scene.contact_node
-    valence = np.diff(coarse.neighbours()[0])
-    classes_at = valence_representatives(coarse, contact)
+    classes_at = valence_representatives(coarse, scene.contact_node)
     log(f'calibrating {tissue.name} on {scene.name}: {coarse.n_nodes} nodes, '
         f'L = {cal.element_size * 1e3:.2f} mm, rings {list(rings)}, q = {q:g}, '
-        f'{points} points')
+        f'{points} points' + (f', ball R/L {", ".join(f"{r:.3g}" for r in ratios)}'
+                              if ratios else ''))
+    tasks = ball_tasks(scene.contact_node, classes_at, grid, rings, q, ratios,
+                       cal.element_size)
+    with Work(coarse, jobs, progress) as work:
+        if point_fresh:
+            log(f'{path}: the point table for {scene.name} is up to date: kept')
+            table = lut_to_document(current)
+            progress.plan(sum(t.solves for t in tasks))
+        else:
+            table = _point_table(work, coarse, scene, tissue, grid, rings, q, ratio,
+                                 classes_at, tasks, log)
+        table['inputs'] = wanted
+        old_ball = table.pop('ball', None) if point_fresh else \
+            (lut_to_document(current).get('ball') if current is not None else None)
+        if ratios:
+            results = work.run(tasks, plan=False)
+            table['ball'] = ball_section(results, classes_at, rings, q, ratios, ball_wanted,
+                                         f'{tissue.path} on {scene.path}')
+        elif old_ball is not None:
+            if old_ball.get('inputs', {}).get('point_fingerprint') == wanted['fingerprint']:
+                table['ball'] = old_ball
+            else:
+                log(f'{path}: the ball tables for {scene.name} were calibrated for other '
+                    'inputs: dropped (recalibrate them with --tool-radius)')
+    luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
+    luts[scene.name] = table
+    luts = dict(sorted(luts.items()))
+    progress.finish('table calibrated')
+    path = write_tissue(path, tissue, luts)
+    log(f'wrote {path}')
+    return _report(report_dir, cal, scene, tissue, grid, log, progress, path)
+
+
+def _point_table(work, coarse, scene, tissue, grid, rings, q, ratio, classes_at, later, log):
+    """The point's table (the contact node's, its valence classes', node corrections and
+    the sampled nodes' checks), as its file mapping; `later`: tasks planned after it."""
+    contact = scene.contact_node
+    valence = np.diff(coarse.neighbours()[0])
     per_table = len(grid) * (1 + len(rings))
     tasks = [Task('table', contact, (grid, tuple(rings), q), per_table, 'contact node')]
     tasks += [Task('table', node, (grid, tuple(rings), q), per_table, f'valence {v} node')
@@ -112,39 +158,30 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
     # The checks at the sampled nodes come once the table is done: planned now, so that
     # the time left counts them (each: the coarse press and the rings, ~CHECK_POINTS depths).
     check_estimate = len(samples) * CHECK_POINTS * (1 + len(rings))
-    progress.plan(check_estimate)
-    with Work(coarse, jobs, progress) as work:
-        results = work.run(tasks)
-        main, others = results[0], results[1:1 + len(classes_at)]
-        try:
-            table = lut_entry(main, rings, q)
-        except NoSolution as exc:
-            raise CalibrationError(f'{tissue.path} on {scene.path}: {exc}') from None
-        table['provenance'].update(scene=scene.name,
-                                   scene_file=os.path.basename(scene.path),
-                                   geometry={k: v for k, v in scene.geometry.items()},
-                                   ratio_mode=str(ratio))
-        table['provenance']['contact_valence'] = int(valence[contact])
-        _class_tables(table, others, classes_at, rings, q, tissue, scene)
-        if corrections is not None:
-            rows = results[1 + len(classes_at):]
-            entry = node_corrections_from_rows(coarse, table, scene.rings, groups, rows,
-                                               log=log) if groups else \
-                {'_provenance': dict(corrections, grid_points=len(NODE_GRID),
-                                     rings=int(scene.rings))}
-            entry['_provenance'].pop('interior_nodes', None)
-            table.update(entry)
-            table['provenance']['node_corrections'] = table.pop('_provenance')
-        if samples:
-            _check_samples(work, coarse, samples, table, rings, check_estimate, log)
-    table['inputs'] = wanted
-    luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
-    luts[scene.name] = table
-    luts = dict(sorted(luts.items()))
-    progress.finish('table calibrated')
-    path = write_tissue(path, tissue, luts)
-    log(f'wrote {path}')
-    return _report(report_dir, cal, scene, tissue, grid, log, progress, path)
+    work.progress.plan(check_estimate + sum(t.solves for t in later))
+    results = work.run(tasks)
+    main, others = results[0], results[1:1 + len(classes_at)]
+    try:
+        table = lut_entry(main, rings, q)
+    except NoSolution as exc:
+        raise CalibrationError(f'{tissue.path} on {scene.path}: {exc}') from None
+    table['provenance'].update(scene=scene.name, scene_file=os.path.basename(scene.path),
+                               geometry={k: v for k, v in scene.geometry.items()},
+                               ratio_mode=str(ratio))
+    table['provenance']['contact_valence'] = int(valence[contact])
+    _class_tables(table, others, classes_at, rings, q, tissue, scene)
+    if corrections is not None:
+        rows = results[1 + len(classes_at):]
+        entry = node_corrections_from_rows(coarse, table, scene.rings, groups, rows,
+                                           log=log) if groups else \
+            {'_provenance': dict(corrections, grid_points=len(NODE_GRID),
+                                 rings=int(scene.rings))}
+        entry['_provenance'].pop('interior_nodes', None)
+        table.update(entry)
+        table['provenance']['node_corrections'] = table.pop('_provenance')
+    if samples:
+        _check_samples(work, coarse, samples, table, rings, check_estimate, log)
+    return table
 
 
 def _report(report_dir, cal, scene, tissue, grid, log, progress, path):

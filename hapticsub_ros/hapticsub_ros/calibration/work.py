@@ -35,7 +35,7 @@ def available_cores():
 class Task:
     """One unit of calibration work.
 
-    kind 'table': the fixed-ratio table of `node` (args: grid, rings, q);
+    kind 'table': the fixed-ratio table of `node` (args: grid, rings, q[, a ball's radius [m]]);
     'factors': the raw K'h / Kh of `node` on the node grid (args: rings, grid, q), None where
     a depth has no solution; 'check': the largest force error of a finished table used at
     `node` (args: points {rings: [(x / L, K'h / Kh, K'm / Km)]}, grid).
@@ -53,9 +53,9 @@ def run_task(coarse, task, advance=None):
     """The result of `task` on the mesh `coarse`; `advance(solves, where)` is called as it
     goes."""
     advance = advance or (lambda *_: None)
-    if task.kind == 'table':
-        grid, rings, q = task.args
-        cal = Calibrator(coarse, task.node)
+    if task.kind == 'table':     # args (grid, rings, q[, a ball's radius [m]])
+        grid, rings, q, *radius = task.args
+        cal = Calibrator(coarse, task.node, tool_radius=radius[0] if radius else 0.0)
         return cal.run(grid, rings=rings, ratios=[q], progress=lambda k, x: advance(
             1.0, f'{task.label}, ' + (f'{k} rings' if k else 'coarse press') + f', x/L {x:.2f}'))
     if task.kind == 'factors':

@@ -72,6 +72,15 @@ def in_ball(pos, rest_normals, centre, radius, last_nodes, last_planes, nodes, n
     return count
 
 
+def footprint(coarse, node, radius):
+    """Coarse nodes whose rest position lies within `radius` [m] of `node`'s (the node
+    itself included): what a ball centred over the node touches when pressed to its radius,
+    the set the subdivided area's rings are counted from."""
+    dist = np.linalg.norm(coarse.node_rest - coarse.node_rest[node], axis=1)
+    nodes = np.flatnonzero(dist < radius)
+    return np.union1d(nodes, [int(node)]).astype(np.int64)
+
+
 class BallContact:
     """The ball's contact behind the contacts' interface: `hold(cfg, node, tip)`. Its depth
     is the tracker's (`contacts.ContactTracker` of the ball's radius)."""
@@ -86,8 +95,20 @@ class BallContact:
         self._scratch = {}     # node count -> (nodes, normals) buffers
 
     def _last_held(self, cfg):
-        """The held set of `cfg`'s last step in this contact, or None."""
-        return self._last[1] if self._last is not None and self._last[0] is cfg else None
+        """The held set of the contact's last step as (nodes, planes) in `cfg`'s node ids,
+        or None: across a configuration switch the nodes are carried by their keys
+        (subdivision.Refinement.keys), so that a node sliding on its tangent plane, more
+        than SLACK outside the sphere, is held on the first step of the new configuration
+        too (dropping it for that step halved the force, measured)."""
+        if self._last is None:
+            return None
+        old, held = self._last
+        if old is cfg:
+            return held.nodes, held.planes
+        keys, new_keys = old.refinement.keys[held.nodes], cfg.refinement.keys
+        at = np.minimum(np.searchsorted(new_keys, keys), len(new_keys) - 1)
+        found = new_keys[at] == keys
+        return at[found].astype(np.int64), held.planes[found]
 
     def hold(self, cfg, node, tip):
         """The Hold of the ball centred at `tip` (3,) [m] in `cfg`, at coarse `node`."""
@@ -98,7 +119,7 @@ class BallContact:
             scratch = self._scratch[n] = (np.zeros(n, dtype=np.int64), np.zeros((n, 3)))
         centre = np.asarray(tip, dtype=np.float64)
         last = self._last_held(cfg)
-        last_nodes, last_planes = (last.nodes, last.planes) if last is not None else \
+        last_nodes, last_planes = last if last is not None else \
             (scratch[0][:0], np.zeros((0, 6)))
         count = self._in_ball(pos, cfg.rest_normals(), centre, self.radius, last_nodes,
                               last_planes, scratch[0], scratch[1])
@@ -113,8 +134,8 @@ class BallContact:
 
     def held_nodes(self, cfg):
         """The nodes the ball held in `cfg`'s last step (node ids of its mesh)."""
-        last = self._last_held(cfg)
-        return [] if last is None else last.nodes.tolist()
+        last = self._last
+        return [] if last is None or last[0] is not cfg else last[1].nodes.tolist()
 
     def prepare(self, cfg, coarse_cfg, node):
         """Nothing to build ahead of a contact."""

@@ -28,20 +28,17 @@ are accepted and not read: the wrench is always published, a session is recorded
 simulation's `record_bag` parameter, and the backend is the device driver's `backend`.
 """
 from dataclasses import dataclass, field
-import math
 import os
 
 import numpy as np
 import yaml
 
 from hapticsub_ros.core.choices import CONTACTS, INTEGRATORS
-from hapticsub_ros.core.errors import HapticsubError
+from hapticsub_ros.core.config_keys import ConfigError, _get, _in_range  # noqa: F401
+from hapticsub_ros.core.lut_files import LutTable, _parse_lut  # noqa: F401
+from hapticsub_ros.core.ring_choice import AUTO
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
 from hapticsub_ros.core.mesh_files import load_mesh
-
-
-class ConfigError(HapticsubError, ValueError):
-    """A tissue or scene file that cannot be used; the message names the file and key."""
 
 
 def package_root():
@@ -103,70 +100,9 @@ def _read_yaml(path, kind):
     return data
 
 
-def _get(path, mapping, key, kind, *, default=None, required=True, where=''):
-    full = f'{where}{key}'
-    if key not in mapping:
-        if required:
-            raise ConfigError(f"{path}: key '{full}' is missing")
-        return default
-    value = mapping[key]
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{path}: key '{full}' must be a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ConfigError(f"{path}: key '{full}' must be finite, got {value!r}")
-    elif kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{path}: key '{full}' must be an integer, got {value!r}")
-    elif kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{path}: key '{full}' must be a string, got {value!r}")
-    elif kind is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"{path}: key '{full}' must be a mapping, got {value!r}")
-    elif kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{path}: key '{full}' must be true or false, got {value!r}")
-    elif kind is list:
-        if not isinstance(value, list) or not value:
-            raise ConfigError(f"{path}: key '{full}' must be a non-empty list, got {value!r}")
-        try:
-            value = np.array([float(v) for v in value if not isinstance(v, bool)])
-        except (TypeError, ValueError):
-            raise ConfigError(f"{path}: key '{full}' must be a list of numbers") from None
-        if len(value) != len(mapping[key]) or not np.isfinite(value).all():
-            raise ConfigError(f"{path}: key '{full}' must be a list of finite numbers")
-    return value
-
-
-def _in_range(path, key, value, low, high, unit):
-    if not low <= value <= high:
-        raise ConfigError(f"{path}: key '{key}' must be in [{low:g}, {high:g}] {unit}, "
-                          f"got {value:g} (SI units: {unit})")
-    return value
-
-
 OUTPUTS = ('mesh',)                     # what a scene can switch off
 LEGACY_OUTPUTS = ('haptic', 'record')   # accepted in old files, not read
 LEGACY_DEVICE = ('backend',)
-
-
-@dataclass
-class LutTable:
-    """One calibrated table: K'h / Kh and K'm / Km against x / L for each ring count."""
-
-    x_over_l: np.ndarray
-    kh_scale: dict
-    km_scale: dict
-    provenance: dict = field(default_factory=dict)
-    by_valence: dict = field(default_factory=dict)  # valence -> (kh_scale, km_scale)
-    # Per-node corrections: rings -> {coarse node: factor on the grid node_x_over_l}, the
-    # node's own K'h / Kh over its class table's (K'm / Km scales alike: q is fixed).
-    node_x_over_l: np.ndarray = None
-    by_node: dict = field(default_factory=dict)
-    node_mesh: str = ''  # Mesh.fingerprint() of the mesh the node factors belong to
-    inputs: dict = field(default_factory=dict)  # what it was calibrated for (lut.table_inputs)
 
 
 @dataclass
@@ -218,94 +154,6 @@ def load_tissue(name_or_path):
     return tissue
 
 
-def _parse_rings(path, where, table, n_grid):
-    """{rings: kh_scale}, {rings: km_scale} of the ringK_kh_scale / ringK_km_scale keys."""
-    kh, km = {}, {}
-    for key in table:
-        if key.startswith('ring') and key.endswith('_kh_scale'):
-            rings = key[4:-9]
-            if not rings.isdigit() or int(rings) < 1:
-                raise ConfigError(f"{path}: key '{where}{key}' names no ring count")
-            k = int(rings)
-            kh[k] = _get(path, table, key, list, where=where)
-            km[k] = _get(path, table, f'ring{k}_km_scale', list, where=where)
-            for name, arr in ((key, kh[k]), (f'ring{k}_km_scale', km[k])):
-                if len(arr) != n_grid:
-                    raise ConfigError(f"{path}: key '{where}{name}' has {len(arr)} entries, "
-                                      f"the grid has {n_grid}")
-                if (arr <= 0).any():
-                    raise ConfigError(f"{path}: key '{where}{name}' must be > 0 everywhere, "
-                                      f"got {arr.min():g}")
-    if not kh:
-        raise ConfigError(f"{path}: key '{where}ring1_kh_scale' (or another ring count) "
-                          'is missing')
-    return kh, km
-
-
-def _parse_lut(path, where, table):
-    if not isinstance(table, dict):
-        raise ConfigError(f"{path}: key '{where[:-1]}' must be a mapping")
-    grid = _get(path, table, 'x_over_l', list, where=where)
-    if (grid <= 0).any() or (np.diff(grid) <= 0).any():
-        bad = int(np.argmax(np.concatenate([[grid[0] <= 0], np.diff(grid) <= 0])))
-        raise ConfigError(f"{path}: key '{where}x_over_l' must be positive and strictly "
-                          f"increasing (entry {bad} = {grid[bad]:g} breaks it)")
-    kh, km = _parse_rings(path, where, table, len(grid))
-    by_valence = {}
-    classes = _get(path, table, 'by_valence', dict, required=False, default={}, where=where)
-    for key, sub in classes.items():
-        if not (isinstance(key, str) and key.startswith('valence_') and key[8:].isdigit()):
-            raise ConfigError(f"{path}: key '{where}by_valence.{key}' must be valence_<N>")
-        if not isinstance(sub, dict):
-            raise ConfigError(f"{path}: key '{where}by_valence.{key}' must be a mapping")
-        by_valence[int(key[8:])] = _parse_rings(path, f'{where}by_valence.{key}.', sub,
-                                                len(grid))
-    node_grid, by_node, node_mesh = _parse_node_corrections(path, where, table, kh)
-    prov = table.get('provenance', {})
-    inputs = _get(path, table, 'inputs', dict, required=False, default={}, where=where)
-    for key in ('mesh', 'fingerprint'):
-        if inputs and not isinstance(inputs.get(key), str):
-            raise ConfigError(f"{path}: key '{where}inputs.{key}' must be a string")
-    return LutTable(grid, kh, km, prov if isinstance(prov, dict) else {}, by_valence,
-                    node_grid, by_node, node_mesh, dict(inputs))
-
-
-def _parse_node_corrections(path, where, table, kh):
-    """(grid, {rings: {node: factors}}, mesh fingerprint) of the optional
-    `node_corrections` mapping."""
-    doc = _get(path, table, 'node_corrections', dict, required=False, default=None,
-               where=where)
-    if doc is None:
-        return None, {}, ''
-    w = f'{where}node_corrections.'
-    fingerprint = _get(path, doc, 'mesh_fingerprint', str, where=w)
-    grid = _get(path, doc, 'x_over_l', list, where=w)
-    if len(grid) < 2 or (grid <= 0).any() or (np.diff(grid) <= 0).any():
-        raise ConfigError(f"{path}: key '{w}x_over_l' must hold at least 2 positive, "
-                          'strictly increasing values')
-    out = {}
-    for key, nodes in doc.items():
-        if key in ('x_over_l', 'mesh_fingerprint'):
-            continue
-        if not (isinstance(key, str) and key.startswith('ring') and key[4:].isdigit()
-                and int(key[4:]) in kh):
-            raise ConfigError(f"{path}: key '{w}{key}' must be ring<K> for a ring count "
-                              f'the table holds ({sorted(kh)})')
-        if not isinstance(nodes, dict):
-            raise ConfigError(f"{path}: key '{w}{key}' must be a mapping node_<i>: [...]")
-        per = {}
-        for name in nodes:
-            if not (isinstance(name, str) and name.startswith('node_') and name[5:].isdigit()):
-                raise ConfigError(f"{path}: key '{w}{key}.{name}' must be node_<index>")
-            arr = _get(path, nodes, name, list, where=f'{w}{key}.')
-            if len(arr) != len(grid) or not (arr > 0).all():
-                raise ConfigError(f"{path}: key '{w}{key}.{name}' must hold {len(grid)} "
-                                  'positive factors (one per node_corrections.x_over_l)')
-            per[int(name[5:])] = arr
-        out[int(key[4:])] = per
-    return grid, out, fingerprint
-
-
 @dataclass
 class Scene:
     """A scene: geometry, tissue, subdivision and what it runs and publishes."""
@@ -313,7 +161,7 @@ class Scene:
     name: str
     geometry: dict
     tissue: str
-    rings: int = 2
+    rings: int = 2                # ring_choice.AUTO (-2): chosen from the contact's reach
     integrator: str = 'auto'
     time_step: float = 1e-3
     origin: tuple = (0.0, 0.0, 0.0)
@@ -389,9 +237,12 @@ def load_scene(name_or_path):
         value = _get(path, geometry, key, typ, required=required, where=w + 'geometry.')
         if typ in (int, float) and value is not None and value <= 0:
             raise ConfigError(f"{path}: key 'scene.geometry.{key}' must be > 0, got {value}")
-    rings = _get(path, s, 'rings', int, required=False, default=2, where=w)
-    if not 0 <= rings <= 4:
-        raise ConfigError(f"{path}: key 'scene.rings' must be in 0..4, got {rings}")
+    if s.get('rings') == 'auto':     # chosen from the contact's reach (core/ring_choice.py)
+        rings = AUTO
+    else:
+        rings = _get(path, s, 'rings', int, required=False, default=2, where=w)
+        if not 0 <= rings <= 4:
+            raise ConfigError(f"{path}: key 'scene.rings' must be in 0..4 or auto, got {rings}")
     integrator = _get(path, s, 'integrator', str, required=False, default='auto', where=w)
     if integrator not in INTEGRATORS:
         raise ConfigError(f"{path}: key 'scene.integrator' must be one of {INTEGRATORS}, "

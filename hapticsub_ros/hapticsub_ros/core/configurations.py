@@ -11,6 +11,7 @@ its own; `ConfigurationCache.switch` moves the state from one configuration to t
 """
 import numpy as np
 
+from hapticsub_ros.core.ball import footprint
 from hapticsub_ros.core.integrators import Stepper
 from hapticsub_ros.core.model import TissueState
 from hapticsub_ros.core.subdivision import coarse_refinement, identity_refinement, refine, \
@@ -68,33 +69,43 @@ class Configuration:
 
 class ConfigurationCache:
     """Builds the configuration of a contact at a coarse node once, and switches between
-    them. With rings = 0 the coarse mesh is the only configuration."""
+    them. With rings = 0 the coarse mesh is the only configuration. With a ball tool of
+    `footprint_radius` R [m] the rings are counted from the ball's footprint at the node
+    (`ball.footprint`: the coarse nodes within R of it), so that the subdivided area holds
+    every node the ball touches."""
 
-    def __init__(self, coarse, topology, rings, *, h, method, scale_bound, active_tol):
+    def __init__(self, coarse, topology, rings, *, h, method, scale_bound, active_tol,
+                 footprint_radius=0.0):
         self.coarse, self.topology, self.rings = coarse, topology, int(rings)
+        self.footprint_radius = float(footprint_radius)
         self._options = dict(h=h, method=method, scale_bound=scale_bound,
                              active_tol=active_tol)
         self._built = {}
         self.current = self.get(-1)
 
-    def get(self, node):
-        """The configuration of a contact at coarse `node` (-1: none)."""
-        key = node if self.rings else -1
+    def get(self, node, rings=None):
+        """The configuration of a contact at coarse `node` (-1: none) with `rings` rings
+        (default the cache's: its largest count)."""
+        rings = self.rings if rings is None else int(rings)
+        key = (node, rings) if self.rings and node >= 0 else -1
         cfg = self._built.get(key)
         if cfg is None:
             if self.rings == 0:
                 ref = identity_refinement(self.coarse)
-            elif key < 0:
+            elif key == -1:
                 ref = coarse_refinement(self.coarse, self.topology)
             else:
+                held = footprint(self.coarse, node, self.footprint_radius) \
+                    if self.footprint_radius else node
                 ref = refine(self.coarse, self.topology,
-                             self.topology.ring_triangles(key, self.rings))
+                             self.topology.ring_triangles(held, rings))
             cfg = self._built[key] = Configuration(ref, **self._options)
         return cfg
 
-    def switch(self, node):
-        """Make the configuration of `node` current, its state moved from the one before."""
-        new = self.get(node)
+    def switch(self, node, rings=None):
+        """Make the configuration of `node` (with `rings`) current, its state moved from the
+        one before."""
+        new = self.get(node, rings)
         old = self.current
         if new is not old:
             transfer_state(old.refinement, old.mesh, new.refinement, new.mesh)
@@ -121,20 +132,19 @@ class TableScales:
     depth, blended over the hold's coarse nodes (each node's valence table and factor): two
     configurations that hand a point contact over then use the same constants."""
 
-    def __init__(self, scales, valence, rings, element_size):
-        self.scales, self.valence = scales, valence
-        self.rings, self.element_size = rings, element_size
+    def __init__(self, scales, valence, element_size):
+        self.scales, self.valence, self.element_size = scales, valence, element_size
 
-    def at(self, hold):
-        """(K'h / Kh, K'm / Km) for `hold`."""
+    def at(self, hold, rings):
+        """(K'h / Kh, K'm / Km) for `hold` with `rings` rings."""
         x = hold.depth / self.element_size
         blend = hold.scale_nodes
         if len(blend) == 1 and blend[0][0] == 1.0:
             c = blend[0][1]
-            return self.scales(self.rings, x, int(self.valence[c]), node=c)
+            return self.scales(rings, x, int(self.valence[c]), node=c)
         kh = km = 0.0
         for w, c in blend:
-            a, b = self.scales(self.rings, x, int(self.valence[c]), node=c)
+            a, b = self.scales(rings, x, int(self.valence[c]), node=c)
             kh += w * a
             km += w * b
         return kh, km

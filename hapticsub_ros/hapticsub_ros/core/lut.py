@@ -43,6 +43,10 @@ STALE_NAMES = {'mesh': 'the mesh', 'home_stiffness': 'home_stiffness [N/m]',
                'mesh_stiffness': 'mesh_stiffness [N/m]', 'contact_node': 'the contact node'}
 
 
+#: A ball's R / L matches a calibrated radius within this relative tolerance.
+RADIUS_RTOL = 1e-6
+
+
 class StaleTable(ConfigError):
     """The table was calibrated for other inputs than the scene and tissue in use."""
 
@@ -160,6 +164,32 @@ class LookupTable:
         return type(self)(dataclasses.replace(self.table, node_x_over_l=None, by_node={},
                                               node_mesh=''), source=self.source)
 
+    def for_ball(self, ratio, rings, command):
+        """The table of a ball tool of R / L = `ratio` (a LookupTable of the radius's
+        tables, `ball.radius_<i>`); a ConfigError naming the key and `command` (what
+        calibrates it) when the file has none for that radius (within RADIUS_RTOL) or for
+        `rings`. Radii between calibrated ones are not interpolated: the scales change
+        with R where the ball's footprint meets another ring of fine nodes, and a table
+        interpolated linearly in R / L between 1/3, 2/3, 1 and 1.5 missed the coarse force by
+        3-31% (docs/benchmarks/ball.md); a radius of its own calibrates in seconds."""
+        radii = sorted(self.table.by_radius)
+        where = f"{self.source}: key 'ball"
+        match = [r for r in radii if abs(r - ratio) <= RADIUS_RTOL * max(1.0, ratio)]
+        if not match:
+            have = f"calibrated for R/L = {', '.join(f'{r:.4g}' for r in radii)}" if radii \
+                else 'none calibrated'
+            raise ConfigError(f"{where}.radius_over_l' has no table for a ball of R/L = "
+                              f'{ratio:.4g} ({have}); make it with: {command}')
+        i = radii.index(match[0]) + 1
+        kh, km, by_valence = self.table.by_radius[match[0]]
+        if rings not in kh:
+            raise ConfigError(f"{where}.radius_{i}.ring{rings}_kh_scale' is missing (R/L = "
+                              f'{match[0]:.4g}); make it with: {command}')
+        import dataclasses
+        return LookupTable(dataclasses.replace(
+            self.table, kh_scale=kh, km_scale=km, by_valence=by_valence, by_node={},
+            node_x_over_l=None, by_radius={}), source=f'{self.source}.ball.radius_{i}')
+
     @classmethod
     def for_scene(cls, tissue, scene_name):
         """The table a tissue holds for a scene, or a ConfigError naming file and key."""
@@ -169,6 +199,23 @@ class LookupTable:
                               f"(run: hapticsub calibrate --tissue {tissue.name} "
                               f"--scene {scene_name})")
         return cls(tissue.lut[scene_name], source=f'{tissue.path}: lut.{scene_name}')
+
+
+def ball_table(lut, coarse, tissue, scene, radius, rings):
+    """The tissue's table for a ball of `radius` [m] on `scene` (`LookupTable.for_ball`),
+    checked against the inputs it was calibrated for; a ConfigError naming the command that
+    makes it when there is none."""
+    ratio = radius / coarse.element_size()
+    inputs = dict(lut.table.inputs or {}, ratio_mode=lut.table.provenance.get('ratio_mode'))
+    command = refresh_command(tissue, scene, inputs) + ' --tool-radius ' + ' '.join(
+        [f'{r:.12g}L' for r in sorted(lut.table.by_radius)] + [f'{radius:g}'])
+    ball = lut.for_ball(ratio, rings, command)
+    recorded = lut.table.ball_inputs.get('point_fingerprint')
+    if recorded != (lut.table.inputs or {}).get('fingerprint'):
+        raise StaleTable(f"{lut.source}: key 'ball.inputs.point_fingerprint' is "
+                         f'{recorded!r}: the ball tables were calibrated for other inputs '
+                         f'than the point table; refresh them with: {command}')
+    return ball
 
 
 def refresh_command(tissue, scene, inputs):

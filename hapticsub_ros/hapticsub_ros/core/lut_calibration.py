@@ -24,6 +24,8 @@ import datetime
 import numpy as np
 
 from hapticsub_ros import __version__
+from hapticsub_ros.core.ball import footprint
+from hapticsub_ros.core.ball_statics import BallAreaPress, BallPress
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.press_newton import AreaLaw
 from hapticsub_ros.core.press_problems import ROOT_RTOL, SOLVERS, AreaProblem, NoSolution, \
@@ -73,10 +75,17 @@ class Calibrator:
         Coarse mesh at rest with the tissue's constants (uniform Kh, Km).
     node : int
         Contact node (the flat patch's centre, the hemisphere's pole, a sampled node).
+    tool_radius : float
+        A ball tool's radius R [m] (core/ball.py): both meshes are pressed by the ball
+        (core/ball_statics.BallPress: the contact node held at its lowest point, at the
+        depth below the coarse rest position, every other node kept out), and the area's
+        rings are counted from the ball's footprint (`ball.footprint`). 0: the paper's
+        point press of the node.
     """
 
-    def __init__(self, coarse, node=0, *, solver='newton', topology=None):
+    def __init__(self, coarse, node=0, *, solver='newton', topology=None, tool_radius=0.0):
         self.coarse = coarse
+        self.tool_radius = float(tool_radius)
         self.solver = solver
         self.node = int(node)
         self.kh = float(coarse.node_kh[node])
@@ -84,17 +93,29 @@ class Calibrator:
         self.element_size = coarse.element_size()
         self.direction = -coarse.vertex_normals()[node]
         self.topology = topology or Topology(coarse.node_rest, coarse.tri_nodes)
-        self._coarse_problem = PressProblem(coarse.copy(), node, self.direction,
-                                            solver=solver)
+        if self.tool_radius:
+            self._coarse_problem = BallPress(coarse.copy(), coarse.node_rest[node],
+                                             self.direction, self.tool_radius, pin=node)
+            self.held = footprint(coarse, node, self.tool_radius)
+        else:
+            self._coarse_problem = PressProblem(coarse.copy(), node, self.direction,
+                                                solver=solver)
+            self.held = np.array([self.node])
         self._areas = {}
 
     def area(self, rings):
-        """The AreaProblem of `rings`-ring subdivision (built once)."""
+        """The AreaProblem (a ball's: ball_statics.BallAreaPress) of `rings`-ring
+        subdivision around the contact node (a ball's footprint), built once."""
         if rings not in self._areas:
             ref = refine(self.coarse, self.topology,
-                         self.topology.ring_triangles(self.node, rings))
-            self._areas[rings] = AreaProblem(ref, self.node, self.direction, self.kh, self.km,
-                                             solver=self.solver)
+                         self.topology.ring_triangles(self.held, rings))
+            if self.tool_radius:
+                self._areas[rings] = BallAreaPress(
+                    ref, self.coarse.node_rest[self.node], self.direction, self.tool_radius,
+                    self.kh, self.km, pin=self.node, kappa=self._coarse_problem.kappa)
+            else:
+                self._areas[rings] = AreaProblem(ref, self.node, self.direction, self.kh,
+                                                 self.km, solver=self.solver)
         return self._areas[rings]
 
     def coarse_force(self, x_over_l, progress=None):
@@ -172,6 +193,7 @@ class Calibrator:
                     tolerate=True, progress=progress)
         out.provenance = {
             'contact_node': self.node, 'element_size': self.element_size,
+            **({'tool_radius': self.tool_radius} if self.tool_radius else {}),
             'coarse_nodes': int(self.coarse.n_nodes), 'rings': list(rings),
             'ratio_km_over_kh': [float(q) for q in ratios],
             'force_tolerance': f'brentq rtol {ROOT_RTOL:g} on K; statics imbalance '
@@ -229,8 +251,14 @@ def check_forces(calibrator, rings, points):
     solved on a fresh copy of the mesh (none of the calibration's solutions is reused), the
     points in order, each started from the last's equilibrium."""
     area = calibrator.area(rings)
-    fresh = PressProblem(area.refinement.mesh.copy(), calibrator.node, calibrator.direction,
-                         solver=calibrator.solver)
+    mesh = area.refinement.mesh.copy()
+    if calibrator.tool_radius:
+        fresh = BallPress(mesh, calibrator.coarse.node_rest[calibrator.node],
+                          calibrator.direction, calibrator.tool_radius, pin=calibrator.node,
+                          kappa=area.kappa)
+    else:
+        fresh = PressProblem(mesh, calibrator.node, calibrator.direction,
+                             solver=calibrator.solver)
     out = []
     for x_over_l, kh_scale, km_scale in points:
         area.refinement.scale_area(kh_scale, km_scale, mesh=fresh.mesh)

@@ -22,6 +22,7 @@ from hapticsub_ros.core.contacts import ContactTracker, push_only
 from hapticsub_ros.core.input_filter import ACCEPTED, DROPPED, JUMPED, REANCHORED, \
     InputFilter
 from hapticsub_ros.core.point_spread import power_spread
+from hapticsub_ros.core import ring_choice
 from hapticsub_ros.core.springs import state_energy
 from hapticsub_ros.core.subdivision import Topology
 
@@ -58,82 +59,9 @@ class Counters:
     events: list = field(default_factory=list)
 
 
-class Simulator:
-    """Owns the coarse mesh, the configurations, the contact and the input filter.
+class SimulatorViews:
+    """What the rest of the package reads of a `Simulator` (its state lives there)."""
 
-    Parameters
-    ----------
-    coarse : Mesh
-        The coarse tissue mesh at rest (constants included).
-    h : float
-        Haptic step [s].
-    rings : int
-        Rings subdivided around the contact node; 0 switches subdivision off.
-    method : str
-        Integrator (`choices.INTEGRATORS`).
-    scales : callable
-        (rings, x / L, valence, node=coarse node) -> (K'h / Kh, K'm / Km): the calibrated
-        look-up table at run time.
-    scale_bound : (float, float)
-        Largest scales the table returns (the integrator is chosen stable for them).
-    switch_margin, contact_range : float
-        In element sizes L: the contact moves to another node once the tip is this much
-        closer to it; a contact starts only within `contact_range` L of a rest node.
-    sleep_tol : float or None
-        Sleeping threshold in L (`active.py`), used from `sleep_min_nodes` coarse nodes up
-        (below, its bookkeeping costs more than it saves). None steps every node.
-    max_jump, max_speed, reanchor_after
-        The input filter's (`input_filter.InputFilter`): [m], [m/s], poses.
-    contact_kind : str
-        What the tip holds (`choices.CONTACTS`): 'node' (the paper's) or 'point'.
-    point_spread : float or callable
-        The point contact's spread s(|w|^2, x / L) (`point_spread.point_spreads`), or a
-        fixed exponent gamma: s = (|w|^2)^(-gamma / 2).
-    energy_limit : float or None
-        Divergence guard [J]: above it the simulator resets to rest. Default: the energy
-        of every node displaced by 10 element sizes, sum(Kh) (10 L)^2 / 2.
-    tool_radius : float
-        A ball-tipped tool of this radius [m] (`ball.py`): the tip is its centre, and every
-        node it would enter is held on its surface. 0: the point (`contact_kind`).
-    """
-
-    def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
-                 scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
-                 sleep_min_nodes=1000, max_jump=0.05, max_speed=5.0, reanchor_after=3,
-                 energy_limit=None, contact_range=1.0, contact_kind='node',
-                 point_spread=0.0, tool_radius=0.0):
-        self.coarse = coarse
-        self.h = float(h)
-        self.rings = int(rings)
-        self.method = method
-        self.element_size = coarse.element_size()
-        self.base_kh = float(coarse.node_kh[0])         # Kh [N/m] the area scales are of
-        self.base_km = float(np.mean(coarse.edge_km))   # Km [N/m]
-        self.active_tol = None if sleep_tol is None or coarse.n_nodes < sleep_min_nodes \
-            else float(sleep_tol) * self.element_size
-        # With rings = 0 no subdivision machinery is built at all.
-        self.topology = Topology(coarse.node_rest, coarse.tri_nodes) if self.rings else None
-        self.coarse_normals = coarse.vertex_normals()
-        self.valence = np.diff(coarse.neighbours()[0])
-        self.guard = DivergenceGuard(coarse, self.element_size, energy_limit)
-        self.table = TableScales(scales, self.valence, self.rings, self.element_size)
-        self.filter = InputFilter(max_jump=max_jump, max_speed=max_speed,
-                                  reanchor_after=reanchor_after)
-        spread = point_spread if callable(point_spread) else power_spread(float(point_spread))
-        self.contact_choice, self.tool_radius = contact_kind, check_radius(tool_radius)
-        self.tracker = ContactTracker(coarse, self.coarse_normals, self.element_size,
-                                      switch_margin=switch_margin,
-                                      contact_range=contact_range, subdivides=self.rings > 0,
-                                      radius=self.tool_radius)
-        self.holder = make_holder(contact_kind, coarse, self.tracker, spread,
-                                  self.element_size)
-        self.configs = ConfigurationCache(coarse, self.topology, self.rings, h=self.h,
-                                          method=method, scale_bound=scale_bound,
-                                          active_tol=self.active_tol)
-        self.counters = Counters()
-        self.info = StepInfo()
-
-    # -- what the rest of the package reads --------------------------------------------
     @property
     def contact(self):
         """The coarse node the contact is at, -1 for none."""
@@ -183,13 +111,101 @@ class Simulator:
     def point_spread(self, spread):
         self.holder.spread = spread
 
+
+class Simulator(SimulatorViews):
+    """Owns the coarse mesh, the configurations, the contact and the input filter.
+
+    Parameters
+    ----------
+    coarse : Mesh
+        The coarse tissue mesh at rest (constants included).
+    h : float
+        Haptic step [s].
+    rings : int or 'auto'
+        Rings subdivided around the contact node; 0 switches subdivision off; 'auto'
+        (ring_choice.AUTO) chooses 1-3 per step from the contact's reach (ring_choice.py).
+    method : str
+        Integrator (`choices.INTEGRATORS`).
+    scales : callable
+        (rings, x / L, valence, node=coarse node) -> (K'h / Kh, K'm / Km): the calibrated
+        look-up table at run time.
+    scale_bound : (float, float)
+        Largest scales the table returns (the integrator is chosen stable for them).
+    switch_margin, contact_range : float
+        In element sizes L: the contact moves to another node once the tip is this much
+        closer to it; a contact starts only within `contact_range` L of a rest node.
+    sleep_tol : float or None
+        Sleeping threshold in L (`active.py`), used from `sleep_min_nodes` coarse nodes up
+        (below, its bookkeeping costs more than it saves). None steps every node.
+    max_jump, max_speed, reanchor_after
+        The input filter's (`input_filter.InputFilter`): [m], [m/s], poses.
+    contact_kind : str
+        What the tip holds (`choices.CONTACTS`): 'node' (the paper's) or 'point'.
+    point_spread : float or callable
+        The point contact's spread s(|w|^2, x / L) (`point_spread.point_spreads`), or a
+        fixed exponent gamma: s = (|w|^2)^(-gamma / 2).
+    energy_limit : float or None
+        Divergence guard [J]: above it the simulator resets to rest. Default: the energy
+        of every node displaced by 10 element sizes, sum(Kh) (10 L)^2 / 2.
+    tool_radius : float
+        A ball-tipped tool of this radius [m] (`ball.py`): the tip is its centre, and every
+        node it would enter is held on its surface. 0: the point (`contact_kind`).
+    """
+
+    def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
+                 scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
+                 sleep_min_nodes=1000, max_jump=0.05, max_speed=5.0, reanchor_after=3,
+                 energy_limit=None, contact_range=1.0, contact_kind='node',
+                 point_spread=0.0, tool_radius=0.0):
+        self.coarse = coarse
+        self.h = float(h)
+        # The setting (ring_choice.AUTO: chosen per step from the contact's reach) and the
+        # count in use now; max_rings bounds the configurations built.
+        self.rings = ring_choice.AUTO if rings in ('auto', ring_choice.AUTO) else int(rings)
+        self.max_rings = ring_choice.MAX_RINGS if self.rings == ring_choice.AUTO else \
+            self.rings
+        self.ring_count = self.max_rings
+        self.method = method
+        self.element_size = coarse.element_size()
+        self.base_kh = float(coarse.node_kh[0])         # Kh [N/m] the area scales are of
+        self.base_km = float(np.mean(coarse.edge_km))   # Km [N/m]
+        self.active_tol = None if sleep_tol is None or coarse.n_nodes < sleep_min_nodes \
+            else float(sleep_tol) * self.element_size
+        # With rings = 0 no subdivision machinery is built at all.
+        self.topology = Topology(coarse.node_rest, coarse.tri_nodes) if self.max_rings \
+            else None
+        self.coarse_normals = coarse.vertex_normals()
+        self.valence = np.diff(coarse.neighbours()[0])
+        self.guard = DivergenceGuard(coarse, self.element_size, energy_limit)
+        self.table = TableScales(scales, self.valence, self.element_size)
+        self.filter = InputFilter(max_jump=max_jump, max_speed=max_speed,
+                                  reanchor_after=reanchor_after)
+        spread = point_spread if callable(point_spread) else power_spread(float(point_spread))
+        self.contact_choice, self.tool_radius = contact_kind, check_radius(tool_radius)
+        self.tracker = ContactTracker(coarse, self.coarse_normals, self.element_size,
+                                      switch_margin=switch_margin,
+                                      contact_range=contact_range, subdivides=self.max_rings > 0,
+                                      radius=self.tool_radius)
+        self.holder = make_holder(contact_kind, coarse, self.tracker, spread,
+                                  self.element_size)
+        self.chooser = ring_choice.RingChooser(self.tool_radius / self.element_size) \
+            if self.rings == ring_choice.AUTO else None
+        self.configs = ConfigurationCache(coarse, self.topology, self.max_rings, h=self.h,
+                                          method=method, scale_bound=scale_bound,
+                                          active_tol=self.active_tol,
+                                          footprint_radius=self.tool_radius)
+        self.counters = Counters()
+        self.info = StepInfo()
+
     def precompute(self, nodes=None):
         """Build the configurations (and contact surfaces) of `nodes` (default all)."""
+        counts = range(1, self.max_rings + 1) if self.chooser else [self.max_rings]
         for node in range(self.coarse.n_nodes) if nodes is None else nodes:
-            cfg = self.configs.get(int(node))
-            if node >= 0:
-                self.holder.prepare(cfg if self.rings else None, self.configs.get(-1),
-                                    int(node))
+            for rings in counts:
+                cfg = self.configs.get(int(node), rings)
+                if node >= 0:
+                    self.holder.prepare(cfg if self.max_rings else None, self.configs.get(-1),
+                                        int(node))
 
     # -- the step -----------------------------------------------------------------------
     def step(self, tip, t=None, *, reanchor=False):
@@ -216,7 +232,7 @@ class Simulator:
         event = self._track(tip)
         contact = tracker.node
         info = StepInfo(contact=contact, event='reanchor' if verdict != ACCEPTED else event,
-                        rings=self.rings if contact >= 0 else 0)
+                        rings=self.ring_count if contact >= 0 and self.max_rings else 0)
         cfg = self.configs.current
         force = self._hold(cfg, info, tip) if contact >= 0 else cfg.stepper.step(-1)
         info.cg_iterations = cfg.stepper.last_cg_iterations
@@ -235,12 +251,16 @@ class Simulator:
     def _track(self, tip):
         """Update which node the contact is at; switch configurations; its event."""
         tracker, filt = self.tracker, self.filter
-        before = tracker.node
+        before, count = tracker.node, self.ring_count
         event, filt.armed = tracker.update(tip, filt.armed)
-        if tracker.node != before:
-            self.configs.switch(tracker.node)
+        if self.chooser is not None:
+            self.ring_count = self.chooser.follow(tracker, tip, self.element_size)
+        if tracker.node != before or (tracker.node >= 0 and self.ring_count != count):
+            self.configs.switch(tracker.node, self.ring_count)
             if tracker.node < 0:    # ended (a move keeps what the contact holds)
                 self.holder.release()
+            elif tracker.node == before:
+                event = event or 'resubdivide'     # another ring count at the same node
         if event:
             self._count(event)
         return event
@@ -263,8 +283,8 @@ class Simulator:
         """One step holding the contact under `tip`; fills `info`; the force [N]."""
         hold = self.holder.hold(cfg, self.tracker.node, tip)
         info.depth = hold.depth
-        if self.rings:
-            info.kh_scale, info.km_scale = scales = self.table.at(hold)
+        if self.max_rings:
+            info.kh_scale, info.km_scale = scales = self.table.at(hold, self.ring_count)
             cfg.apply_scales(scales)
         return push_only(cfg.stepper.hold(hold.held), hold.normal)
 
@@ -300,14 +320,16 @@ class Simulator:
         first contact never stalls the haptic loop; then back to rest with zero counters."""
         _warm_up(self, precompute_up_to)
 
-    def missing_node_factors(self):
-        """The ring counts the table has node factors for, when it has some but not for
-        this simulator's rings (away from the calibrated nodes the force may then be off by
-        1-7%, docs/calibration.md); None when nothing is missing."""
-        factors = getattr(self.scales, 'by_node', None)
-        if self.rings and factors is not None and self.rings not in factors:
-            return sorted(factors)
-        return None
+
+def missing_node_factors(sim):
+    """The ring counts `sim`'s table has node factors for, when it has some but not for its
+    rings (away from the calibrated nodes the force may then be off by 1-7%,
+    docs/calibration.md); None when nothing is missing."""
+    factors = getattr(sim.scales, 'by_node', None)
+    counts = range(1, sim.max_rings + 1) if sim.chooser else [sim.rings]
+    if sim.max_rings and factors is not None and any(k not in factors for k in counts):
+        return sorted(factors)
+    return None
 
 
 def _warm_up(sim, precompute_up_to):
@@ -341,17 +363,12 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
     or ring count, or for this tool.
     """
     from hapticsub_ros.core.config import ConfigError
-    from hapticsub_ros.core.lut import LookupTable
+    from hapticsub_ros.core.lut import LookupTable, ball_table
 
     coarse = scene.build_mesh(tissue)
-    rings = scene.rings if rings is None else int(rings)
+    rings = scene.rings if rings is None else rings
+    rings = ring_choice.AUTO if rings in ('auto', ring_choice.AUTO) else int(rings)
     radius = check_radius(scene.tool_radius if tool_radius is None else tool_radius)
-    if radius and rings:
-        # The tables are calibrated for the point: a ball's subdivided area would not keep
-        # the coarse force (the table has no R/L coordinate yet). Never run uncalibrated.
-        raise ConfigError(f"{tissue.path}: key 'lut.{scene.name}' has no table for a ball "
-                          f'tool (tool radius {radius:g} m); a ball runs on the coarse mesh '
-                          'only: set rings to 0')
     extent = float(np.ptp(coarse.node_rest, axis=0).max())
     if radius > 0.5 * extent:
         raise ConfigError(f"{scene.path or scene.name}: key 'scene.tool.radius' ({radius:g} m) "
@@ -361,16 +378,23 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
     scales, bound = unchanged_scales, (1.0, 1.0)
     if rings:
         lut = LookupTable.for_scene(tissue, scene.name)
-        if rings not in lut.rings:
-            raise ConfigError(f"{tissue.path}: key 'lut.{scene.name}.ring{rings}_kh_scale' is "
-                              f'missing (the scene asks for {rings} rings)')
+        counts = range(1, ring_choice.MAX_RINGS + 1) if rings == ring_choice.AUTO else [rings]
+        for k in counts:
+            if k not in lut.rings:
+                raise ConfigError(f"{tissue.path}: key 'lut.{scene.name}.ring{k}_kh_scale' is "
+                                  f'missing (the scene asks for {k} rings)')
         lut.check_mesh(coarse)
         if not lut.check_inputs(coarse, tissue, scene):
             import warnings
             warnings.warn(f'{lut.source}: the table records no inputs (written before they '
                           'were), so whether it is stale cannot be checked; recalibrate to '
                           'record them', StaleTableWarning, stacklevel=2)
-        scales, bound = lut, lut.bound(rings)
+        if radius:   # never a ball run uncalibrated: its table, or the command making it
+            for k in counts:
+                ball = ball_table(lut, coarse, tissue, scene, radius, k)
+            lut = ball
+        bounds = [lut.bound(k) for k in counts]
+        scales, bound = lut, (max(b[0] for b in bounds), max(b[1] for b in bounds))
     options = dict(kwargs)
     if 'contact_model' in options:
         import warnings

@@ -50,17 +50,37 @@ def write_tissue(path, tissue, luts):
     return path
 
 
+def _rings_doc(kh, km, by_valence=None):
+    """The ringK_kh_scale / ringK_km_scale keys (and `by_valence`) of one table."""
+    out = {}
+    for k in sorted(kh):
+        out[f'ring{k}_kh_scale'] = [float(v) for v in kh[k]]
+        out[f'ring{k}_km_scale'] = [float(v) for v in km[k]]
+    if by_valence:
+        out['by_valence'] = {f'valence_{v}': _rings_doc(*by_valence[v])
+                             for v in sorted(by_valence)}
+    return out
+
+
+def ball_document(table):
+    """A LutTable's ball tables (`by_radius`) back to their `ball` mapping; None without."""
+    if not table.by_radius:
+        return None
+    radii = sorted(table.by_radius)
+    doc = {'radius_over_l': [float(r) for r in radii]}
+    for i, r in enumerate(radii, 1):
+        doc[f'radius_{i}'] = _rings_doc(*table.by_radius[r])
+    if table.ball_inputs:
+        doc['inputs'] = dict(table.ball_inputs)
+    if table.ball_provenance:
+        doc['provenance'] = dict(table.ball_provenance)
+    return doc
+
+
 def lut_to_document(table):
     """A LutTable back to its file mapping."""
     doc = {'x_over_l': [float(x) for x in table.x_over_l]}
-    for k in sorted(table.kh_scale):
-        doc[f'ring{k}_kh_scale'] = [float(v) for v in table.kh_scale[k]]
-        doc[f'ring{k}_km_scale'] = [float(v) for v in table.km_scale[k]]
-    if table.by_valence:
-        doc['by_valence'] = {f'valence_{v}': {
-            **{f'ring{k}_kh_scale': [float(x) for x in kh[k]] for k in sorted(kh)},
-            **{f'ring{k}_km_scale': [float(x) for x in km[k]] for k in sorted(km)}}
-            for v, (kh, km) in sorted(table.by_valence.items())}
+    doc.update(_rings_doc(table.kh_scale, table.km_scale, table.by_valence))
     if table.by_node:
         doc['node_corrections'] = {'mesh_fingerprint': table.node_mesh,
                                    'x_over_l': [float(x) for x in table.node_x_over_l]}
@@ -71,4 +91,7 @@ def lut_to_document(table):
         doc['inputs'] = dict(table.inputs)
     if table.provenance:
         doc['provenance'] = table.provenance
+    ball = ball_document(table)
+    if ball is not None:
+        doc['ball'] = ball
     return doc

@@ -30,6 +30,7 @@ class Calibration(Node):
         self.rings = declare(self, 'rings')
         self.points = declare(self, 'points')
         self.ratio = declare(self, 'ratio')
+        self.tool_radii = declare(self, 'tool_radius')
         self.finished = False
         self.exit_code = 0
         self._timer = self.create_timer(0.0, self._run_once)
@@ -41,6 +42,7 @@ class Calibration(Node):
             calibrate_tissue(self.tissue, self.scene, output=self.output,
                              report_dir=self.report_dir, rings=tuple(self.rings),
                              points=int(self.points), ratio=self.ratio, log=log,
+                             tool_radii=tuple(self.tool_radii),
                              progress=Progress(log, bar=False, cancelled=interrupted))
         except HapticsubError as exc:
             self.get_logger().error(str(exc))

@@ -138,14 +138,15 @@ SIMULATION = (
     Param('scene', 'flat_patch', 'scene name or file'),
     Param('tissue', '', "tissue name or file ('' = the scene's, or the tissue file given "
           'with --params-file)'),
-    Param('rings', -1, "rings subdivided around the contact (-1 = the scene's)", '', -1, 6),
+    Param('rings', -1, "rings subdivided around the contact (-1 = the scene's, -2 = auto: "
+          "chosen from the contact's depth and the tool's size)", '', -2, 6),
     Param('integrator', '', "'' = the scene's", choices=('',) + INTEGRATORS),
     Param('contact', '', "'' = the scene's; point: the surface point under the tip is held "
           '(a slide has no bumps); node: the nearest node (the paper)',
           choices=('',) + CONTACTS),
     Param('tool_radius_m', -1.0, "radius of a ball-tipped tool (-1 = the scene's "
-          'tool.radius, else 0: a point); a ball runs on the coarse mesh (rings 0)', 'm',
-          -1.0, 1.0),
+          'tool.radius, else 0: a point); with subdivision the tissue needs a table for '
+          'it (hapticsub calibrate --tool-radius)', 'm', -1.0, 1.0),
     Param('mesh_rate_hz', 30.0, 'tissue/mesh rate while subscribed', 'Hz', 0.1, 240.0),
     Param('record_bag', '', "record every haptic step, pose and wrench into this new bag "
           "folder ('' = no)"),
@@ -196,6 +197,8 @@ CALIBRATION = (
     Param('rings', [1, 2, 3], 'ring counts to tabulate'),
     Param('points', 50, 'x/L grid points', '', 40, 1000),
     Param('ratio', 'paper', "K'm/K'h: paper (Km/Kh), shape, or a number"),
+    Param('tool_radius', ['0'], "ball tools to calibrate tables for too: radii in metres or "
+          "multiples of the scene's element size ('0.5L', 'L/3'); '0' = the point only"),
 ) + TISSUE
 
 NODES = {

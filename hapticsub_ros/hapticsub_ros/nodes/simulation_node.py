@@ -21,7 +21,7 @@ from hapticsub_ros.core.ball import check_radius
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
 from hapticsub_ros.core.mesh import MeshError
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.simulator import build_simulator, missing_node_factors
 from hapticsub_ros.nodes import convert, interface
 from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelPublisher
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common, \
@@ -43,14 +43,14 @@ def load_simulator(node):
     try:
         scene = load_scene(scene_name)
         tissue = load_tissue(tissue_name or scene.tissue)
-        sim = build_simulator(scene, tissue, rings=None if rings < 0 else rings,
+        sim = build_simulator(scene, tissue, rings=None if rings == -1 else rings,
                               method=integrator or None, contact_kind=contact or None,
                               tool_radius=None if radius == -1.0 else
                               check_radius(radius, 'tool_radius_m'))
     except (ConfigError, MeshError, ValueError) as exc:
         raise SystemExit(str(exc)) from None
     declare_tissue(node, tissue)
-    present = sim.missing_node_factors()
+    present = missing_node_factors(sim)
     if present is not None:
         node.get_logger().warning(
             f"the table of '{scene.name}' in {tissue.path} has no node factors for "
@@ -93,7 +93,8 @@ class Simulation(Node):
         self.meshes_sent = 0
         self.get_logger().info(
             f'ready: scene {self.scene.name}, tissue {self.tissue.name}, '
-            f'{self.sim.coarse.n_nodes} nodes, rings {self.sim.rings}, '
+            f'{self.sim.coarse.n_nodes} nodes, rings '
+            f"{'auto' if self.sim.rings == -2 else self.sim.rings}, "
             f'integrator {self.sim.config.stepper.method}, contact '
             f'{self.sim.contact_kind}; force curve for the local '
             f'model in {curve_s:.2f} s')

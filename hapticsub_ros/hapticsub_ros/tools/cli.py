@@ -57,6 +57,10 @@ def _live_commands(sub):
                      help='processes to use (default: every core available)')
     cal.add_argument('--force', action='store_true',
                      help='recompute the table even when its inputs have not changed')
+    cal.add_argument('--tool-radius', nargs='+', default=[], metavar='R',
+                     help="also calibrate ball tools of these radii: metres, or multiples of "
+                          "the scene's element size L ('0.5L', 'L/3'); the scene's ball tables "
+                          'become these')
     cal.set_defaults(func=_calibrate)
 
     rec = sub.add_parser('record', help="record the package's topics from the network "
@@ -96,9 +100,10 @@ def _offline_commands(sub):
     mk.add_argument('--frequency-hz', type=float, default=None, help='poke (default 1.0)')
     mk.add_argument('--cycles', type=int, default=None, help='poke (default 3)')
     mk.add_argument('--storage', default='mcap', choices=['mcap', 'sqlite3'])
-    mk.add_argument('--tool-radius', type=float, default=None,
-                    help="[m] a ball-tipped tool of this radius (default: the scene's "
-                         'tool.radius, else 0: a point); a ball runs on the coarse mesh')
+    mk.add_argument('--tool-radius', default=None, metavar='R',
+                    help="a ball-tipped tool of this radius: metres, or a multiple of the "
+                         "scene's element size L ('0.5L'); default: the scene's tool.radius, "
+                         'else 0 (a point)')
     mk.set_defaults(func=_make_session)
 
     bench = sub.add_parser('bench', help='time the haptic step and subdivision events')
@@ -118,7 +123,8 @@ def _calibrate(args):
     try:
         calibrate_tissue(args.tissue, args.scene, output=args.output, report_dir=args.report,
                          rings=tuple(args.rings), points=args.points, ratio=args.ratio,
-                         jobs=args.jobs or None, force=args.force)
+                         jobs=args.jobs or None, force=args.force,
+                         tool_radii=tuple(args.tool_radius))
     except KeyboardInterrupt:
         print('hapticsub calibrate: interrupted; nothing was written', file=sys.stderr)
         return 130
@@ -186,6 +192,12 @@ def _replay(args):
 def _make_session(args):
     from hapticsub_ros.devices.scripted import ScriptedStylus
     from hapticsub_ros.recording.session import make_session
+    if args.tool_radius is not None:
+        from hapticsub_ros.calibration.ball_job import ratio_of
+        from hapticsub_ros.core.config import load_scene, load_tissue
+        scene = load_scene(args.scene)
+        size = scene.build_mesh(load_tissue(args.tissue or scene.tissue)).element_size()
+        args.tool_radius = ratio_of(args.tool_radius, size) * size
     stylus = ScriptedStylus.for_scene(args.scene, trajectory=args.trajectory, depth=args.depth,
                                       ramp_s=args.ramp_s, hold_s=args.hold_s,
                                       sweep_length=args.sweep_length,

@@ -1,0 +1,52 @@
+"""Rings chosen from depth (`rings: auto`): the paper's future work, "make the number of
+rings depend on the ratio between contact node displacement and average polygon size".
+
+The reach of a contact is r = (x + R) / L: its depth x below the coarse rest surface and the
+tool's radius R (0 for the point), over the coarse element size L. The ring count is 1
+while r < RISE[0], 2 while r < RISE[1], else MAX_RINGS: a deeper press, or a larger tool,
+deforms a wider part of the surface, which a wider subdivided area follows. A count rises
+as soon as r passes its threshold and falls only once r is HYSTERESIS below it, so that a
+press held near a threshold does not switch back and forth (each switch is a configuration
+switch: a state transfer, core/configurations.py). Every count has its calibrated table,
+so the force does not depend on which one is chosen (within the tables' 0.5%).
+"""
+
+#: The `rings` value that asks for the choice (a scene's `rings: auto`, the node's -2).
+AUTO = -2
+MAX_RINGS = 3
+#: Reach (x + R) / L at which 2 and then 3 rings are taken.
+RISE = (0.3, 0.6)
+#: How far below its threshold the reach must fall before a count falls [reach].
+HYSTERESIS = 0.05
+
+
+class RingChooser:
+    """The ring count of a contact from its reach, with hysteresis (`choose`)."""
+
+    def __init__(self, radius_over_l=0.0, *, rise=RISE, hysteresis=HYSTERESIS):
+        self.radius_over_l = float(radius_over_l)
+        self.rise, self.hysteresis = tuple(rise), float(hysteresis)
+        self.rings = 0         # 0 between contacts
+
+    def choose(self, x_over_l):
+        """The ring count for a contact at depth x / L (updates the current one)."""
+        reach = max(0.0, x_over_l) + self.radius_over_l
+        rings = 1 + sum(reach >= t for t in self.rise)
+        if self.rings and rings < self.rings:
+            # Fall only as far as the reach has gone HYSTERESIS below the thresholds.
+            rings = max(rings, 1 + sum(reach >= t - self.hysteresis for t in self.rise))
+            rings = min(rings, self.rings)
+        self.rings = rings
+        return rings
+
+    def follow(self, tracker, tip, element_size):
+        """The count for the contact `tracker` (contacts.ContactTracker) holds at `tip`
+        (its depth over `element_size` [m]); reset when there is none."""
+        if tracker.node < 0:
+            self.reset()
+            return self.rings or MAX_RINGS
+        return self.choose(tracker.depth(tracker.node, tip) / element_size)
+
+    def reset(self):
+        """The contact ended: the next one starts from its own reach."""
+        self.rings = 0
