@@ -117,6 +117,58 @@ def interpolation_rows(name='flat_patch', rings=2):
     return rows
 
 
+class _Lowest:
+    """A simulator whose tip is its ball's lowest point (the sliding benchmark's paths)."""
+
+    def __init__(self, sim, radius):
+        self.sim, self.lift = sim, np.array([0.0, 0.0, radius])
+
+    def step(self, tip):
+        return self.sim.step(tip + self.lift)
+
+    @property
+    def contact(self):
+        return self.sim.contact
+
+
+def sliding_rows(speed=0.02, depth=0.005):
+    """[(R/L, rings, y [mm], range +-, largest 1 ms step, at the area's moves)] of the
+    sliding benchmark's slide (benchmarks/bench_sliding.py) with a ball."""
+    from benchmarks.bench_sliding import ACROSS, sweep
+    scene, tissue, coarse = _scene('flat_patch')
+    L = coarse.element_size()
+    rows = []
+    for ratio in (0.5, 1.0, 1.5):
+        for rings in (0, 2):
+            for across in (0.0, ACROSS):
+                sim = build_simulator(scene, tissue, rings=rings, tool_radius=ratio * L)
+                _, f, _, centre = sweep(_Lowest(sim, ratio * L), scene, depth, speed, across)
+                steps = np.abs(np.diff(f)) / f.mean()
+                moved = np.diff(centre) != 0
+                rows.append((ratio, rings, across * 1e3, (f.max() - f.min()) / 2 / f.mean(),
+                             steps.max(), steps[moved].max() if moved.any() else 0.0))
+    return rows
+
+
+def offset_rows(rings=2, offsets=np.linspace(0.0, 0.5, 5)):
+    """[(R/L, depth [m], [deviation of the free ball's static force from the coarse press
+    at each lateral offset / L along the mesh's edge])], the shipped table's constants."""
+    scene, tissue, coarse = _scene('flat_patch')
+    L = coarse.element_size()
+    rows = []
+    for ratio in (0.5, 1.0):
+        cal = Calibrator(coarse, scene.contact_node, tool_radius=ratio * L)
+        lut = _table(tissue, scene, ratio)
+        area = cal.area(rings)
+        for depth in (0.005, 0.015):
+            area.refinement.scale_area(*lut(rings, depth / L))
+            target = cal.coarse_force([depth / L])[0]
+            rows.append((ratio, depth, [BallPress(area.refinement.mesh, [o * L, 0.0, 0.0],
+                                                  [0.0, 0.0, -1.0], ratio * L).force(depth)
+                                        / target - 1.0 for o in offsets]))
+    return rows, offsets
+
+
 def shape(name):
     """[(R/L, {rings: (deepest node's depth [mm], nodes held)})] at x/L = 0.5."""
     rows = []
@@ -224,6 +276,25 @@ def report():
               '| R / L | between | largest deviation | at x/L |', '| --- | --- | --- | --- |']
     lines += [f'| {r:.3g} | {a:.3g} and {b:.3g} | {100 * d:.2f}% | {x:.2f} |'
               for r, a, b, d, x in interpolation_rows()]
+    rows, offsets = offset_rows()
+    lines += ['', '## The free ball over the fine nodes (flat patch, 2 rings, statics)', '',
+              'The free ball (no node held: what the simulator runs) pressed at a lateral '
+              'offset from the contact node along the mesh\'s edge (the fine nodes are L/2 '
+              'apart), with the shipped table\'s constants: its force against the coarse press. '
+              'Between fine nodes a small ball presses fewer of them, and pressed about its '
+              'radius deep it goes between them (-100%): the node-only contact\'s limit, which '
+              'the calibration (its node held) does not have.', '',
+              '| R / L | depth [mm] | ' + ' | '.join(f'offset {o:.3g} L' for o in offsets) +
+              ' |', '| --- | --- |' + ' --- |' * len(offsets)]
+    lines += [f'| {r:.3g} | {d * 1e3:.0f} | ' + ' | '.join(_pct(e) for e in errs) + ' |'
+              for r, d, errs in rows]
+    lines += ['', '## Sliding (flat patch, 5 mm deep, 20 mm/s, -60 to +60 mm)', '',
+              "The sliding benchmark's slide with the ball's lowest point on its path. "
+              'Target: no 1 ms step above 1% of the force, range within +-2%.', '',
+              '| R / L | rings | y [mm] | range +- | largest 1 ms step | at the area\'s moves |',
+              '| --- | --- | --- | --- | --- | --- |']
+    lines += [f'| {r:.3g} | {k} | {y:.1f} | {100 * a:.1f}% | {100 * b:.2f}% | {100 * c:.2f}% |'
+              for r, k, y, a, b, c in sliding_rows()]
     times = step_times()
     base = times['point']
     lines += ['', '## The step (flat patch, 2 rings, held at x/L = 0.4)', '',

@@ -197,9 +197,14 @@ def test_a_ball_without_a_calibrated_table_is_refused_at_start_with_the_command(
                                           r"with: hapticsub calibrate --tissue .* --scene .* "
                                           r"--tool-radius .*1.5L 0.048$"):
         build_simulator(scene, tissue, tool_radius=1.6 * L)
+    import dataclasses
+    from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
+    bare = tmp_path / 'no_ball.yaml'     # the tissue without its ball tables
+    write_tissue(str(bare), tissue, {name: lut_to_document(dataclasses.replace(
+        t, by_radius={}, ball_inputs={})) for name, t in tissue.lut.items()})
     with pytest.raises(ConfigError, match=r"none calibrated\); make it with: hapticsub "
-                                          r"calibrate .*soft_fat.*--tool-radius 0.015$"):
-        build_simulator(scene, load_tissue('soft_fat'), tool_radius=0.5 * L)
+                                          r"calibrate .*no_ball.yaml.*--tool-radius 0.015$"):
+        build_simulator(scene, load_tissue(str(bare)), tool_radius=0.5 * L)
     assert build_simulator(scene, tissue, rings=0, tool_radius=0.01).tool_radius == 0.01
     with pytest.raises(ConfigError, match="'scene.tool.radius'.*larger than half"):
         build_simulator(scene, tissue, rings=0, tool_radius=0.2)   # the patch is 0.36 m

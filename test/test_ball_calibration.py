@@ -58,23 +58,32 @@ def test_a_ball_smaller_than_an_element_presses_like_the_point(patch):
 
 
 @pytest.fixture(scope='module')
-def ball_calibrators(patch):
-    scene, tissue, coarse = patch
-    L = coarse.element_size()
-    lut = LookupTable.for_scene(tissue, scene.name)
-    return {r: (Calibrator(coarse, scene.contact_node, tool_radius=r * L),
-                lut.for_ball(r, 2, 'calibrate')) for r in SHIPPED}
+def ball_calibrators():
+    """{(scene, R/L): (Calibrator of the ball, its shipped table)} for paper_default."""
+    tissue = load_tissue('paper_default')
+    out = {}
+    for name in ('flat_patch', 'hemisphere'):
+        scene = load_scene(name)
+        coarse = scene.build_mesh(tissue)
+        lut = LookupTable.for_scene(tissue, name)
+        for r in SHIPPED:
+            out[(name, r)] = (Calibrator(coarse, scene.contact_node,
+                                         tool_radius=r * coarse.element_size()),
+                              lut.for_ball(r, 2, 'calibrate'))
+    return out
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize('ratio', SHIPPED)
-@pytest.mark.parametrize('rings', [1, 2, 3])
-def test_the_shipped_ball_tables_keep_the_coarse_ball_force(ball_calibrators, ratio, rings):
-    """Every shipped radius and ring count, every depth of the grid: the subdivided mesh
-    pressed by the ball with the table's constants (fresh static solves) needs the coarse
-    mesh's force within 0.5%; with the constants left as built (an uncalibrated table) the
-    same check fails."""
-    cal, lut = ball_calibrators[ratio]
+@pytest.mark.parametrize('scene, rings', [('flat_patch', 1), ('flat_patch', 2),
+                                          ('flat_patch', 3), ('hemisphere', 2)])
+def test_the_shipped_ball_tables_keep_the_coarse_ball_force(ball_calibrators, scene, rings,
+                                                            ratio):
+    """Every shipped radius, 1-3 rings on the flat patch and 2 on the hemisphere (its pole),
+    every depth of the grid: the subdivided mesh pressed by the ball with the table's
+    constants (fresh static solves) needs the coarse mesh's force within 0.5%; with the
+    constants left as built (an uncalibrated table) the same check fails."""
+    cal, lut = ball_calibrators[(scene, ratio)]
     grid = lut.grid
     target = cal.coarse_force(grid)
     points = [(x, lut.kh[rings][i], lut.km[rings][i]) for i, x in enumerate(grid)]
@@ -195,3 +204,24 @@ def test_a_radius_between_the_shipped_ones_is_calibrated_on_demand(tmp_path, pat
     centre = rest + np.array([0.0, 0.0, 0.8 * L - 0.5 * L])
     force = settle(sim, lambda t: centre + np.array([0.0, 0.0, 0.5 * L + 1e-4]) * (1 - t))
     assert np.linalg.norm(force) == pytest.approx(press.force(0.5 * L), rel=0.005)
+
+
+@pytest.mark.parametrize('ratio', [0.5, 1.0])
+def test_a_ball_sliding_across_the_subdivided_patch_has_no_force_step(patch, ratio):
+    """The sliding benchmark's slide (5 mm deep, 20 mm/s, -60 to +60 mm along the mesh's
+    edges, five moves of the subdivided area) with a ball on the 2-ring patch: no 1 ms step
+    of 1% of the force, at the area's moves too (the held set is carried across them). Its
+    range is +-6-7% (the ball passes over and between fine nodes; the point contact's
+    spread has no ball counterpart yet): guarded here at 8%, the +-2% target is not met
+    (docs/benchmarks/ball.md)."""
+    from test_point_spread import _bumps, _sweep
+    scene, tissue, coarse = patch
+    radius = ratio * coarse.element_size()
+    sim = build_simulator(scene, tissue, tool_radius=radius)
+
+    class Lowest:      # the sweep's tip is the ball's lowest point
+        def step(self, tip):
+            return sim.step(tip + np.array([0.0, 0.0, radius]))
+    step, half_range = _bumps(_sweep(Lowest(), 0.005))
+    assert sim.counters.subdivisions >= 5
+    assert step < 0.01 and half_range < 0.08, (step, half_range)

@@ -65,6 +65,11 @@ def test_every_shipped_tissue_has_tables_for_every_shipped_scene(tissue):
         assert {1, 2} <= set(lut.rings)
         assert len(lut.grid) >= 40
         assert lut.table.provenance.get('scene') == scene
+        # The ball tool's tables (issue 28), tied to this point table's inputs.
+        assert sorted(lut.table.by_radius) == pytest.approx([1 / 3, 0.5, 2 / 3, 1.0, 1.5])
+        assert lut.table.ball_inputs['point_fingerprint'] == lut.table.inputs['fingerprint']
+        for kh, _km, _classes in lut.table.by_radius.values():
+            assert {1, 2, 3} <= set(kh)
 
 
 @pytest.mark.parametrize('tissue', TISSUES)

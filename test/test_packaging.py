@@ -179,7 +179,7 @@ def test_package_xml_declares_every_third_party_import_and_a_matching_license():
     exec_deps = {e.text for e in root.findall('exec_depend') + root.findall('depend')}
     test_deps = {e.text for e in root.findall('test_depend')} | exec_deps
     local = {'hapticsub_ros', 'kernels', 'meshes', 'ros_helpers', 'conftest',
-             'test_executables', 'test_nodes', 'test_ball'}
+             'test_executables', 'test_nodes', 'test_ball', 'test_point_spread'}
     for folder, declared in (('hapticsub_ros/hapticsub_ros', exec_deps),
                              ('hapticsub_ros/launch', exec_deps), ('test', test_deps)):
         for module in sorted(_imports(os.path.join(ROOT, folder)) - local - OPTIONAL):

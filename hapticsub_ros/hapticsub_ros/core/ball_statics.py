@@ -34,8 +34,9 @@ MAX_ITER = 100
 class _Ball:
     """The penalty of one ball: energy, gradient and Hessian blocks at positions."""
 
-    def __init__(self, centre, radius, kappa):
+    def __init__(self, centre, radius, kappa, skip=None):
         self.centre, self.radius, self.kappa = np.asarray(centre, float), float(radius), kappa
+        self.skip = skip       # a node held elsewhere (the pinned contact node): never pushed
 
     def terms(self, pos, model=None):
         """(inside nodes, their unit directions u, their gaps R - d, distances d); with
@@ -46,8 +47,11 @@ class _Ball:
         inside = dist < self.radius
         if model is not None:
             inside[model] = True
+        if self.skip is not None:
+            inside[self.skip] = False
         inside = np.flatnonzero(inside)
-        d = dist[inside]
+        # (a node at the centre itself has no direction to go: no push, not a NaN)
+        d = np.maximum(dist[inside], 1e-12 * self.radius)
         return inside, off[inside] / d[:, None], self.radius - d, d
 
     def energy(self, pos):
@@ -92,7 +96,7 @@ def solve_ball(mesh, centre, radius, x0, *, kappa, pin=None, pattern=None,
     dof = np.repeat(free, 3)
     if pattern is None or not np.array_equal(pattern.dof, dof):
         pattern = HessianPattern(mesh, dof)
-    ball = _Ball(centre, radius, kappa)
+    ball = _Ball(centre, radius, kappa, skip=pin)
     pos = np.array(x0, dtype=np.float64)
 
     def state(p):

@@ -20,7 +20,8 @@ with `--ros-args --params-file`:
             provenance: {...}
 
 Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, contact,
-outputs, device). `contact` is `point` (the surface point under the tip is held: a slide has
+tool, outputs, device). `rings` is 0-4 or `auto` (chosen per step from the contact's reach,
+core/ring_choice.py); `tool: {radius: R}` makes the tip a ball of R [m] (core/ball.py). `contact` is `point` (the surface point under the tip is held: a slide has
 no bumps) or `node` (the paper's nodal contact, the default for a file without
 it, as older bags carry). Every error names the file and the key. `outputs.haptic`,
 `outputs.record` and `device.backend`, which older files carry (recorded bags embed them),

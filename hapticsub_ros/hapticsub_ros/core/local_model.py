@@ -207,27 +207,17 @@ class ForceCurve:
         return cls.of_node(sim.coarse, node)
 
     @classmethod
-    def of_ball(cls, coarse, node, radius, *, samples=25, settle_steps=300):
+    def of_ball(cls, coarse, node, radius, *, samples=25):
         """The coarse mesh's curve at `node` pressed by a ball of `radius` [m] (core/ball.py)
-        along its inward normal to one element size: the ball's lowest point moved to each
-        depth and held until the mesh is at rest, by the simulator's own step (0.2-0.5 s;
-        kept in a file like `of_node`'s, keyed on the radius too)."""
+        along its inward normal to one element size: the calibration's target press
+        (core/ball_statics.py, the contact node held at the ball's lowest point), which the
+        subdivided area keeps (kept in a file like `of_node`'s, keyed on the radius too)."""
         def press():
-            from hapticsub_ros.core.simulator import Simulator
-            sim = Simulator(coarse.copy(), rings=0, method='implicit', tool_radius=radius,
-                            sleep_tol=None)
-            rest, normal = coarse.node_rest[node], sim.coarse_normals[node]
-            depths = np.linspace(0.0, 1.0, samples + 1)[1:] * sim.element_size
-            forces, last = [], 0.0
-            for depth in depths:
-                for k in range(settle_steps):   # a third of the steps to get there, then rest
-                    d = last + (depth - last) * min(1.0, 3.0 * (k + 1) / settle_steps)
-                    force = sim.step(rest + (radius - d) * normal)
-                forces.append(float(force @ normal))
-                last = depth
-            return cls(depths, forces)
-        key = (_mesh_digest(coarse, coarse.node_mass, coarse.node_damping), int(node),
-               int(samples), float(radius), int(settle_steps))
+            from hapticsub_ros.core.lut_calibration import Calibrator
+            grid = np.linspace(0.0, 1.0, samples + 1)[1:]
+            calibrator = Calibrator(coarse, node, tool_radius=radius)
+            return cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
+        key = (_mesh_digest(coarse), int(node), int(samples), float(radius), 'pinned statics')
         return cls._kept('ball_force_curve', key, press)
 
     @classmethod

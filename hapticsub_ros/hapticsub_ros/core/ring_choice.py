@@ -26,16 +26,19 @@ class RingChooser:
     def __init__(self, radius_over_l=0.0, *, rise=RISE, hysteresis=HYSTERESIS):
         self.radius_over_l = float(radius_over_l)
         self.rise, self.hysteresis = tuple(rise), float(hysteresis)
+        self._two, self._three = (float(t) for t in self.rise)
         self.rings = 0         # 0 between contacts
 
     def choose(self, x_over_l):
-        """The ring count for a contact at depth x / L (updates the current one)."""
-        reach = max(0.0, x_over_l) + self.radius_over_l
-        rings = 1 + sum(reach >= t for t in self.rise)
-        if self.rings and rings < self.rings:
+        """The ring count for a contact at depth x / L (updates the current one). Plain
+        comparisons: it runs every haptic step (a sum over a generator cost 2 us)."""
+        reach = (x_over_l if x_over_l > 0.0 else 0.0) + self.radius_over_l
+        rings = 3 if reach >= self._three else 2 if reach >= self._two else 1
+        if rings < self.rings:
             # Fall only as far as the reach has gone HYSTERESIS below the thresholds.
-            rings = max(rings, 1 + sum(reach >= t - self.hysteresis for t in self.rise))
-            rings = min(rings, self.rings)
+            held = reach + self.hysteresis
+            kept = 3 if held >= self._three else 2 if held >= self._two else 1
+            rings = min(max(rings, kept), self.rings)
         self.rings = rings
         return rings
 
