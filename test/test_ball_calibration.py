@@ -179,8 +179,8 @@ def test_the_ball_tables_round_trip_and_bad_keys_are_named(tmp_path, patch):
 @pytest.mark.slow
 def test_a_radius_between_the_shipped_ones_is_calibrated_on_demand(tmp_path, patch):
     """R = 0.8 L is refused with the command that makes its table; that command run as
-    printed (one radius more: seconds) gives a table under which the simulator keeps the
-    coarse ball force within 0.5%."""
+    printed (one radius more: the shipped ones are kept, seconds) gives a table under which
+    the simulator keeps the coarse ball force within 0.5%."""
     import shlex
     import subprocess
     from ros_helpers import executable
@@ -195,7 +195,11 @@ def test_a_radius_between_the_shipped_ones_is_calibrated_on_demand(tmp_path, pat
     result = subprocess.run([executable('hapticsub')] + command[1:] + ['--jobs', '1'],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
+    assert 'ball tables of R/L 0.333, 0.5, 0.667, 1, 1.5 are up to date: kept' in \
+        result.stdout + result.stderr     # one radius more costs one radius
     mine = load_tissue(str(path))
+    for r, (kh, _km, _classes) in tissue.lut[scene.name].by_radius.items():
+        np.testing.assert_array_equal(mine.lut[scene.name].by_radius[r][0][2], kh[2])
     assert len(mine.lut[scene.name].by_radius) == len(tissue.lut[scene.name].by_radius) + 1
     sim = build_simulator(scene, mine, rings=2, tool_radius=0.8 * L, sleep_tol=None)
     rest = coarse.node_rest[scene.contact_node]

@@ -70,12 +70,36 @@ def ball_tasks(contact, classes_at, grid, rings, q, ratios, element_size):
                  f'ball R/L {r:.3g}, {label}') for r in ratios for node, label in nodes]
 
 
-def ball_section(results, classes_at, rings, q, ratios, inputs, where):
-    """The `ball` mapping from the tasks' results (in `ball_tasks`' order)."""
+def kept_tables(current, point_inputs, ratios):
+    """{R / L: its `radius_<i>` mapping} of the requested radii that `current` (the file's
+    LutTable, or None) already holds for the same point inputs: not recomputed, so that one
+    radius more costs one radius."""
+    from hapticsub_ros.core.tissue_files import ball_document
+    if current is None or current.ball_inputs.get('point_fingerprint') != \
+            point_inputs['fingerprint']:
+        return {}
+    doc = ball_document(current) or {}
+    held = doc.get('radius_over_l', [])
+    out = {}
+    for ratio in ratios:
+        for i, r in enumerate(held, 1):
+            if abs(r - ratio) <= 1e-9 * max(1.0, ratio):
+                out[ratio] = doc[f'radius_{i}']
+    return out
+
+
+def ball_section(results, kept, classes_at, rings, q, ratios, inputs, where, provenance):
+    """The `ball` mapping of `ratios`: the `kept` radii's tables as they are, the others'
+    from the tasks' results (`ball_tasks` of the radii not kept, in their order)."""
     section = {'radius_over_l': [float(r) for r in ratios]}
     per = 1 + len(classes_at)
+    fresh = iter(range(0, len(results), per))
     for i, ratio in enumerate(ratios):
-        main, others = results[i * per], results[i * per + 1:(i + 1) * per]
+        if ratio in kept:
+            section[f'radius_{i + 1}'] = kept[ratio]
+            continue
+        j = next(fresh)
+        main, others = results[j], results[j + 1:j + per]
         try:
             entry = {k: v for k, v in lut_entry(main, rings, q).items()
                      if k.startswith('ring')}
@@ -88,7 +112,7 @@ def ball_section(results, classes_at, rings, q, ratios, inputs, where):
             entry['by_valence'] = classes
         section[f'radius_{i + 1}'] = entry
     section['inputs'] = inputs
-    prov = dict(results[0].provenance)
+    prov = dict(results[0].provenance) if results else dict(provenance)
     prov.pop('tool_radius', None)
     section['provenance'] = dict(prov, method='fixed_ratio', ratio_km_over_kh=float(q),
                                  target='the coarse mesh pressed by the same ball to the '

@@ -7,7 +7,7 @@ import os
 import numpy as np
 
 from hapticsub_ros.calibration.ball_job import ball_inputs, ball_section, ball_tasks, \
-    parse_radii
+    kept_tables, parse_radii
 from hapticsub_ros.calibration.progress import Progress
 from hapticsub_ros.calibration.tables import NODE_GRID, SHAPE_CANDIDATES, check_points, \
     node_correction_classes, node_corrections_from_rows, sample_nodes, \
@@ -100,8 +100,12 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
         f'L = {cal.element_size * 1e3:.2f} mm, rings {list(rings)}, q = {q:g}, '
         f'{points} points' + (f', ball R/L {", ".join(f"{r:.3g}" for r in ratios)}'
                               if ratios else ''))
-    tasks = ball_tasks(scene.contact_node, classes_at, grid, rings, q, ratios,
-                       cal.element_size)
+    kept = {} if force else kept_tables(current, wanted, ratios)
+    if kept:
+        log(f'{path}: the ball tables of R/L {", ".join(f"{r:.3g}" for r in kept)} are up '
+            'to date: kept')
+    tasks = ball_tasks(scene.contact_node, classes_at, grid, rings, q,
+                       [r for r in ratios if r not in kept], cal.element_size)
     with Work(coarse, jobs, progress) as work:
         if point_fresh:
             log(f'{path}: the point table for {scene.name} is up to date: kept')
@@ -115,8 +119,9 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
             (lut_to_document(current).get('ball') if current is not None else None)
         if ratios:
             results = work.run(tasks, plan=False)
-            table['ball'] = ball_section(results, classes_at, rings, q, ratios, ball_wanted,
-                                         f'{tissue.path} on {scene.path}')
+            table['ball'] = ball_section(results, kept, classes_at, rings, q, ratios,
+                                         ball_wanted, f'{tissue.path} on {scene.path}',
+                                         current.ball_provenance if kept else {})
         elif old_ball is not None:
             if old_ball.get('inputs', {}).get('point_fingerprint') == wanted['fingerprint']:
                 table['ball'] = old_ball
