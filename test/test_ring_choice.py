@@ -59,6 +59,9 @@ def test_a_change_of_ring_count_is_a_switch_without_a_force_step(flat, ratio):
         step = abs(forces[i + 1] - forces[i])
         assert step <= 1.5 * abs(forces[i] - forces[i - 1]) + 1e-6 and step < 0.01 * forces[i]
     assert auto.counters.subdivisions >= 1 + len(switches)
+    auto.step(np.array([0.002, 0.001, radius - 0.9 * 0.03]))    # deep: 3 rings
+    auto.reset()                 # the next contact starts from its own reach, not from 3
+    assert auto.chooser.rings == 0
     for k in set(counts):
         fixed, _ = _press(build_simulator(scene, tissue, rings=k, tool_radius=radius), radius)
         held = (rings == k) & (fixed > 0.05)

@@ -278,6 +278,8 @@ class Simulator(SimulatorViews):
             self.configs.switch(-1)
             self.holder.release()
             self._count(event)
+        if self.chooser is not None:     # the next contact's count is its own reach's
+            self.chooser.reset()
 
     def _hold(self, cfg, info, tip):
         """One step holding the contact under `tip`; fills `info`; the force [N]."""
@@ -308,6 +310,8 @@ class Simulator(SimulatorViews):
         self.filter.reset(armed=not from_outside)
         self.configs.reset()
         self.holder.release()
+        if self.chooser is not None:
+            self.chooser.reset()
 
     def energy(self):
         """(potential, kinetic) energy of the current state [J], at the constants stepped."""
