@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from hapticsub_ros.core.press_problems import _solve_monotone
+from hapticsub_ros.core.press_problems import _solve_monotone, continued
 from hapticsub_ros.core.springs import internal_forces, potential, stopping_measures_of
 from hapticsub_ros.core.statics import FLOOR_FACTOR, FORCE_RTOL, HessianPattern, StaticsError
 
@@ -229,23 +229,10 @@ class BallPress:
         return self.point + (depth - self.radius) * self.direction
 
     def _start(self, depth):
-        """The equilibrium at this depth, else the displacement extrapolated from the two
-        nearest depths, else rest; the pinned node at the ball's lowest point."""
-        key = round(depth, 15)
-        rest = self.mesh.node_rest
-        near = sorted(self._solved, key=lambda d: abs(d - key))[:2]
-        if key in self._solved:
-            start = self._solved[key].copy()
-        elif not near:
-            start = rest.copy()
-        elif len(near) == 1:
-            start = rest + (self._solved[near[0]] - rest) * (key / near[0])
-        else:
-            u1, u2 = self._solved[near[0]] - rest, self._solved[near[1]] - rest
-            start = rest + u1 + (u1 - u2) * (key - near[0]) / (near[0] - near[1])
-        if self.pin is not None:
-            start[self.pin] = self.point + depth * self.direction
-        return start
+        """A copy of `press_problems.continued`'s start from the depths solved, else
+        rest."""
+        start = continued(self.mesh.node_rest, depth, self._solved)
+        return self.mesh.node_rest.copy() if start is None else start.copy()
 
     def _solve_at(self, depth, start):
         if self.pin is not None:

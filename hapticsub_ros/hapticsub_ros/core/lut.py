@@ -168,7 +168,7 @@ class LookupTable:
         """The table of a ball tool of R / L = `ratio` (a LookupTable of the radius's
         tables, `ball.radius_<i>`); a ConfigError naming the key and `command` (what
         calibrates it) when the file has none for that radius (within RADIUS_RTOL) or for
-        `rings`. Radii between calibrated ones are not interpolated: the scales change
+        `rings` (a count, or the counts `rings: auto` takes). Radii between calibrated ones are not interpolated: the scales change
         with R where the ball's footprint meets another ring of fine nodes, and a table
         interpolated linearly in R / L between 1/3, 2/3, 1 and 1.5 missed the coarse force by
         3-31% (docs/benchmarks/ball.md); a radius of its own calibrates in seconds."""
@@ -182,9 +182,10 @@ class LookupTable:
                               f'{ratio:.4g} ({have}); make it with: {command}')
         i = radii.index(match[0]) + 1
         kh, km, by_valence = self.table.by_radius[match[0]]
-        if rings not in kh:
-            raise ConfigError(f"{where}.radius_{i}.ring{rings}_kh_scale' is missing (R/L = "
-                              f'{match[0]:.4g}); make it with: {command}')
+        for k in [rings] if isinstance(rings, int) else rings:
+            if k not in kh:
+                raise ConfigError(f"{where}.radius_{i}.ring{k}_kh_scale' is missing (R/L = "
+                                  f'{match[0]:.4g}); make it with: {command}')
         import dataclasses
         return LookupTable(dataclasses.replace(
             self.table, kh_scale=kh, km_scale=km, by_valence=by_valence, by_node={},
@@ -202,9 +203,9 @@ class LookupTable:
 
 
 def ball_table(lut, coarse, tissue, scene, radius, rings):
-    """The tissue's table for a ball of `radius` [m] on `scene` (`LookupTable.for_ball`),
-    checked against the inputs it was calibrated for; a ConfigError naming the command that
-    makes it when there is none."""
+    """The tissue's table for a ball of `radius` [m] on `scene` with `rings` (a count or
+    counts: `LookupTable.for_ball`), checked against the inputs it was calibrated for; a
+    ConfigError naming the command that makes it when there is none."""
     ratio = radius / coarse.element_size()
     inputs = dict(lut.table.inputs or {}, ratio_mode=lut.table.provenance.get('ratio_mode'))
     command = refresh_command(tissue, scene, inputs) + ' --tool-radius ' + ' '.join(

@@ -60,22 +60,8 @@ class PressProblem:
         return self.mesh.node_rest[self.node] + depth * self.direction
 
     def predicted(self, depth, solved):
-        """A start for the equilibrium at `depth` from `solved` ({depth: positions}): the
-        one at this depth, else the displacement extrapolated linearly from the two
-        nearest depths (continuation along the grid), else the nearest one's scaled to
-        this depth; None when nothing is solved."""
-        key = round(depth, 15)
-        if key in solved:
-            return solved[key]
-        if not solved:
-            return None
-        near = sorted(solved, key=lambda d: abs(d - key))[:2]
-        rest = self.mesh.node_rest
-        u1 = solved[near[0]] - rest
-        if len(near) == 1 or near[0] == near[1]:
-            return rest + u1 * (key / near[0]) if near[0] else rest + u1
-        u2 = solved[near[1]] - rest
-        return rest + u1 + (u1 - u2) * (key - near[0]) / (near[0] - near[1])
+        """A start for the equilibrium at `depth` from `solved` (`continued`)."""
+        return continued(self.mesh.node_rest, depth, solved)
 
     def solve(self, depth):
         """Equilibrium positions at `depth` [m] with the current constants, warm-started
@@ -184,6 +170,24 @@ class AreaProblem(PressProblem):
         """Force magnitude [N] at `depth` with K'h = kh_area, K'm = km_area."""
         self.set_constants(kh_area, km_area)
         return self.force(depth)
+
+
+def continued(rest, depth, solved):
+    """A start for the equilibrium at `depth` [m] from `solved` ({depth: positions}) of a
+    mesh at `rest`: the one at this depth, else the displacement extrapolated linearly from
+    the two nearest depths (continuation along the grid), else the nearest one's scaled to
+    this depth; None when nothing is solved."""
+    key = round(depth, 15)
+    if key in solved:
+        return solved[key]
+    if not solved:
+        return None
+    near = sorted(solved, key=lambda d: abs(d - key))[:2]
+    u1 = solved[near[0]] - rest
+    if len(near) == 1 or near[0] == near[1]:
+        return rest + u1 * (key / near[0]) if near[0] else rest + u1
+    u2 = solved[near[1]] - rest
+    return rest + u1 + (u1 - u2) * (key - near[0]) / (near[0] - near[1])
 
 
 # Brent's method stops within ROOT_RTOL of a sign change of the force residual. The force

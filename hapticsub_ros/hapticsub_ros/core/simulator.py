@@ -394,9 +394,7 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
                           'were), so whether it is stale cannot be checked; recalibrate to '
                           'record them', StaleTableWarning, stacklevel=2)
         if radius:   # never a ball run uncalibrated: its table, or the command making it
-            for k in counts:
-                ball = ball_table(lut, coarse, tissue, scene, radius, k)
-            lut = ball
+            lut = ball_table(lut, coarse, tissue, scene, radius, counts)
         bounds = [lut.bound(k) for k in counts]
         scales, bound = lut, (max(b[0] for b in bounds), max(b[1] for b in bounds))
     options = dict(kwargs)
