@@ -115,7 +115,7 @@ def test_the_simulator_keeps_the_coarse_ball_force_under_subdivision(patch, rati
 
 
 def test_the_subdivided_area_covers_every_node_the_ball_touches(patch):
-    """A ball of 1.5 L pressed 20 mm and slid 2 L across the 1-ring patch: at every step
+    """A ball of 1.5 L pressed 35 mm and slid 2 L across the 1-ring patch: at every step
     each node it holds is a node of the configuration's subdivided area (its rings counted
     from the footprint), and the configuration follows the contact node."""
     scene, tissue, coarse = patch
@@ -123,7 +123,7 @@ def test_the_subdivided_area_covers_every_node_the_ball_touches(patch):
     radius = 1.5 * L
     sim = build_simulator(scene, tissue, rings=1, tool_radius=radius, sleep_tol=None)
     rest = coarse.node_rest[scene.contact_node]
-    start = rest + np.array([0.0, 0.0, radius - 0.02])
+    start = rest + np.array([0.0, 0.0, radius - 0.035])
     settle(sim, lambda t: start + np.array([0.0, 0.0, 2e-3]) * (1 - t), steps=400, ramp=200)
     seen = set()
     for k in range(1200):
