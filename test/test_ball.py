@@ -8,7 +8,7 @@ from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.integrators import Stepper
 from hapticsub_ros.core.mesh import flat_patch, make_mesh
-from hapticsub_ros.core.model import GOAL, PUSH
+from hapticsub_ros.core.model import GOAL, PUSH, ball_held
 from hapticsub_ros.core.simulator import Simulator
 
 
@@ -129,7 +129,7 @@ def test_the_ball_holds_a_node_on_its_plane_and_lets_it_slide():
     mesh = make_mesh(v, f, kh=60.0, km=60.0, mass=1e-3, damping=0.2)
     mesh.node_pos[0] += [0.002, 0.0, -0.004]        # displaced: its springs pull it back
     stepper = Stepper(mesh, 1e-3, method='implicit')
-    held = stepper.ball_buffer(1)
+    held = ball_held(1)
     held.nodes[0] = 0
     held.planes[0, :3] = [0.0, 0.0, -1.0]           # the ball above, its plane at z = -5 mm
     held.planes[0, GOAL] = 0.005

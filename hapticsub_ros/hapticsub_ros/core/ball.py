@@ -20,7 +20,7 @@ import numpy as np
 
 from hapticsub_ros.core.contacts import Hold, make_contact
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.model import GOAL, PUSH, fast
+from hapticsub_ros.core.model import GOAL, PUSH, ball_held, fast
 from hapticsub_ros.core.springs import FAST
 
 #: A node this close outside the ball counts as touching it [m] (held nodes sit on their
@@ -93,6 +93,7 @@ class BallContact:
         self._in_ball = fast(in_ball)
         self._last = None      # (configuration, its last step's held set) during a contact
         self._scratch = {}     # node count -> (nodes, normals) buffers
+        self._buffers = {}     # held node count -> its model.Held
 
     def _last_held(self, cfg):
         """The held set of the contact's last step as (nodes, planes) in `cfg`'s node ids,
@@ -123,7 +124,9 @@ class BallContact:
             (scratch[0][:0], np.zeros((0, 6)))
         count = self._in_ball(pos, cfg.rest_normals(), centre, self.radius, last_nodes,
                               last_planes, scratch[0], scratch[1])
-        held = cfg.stepper.ball_buffer(count)
+        held = self._buffers.get(count)   # its own: instruments share a configuration
+        if held is None:
+            held = self._buffers[count] = ball_held(count)
         held.nodes[:] = scratch[0][:count]
         planes = held.planes
         planes[:, :3] = scratch[1][:count]

@@ -106,6 +106,9 @@ LEGACY_OUTPUTS = ('haptic', 'record')   # accepted in old files, not read
 LEGACY_DEVICE = ('backend',)
 
 
+GRASP_MAX_FORCE_N = 3.0     # Tissue.grasp_max_force_n's default [N]
+
+
 @dataclass
 class Tissue:
     """Tissue constants (SI) and its calibrated look-up tables per scene."""
@@ -115,6 +118,9 @@ class Tissue:
     mesh_stiffness: float   # Km [N/m]
     node_mass: float        # m [kg]
     damping: float          # D [N s/m]
+    # A grasp slips once its force exceeds this [N]: chosen, not measured (a few newtons,
+    # the order a laparoscopic grasper holds soft tissue with); a tissue file may set it.
+    grasp_max_force_n: float = GRASP_MAX_FORCE_N
     description: str = ''
     source: str = ''
     lut: dict = field(default_factory=dict)
@@ -146,6 +152,9 @@ def load_tissue(name_or_path):
                             1e-9, 10.0, 'kg'),
         damping=_in_range(path, w + 'damping', _get(path, t, 'damping', float, where=w),
                           0.0, 1e4, 'N s/m'),
+        grasp_max_force_n=_in_range(path, w + 'grasp_max_force_n', _get(
+            path, t, 'grasp_max_force_n', float, required=False, default=GRASP_MAX_FORCE_N,
+            where=w), 1e-3, 1e4, 'N'),
         description=_get(path, t, 'description', str, required=False, default='', where=w),
         source=_get(path, t, 'source', str, required=False, default='', where=w),
         path=path)

@@ -35,6 +35,10 @@ class Configuration:
                                   active_tol=active_tol, stiffest=stiffest)
         self.scales = (1.0, 1.0)
         self.normals = None                  # rest vertex normals, made on first use
+        # Several contacts' merged area: each contact's share (`merged.area_owners`) and
+        # the scales it carries now; None for one contact's (or no) area.
+        self.owners = None
+        self.owner_scales = None
 
     def _scaled_into(self, kh_scale, km_scale, node_kh, edge_km):
         ref = self.refinement
@@ -53,6 +57,17 @@ class Configuration:
         if scales != self.scales:
             self._scaled_into(scales[0], scales[1], self.model.node_kh, self.model.edge_km)
             self.scales = scales
+
+    def apply_owner_scales(self, scales):
+        """Step with each contact's (K'h / Kh, K'm / Km) = scales[c] on its share of a
+        merged area (`owners`) from now on."""
+        model = self.model
+        for c, pair in enumerate(scales):
+            if pair != self.owner_scales[c]:
+                nodes, kh0, edges, km0 = self.owners[c]
+                model.node_kh[nodes] = pair[0] * kh0
+                model.edge_km[edges] = pair[1] * km0
+                self.owner_scales[c] = pair
 
     def rest_normals(self):
         """(N, 3) unit rest vertex normals of this configuration."""
@@ -95,17 +110,48 @@ class ConfigurationCache:
             elif key == -1:
                 ref = coarse_refinement(self.coarse, self.topology)
             else:
-                held = footprint(self.coarse, node, self.footprint_radius) \
-                    if self.footprint_radius else node
                 ref = refine(self.coarse, self.topology,
-                             self.topology.ring_triangles(held, rings))
+                             self.topology.ring_triangles(self._held(node), rings))
             cfg = self._built[key] = Configuration(ref, **self._options)
         return cfg
+
+    def get_many(self, contacts):
+        """The configuration of several contacts, `contacts` a sorted tuple of distinct
+        (coarse node, rings): the union of their areas subdivided once, each contact's
+        share of it known (`Configuration.owners`)."""
+        from hapticsub_ros.core.merged import area_owners
+        key = ('many', contacts)
+        cfg = self._built.get(key)
+        if cfg is None:
+            mask = np.zeros(len(self.topology.faces), dtype=bool)
+            for node, rings in contacts:
+                mask |= self.topology.ring_triangles(self._held(node), rings)
+            cfg = Configuration(refine(self.coarse, self.topology, mask), **self._options)
+            singles = [self.get(node, rings).refinement for node, rings in contacts]
+            rest = self.coarse.node_rest[[node for node, _ in contacts]]
+            cfg.owners = area_owners(cfg.refinement, singles, rest)
+            cfg.owner_scales = [(1.0, 1.0)] * len(contacts)
+            self._built[key] = cfg
+        return cfg
+
+    def _held(self, node):
+        """The coarse nodes the rings of a contact at `node` are counted from."""
+        return footprint(self.coarse, node, self.footprint_radius) \
+            if self.footprint_radius else node
+
+    def switch_to(self, contacts):
+        """Make the configuration of `contacts` (a sorted tuple of distinct (node, rings);
+        empty: none) current, its state moved from the one before."""
+        if len(contacts) > 1 and self.rings:
+            return self._move_to(self.get_many(contacts))
+        return self.switch(*contacts[0]) if contacts else self.switch(-1)
 
     def switch(self, node, rings=None):
         """Make the configuration of `node` (with `rings`) current, its state moved from the
         one before."""
-        new = self.get(node, rings)
+        return self._move_to(self.get(node, rings))
+
+    def _move_to(self, new):
         old = self.current
         if new is not old:
             transfer_state(old.refinement, old.mesh, new.refinement, new.mesh)
@@ -114,10 +160,13 @@ class ConfigurationCache:
         return new
 
     def reset(self):
-        """The coarse configuration current, every configuration at rest."""
+        """The coarse configuration current, every configuration at rest (a merged one's
+        shares at unit scales)."""
         self.current = self.get(-1)
         for cfg in self._built.values():
             cfg.to_rest()
+            if cfg.owners is not None:
+                cfg.apply_owner_scales([(1.0, 1.0)] * len(cfg.owners))
 
     def __len__(self):
         return len(self._built)

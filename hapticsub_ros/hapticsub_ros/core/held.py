@@ -13,20 +13,31 @@ implicit step's dv along n_k fixed so that the node lands on the plane, the symp
 normal coordinate moved to it over the sub-steps. Node k pushes on the ball with
 p_k = -n_k . f_k (f_k: its spring forces, which press it against the ball, towards the
 centre); the reaction is sum_k max(0, p_k) (-n_k) (frictionless, unilateral).
+
+Several instruments hold a `model.Held` of groups (each a point or a ball's nodes, on
+disjoint nodes): every function here does its part for each group in turn, with the group's
+own target, start and reaction (`model.Held`'s `group_out`).
 """
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core.model import GOAL, PUSH, START
+from hapticsub_ros.core.model import BALL_GROUP, BEGIN, END, GOAL, KIND, PUSH, REACTION, \
+    START, TARGET
 from hapticsub_ros.core.springs import FAST, JIT, node_spring_pull
 
 
 @nb.njit(**FAST)
 def weighted_point(y, held, out):
     """out = sum_k w_k y[nodes[k]] (3,)."""
+    _weighted(y, held, 0, held.nodes.shape[0], out)
+
+
+@nb.njit(inline='always', **FAST)
+def _weighted(y, held, a, b, out):
+    """out = sum_k w_k y[nodes[k]] over k in [a, b) (3,)."""
     for d in range(3):
         out[d] = 0.0
-    for k in range(held.nodes.shape[0]):
+    for k in range(a, b):
         for d in range(3):
             out[d] += held.weights[k] * y[held.nodes[k], d]
 
@@ -65,8 +76,24 @@ def from_point(rest, found, normal, along, held):
 
 @nb.njit(inline='always', **FAST)
 def is_ball(held):
-    """True for a ball's held set (per-node planes)."""
+    """True for a ball's held set (per-node planes, no groups)."""
     return held.planes.shape[0] > 0
+
+
+@nb.njit(inline='always', **FAST)
+def n_groups(held):
+    """The held set's groups: 1 without `groups` (every node one group)."""
+    return max(1, held.groups.shape[0])
+
+
+@nb.njit(inline='always', **FAST)
+def group(held, g):
+    """(first node, end, is a ball, its target (3,)) of group g."""
+    if held.groups.shape[0] == 0:
+        return 0, held.nodes.shape[0], held.planes.shape[0] > 0, held.target
+    a = held.groups[g - 1, END] if g > 0 else 0
+    return a, held.groups[g, END], held.groups[g, KIND] == BALL_GROUP, \
+        held.group_out[g, TARGET:TARGET + 3]
 
 
 @nb.njit(inline='always', **FAST)
@@ -79,31 +106,38 @@ def _along(y, held, k):
 
 @nb.njit(**FAST)
 def begin(pos, held, start):
-    """Where the held set is at a step's start: the weighted point into `start` (3,), or
-    each ball node's normal coordinate into its plane's START."""
-    if is_ball(held):
-        for k in range(held.nodes.shape[0]):
-            held.planes[k, START] = _along(pos, held, k)
-    else:
-        weighted_point(pos, held, start)
+    """Where the held set is at a step's start: the weighted point into `start` (3,) (a
+    group's into its BEGIN columns), or each ball node's normal coordinate into its
+    plane's START."""
+    for g in range(n_groups(held)):
+        a, b, ball, _ = group(held, g)
+        if ball:
+            for k in range(a, b):
+                held.planes[k, START] = _along(pos, held, k)
+        elif held.groups.shape[0] == 0:
+            _weighted(pos, held, a, b, start)
+        else:
+            _weighted(pos, held, a, b, held.group_out[g, BEGIN:BEGIN + 3])
 
 
 @nb.njit(**FAST)
 def project(y, held):
     """y <- P y on the held nodes: what is left once the held point's part is taken out."""
-    if is_ball(held):
-        for k in range(held.nodes.shape[0]):
-            t = _along(y, held, k)
-            i = held.nodes[k]
-            for d in range(3):
-                y[i, d] -= held.planes[k, d] * t
-        return
-    for d in range(3):
-        t = 0.0
-        for k in range(held.nodes.shape[0]):
-            t += held.weights[k] * y[held.nodes[k], d]
-        for k in range(held.nodes.shape[0]):
-            y[held.nodes[k], d] -= held.weights[k] * t
+    for g in range(n_groups(held)):
+        a, b, ball, _ = group(held, g)
+        if ball:
+            for k in range(a, b):
+                t = _along(y, held, k)
+                i = held.nodes[k]
+                for d in range(3):
+                    y[i, d] -= held.planes[k, d] * t
+            continue
+        for d in range(3):
+            t = 0.0
+            for k in range(a, b):
+                t += held.weights[k] * y[held.nodes[k], d]
+            for k in range(a, b):
+                y[held.nodes[k], d] -= held.weights[k] * t
 
 
 @nb.njit(**FAST)
@@ -126,10 +160,10 @@ def precondition(work, held):
 
 
 @nb.njit(inline='always', **FAST)
-def _point(y, held, d):
-    """sum_k w_k y[nodes[k], d]: component d of the weighted point of y."""
+def _point(y, held, a, b, d):
+    """sum_k w_k y[nodes[k], d] over k in [a, b): component d of a weighted point of y."""
     out = 0.0
-    for k in range(held.nodes.shape[0]):
+    for k in range(a, b):
         out += held.weights[k] * y[held.nodes[k], d]
     return out
 
@@ -139,20 +173,22 @@ def fix_dv(state, held, h):
     """The warm start dv with y's part set so that y lands on the target after the step:
     dv_k += w_k ((target - y) / h - y(v) - y(dv)); a ball node's part along n_k so that it
     lands on its plane: dv_k += n_k ((goal_k - n_k . x_k) / h - n_k . v_k - n_k . dv_k)."""
-    if is_ball(held):
-        for k in range(held.nodes.shape[0]):
-            step = (held.planes[k, GOAL] - _along(state.node_pos, held, k)) / h - \
-                _along(state.node_vel, held, k) - _along(state.node_dv, held, k)
-            for c in range(3):
-                state.node_dv[held.nodes[k], c] += held.planes[k, c] * step
-        return
-    for c in range(3):
-        y = _point(state.node_pos, held, c)
-        yv = _point(state.node_vel, held, c)
-        yd = _point(state.node_dv, held, c)
-        for k in range(held.nodes.shape[0]):
-            state.node_dv[held.nodes[k], c] += held.weights[k] * (
-                (held.target[c] - y) / h - yv - yd)
+    for g in range(n_groups(held)):
+        a, b, ball, target = group(held, g)
+        if ball:
+            for k in range(a, b):
+                step = (held.planes[k, GOAL] - _along(state.node_pos, held, k)) / h - \
+                    _along(state.node_vel, held, k) - _along(state.node_dv, held, k)
+                for c in range(3):
+                    state.node_dv[held.nodes[k], c] += held.planes[k, c] * step
+            continue
+        for c in range(3):
+            y = _point(state.node_pos, held, a, b, c)
+            yv = _point(state.node_vel, held, a, b, c)
+            yd = _point(state.node_dv, held, a, b, c)
+            for k in range(a, b):
+                state.node_dv[held.nodes[k], c] += held.weights[k] * (
+                    (target[c] - y) / h - yv - yd)
 
 
 @nb.njit(**FAST)
@@ -163,17 +199,19 @@ def first_residual(work, held, h, sums):
     res, zvec, pvec, force, qvec = work.res, work.zvec, work.pvec, work.force, work.qvec
     project(res, held)
     precondition(work, held)
-    if is_ball(held):
-        for k in range(held.nodes.shape[0]):
-            i = held.nodes[k]
-            along_b = 0.0
-            for c in range(3):
-                along_b += held.planes[k, c] * h * (force[i, c] - h * qvec[i, c])
-            for c in range(3):
-                pb = h * (force[i, c] - h * qvec[i, c]) - held.planes[k, c] * along_b
-                sums[0] += pb * pb
-    else:
-        _point_bnorm(work, held, h, sums)
+    for g in range(n_groups(held)):
+        a, b, ball, _ = group(held, g)
+        if ball:
+            for k in range(a, b):
+                i = held.nodes[k]
+                along_b = 0.0
+                for c in range(3):
+                    along_b += held.planes[k, c] * h * (force[i, c] - h * qvec[i, c])
+                for c in range(3):
+                    pb = h * (force[i, c] - h * qvec[i, c]) - held.planes[k, c] * along_b
+                    sums[0] += pb * pb
+        else:
+            _point_bnorm(work, held, a, b, h, sums)
     for k in range(held.nodes.shape[0]):
         i = held.nodes[k]
         for c in range(3):
@@ -183,15 +221,15 @@ def first_residual(work, held, h, sums):
 
 
 @nb.njit(**FAST)
-def _point_bnorm(work, held, h, sums):
-    """|P b|^2 of the held point's nodes into sums[0]."""
+def _point_bnorm(work, held, a, b, h, sums):
+    """|P b|^2 of a held point's nodes [a, b) into sums[0]."""
     force, qvec = work.force, work.qvec
     for c in range(3):
         t = 0.0
-        for k in range(held.nodes.shape[0]):
+        for k in range(a, b):
             i = held.nodes[k]
             t += held.weights[k] * (h * (force[i, c] - h * qvec[i, c]))
-        for k in range(held.nodes.shape[0]):
+        for k in range(a, b):
             i = held.nodes[k]
             pb = h * (force[i, c] - h * qvec[i, c]) - held.weights[k] * t
             sums[0] += pb * pb
@@ -201,16 +239,18 @@ def _point_bnorm(work, held, h, sums):
 def snap(pos, held):
     """Take the round-off left out of y: x_k += w_k (target - y) (a ball node:
     x_k += n_k (goal_k - n_k . x_k))."""
-    if is_ball(held):
-        for k in range(held.nodes.shape[0]):
-            gap = held.planes[k, GOAL] - _along(pos, held, k)
-            for c in range(3):
-                pos[held.nodes[k], c] += held.planes[k, c] * gap
-        return
-    for c in range(3):
-        y = _point(pos, held, c)
-        for k in range(held.nodes.shape[0]):
-            pos[held.nodes[k], c] += held.weights[k] * (held.target[c] - y)
+    for g in range(n_groups(held)):
+        a, b, ball, target = group(held, g)
+        if ball:
+            for k in range(a, b):
+                gap = held.planes[k, GOAL] - _along(pos, held, k)
+                for c in range(3):
+                    pos[held.nodes[k], c] += held.planes[k, c] * gap
+            continue
+        for c in range(3):
+            y = _point(pos, held, a, b, c)
+            for k in range(a, b):
+                pos[held.nodes[k], c] += held.weights[k] * (target[c] - y)
 
 
 @nb.njit(**FAST)
@@ -218,24 +258,41 @@ def move_point(state, model, held, start, t, hs):
     """Put y at start + (target - start) t by the smallest mass-weighted move of the held
     nodes (x_k += w_k / m_k delta / sum_j w_j^2 / m_j), their velocities with it (a
     position projection over a sub-step of hs [s]). A ball node's normal coordinate goes
-    from its START to its GOAL the same way, each node on its own."""
+    from its START to its GOAL the same way, each node on its own. A group's start is its
+    BEGIN columns."""
+    for g in range(n_groups(held)):
+        a, b, ball, _ = group(held, g)
+        if ball:
+            _move_planes(state, held, a, b, t, hs)
+        elif held.groups.shape[0] == 0:
+            _move_point(state, model, held, g, start, t, hs)
+        else:
+            _move_point(state, model, held, g, held.group_out[g, BEGIN:BEGIN + 3], t, hs)
+
+
+@nb.njit(inline='always', **FAST)
+def _move_planes(state, held, a, b, t, hs):
+    pos, vel = state.node_pos, state.node_vel
+    for k in range(a, b):
+        start_k = held.planes[k, START]
+        goal = start_k + (held.planes[k, GOAL] - start_k) * t
+        gap = goal - _along(pos, held, k)
+        for d in range(3):
+            move = held.planes[k, d] * gap
+            pos[held.nodes[k], d] += move
+            vel[held.nodes[k], d] += move / hs
+
+
+@nb.njit(inline='always', **FAST)
+def _move_point(state, model, held, g, start, t, hs):
+    a, b, _ball, target = group(held, g)
     pos, vel, mass = state.node_pos, state.node_vel, model.node_mass
-    if is_ball(held):
-        for k in range(held.nodes.shape[0]):
-            start_k = held.planes[k, START]
-            goal = start_k + (held.planes[k, GOAL] - start_k) * t
-            gap = goal - _along(pos, held, k)
-            for d in range(3):
-                move = held.planes[k, d] * gap
-                pos[held.nodes[k], d] += move
-                vel[held.nodes[k], d] += move / hs
-        return
     denom = 0.0
-    for k in range(held.nodes.shape[0]):
+    for k in range(a, b):
         denom += held.weights[k] * held.weights[k] / mass[held.nodes[k]]
     for d in range(3):
-        delta = start[d] + (held.target[d] - start[d]) * t - _point(pos, held, d)
-        for k in range(held.nodes.shape[0]):
+        delta = start[d] + (target[d] - start[d]) * t - _point(pos, held, a, b, d)
+        for k in range(a, b):
             i = held.nodes[k]
             move = held.weights[k] / mass[i] * delta / denom
             pos[i, d] += move
@@ -247,23 +304,31 @@ def reaction(model, pos, held):
     """sum_k w_k f_k [N], f_k all spring forces on node k (`springs.node_spring_pull`):
     what holding the point takes. A ball: sum_k max(0, p_k) (-n_k) with p_k = -n_k . f_k,
     each node's push on the ball, stored in its plane's PUSH (a node that would pull the ball,
-    p_k <= 0, gives nothing and is released by the contact before the next step)."""
+    p_k <= 0, gives nothing and is released by the contact before the next step). With
+    groups, each group's own into its REACTION columns; the sum over groups returned."""
     out = np.zeros(3)
-    if is_ball(held):
-        for k in range(held.nodes.shape[0]):
+    part = np.zeros(3)
+    for g in range(n_groups(held)):
+        a, b, ball, _ = group(held, g)
+        for d in range(3):
+            part[d] = 0.0
+        for k in range(a, b):
             fx, fy, fz = node_spring_pull(held.nodes[k], model, pos)
-            n = held.planes
-            p = -(n[k, 0] * fx + n[k, 1] * fy + n[k, 2] * fz)
-            held.planes[k, PUSH] = p
-            if p > 0.0:
-                for d in range(3):
-                    out[d] -= p * n[k, d]
-        return out
-    for k in range(held.nodes.shape[0]):
-        fx, fy, fz = node_spring_pull(held.nodes[k], model, pos)
-        out[0] += held.weights[k] * fx
-        out[1] += held.weights[k] * fy
-        out[2] += held.weights[k] * fz
+            if ball:
+                n = held.planes
+                p = -(n[k, 0] * fx + n[k, 1] * fy + n[k, 2] * fz)
+                held.planes[k, PUSH] = p
+                if p > 0.0:
+                    for d in range(3):
+                        part[d] -= p * n[k, d]
+            else:
+                part[0] += held.weights[k] * fx
+                part[1] += held.weights[k] * fy
+                part[2] += held.weights[k] * fz
+        for d in range(3):
+            out[d] += part[d]
+            if held.groups.shape[0]:
+                held.group_out[g, REACTION + d] = part[d]
     return out
 
 

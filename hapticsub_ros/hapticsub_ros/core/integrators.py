@@ -20,7 +20,7 @@ from hapticsub_ros.core.choices import INTEGRATORS
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.implicit import implicit_hold, implicit_step
 from hapticsub_ros.core.model import Held, StepSettings, SymplecticWork, TissueState, \
-    ball_held, cg_work, fast, full_active_set, nothing_held, sleep_set
+    cg_work, fast, full_active_set, nothing_held, sleep_set
 from hapticsub_ros.core.symplectic import stable_substeps as _substeps, \
     symplectic_hold, symplectic_steps
 
@@ -137,6 +137,8 @@ class Stepper:
             h=self.h, substeps=int(self.substeps),
             damped=bool(np.any(model.node_damping)), cg_tol=float(cg[0]),
             cg_force_tol=float(cg[1]), cg_max_iter=int(cg[2]))
+        self.h_max = self.h
+        self._settings = {self.h: self.settings}   # by step length (`use_step`)
         n, e = len(model.node_rest), len(model.edge_nodes)
         implicit = self.method == 'implicit'
         self.work = cg_work(n, e) if implicit else SymplecticWork(np.zeros((n, 3)), np.zeros(3))
@@ -162,9 +164,20 @@ class Stepper:
         self._update, self._freeze = fast(update_active), fast(freeze_inactive)
         self._reaction, self._normalise = fast(hold.reaction), fast(hold.normalise)
         self._one = Held(np.zeros(1, dtype=np.int64), np.ones(1), np.zeros(3))
-        self._points, self._balls = {}, {}
+        self._points = {}
         self._free = nothing_held()
         self.last_cg_iterations = 0
+
+    def use_step(self, h):
+        """Step by h [s] from now on, at most the step the method and its sub-steps were
+        chosen for (a shorter step stays stable): several instruments' poses share the
+        haptic period."""
+        if h != self.settings.h:
+            if not 0.0 < h <= self.h_max * (1.0 + 1e-12):
+                raise InputError(f'a step of {h!r} s: at most {self.h_max} s here')
+            if h not in self._settings:
+                self._settings[h] = self.settings._replace(h=float(h))
+            self.settings, self.h = self._settings[h], float(h)
 
     @property
     def cg_tol(self):
@@ -223,7 +236,7 @@ class Stepper:
         """Advance one haptic step holding `held` (a `model.Held`); its reaction [N]."""
         if self.active_tol is not None:
             self._refresh(held)
-        if self.threads is not None and self._whole_mesh(held):
+        if self.threads is not None and _whole_mesh(self, held):
             self.last_cg_iterations = self._full_step(held)
             return self._reaction(self.model, self.state.node_pos, held)
         force, it = self._held_kernel(self.model, self.state, held, self.settings, self.work,
@@ -247,14 +260,6 @@ class Stepper:
                                           np.zeros(3))
         return held
 
-    def ball_buffer(self, k):
-        """A ball's `model.Held` of k nodes to fill (`model.ball_held`), the same object for
-        every step of that size."""
-        held = self._balls.get(k)
-        if held is None:
-            held = self._balls[k] = ball_held(k)
-        return held
-
     def point_held(self, nodes, weights, offset):
         """The `model.Held` of `step_point` (its buffers reused from step to step)."""
         held = self.held_buffer(len(nodes))
@@ -263,18 +268,11 @@ class Stepper:
                    np.asarray(offset, dtype=np.float64), held.weights, held.target)
         return held
 
-    def _whole_mesh(self, held):
-        """True when the next step of `held` goes the whole-mesh path (see `threads`)."""
-        return self.threads is not None and self.method == 'implicit' and \
-            self.active.size[0] == len(self.model.node_rest) and \
-            len(self.model.node_rest) >= self.full_min_nodes and len(held.nodes) <= 1 and \
-            held.planes.shape[0] == 0
-
     def advance(self, held):
         """One step holding `held` (a `model.Held`, weights normalised)."""
         if self.active_tol is not None:
             self._refresh(held)
-        if self._whole_mesh(held):
+        if _whole_mesh(self, held):
             self.last_cg_iterations = self._full_step(held)
             return
         it = self._kernel(self.model, self.state, held, self.settings, self.work,
@@ -306,3 +304,12 @@ class Stepper:
     def reaction(self, contact):
         """Sum of all spring forces on node `contact` in the current state [N]."""
         return self.reaction_point([contact], [1.0])
+
+
+def _whole_mesh(stepper, held):
+    """True when the next step of `held` goes the whole-mesh path (`Stepper`'s `threads`):
+    the implicit method, every node active on a large mesh, at most one node held."""
+    return stepper.threads is not None and stepper.method == 'implicit' and \
+        stepper.active.size[0] == len(stepper.model.node_rest) and \
+        len(stepper.model.node_rest) >= stepper.full_min_nodes and len(held.nodes) <= 1 and \
+        held.planes.shape[0] == 0 and held.groups.shape[0] == 0

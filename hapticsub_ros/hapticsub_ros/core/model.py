@@ -46,8 +46,16 @@ class TissueState(NamedTuple):
 
 
 _NO_PLANES = np.zeros((0, 6))
+_NO_GROUPS = np.zeros((0, 2), dtype=np.int64)
+_NO_GROUP_OUT = np.zeros((0, 9))
 #: The columns of a ball's `Held.planes` after the normal n_k (columns 0-2).
 GOAL, START, PUSH = 3, 4, 5
+#: The columns of `Held.groups`: where a group's nodes end, and its kind (POINT or BALL).
+END, KIND = 0, 1
+POINT_GROUP, BALL_GROUP = 0, 1
+#: The columns of `Held.group_out`: a point group's target (0-2), the group's reaction
+#: [N] (3-5), where a point group's point was at the step's start (6-8).
+TARGET, REACTION, BEGIN = 0, 3, 6
 
 
 class Held(NamedTuple):
@@ -66,12 +74,23 @@ class Held(NamedTuple):
     scratch (n_k . x_k at its start) and planes[k, PUSH] its output, the node's push on the
     ball -n_k . f_k [N] (`held.reaction`). One array for all of it: each array of a
     NamedTuple costs its unboxing on every call of a kernel.
+
+    Several instruments (`groups` of shape (G, 2), G >= 1): the nodes are G consecutive
+    groups, group g ending at groups[g, END] (exclusive), each a point of its own (its
+    weights normalised over the group, its target group_out[g, TARGET:TARGET + 3]) or a
+    ball's nodes (groups[g, KIND] == BALL_GROUP, their rows of `planes`, which then has a
+    row for every node). No node is in two groups, so that the groups' projectors act on
+    disjoint nodes and commute. Each group's reaction goes to
+    group_out[g, REACTION:REACTION + 3]. `target` is then not read. No groups (the
+    default): one group of every node, as above.
     """
 
     nodes: np.ndarray     # (k,) int64: held nodes
-    weights: np.ndarray   # (k,) float64: their weights, |weights| = 1
+    weights: np.ndarray   # (k,) float64: their weights, |weights| = 1 (per group)
     target: np.ndarray    # (3,) float64: where the weighted point goes [m]
     planes: np.ndarray = _NO_PLANES   # (k, 6) ball: n_k, goal [m], start [m], push [N]
+    groups: np.ndarray = _NO_GROUPS   # (G, 2) int64: END, KIND per group; (0, 2): one
+    group_out: np.ndarray = _NO_GROUP_OUT   # (G, 9): TARGET, REACTION, BEGIN per group
 
 
 class StepSettings(NamedTuple):
@@ -146,6 +165,16 @@ def node_held(node, target):
 def ball_held(k):
     """A ball's `Held` of k nodes to fill (normals and goals of `planes`), weights 1."""
     return Held(np.zeros(k, dtype=np.int64), np.ones(k), np.zeros(3), np.zeros((k, 6)))
+
+
+def grouped_held(k, kinds):
+    """A `Held` of k nodes in len(kinds) groups (`kinds`: POINT_GROUP or BALL_GROUP each)
+    to fill: nodes, weights, the groups' ends, targets and planes."""
+    groups = np.zeros((len(kinds), 2), dtype=np.int64)
+    groups[:, KIND] = kinds
+    planes = np.zeros((k, 6)) if BALL_GROUP in kinds else _NO_PLANES
+    return Held(np.zeros(k, dtype=np.int64), np.ones(k), np.zeros(3), planes, groups,
+                np.zeros((len(kinds), 9)))
 
 
 def full_active_set(n_nodes, n_edges):

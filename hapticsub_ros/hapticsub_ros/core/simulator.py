@@ -10,20 +10,21 @@ calibrated scales for the contact's depth, the stepper steps the held set
 while the tip is below the rest surface.
 """
 import hashlib
+import math
 import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from hapticsub_ros.core.ball import check_radius, make_holder
+from hapticsub_ros.core.ball import check_radius
 from hapticsub_ros.core.configurations import ConfigurationCache, TableScales
 from hapticsub_ros.core.guard import DivergenceGuard
-from hapticsub_ros.core.contacts import ContactTracker, push_only
-from hapticsub_ros.core.input_filter import ACCEPTED, DROPPED, JUMPED, REANCHORED, \
-    InputFilter
+from hapticsub_ros.core.contacts import push_only
+from hapticsub_ros.core.input_filter import ACCEPTED, DROPPED, JUMPED, REANCHORED
+from hapticsub_ros.core import instruments as tools
 from hapticsub_ros.core.point_spread import power_spread
 from hapticsub_ros.core import ring_choice
-from hapticsub_ros.core.springs import state_energy
+from hapticsub_ros.core.views import SimulatorViews
 from hapticsub_ros.core.subdivision import Topology
 
 
@@ -57,59 +58,6 @@ class Counters:
     jumps: int = 0
     reanchors: int = 0
     events: list = field(default_factory=list)
-
-
-class SimulatorViews:
-    """What the rest of the package reads of a `Simulator` (its state lives there)."""
-
-    @property
-    def contact(self):
-        """The coarse node the contact is at, -1 for none."""
-        return self.tracker.node
-
-    @property
-    def contact_kind(self):
-        """'node' or 'point' (`choices.CONTACTS`); a ball (`tool_radius` > 0) holds instead."""
-        return self.contact_choice
-
-    @property
-    def config(self):
-        """The current configuration (`configurations.Configuration`)."""
-        return self.configs.current
-
-    @property
-    def mesh(self):
-        """The current configuration's mesh: rest geometry, its built constants, and its
-        state's positions and velocities (the same arrays)."""
-        return self.configs.current.mesh
-
-    def positions(self):
-        """(N, 3) node positions of the current configuration [m] (a copy)."""
-        return self.configs.current.state.node_pos.copy()
-
-    @property
-    def armed(self):
-        """False after a re-anchor (or a reset from outside) until the tip has been outside
-        the tissue: no contact can start meanwhile."""
-        return self.filter.armed
-
-    @property
-    def scales(self):
-        """The calibrated table (rings, x / L, valence, node=) -> (K'h / Kh, K'm / Km)."""
-        return self.table.scales
-
-    @scales.setter
-    def scales(self, table):
-        self.table.scales = table
-
-    @property
-    def point_spread(self):
-        """The point contact's spread s(|w|^2, x / L)."""
-        return getattr(self.holder, 'spread', None)
-
-    @point_spread.setter
-    def point_spread(self, spread):
-        self.holder.spread = spread
 
 
 class Simulator(SimulatorViews):
@@ -150,13 +98,20 @@ class Simulator(SimulatorViews):
     tool_radius : float
         A ball-tipped tool of this radius [m] (`ball.py`): the tip is its centre, and every
         node it would enter is held on its surface. 0: the point (`contact_kind`).
+    instruments : sequence of str
+        The instruments on the tissue, by name (a ROS namespace each,
+        `instruments.check_instruments`); default one unnamed stylus. `step(...,
+        instrument=i)` moves instrument i; every step holds all that touch.
+    grasp_max_force : float
+        A grasp slips once its force exceeds this [N] (`set_grasp`).
     """
 
     def __init__(self, coarse, *, h=1e-3, rings=2, method='auto', scales=unchanged_scales,
                  scale_bound=(1.0, 1.0), switch_margin=0.1, sleep_tol=1e-7,
                  sleep_min_nodes=1000, max_jump=0.05, max_speed=5.0, reanchor_after=3,
                  energy_limit=None, contact_range=1.0, contact_kind='node',
-                 point_spread=0.0, tool_radius=0.0):
+                 point_spread=0.0, tool_radius=0.0, instruments=('',),
+                 grasp_max_force=math.inf):
         self.coarse = coarse
         self.h = float(h)
         # The setting (ring_choice.AUTO: chosen per step from the contact's reach) and the
@@ -164,7 +119,6 @@ class Simulator(SimulatorViews):
         self.rings = ring_choice.AUTO if rings in ('auto', ring_choice.AUTO) else int(rings)
         self.max_rings = ring_choice.MAX_RINGS if self.rings == ring_choice.AUTO else \
             self.rings
-        self.ring_count = self.max_rings
         self.method = method
         self.element_size = coarse.element_size()
         self.base_kh = float(coarse.node_kh[0])         # Kh [N/m] the area scales are of
@@ -178,18 +132,18 @@ class Simulator(SimulatorViews):
         self.valence = np.diff(coarse.neighbours()[0])
         self.guard = DivergenceGuard(coarse, self.element_size, energy_limit)
         self.table = TableScales(scales, self.valence, self.element_size)
-        self.filter = InputFilter(max_jump=max_jump, max_speed=max_speed,
-                                  reanchor_after=reanchor_after)
         spread = point_spread if callable(point_spread) else power_spread(float(point_spread))
         self.contact_choice, self.tool_radius = contact_kind, check_radius(tool_radius)
-        self.tracker = ContactTracker(coarse, self.coarse_normals, self.element_size,
-                                      switch_margin=switch_margin,
-                                      contact_range=contact_range, subdivides=self.max_rings > 0,
-                                      radius=self.tool_radius)
-        self.holder = make_holder(contact_kind, coarse, self.tracker, spread,
-                                  self.element_size)
-        self.chooser = ring_choice.RingChooser(self.tool_radius / self.element_size) \
-            if self.rings == ring_choice.AUTO else None
+        self.grasp_max_force = tools.check_force(grasp_max_force, 'grasp_max_force')
+        parts = dict(filter=dict(max_jump=max_jump, max_speed=max_speed,
+                                 reanchor_after=reanchor_after),
+                     tracker=dict(switch_margin=switch_margin, contact_range=contact_range,
+                                  subdivides=self.max_rings > 0, radius=self.tool_radius),
+                     spread=spread)
+        self.instruments = []
+        for name in tools.check_instruments(instruments):
+            self.instruments.append(tools.make_instrument(self, name, parts))
+        self._touching, self._key = [], ()   # the instruments in contact, their areas
         self.configs = ConfigurationCache(coarse, self.topology, self.max_rings, h=self.h,
                                           method=method, scale_bound=scale_bound,
                                           active_tol=self.active_tol,
@@ -204,12 +158,16 @@ class Simulator(SimulatorViews):
             for rings in counts:
                 cfg = self.configs.get(int(node), rings)
                 if node >= 0:
-                    self.holder.prepare(cfg if self.max_rings else None, self.configs.get(-1),
-                                        int(node))
+                    for holder in {id(i.holder): i.holder for i in self.instruments}.values():
+                        holder.prepare(cfg if self.max_rings else None,
+                                       self.configs.get(-1), int(node))
 
     # -- the step -----------------------------------------------------------------------
-    def step(self, tip, t=None, *, reanchor=False):
-        """Advance one haptic step for stylus tip position `tip` (3,) [m].
+    def step(self, tip, t=None, *, reanchor=False, instrument=0, h=None):
+        """Advance one haptic step for stylus tip position `tip` (3,) [m] of `instrument`
+        (an index of `instruments`; the others are held where their last tips were), by
+        `h` [s] (default the simulator's; at most that: several instruments' poses share
+        the haptic period, so that each pose steps h / their number).
 
         `t` is the pose's time [s] (its stamp), used to tell a burst of lost poses from a
         jump; None counts one step since the last. `reanchor` re-anchors at `tip` first
@@ -219,22 +177,42 @@ class Simulator(SimulatorViews):
         dropped (`input_filter`): the state does not move and nothing should be sent, so
         that the device's own stale-input ramp takes the force down if good input does not
         resume. A re-anchor releases the contact (the state kept: it relaxes, no impulse).
+        The instrument's force is its own reaction (`Instrument.force`); a grasp that
+        slips ends with the event 'slip'.
         """
-        verdict, tip = self.filter.accept(tip, t, reanchor=reanchor)
+        inst = self.instruments[instrument]
+        verdict, tip = inst.filter.accept(tip, t, reanchor=reanchor)
+        counts = inst.counts
         if verdict in (DROPPED, JUMPED):
             self.counters.dropped_inputs += 1
             self.counters.jumps += verdict == JUMPED
+            counts.dropped_inputs += 1
+            counts.jumps += verdict == JUMPED
             return None
         if verdict == REANCHORED:
-            self._release()
+            self._release(inst)
             self.counters.reanchors += 1
-        tracker = self.tracker
-        event = self._track(tip)
-        contact = tracker.node
+            counts.reanchors += 1
+        inst.tip[:] = tip
+        event = self._track(inst, tip)
+        contact = inst.tracker.node
         info = StepInfo(contact=contact, event='reanchor' if verdict != ACCEPTED else event,
-                        rings=self.ring_count if contact >= 0 and self.max_rings else 0)
+                        rings=inst.ring_count if contact >= 0 and self.max_rings else 0)
         cfg = self.configs.current
-        force = self._hold(cfg, info, tip) if contact >= 0 else cfg.stepper.step(-1)
+        if h is not None:
+            cfg.stepper.use_step(h)
+        touching = self._touching
+        if not touching:
+            force = cfg.stepper.step(-1)
+        elif len(touching) == 1 and touching[0].grasp is None:
+            held = touching[0]
+            force = self._hold(cfg, info if held is inst else StepInfo(), held)
+            if held is not inst:
+                force = np.zeros(3)
+        else:
+            force = tools.hold_all(self, cfg, info, inst, touching)
+        counts.steps += 1
+        inst.info = info
         info.cg_iterations = cfg.stepper.last_cg_iterations
         counters = self.counters
         counters.steps += 1
@@ -248,17 +226,21 @@ class Simulator(SimulatorViews):
         self.info = info
         return force
 
-    def _track(self, tip):
-        """Update which node the contact is at; switch configurations; its event."""
-        tracker, filt = self.tracker, self.filter
-        before, count = tracker.node, self.ring_count
-        event, filt.armed = tracker.update(tip, filt.armed)
-        if self.chooser is not None:
-            self.ring_count = self.chooser.follow(tracker, tip, self.element_size)
-        if tracker.node != before or (tracker.node >= 0 and self.ring_count != count):
-            self.configs.switch(tracker.node, self.ring_count)
+    def _track(self, inst, tip):
+        """Update which node `inst`'s contact is at (a grasp keeps it where it closed);
+        switch configurations; its event."""
+        tracker, filt = inst.tracker, inst.filter
+        before, count = tracker.node, inst.ring_count
+        event = ''
+        if inst.grasp is None:
+            event, filt.armed = tracker.update(tip, filt.armed)
+            if inst.chooser is not None:
+                inst.ring_count = inst.chooser.follow(tracker, tip, self.element_size)
+        if tracker.node != before or (tracker.node >= 0 and inst.ring_count != count):
+            self._switch()
             if tracker.node < 0:    # ended (a move keeps what the contact holds)
-                self.holder.release()
+                inst.holder.release()
+                inst.force = np.zeros(3)
             elif tracker.node == before:
                 event = event or 'resubdivide'     # another ring count at the same node
         if event:
@@ -271,52 +253,57 @@ class Simulator(SimulatorViews):
         elif event == 'coarsen':
             self.counters.coarsenings += 1
 
-    def _release(self):
-        """End the contact where it is, no impulse."""
-        event = self.tracker.release()
-        if event:
-            self.configs.switch(-1)
-            self.holder.release()
-            self._count(event)
-        if self.chooser is not None:     # the next contact's count is its own reach's
-            self.chooser.reset()
+    def _switch(self):
+        """The configuration of every instrument's contact current: one area, or the
+        merged areas of several (`configurations.ConfigurationCache.switch_to`)."""
+        self._touching = [j for j in self.instruments if j.touching]
+        self._key = tuple(sorted({j.contact_key() for j in self._touching}))
+        self.configs.switch_to(self._key)
 
-    def _hold(self, cfg, info, tip):
-        """One step holding the contact under `tip`; fills `info`; the force [N]."""
-        hold = self.holder.hold(cfg, self.tracker.node, tip)
+    def _release(self, inst):
+        """End `inst`'s contact (and grasp) where it is, no impulse."""
+        event = inst.tracker.release()
+        if event:
+            self._switch()
+            self._count(event)
+        inst.reset()     # the next contact's count is its own reach's
+
+    def release(self, instrument):
+        """End `instrument`'s contact and grasp (its device went quiet), no impulse."""
+        self._release(self.instruments[instrument])
+        self.instruments[instrument].counts.releases += 1
+
+    def set_grasp(self, instrument, closed):
+        """The grasper of `instrument` (an index) closed or opened: 'grasp' when closing
+        while it touches the tissue, 'ungrasp' when opening a grasp, else ''."""
+        return tools.set_grasp(self, self.instruments[instrument], closed)
+
+    def _hold(self, cfg, info, inst):
+        """One step holding `inst`'s contact under its tip; fills `info`; the force [N]."""
+        hold = inst.holder.hold(cfg, inst.tracker.node, inst.tip)
         info.depth = hold.depth
         if self.max_rings:
-            info.kh_scale, info.km_scale = scales = self.table.at(hold, self.ring_count)
+            info.kh_scale, info.km_scale = scales = self.table.at(hold, inst.ring_count)
             cfg.apply_scales(scales)
-        return push_only(cfg.stepper.hold(hold.held), hold.normal)
+        inst.force = push_only(cfg.stepper.hold(hold.held), hold.normal)
+        return inst.force
 
     def reanchor(self):
         """Take the next tip as where the stylus is: release the contact (state kept, no
         impulse) and start a new one only once the tip has been outside the tissue."""
-        self.filter.reset(armed=False)
-        self._release()
+        for inst in self.instruments:
+            inst.filter.reset(armed=False)
+            self._release(inst)
         self.counters.reanchors += 1
-
-    def diverged(self):
-        """True when the state is non-finite or its energy passed the limit."""
-        cfg = self.config
-        return self.guard.diverged(cfg.model, cfg.state)
 
     def reset(self, *, from_outside=False):
         """Back to the coarse mesh at rest, no contact. With `from_outside` a new contact
         starts only once the tip has been outside the tissue (a reset asked for while the
         stylus presses must not grab the tissue again at depth)."""
-        self.tracker.node = -1
-        self.filter.reset(armed=not from_outside)
+        for inst in self.instruments:
+            inst.reset(armed=not from_outside)
+        self._touching, self._key = [], ()
         self.configs.reset()
-        self.holder.release()
-        if self.chooser is not None:
-            self.chooser.reset()
-
-    def energy(self):
-        """(potential, kinetic) energy of the current state [J], at the constants stepped."""
-        cfg = self.config
-        return state_energy(cfg.model, cfg.state)
 
     def warm_up(self, *, precompute_up_to=2000):
         """Compile (or load from cache) every kernel a session runs and build the contact
@@ -398,6 +385,7 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
         bounds = [lut.bound(k) for k in counts]
         scales, bound = lut, (max(b[0] for b in bounds), max(b[1] for b in bounds))
     options = dict(kwargs)
+    options.setdefault('grasp_max_force', tissue.grasp_max_force_n)
     if 'contact_model' in options:
         import warnings
         warnings.warn('build_simulator(contact_model=...) is deprecated: use contact_kind=...',
@@ -417,7 +405,8 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
         # Everything the calibrated press depends on, the whole table included.
         key = (coarse.fingerprint(), tissue.home_stiffness, tissue.mesh_stiffness,
                tissue.node_mass, tissue.damping, rings, method, scene.time_step,
-               scene.contact_node, bound, repr(sorted(options.items())),
+               scene.contact_node, bound, repr(sorted(
+                   (k, v) for k, v in options.items() if k not in PER_INSTRUMENT)),
                hashlib.sha256(pickle.dumps(getattr(scales, 'table', None))).hexdigest())
         spread = _SPREADS.get(key)
         if spread is None:   # calibrated once a machine (seconds), kept in a file
@@ -430,4 +419,6 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
     return make(contact, 0.0 if spread is None else spread)
 
 
-_SPREADS = {}   # build_simulator's calibrated point-contact spreads, by what sets them
+_SPREADS = {}
+# Options that do not change the single press the spread is calibrated on.
+PER_INSTRUMENT = ('instruments', 'grasp_max_force')   # build_simulator's calibrated point-contact spreads, by what sets them

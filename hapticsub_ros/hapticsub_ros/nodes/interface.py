@@ -183,7 +183,8 @@ TISSUE = tuple(
           default_text='the tissue file\'s')
     for key, what, unit in (('name', 'tissue name', ''), ('home_stiffness', 'Kh', 'N/m'),
                             ('mesh_stiffness', 'Km', 'N/m'), ('node_mass', 'node mass', 'kg'),
-                            ('damping', 'velocity damping per node', 'N s/m')))
+                            ('damping', 'velocity damping per node', 'N s/m'),
+                            ('grasp_max_force_n', 'a grasp slips above this force', 'N')))
 SIMULATION = SIMULATION + TISSUE
 
 CALIBRATION = (

@@ -209,7 +209,8 @@ def declare_tissue(node, tissue):
     """The loaded tissue's constants as read-only parameters (`ros2 param get
     /simulation tissue.home_stiffness`); a -p override that disagrees with the file is an
     error (the file is the single source of the tissue)."""
-    for key in ('name', 'home_stiffness', 'mesh_stiffness', 'node_mass', 'damping'):
+    for key in ('name', 'home_stiffness', 'mesh_stiffness', 'node_mass', 'damping',
+                'grasp_max_force_n'):
         value = getattr(tissue, key)
         got = declare(node, f'tissue.{key}', value)
         if got != value:
