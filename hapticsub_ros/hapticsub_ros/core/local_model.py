@@ -332,22 +332,24 @@ class Passivity:
         self._f = (fx, fy, fz)
 
 
-def model_of(sim, curve, tip, force, stamp_ns):
+def model_of(sim, curve, tip, force, stamp_ns, instrument=0):
     """The force model of a simulator's answer `force` to the pose `tip` stamped
-    `stamp_ns`: at its contact node, or out of contact at the nearest node where a contact
-    could start (within its contact range, armed); inactive elsewhere."""
-    node = sim.contact
+    `stamp_ns` of `instrument`: at its contact node, or out of contact at the nearest node
+    where a contact could start (within its contact range, armed); inactive elsewhere."""
+    inst = sim.instruments[instrument]
+    tracker = inst.tracker
+    node = tracker.node
     if node < 0:
-        near, dist = sim.tracker.nearest(tip)
-        if not sim.armed or dist > sim.tracker.reach:
+        near, dist = tracker.nearest(tip)
+        if not inst.filter.armed or dist > tracker.reach:
             return LocalForceModel(stamp_ns, tip, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                                 (0.0, 0.0, 1.0), 0.0, active=False)
         node, force = near, (0.0, 0.0, 0.0)
     n = sim.coarse_normals[node]
     # A ball tool of radius R: the anchor moves out by R along the normal, so that the
     # model's depth n . (s - x) of the ball's centre x is its lowest point's.
-    s = sim.coarse.node_rest[node] + sim.tracker.radius * n
-    depth = sim.tracker.depth(node, tip)
+    s = sim.coarse.node_rest[node] + tracker.radius * n
+    depth = tracker.depth(node, tip)
     return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(depth))
 
 

@@ -51,7 +51,10 @@ def _scripted(param):
         scene = load_scene(scene_name) if scene_name else None
         defaults = scene_defaults(scene)
         chosen = {key: param(key, value) for key, value in defaults.items()}
-        args = scene_arguments(scene, seed=param('seed'), **chosen)
+        at = param('press_at_m', _contact_point(scene))
+        args = scene_arguments(scene, seed=param('seed'),
+                               press_at=None if scene is not None and
+                               list(at) == _contact_point(scene) else at, **chosen)
     except (ConfigError, MeshError) as exc:
         raise InputError(str(exc)) from None
     try:
@@ -59,6 +62,14 @@ def _scripted(param):
     except ValueError as exc:
         raise InputError(str(exc)) from None
     return args
+
+
+def _contact_point(scene):
+    """The scene's contact node at rest [m] (the origin without a scene), as a list."""
+    if scene is None:
+        return [0.0, 0.0, 0.0]
+    v, _f = scene.build_vertices_faces()
+    return [float(x) for x in v[scene.contact_node]]
 
 
 def make_backend(spec):

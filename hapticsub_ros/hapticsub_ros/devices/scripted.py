@@ -13,13 +13,17 @@ lowest point).
   `frequency_hz` for `cycles` cycles, then hovers `idle_s`.
 - random_walk: the press profile lasting `duration_s`; while down, a seeded random walk of
   the tangential position within `walk_radius`, `walk_step` per millisecond.
+- grasp: down to `depth` in `ramp_s`, the first button closes (GRASP_SETTLE_S later), the
+  tip lifts to `lift` above the surface (default: `depth`) in `ramp_s`, holds `hold_s`, the
+  button opens, the tip hovers there `idle_s`; then finished.
 """
 import numpy as np
 
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.devices.base import StylusSample
 
-TRAJECTORIES = ('press', 'sweep', 'poke', 'random_walk')
+TRAJECTORIES = ('press', 'sweep', 'poke', 'random_walk', 'grasp')
+GRASP_SETTLE_S = 0.1    # the grasp trajectory's pause at depth, the button closing halfway
 # What a scene's `device` block may set, and the values where it does not: the same for the
 # device driver, offline sessions and the demo (ScriptedStylus.for_scene).
 SCENE_DEFAULTS = {'trajectory': 'press', 'depth': 0.015, 'ramp_s': 1.0, 'hold_s': 1.0}
@@ -32,24 +36,48 @@ def scene_defaults(scene):
     return {k: type(v)(device.get(k, v)) for k, v in SCENE_DEFAULTS.items()}
 
 
-def scene_arguments(scene, **overrides):
+def scene_arguments(scene, press_at=None, **overrides):
     """Keyword arguments of `scene`'s ScriptedStylus, JSON-able (the force loop's process
-    builds the stylus from them): at the contact node, along its outward normal, over the
-    hemisphere's sphere when the scene is one; `overrides` whose value is None are not given.
-    `scene` None: at the origin with normal +z, on a plane."""
+    builds the stylus from them): at the contact node (or at `press_at`, (3,) [m], a point
+    on the rest surface: along the normal of the rest vertex nearest to it), along its
+    outward normal, over the hemisphere's sphere when the scene is one; `overrides` whose
+    value is None are not given. `scene` None: at the origin (or `press_at`) with normal +z,
+    on a plane. InputError for a `press_at` off the surface."""
     from hapticsub_ros.core.mesh import vertex_normals
     args = scene_defaults(scene)
     args.update({k: v for k, v in overrides.items() if v is not None})
     point, normal, radius = np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0
+    if press_at is not None:
+        point = np.asarray(press_at, dtype=np.float64)
+        if point.shape != (3,) or not np.isfinite(point).all():
+            raise InputError(f'press_at_m must be 3 finite numbers [m], got {press_at!r}')
     if scene is not None:
         v, f = scene.build_vertices_faces()
-        point, normal = v[scene.contact_node], vertex_normals(v, f)[scene.contact_node]
+        node = scene.contact_node if press_at is None else _on_surface(scene, v, f, point)
+        normal = vertex_normals(v, f)[node]
+        if press_at is None:
+            point = v[node]
         if scene.geometry['type'] == 'hemisphere':
             radius = float(scene.geometry.get('radius', 0.1))
     args.setdefault('sweep_length', float(np.clip(4 * args['depth'] + 0.04, 0.0, 0.1)))
     args.setdefault('tool_radius', scene.tool_radius if scene is not None else 0.0)
     return dict(args, point=np.asarray(point, dtype=float).tolist(),
                 normal=np.asarray(normal, dtype=float).tolist(), surface_radius=radius)
+
+
+def _on_surface(scene, v, f, point):
+    """The rest vertex nearest to `point`; InputError when `point` lies further than half
+    an edge from the rest surface along that vertex's normal, or further than two edges
+    from the vertex (off the surface, not a place to press)."""
+    from hapticsub_ros.core.mesh import edges_of, vertex_normals
+    node = int(np.argmin(np.linalg.norm(v - point, axis=1)))
+    edges = edges_of(np.asarray(f))
+    edge = float(np.median(np.linalg.norm(v[edges[:, 1]] - v[edges[:, 0]], axis=1)))
+    off = abs(float(vertex_normals(v, f)[node] @ (point - v[node])))
+    if np.linalg.norm(point - v[node]) > 2 * edge or off > 0.5 * edge:
+        raise InputError(f"press_at_m {point.tolist()} is not on the rest surface of scene "
+                         f"'{scene.name}' ({off * 1e3:.1f} mm off it at the nearest node)")
+    return node
 
 
 def _unit(v):
@@ -64,7 +92,7 @@ class ScriptedStylus:
                  depth=0.015, approach=0.005, ramp_s=1.0, hold_s=1.0, idle_s=0.3,
                  direction=(1.0, 0.0, 0.0), sweep_length=0.06, surface_radius=0.0,
                  frequency_hz=1.0, cycles=3, walk_radius=0.01, walk_step=2e-5, seed=0,
-                 duration_s=3.0, tool_radius=0.0):
+                 duration_s=3.0, tool_radius=0.0, lift=None):
         if trajectory not in TRAJECTORIES:
             raise InputError(f'trajectory must be one of {TRAJECTORIES}, got {trajectory!r}')
         self.trajectory = trajectory
@@ -73,6 +101,7 @@ class ScriptedStylus:
         d = np.asarray(direction, dtype=np.float64)
         self.direction = _unit(d - (d @ self.normal) * self.normal)
         self.depth, self.approach = float(depth), float(approach)
+        self.lift = self.depth if lift is None else float(lift)
         self.ramp_s, self.hold_s, self.idle_s = float(ramp_s), float(hold_s), float(idle_s)
         self.sweep_length = float(sweep_length)
         self.surface_radius = float(surface_radius)
@@ -100,11 +129,29 @@ class ScriptedStylus:
             return self.cycles / self.frequency_hz + self.idle_s
         if self.trajectory == 'random_walk':
             self.hold_s = max(0.0, duration_s - 2 * self.ramp_s - self.idle_s)
+        if self.trajectory == 'grasp':
+            return 2 * self.ramp_s + GRASP_SETTLE_S + self.hold_s + self.idle_s
         return 2 * self.ramp_s + self.hold_s + self.idle_s
+
+    def buttons_at(self, t):
+        """The buttons at time t: the grasp trajectory closes the first one from halfway
+        through its pause at depth until the end of its hold above the surface."""
+        if self.trajectory != 'grasp':
+            return (0, 0)
+        close = self.ramp_s + 0.5 * GRASP_SETTLE_S
+        return (1, 0) if close <= t < 2 * self.ramp_s + GRASP_SETTLE_S + self.hold_s \
+            else (0, 0)
 
     def depth_at(self, t):
         """Signed depth of the tip below the surface at time t [m] (negative: above)."""
         up = -self.approach
+        if self.trajectory == 'grasp':
+            r, down = self.ramp_s, self.ramp_s + GRASP_SETTLE_S
+            if t < r:
+                return up + (self.depth - up) * t / r
+            if t < down:
+                return self.depth
+            return self.depth - (self.depth + self.lift) * min(1.0, (t - down) / r)
         if self.trajectory != 'poke':
             r, h = self.ramp_s, self.hold_s
             if t < r:
@@ -168,7 +215,7 @@ class ScriptedStylus:
         if t > self.duration_s:
             self._done = True
             return None
-        return StylusSample(now_ns, self.position_at(t))
+        return StylusSample(now_ns, self.position_at(t), buttons=self.buttons_at(t))
 
     def command_force(self, force):
         """Remember the commanded force (tests and the demo read it)."""

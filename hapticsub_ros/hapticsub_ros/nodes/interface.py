@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import sys
 
 from hapticsub_ros.core.choices import CONTACTS, FORCE_MODES, INTEGRATORS
-from hapticsub_ros.devices.scripted import SCENE_DEFAULTS
+from hapticsub_ros.devices.scripted import SCENE_DEFAULTS, TRAJECTORIES
 
 
 @dataclass(frozen=True)
@@ -68,8 +68,8 @@ DEVICE_DRIVER = (
     Param('rate_hz', 1000.0, 'pose rate', 'Hz', 1.0, 10000.0),
     Param('scene', 'flat_patch', "scene whose device section and contact node set the script "
           "('' = none; scripted)"),
-    Param('trajectory', None, 'scripted trajectory', choices=('press', 'sweep', 'poke',
-                                                              'random_walk'),
+    Param('trajectory', None, 'scripted trajectory (grasp: press, close the first button, '
+          'lift depth above the surface, hold, open)', choices=TRAJECTORIES,
           default_text=f"the scene's, else {SCENE_DEFAULTS['trajectory']!r}"),
     Param('depth', None, 'scripted depth below the surface', 'm', 0.0, 1.0,
           default_text=f"the scene's, else {SCENE_DEFAULTS['depth']}"),
@@ -78,6 +78,9 @@ DEVICE_DRIVER = (
     Param('hold_s', None, 'scripted hold duration', 's', 0.0, 1e5,
           default_text=f"the scene's, else {SCENE_DEFAULTS['hold_s']}"),
     Param('seed', 0, 'random-walk seed (scripted)'),
+    Param('press_at_m', None, 'where the script presses: a point on the rest surface, pressed '
+          "along the normal there (scripted; two drivers press two places)", 'm',
+          default_text="the scene's contact node at rest"),
     Param('device_name', 'Default Device', 'OpenHaptics device to open (openhaptics)'),
     Param('device_offset_m', [0.0, 0.0, 0.0], "where the device's origin (the centre of its "
           'workspace) lies in base_frame (openhaptics; default: on the tissue surface at the '
@@ -147,6 +150,12 @@ SIMULATION = (
     Param('tool_radius_m', -1.0, "radius of a ball-tipped tool (-1 = the scene's "
           'tool.radius, else 0: a point); with subdivision the tissue needs a table for '
           'it (hapticsub calibrate --tool-radius)', 'm', -1.0, 1.0),
+    Param('instruments', [''], "the instruments on the tissue, a namespace each: 'left' "
+          'reads left/stylus/pose and left/stylus/buttons, answers left/tissue/wrench and '
+          "left/tissue/local_force_model; [''] = one stylus on the node's own topics"),
+    Param('instrument_timeout_s', 0.1, 'a named instrument whose poses stopped this long is '
+          'released (its contact and grasp end) and no longer shares the haptic period',
+          's', 1e-3, 60.0),
     Param('mesh_rate_hz', 30.0, 'tissue/mesh rate while subscribed', 'Hz', 0.1, 240.0),
     Param('record_bag', '', "record every haptic step, pose and wrench into this new bag "
           "folder ('' = no)"),
@@ -166,8 +175,10 @@ SIMULATION = (
 SIMULATION_TOPICS = (
     Topic('stylus/pose', 'geometry_msgs/msg/PoseStamped', 'in', SENSOR + ', pose_queue_depth',
           '1 kHz'),
+    Topic('stylus/buttons', 'sensor_msgs/msg/Joy', 'in', 'reliable, depth 10',
+          'on change: button 0 closes the grasper (grasp_max_force_n: it slips)'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
-          'one per pose, stamped with it'),
+          'one per pose, stamped with it (each instrument: under its namespace)'),
     Topic('tissue/local_force_model', 'hapticsub_interfaces/msg/LocalForceModel', 'out',
           SENSOR, 'one per pose, with its wrench (below)'),
     Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'out', SENSOR,

@@ -8,14 +8,11 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
-
-from hapticsub_interfaces.msg import LocalForceModel
 
 from hapticsub_ros.core.ball import check_radius
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
@@ -26,9 +23,14 @@ from hapticsub_ros.nodes import convert, interface
 from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelPublisher
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common, \
     declare_tissue, resolve_tissue
-from hapticsub_ros.nodes.stats import RateMeter, Window, health
+from hapticsub_ros.nodes.stats import Window, health
 from hapticsub_ros.nodes.runner import until_shutdown
-from hapticsub_ros.nodes.stamp_gate import StampGate
+from hapticsub_ros.nodes.instrument_port import InstrumentPort, now_s
+
+
+def port_names(ports):
+    """True when the instruments are named (each then has its own diagnostics)."""
+    return bool(ports[0].name)
 
 
 def load_simulator(node):
@@ -39,6 +41,7 @@ def load_simulator(node):
     integrator = declare(node, 'integrator')
     contact = declare(node, 'contact')
     radius = declare(node, 'tool_radius_m')
+    instruments = [str(n) for n in declare(node, 'instruments')]
     tissue_name = resolve_tissue(node, tissue_name, sys.argv)
     try:
         scene = load_scene(scene_name)
@@ -46,7 +49,8 @@ def load_simulator(node):
         sim = build_simulator(scene, tissue, rings=None if rings == -1 else rings,
                               method=integrator or None, contact_kind=contact or None,
                               tool_radius=None if radius == -1.0 else
-                              check_radius(radius, 'tool_radius_m'))
+                              check_radius(radius, 'tool_radius_m'),
+                              instruments=instruments)
     except (ConfigError, MeshError, ValueError) as exc:
         raise SystemExit(str(exc)) from None
     declare_tissue(node, tissue)
@@ -62,7 +66,9 @@ def load_simulator(node):
 
 
 class Simulation(Node):
-    """One haptic step per pose; wrench out with the pose's stamp."""
+    """One haptic step per pose of any instrument (each pose steps h / the instruments
+    with poses coming, so the tissue keeps real time); each instrument's wrench out with
+    its pose's stamp (`instrument_port.py`)."""
 
     def __init__(self):
         super().__init__('simulation')
@@ -80,15 +86,12 @@ class Simulation(Node):
         self.curve = ForceCurve.of_simulator(self.sim, self.scene.contact_node)
         curve_s = time.perf_counter() - started
         self._endpoints()
-        self.malformed = 0
-        # Out-of-order and repeated stamps are always dropped; an absolute age only with
-        # stale_s > 0 (it needs the hosts' clocks in sync).
-        self.gate = StampGate(int(declare(self, 'stale_s') * 1e9))
         self.sim.filter.max_jump = declare(self, 'max_jump_m')
+        for inst in self.sim.instruments:
+            inst.filter.max_jump = self.sim.filter.max_jump
         self.add_on_set_parameters_callback(self.on_parameters)
         self.step_us = Window(size=1000)
         self.all_steps = [] if self.stats_file else None
-        self.poses = RateMeter()
         self.missed = 0
         self.meshes_sent = 0
         self.get_logger().info(
@@ -97,12 +100,17 @@ class Simulation(Node):
             f"{'auto' if self.sim.rings == -2 else self.sim.rings}, "
             f'integrator {self.sim.config.stepper.method}, contact '
             f'{self.sim.contact_kind}; force curve for the local '
-            f'model in {curve_s:.2f} s')
+            f'model in {curve_s:.2f} s' + (
+                f"; instruments {', '.join(p.name for p in self.ports)}"
+                if len(self.ports) > 1 or self.ports[0].name else ''))
 
     def _recorder(self, bag, storage):
         """The session writer of `record_bag` (None without one)."""
         if not bag:
             return None
+        if self.sim.instruments[0].name:
+            raise SystemExit("record_bag: a session of named instruments cannot be recorded "
+                             "yet (record each hand's topics with ros2 bag record instead)")
         from hapticsub_ros.recording.bags import BagError
         from hapticsub_ros.recording.session import SessionWriter, record_step, sim_settings
         self.record_step = record_step  # the recording modules only when recording
@@ -120,18 +128,26 @@ class Simulation(Node):
     def _endpoints(self):
         """Publishers, subscriptions, timers and services."""
         best_effort = qos_profile_sensor_data
-        self.wrench_pub = self.create_publisher(WrenchStamped, 'tissue/wrench', best_effort)
-        self.frame = convert.frame_id(self.get_namespace(), declare(self, 'base_frame'))
-        self.model_pub = self.create_publisher(LocalForceModel, FORCE_MODEL_TOPIC, best_effort)
-        self.old_model_pub = OldModelPublisher(self, best_effort)
-        self.model_out = convert.LocalModelBytes(self.frame)
+        base_frame = declare(self, 'base_frame')
+        self.frame = convert.frame_id(self.get_namespace(), base_frame)
         pose_qos = QoSProfile(depth=declare(self, 'pose_queue_depth'),
                               reliability=ReliabilityPolicy.BEST_EFFORT,
                               durability=DurabilityPolicy.VOLATILE)
-        # Raw: the pose is read from its CDR bytes and the wrench published as bytes
-        # (convert.StampedBytes): no message objects in the 1 kHz loop (docs/nodes.md).
-        self.create_subscription(PoseStamped, 'stylus/pose', until_shutdown(self.on_pose),
-                                 pose_qos, raw=True)
+        # Out-of-order and repeated stamps are always dropped; an absolute age only with
+        # stale_s > 0 (it needs the hosts' clocks in sync). The pose is read from its CDR
+        # bytes and the wrench published as bytes (convert.StampedBytes): no message
+        # objects in the 1 kHz loop (docs/nodes.md).
+        stale_ns = int(declare(self, 'stale_s') * 1e9)
+        self.ports = [InstrumentPort(self, i, inst.name, pose_qos=pose_qos,
+                                     base_frame=base_frame, stale_ns=stale_ns)
+                      for i, inst in enumerate(self.sim.instruments)]
+        self.gate = self.ports[0].gate
+        self.old_model_pub = OldModelPublisher(self, best_effort) \
+            if not self.ports[0].name else None
+        self.shared = len(self.ports) > 1
+        self.quiet_after_s = declare(self, 'instrument_timeout_s')
+        if self.shared or self.ports[0].name:
+            self.create_timer(0.02, until_shutdown(self.watch_instruments))
         # Absolute: aggregators listen on /diagnostics, whatever the node's namespace.
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.reported = (0, 0)   # steps and missed deadlines at the last diagnostics
@@ -147,31 +163,40 @@ class Simulation(Node):
         self.wrench_out = convert.wrench_bytes(self.frame)
         self.create_service(Trigger, '~/reset', self.on_reset)
 
-    def on_pose(self, data):
+    def on_pose(self, data, port):
         t0 = time.perf_counter_ns()
         parsed = convert.read_pose(data)
         if parsed is None:  # malformed bytes from a broken peer: dropped, counted
-            self.malformed += 1
+            port.malformed += 1
             return
         sec, nanosec, tip = parsed
         stamp = sec * 1_000_000_000 + nanosec
-        if not self.gate.admit(stamp, self.get_clock().now().nanoseconds
-                               if self.gate.max_age_ns else 0):
+        if not port.gate.admit(stamp, self.get_clock().now().nanoseconds
+                               if port.gate.max_age_ns else 0):
             return   # out of order or too old: never integrated
-        force = self.sim.step(tip, stamp * 1e-9)
+        h = None
+        if self.shared:   # the instruments' poses share the haptic period
+            if port.arrived(now_s()):
+                self.get_logger().info(f"instrument '{port.name}': poses coming")
+            h = self.sim.h / max(1, sum(p.live for p in self.ports))
+        force = self.sim.step(tip, stamp * 1e-9, instrument=port.index, h=h)
         if force is None:
             return  # dropped and counted by the simulator; the device ramps down
-        if self.sim.info.event == 'reanchor':
+        event = self.sim.info.event
+        if event == 'reanchor':
             self.get_logger().warning(
-                f'the stylus jumped and {self.sim.filter.reanchor_after} poses confirmed it: '
-                f're-anchored at ({tip[0]:.4f}, {tip[1]:.4f}, {tip[2]:.4f}) m, contact '
-                f'released (re-anchor {self.sim.counters.reanchors})')
-        wrench = self.wrench_out.render(sec, nanosec, force[0], force[1], force[2])
-        self.wrench_pub.publish(wrench)
-        local = model_of(self.sim, self.curve, tip, force, stamp)
-        model = self.model_out.render_model(local)
-        self.model_pub.publish(model)
-        self.old_model_pub.publish(local)
+                f'{self._who(port)}the stylus jumped and {self.sim.filter.reanchor_after} '
+                f'poses confirmed it: re-anchored at ({tip[0]:.4f}, {tip[1]:.4f}, '
+                f'{tip[2]:.4f}) m, contact released (re-anchor {self.sim.counters.reanchors})')
+        elif event == 'slip':
+            self.on_grasp_event(port, event)
+        wrench = port.wrench_out.render(sec, nanosec, force[0], force[1], force[2])
+        port.wrench_pub.publish(wrench)
+        local = model_of(self.sim, self.curve, tip, force, stamp, port.index)
+        model = port.model_out.render_model(local)
+        port.model_pub.publish(model)
+        if self.old_model_pub is not None:
+            self.old_model_pub.publish(local)
         dt_us = (time.perf_counter_ns() - t0) * 1e-3
         if self.recorder is not None:
             self.record(data, stamp, tip, wrench, force, dt_us, model)
@@ -179,7 +204,36 @@ class Simulation(Node):
         if self.all_steps is not None:
             self.all_steps.append(dt_us)
         self.missed += dt_us > 1e6 * self.sim.h
-        self.poses.tick()
+        port.poses.tick()
+
+    @staticmethod
+    def _who(port):
+        return f"instrument '{port.name}': " if port.name else ''
+
+    def on_grasp_event(self, port, event):
+        """Say a grasp, its opening or its slip (a slip as a warning)."""
+        inst = self.sim.instruments[port.index]
+        if event == 'slip':
+            self.get_logger().warning(
+                f'{self._who(port)}the grasp slipped: its force passed grasp_max_force_n = '
+                f'{self.sim.grasp_max_force:g} N (slip {inst.counts.slips})')
+        else:
+            self.get_logger().info(f'{self._who(port)}{event} at coarse node '
+                                   f'{inst.tracker.node}')
+
+    def watch_instruments(self):
+        """An instrument whose poses stopped for instrument_timeout_s is released (its
+        contact and grasp end, the tissue relaxes) and no longer shares the haptic
+        period."""
+        now = now_s()
+        for port in self.ports:
+            if port.live and port.quiet_for(now) > self.quiet_after_s:
+                port.live = False
+                touching = self.sim.instruments[port.index].touching
+                self.sim.release(port.index)
+                self.get_logger().warning(
+                    f"instrument '{port.name}': no pose for {self.quiet_after_s:g} s"
+                    + (': its contact released' if touching else ''))
 
     def on_parameters(self, params):
         ok, reason = check_changes(self, params, self.sim.contact >= 0)
@@ -187,9 +241,11 @@ class Simulation(Node):
             return SetParametersResult(successful=False, reason=reason)
         for p in params:
             if p.name == 'stale_s':
-                self.gate.max_age_ns = int(p.value * 1e9)
+                for port in self.ports:
+                    port.gate.max_age_ns = int(p.value * 1e9)
             elif p.name == 'max_jump_m':
-                self.sim.filter.max_jump = float(p.value)
+                for inst in self.sim.instruments:
+                    inst.filter.max_jump = float(p.value)
         return SetParametersResult(successful=True)
 
     def on_reset(self, _request, response):
@@ -222,30 +278,41 @@ class Simulation(Node):
 
     def stats(self):
         c = self.sim.counters
-        return {'pose_rate_hz': self.poses.rate(self.get_clock().now().nanoseconds),
+        now = self.get_clock().now().nanoseconds
+        return {'pose_rate_hz': sum(p.poses.rate(now) for p in self.ports),
                 'step_p50_us': self.step_us.percentile(50),
                 'step_p99_us': self.step_us.percentile(99),
                 'missed_deadlines': self.missed, 'dropped_inputs': c.dropped_inputs,
-                'stale_or_reordered_poses': self.gate.refused,
-                'malformed_poses': self.malformed, 'jumps': c.jumps,
+                'stale_or_reordered_poses': sum(p.gate.refused for p in self.ports),
+                'malformed_poses': sum(p.malformed for p in self.ports), 'jumps': c.jumps,
                 'reanchors': c.reanchors,
                 'subdivisions': c.subdivisions, 'coarsenings': c.coarsenings,
                 'resets': c.resets, 'steps': c.steps, 'meshes_sent': self.meshes_sent}
 
     def publish_diagnostics(self):
-        self.old_model_pub.poll()
+        if self.old_model_pub is not None:
+            self.old_model_pub.poll()
         values = self.stats()
         steps = values['steps'] - self.reported[0]
         missed = values['missed_deadlines'] - self.reported[1]
         self.reported = (values['steps'], values['missed_deadlines'])
-        # Poses are expected at the haptic rate once they arrive at all.
+        # Poses are expected at the haptic rate (from each instrument) once they arrive.
+        live = sum(p.live for p in self.ports) if self.shared else 1
         level, message = health(pose_rate_hz=values['pose_rate_hz'] if steps else None,
-                                expected_hz=1.0 / self.sim.h, missed=missed, steps=steps)
+                                expected_hz=max(1, live) / self.sim.h, missed=missed,
+                                steps=steps)
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         name = self.get_fully_qualified_name()
         msg.status = [convert.status(f'hapticsub: {name}', f'{name} ({self.scene.name})',
                                      values, level=level, message=message)]
+        now = self.get_clock().now().nanoseconds
+        for port in self.ports if port_names(self.ports) else ():
+            values = port.stats(self.sim, now)
+            quiet = self.shared and not values['live']
+            msg.status.append(convert.status(
+                f'hapticsub: {name}/{port.name}', f'{name} instrument {port.name}', values,
+                level=1 if quiet else 0, message='no poses' if quiet else 'ok'))
         self.diag_pub.publish(msg)
 
     def destroy_node(self):
@@ -254,6 +321,9 @@ class Simulation(Node):
         if self.stats_file:
             data = self.stats()
             data['events'] = self.sim.counters.events
+            if port_names(self.ports):
+                now = self.get_clock().now().nanoseconds
+                data['instruments'] = {p.name: p.stats(self.sim, now) for p in self.ports}
             data['step_us'] = self.all_steps
             with open(self.stats_file, 'w') as fh:
                 json.dump(data, fh, default=float)
