@@ -177,3 +177,27 @@ def test_a_grasp_through_the_button_topic_lifts_slips_and_releases(ros_node, tmp
     assert left['bad_button_messages'] == 1 and left['slips'] == 1 and left['grasps'] == 2
     assert "instrument 'left': a stylus/buttons message with 0 buttons" in err
     assert 'the grasp slipped' in err
+
+
+def test_bringup_starts_one_simulation_and_a_driver_per_instrument(tmp_path):
+    """`hapticsub bringup --instruments left right`: one simulation serving both, a
+    scripted driver in each namespace pressing its own place; it ends when both scripts
+    have played, everything exiting 0."""
+    import subprocess
+    import sys
+    from hapticsub_ros.tools.cli import press_place
+    assert press_place('flat_patch', 0) == [0.0, 0.0, 0.0]
+    assert press_place('flat_patch', 1)[0] == pytest.approx(0.06)
+    out = subprocess.run([sys.executable, '-m', 'hapticsub_ros.tools.cli', 'bringup',
+                          '--instruments', 'left', 'right'], capture_output=True, text=True,
+                         timeout=240)
+    log = out.stdout + out.stderr
+    assert out.returncode == 0, log[-3000:]
+    assert 'instruments left, right' in log
+    for name in ('left', 'right'):
+        assert f"instrument '{name}': poses coming" in log
+        assert f"'device_driver/{name}': 0" in log
+    bad = subprocess.run([sys.executable, '-m', 'hapticsub_ros.tools.cli', 'bringup',
+                          '--instruments', 'left', 'left'], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode != 0 and "instrument 'left': named twice" in bad.stderr

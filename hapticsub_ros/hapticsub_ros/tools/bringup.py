@@ -99,8 +99,10 @@ class Bringup:
         self.out = out
         self.processes = []
 
-    def start(self, name, params, *, watch=None, extra=()):
-        proc = Process(name, node_argv(name, params, extra), out=self.out, watch=watch)
+    def start(self, name, params, *, watch=None, extra=(), label=None):
+        """Start node `name` (its output prefixed by `label`, default the name)."""
+        proc = Process(label or name, node_argv(name, params, extra), out=self.out,
+                       watch=watch)
         self.processes.append(proc)
         return proc
 
@@ -115,7 +117,8 @@ class Bringup:
         return proc.proc.returncode
 
     def wait(self, *, until=None, timeout_s=None):
-        """Wait until `until` (a Process) exits, any process fails, Ctrl-C or the timeout.
+        """Wait until `until` (a Process, or a list: all of them) exits, any process
+        fails, Ctrl-C or the timeout.
 
         Returns 0 when everything ended well, else the first failing exit code (130 on
         Ctrl-C).
@@ -135,7 +138,8 @@ class Bringup:
                     print(f'[bringup] {failed[0].name} exited with {code}: stopping all',
                           file=self.out, flush=True)
                     break
-                if until is not None and until.poll() is not None:
+                ends = until if isinstance(until, list) else [until]
+                if until is not None and all(p.poll() is not None for p in ends):
                     break
                 if until is None and all(p.poll() is not None for p in self.processes):
                     break

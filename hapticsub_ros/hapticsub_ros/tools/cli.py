@@ -37,6 +37,12 @@ def _live_commands(sub):
     up.add_argument('--namespace', default='', help='ROS namespace of the pair (/left ...)')
     up.add_argument('--params-file', default='',
                     help='a ROS parameter file for the simulation (a tissue file: its tissue)')
+    up.add_argument('--instruments', nargs='+', default=[], metavar='NAME',
+                    help='several instruments on one tissue: one simulation serving them all '
+                         'and one device driver per instrument in its namespace (scripted: '
+                         'each presses its own place, two element sizes apart)')
+    up.add_argument('--device-names', nargs='+', default=[], metavar='NAME',
+                    help='with --backend openhaptics and --instruments: the device of each')
     up.set_defaults(func=_bringup)
 
     cal = sub.add_parser('calibrate', help='calibrate a tissue on a scene, write its table')
@@ -144,22 +150,61 @@ def _bringup(args):
         return 1
     extra = ['-r', f'__ns:={args.namespace}'] if args.namespace else []
     sim_params = {'scene': args.scene}
+    if args.instruments:
+        from hapticsub_ros.core.instruments import check_instruments
+        check_instruments(args.instruments)      # InputError: one line naming the name
+        sim_params['instruments'] = '[' + ', '.join(args.instruments) + ']'
     if not from_file or args.tissue:
         sim_params['tissue'] = tissue
     sim_extra = extra + (['--params-file', args.params_file] if args.params_file else [])
     sim = bringup.start('simulation', sim_params, extra=sim_extra, watch={'ready': 'ready:'})
     sim.wait_for('ready', 120.0)
-    drv_params = {'scene': args.scene, 'backend': args.backend}
-    if args.bag_path:
-        drv_params['bag_path'] = args.bag_path
-    driver = bringup.start('device_driver', drv_params, extra=extra)
-    code = bringup.wait(until=driver if args.backend != 'openhaptics' else None)
+    drivers = [bringup.start('device_driver', params,
+                             label=f"device_driver{'/' + name if name else ''}",
+                             extra=['-r', f'__ns:={ns}'] if ns else [])
+               for name, ns, params in driver_plan(args)]
+    code = bringup.wait(until=drivers if args.backend != 'openhaptics' else None)
     codes = bringup.stop_all()
     print(f'[bringup] stopped: {codes}', flush=True)
     bad = {k: v for k, v in codes.items() if v not in (0, None)}
     if bad:
         print(f'hapticsub bringup: exit codes {codes}', file=sys.stderr)
     return code if code not in (0, 130) else (1 if bad else 0)
+
+
+def driver_plan(args):
+    """[(instrument name, namespace, driver parameters), ...] of `hapticsub bringup`: one
+    driver, or one per instrument under the namespace; a scripted instrument k presses the
+    rest vertex nearest to 2 k element sizes along x from the scene's contact node."""
+    base = {'scene': args.scene, 'backend': args.backend}
+    if args.bag_path:
+        base['bag_path'] = args.bag_path
+    if not args.instruments:
+        return [('', args.namespace, base)]
+    if args.backend == 'openhaptics' and len(args.device_names) != len(args.instruments):
+        raise SystemExit('hapticsub bringup: --backend openhaptics with --instruments needs '
+                         'one --device-names entry per instrument')
+    plan = []
+    for k, name in enumerate(args.instruments):
+        params = dict(base)
+        if args.backend == 'scripted':
+            params['press_at_m'] = str(press_place(args.scene, k))
+        elif args.backend == 'openhaptics':
+            params['device_name'] = args.device_names[k]
+        plan.append((name, f"{args.namespace.rstrip('/')}/{name}", params))
+    return plan
+
+
+def press_place(scene_name, k):
+    """Where scripted instrument k presses [m]: the rest vertex nearest to the contact
+    node's rest position plus 2 k L along x."""
+    import numpy as np
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    scene = load_scene(scene_name)
+    coarse = scene.build_mesh(load_tissue(scene.tissue))
+    goal = coarse.node_rest[scene.contact_node] + [2 * k * coarse.element_size(), 0.0, 0.0]
+    node = int(np.argmin(np.linalg.norm(coarse.node_rest - goal, axis=1)))
+    return [round(float(v), 9) for v in coarse.node_rest[node]]
 
 
 def _report(args):
