@@ -69,10 +69,36 @@ def test_the_readme_command_re_makes_the_session_with_the_same_input_and_forces(
     else:
         argv += ['--tissue', str(tissue)]
     assert cli(argv) == 0
-    made, shipped = read_frames(argv[1]), read_frames(os.path.join(BAGS, name))
-    assert np.array_equal(made['stylus'], shipped['stylus'])
-    peak = np.abs(shipped['force']).max()
-    np.testing.assert_allclose(made['force'], shipped['force'], rtol=0, atol=1e-12 * peak)
+    import json
+    settings = json.loads(bag_info(os.path.join(BAGS, name))[1].get('hapticsub.settings',
+                                                                    '{}'))
+    for hand in settings.get('instruments', ['']):   # each hand's frames, a two-hand bag
+        topic = f'{hand}/haptic/frame' if hand else 'haptic/frame'
+        made = read_frames(argv[1], topic)
+        shipped = read_frames(os.path.join(BAGS, name), topic)
+        assert np.array_equal(made['stylus'], shipped['stylus'])
+        peak = np.abs(shipped['force']).max()
+        np.testing.assert_allclose(made['force'], shipped['force'], rtol=0, atol=1e-12 * peak)
+
+
+def test_the_two_hand_session_grasps_lifts_and_presses_beside_and_a_change_is_caught():
+    """grasp_two_hands: the left hand's grasp pulls (its force points down while lifted) as
+    much as a press of the same depth pushes, the right presses 60 mm away, and 1% more
+    damping fails its replay (the table's inputs hold the spring constants fixed)."""
+    bag = os.path.join(BAGS, 'grasp_two_hands')
+    left = read_frames(bag, 'left/haptic/frame')
+    right = read_frames(bag, 'right/haptic/frame')
+    events = [m.event for _, m in read_topic(bag, 'left/haptic/event')]
+    assert ['grasp', 'ungrasp'] == [e for e in events if e in ('grasp', 'ungrasp', 'slip')]
+    pull, push = left['force'][:, 2].min(), left['force'][:, 2].max()
+    assert pull < -0.3 and abs(pull / push + 1) < 5e-3
+    assert right['force'][:, 2].max() > 0.3
+    assert np.abs(right['stylus'][:, 0] - 0.06).max() < 1e-9
+
+    def damper(_scene, tissue):
+        tissue.damping *= 1.01
+    r = replay(bag, sim_override=damper)
+    assert r['first_bad'] is not None and r['max_error'] > 10 * r['tolerance']
 
 
 def test_sweep_session_moves_the_contact():

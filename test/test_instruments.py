@@ -211,7 +211,8 @@ def test_instrument_names_are_checked():
     assert check_instruments(['']) == ('',)
     for bad, words in ((['left', 'left'], 'named twice'), (['1left'], 'not a valid ROS'),
                        (['/left'], 'not a valid ROS'), (['a b'], 'not a valid ROS'),
-                       (['left/'], 'not a valid ROS'), (['', 'right'], 'unnamed'), ([], 'at least')):
+                       (['left/'], 'not a valid ROS'), (['', 'right'], 'unnamed'),
+                       ([], 'at least')):
         with pytest.raises(InputError, match=words):
             check_instruments(bad)
 
@@ -249,3 +250,37 @@ def test_one_group_of_a_grouped_held_set_steps_as_the_plain_held_node():
     stepper.hold(held)
     assert np.allclose(mesh.node_pos[[0, 5]], goals, atol=1e-12)
     assert BALL_GROUP != POINT_GROUP
+
+
+def test_the_local_model_of_a_grasp_pulls_and_its_end_is_ramped_not_stepped():
+    """KIND_GRASP: a spring to the grasped point, pulling as well as pushing, through the
+    wire's values; the hand's loop goes from a grasp's pull to the next model's force over
+    the ramp time when the grasp ends (never a step), and a stale grasp ramps out."""
+    from hapticsub_ros.core.local_model import KIND_GRASP, KIND_PLANE, LocalForceModel
+    from hapticsub_ros.devices.base import ForceCommand
+    from hapticsub_ros.devices.hand import HandForce
+    grasp = LocalForceModel(0, (0.0, 0.0, 0.01), (0.0, 0.0, -0.7), (0.0, 0.0, 0.0),
+                            (0.0, 0.0, 1.0), 70.0, kind=KIND_GRASP)
+    assert grasp.force_at(0.0, 0.0, 0.02) == pytest.approx((0.0, 0.0, -1.4))
+    assert grasp.force_at(0.001, 0.0, 0.01) == pytest.approx((-0.07, 0.0, -0.7))
+    again = LocalForceModel.from_list(grasp.to_list())
+    assert again.kind == KIND_GRASP and again.force_at(0.0, 0.0, 0.02)[2] == \
+        pytest.approx(-1.4)
+    hand = HandForce(ForceCommand(max_force=8.0, timeout_s=0.05, ramp_s=0.1),
+                     passivity=False)
+    tip = (0.0, 0.0, 0.01)
+    out = []
+    for k in range(300):
+        now = k * 1_000_000
+        if k < 100:
+            hand.set_model(LocalForceModel(now, tip, (0.0, 0.0, -0.7), (0.0, 0.0, 0.0),
+                                           (0.0, 0.0, 1.0), 70.0, kind=KIND_GRASP), now)
+        else:   # slipped: above the surface, nothing to render
+            hand.set_model(LocalForceModel(now, tip, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                           (0.0, 0.0, 1.0), 70.0, kind=KIND_PLANE), now)
+        out.append(hand.update(now, tip)[2])
+    out = np.array(out)
+    assert out[99] == pytest.approx(-0.7, abs=1e-3)
+    steps = np.abs(np.diff(out[99:]))
+    assert steps.max() <= 0.7 / 100 * 1.01        # a 100 ms ramp: at most 1% a tick
+    assert out[205] == pytest.approx(0.0, abs=1e-9) and hand.releases == 1

@@ -11,6 +11,10 @@
 
 uint8 KIND_NONE = 0    # render no force (out of contact, or the simulation ended it)
 uint8 KIND_PLANE = 1   # the formula above
+uint8 KIND_GRASP = 2   # the instrument grasps the tissue: a spring to the grasped point,
+                       # F(x) = force + stiffness * (position - x), pulling too; when the
+                       # next model is of another kind (opened, slipped) the driver ramps
+                       # from the grasp's force to it over its ramp time
 # A receiver drops a model of any other kind and counts it (the force then ramps out as
 # when models stop coming).
 

@@ -10,7 +10,12 @@ once: the model knows where the surface is.
     F(x) = F0 + k (d(x) - d0) n    for d(x) > 0,    0 otherwise,
     d(x) = n . (s - x)             the depth of x below the surface point s (outward n),
 
-with d0 = max(d(p0), 0), the normal part of F never pulling the hand in. Out of contact the
+with d0 = max(d(p0), 0), the normal part of F never pulling the hand in. While the
+instrument grasps the tissue the model is a spring to the grasped point instead (KIND_GRASP),
+pulling as well as pushing:
+    F(x) = F0 + k (p0 - x),
+and when the grasp opens or slips the hand's loop ramps from the grasp's force to the next
+model's over its ramp time (devices/hand.py), never a step. Out of contact the
 simulation sends F0 = 0 at the nearest surface node, so the first touch is felt before the
 simulation has seen it.
 
@@ -43,10 +48,11 @@ FIELDS = ('stamp_sec', 'stamp_nanosec',       # the pose this model answers
           'sx', 'sy', 'sz',                    # surface point s: the contact node at rest [m]
           'nx', 'ny', 'nz',                    # outward unit normal n there
           'stiffness',                         # k = dFc/dd at d0 [N/m]
-          'active')                            # the message's kind: 1 plane, 0 none
+          'active')                            # the message's kind: 1 plane, 2 grasp, 0 none
 SIZE = len(FIELDS)
 #: The kinds a driver renders (LocalForceModel.msg's KIND_*); any other is refused.
-KIND_NONE, KIND_PLANE = 0, 1
+KIND_NONE, KIND_PLANE, KIND_GRASP = 0, 1, 2
+KINDS = (KIND_NONE, KIND_PLANE, KIND_GRASP)
 _VECTORS = ('position', 'force', 'anchor', 'normal')   # the message's fields FIELDS[2:14]
 
 
@@ -67,16 +73,19 @@ class LocalForceModel:
     """One local force model (see the module text). All plain floats: evaluated at 1 kHz."""
 
     __slots__ = ('stamp_ns', 'p', 'force', 's', 'n', 'stiffness', 'active', 'depth0',
-                 'valid_for_s')
+                 'valid_for_s', 'kind')
 
-    def __init__(self, stamp_ns, p, force, s, n, stiffness, active=True, valid_for_s=0.0):
+    def __init__(self, stamp_ns, p, force, s, n, stiffness, active=True, valid_for_s=0.0,
+                 kind=None):
         self.stamp_ns = int(stamp_ns)
         self.p = tuple(float(v) for v in p)
         self.force = tuple(float(v) for v in force)
         self.s = tuple(float(v) for v in s)
         self.n = tuple(float(v) for v in n)
         self.stiffness = float(stiffness)
-        self.active = bool(active)
+        # KIND_*: `active` alone says plane (True) or none (False).
+        self.kind = int(kind) if kind is not None else KIND_PLANE if active else KIND_NONE
+        self.active = self.kind != KIND_NONE
         # How long after its arrival the model may be rendered [s]; 0: the driver's own
         # timeout (the driver keeps the shorter of the two).
         self.valid_for_s = float(valid_for_s)
@@ -91,6 +100,9 @@ class LocalForceModel:
         """The model's force on the hand at (x, y, z) [N]: (fx, fy, fz)."""
         if not self.active:
             return 0.0, 0.0, 0.0
+        if self.kind == KIND_GRASP:     # a spring to the grasped point: it pulls too
+            k, p, f = self.stiffness, self.p, self.force
+            return f[0] + k * (p[0] - x), f[1] + k * (p[1] - y), f[2] + k * (p[2] - z)
         d = self.depth(x, y, z)
         if d <= 0.0:
             return 0.0, 0.0, 0.0
@@ -107,12 +119,12 @@ class LocalForceModel:
         """The Float64MultiArray data (FIELDS order)."""
         sec, nanosec = divmod(self.stamp_ns, 1_000_000_000)
         return [float(sec), float(nanosec), *self.p, *self.force, *self.s, *self.n,
-                self.stiffness, 1.0 if self.active else 0.0]
+                self.stiffness, float(self.kind)]
 
     @classmethod
     def from_list(cls, values, label=LABEL, valid_for_s=0.0):
         """A model from FIELDS values; InputError naming what is wrong (a wrong label or
-        length, a non-finite value, a kind other than KIND_NONE or KIND_PLANE, a normal
+        length, a non-finite value, a kind other than KIND_NONE, KIND_PLANE, KIND_GRASP, a normal
         that is not a unit vector, a negative stiffness or validity): the caller drops it
         and counts it."""
         if label != LABEL:
@@ -130,12 +142,12 @@ class LocalForceModel:
             raise InputError(f'force model stiffness {v[14]} is negative')
         if v[0] < 0 or not 0 <= v[1] < 1e9:
             raise InputError(f'force model stamp {v[0]}, {v[1]} is not a time')
-        if v[15] not in (KIND_NONE, KIND_PLANE):
+        if v[15] not in KINDS:
             raise InputError(f'force model kind {v[15]:g} is not one this driver renders')
         if not (valid_for_s >= 0.0 and math.isfinite(valid_for_s)):
             raise InputError(f'force model valid_for {valid_for_s} s is not a duration')
         return cls(int(v[0]) * 1_000_000_000 + int(v[1]), v[2:5], v[5:8], v[8:11], n, v[14],
-                   v[15] == KIND_PLANE, valid_for_s)
+                   v[15] != KIND_NONE, valid_for_s, kind=int(v[15]))
 
 
 class ForceCurve:
@@ -350,6 +362,9 @@ def model_of(sim, curve, tip, force, stamp_ns, instrument=0):
     # model's depth n . (s - x) of the ball's centre x is its lowest point's.
     s = sim.coarse.node_rest[node] + tracker.radius * n
     depth = tracker.depth(node, tip)
+    if inst.grasp is not None:   # lifted or pressed: the slope at that depth's mirror
+        return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(abs(depth)),
+                               kind=KIND_GRASP)
     return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(depth))
 
 

@@ -419,6 +419,6 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
     return make(contact, 0.0 if spread is None else spread)
 
 
-_SPREADS = {}
+_SPREADS = {}   # build_simulator's calibrated point-contact spreads, by what sets them
 # Options that do not change the single press the spread is calibrated on.
-PER_INSTRUMENT = ('instruments', 'grasp_max_force')   # build_simulator's calibrated point-contact spreads, by what sets them
+PER_INSTRUMENT = ('instruments', 'grasp_max_force')

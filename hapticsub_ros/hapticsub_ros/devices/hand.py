@@ -12,12 +12,17 @@ enable_force).
   wrench. Until the first model arrives, wrenches are
   rendered as in `echo` (a simulation that sends no models still works).
 - `echo`: the last wrench as it came (no local model; kept for comparison).
+
+A grasp (a model of KIND_GRASP) that ends, opened or slipped, is followed by a model of
+another kind whose force can be far from the grasp's pull: the loop then goes from the
+force it commanded to the new model's linearly over the ramp time (`ForceCommand`'s
+ramp_s), like a stale model's ramp, never as a step.
 """
 import math
 import threading
 
 from hapticsub_ros.core.choices import FORCE_MODES
-from hapticsub_ros.core.local_model import Passivity, lowered
+from hapticsub_ros.core.local_model import KIND_GRASP, Passivity, lowered
 
 MODES = FORCE_MODES
 
@@ -51,6 +56,8 @@ class HandForce:
         self._last_ns = None
         self._t0_ns = 0
         self._x = None
+        self._release = None   # (start [ns], force then): a grasp's end, ramped out
+        self.releases = 0
 
     def set_model(self, model, now_ns):
         """A force model arrived at `now_ns` (used in `local` mode)."""
@@ -58,6 +65,10 @@ class HandForce:
         if self.mode != 'local':
             return
         with self._lock:
+            old = self.model
+            if old is not None and old.kind == KIND_GRASP and model.kind != KIND_GRASP:
+                self._release = (now_ns, self.command._out)
+                self.releases += 1
             self.model = model
             self.command.fresh(now_ns, model.valid_for_s)
 
@@ -98,6 +109,8 @@ class HandForce:
                     # With v = dx / dt the damping force k dt v is k dx.
                     k = model.stiffness
                     f = lowered(f, k * (x - last[0]), k * (y - last[1]), k * (z - last[2]))
+                if self._release is not None:
+                    f = self._released(f, now_ns)
             else:
                 f = self.wrench
             if pc is not None:
@@ -107,6 +120,17 @@ class HandForce:
         if pc is not None:
             pc.commanded(float(out[0]), float(out[1]), float(out[2]))
         return out
+
+    def _released(self, f, now_ns):
+        """`f` blended from the force commanded when a grasp ended, over the ramp time."""
+        start, (gx, gy, gz) = self._release
+        w = (now_ns - start) / self.command.ramp_ns
+        if w >= 1.0:
+            self._release = None
+            return f
+        w = max(0.0, w)
+        return (w * f[0] + (1.0 - w) * gx, w * f[1] + (1.0 - w) * gy,
+                w * f[2] + (1.0 - w) * gz)
 
     @property
     def energy(self):

@@ -233,7 +233,7 @@ class LocalModelBytes:
         vs, vn = duration(m.valid_for_s)
         (px, py, pz), (fx, fy, fz), (sx, sy, sz), (nx, ny, nz) = m.p, m.force, m.s, m.n
         return self._pack(self._cdr, sec, nanosec, self._length, self._text,
-                          1 if m.active else 0, vs, vn, px, py, pz, fx, fy, fz, sx, sy, sz,
+                          m.kind, vs, vn, px, py, pz, fx, fy, fz, sx, sy, sz,
                           nx, ny, nz, m.stiffness)
 
     @staticmethod

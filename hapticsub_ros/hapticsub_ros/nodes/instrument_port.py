@@ -85,6 +85,7 @@ class InstrumentPort:
             return
         self.button = closed
         event = node.sim.set_grasp(self.index, closed)
+        node.record_input(self, event, list(msg.buttons))
         if event:
             node.on_grasp_event(self, event)
 
@@ -104,3 +105,38 @@ class InstrumentPort:
 def now_s():
     """The watchdog's clock [s] (monotonic)."""
     return time.monotonic()
+
+
+class InstrumentEvents:
+    """The simulation node's words on its instruments: grasps, slips and quiet ones (a
+    mixin of `simulation_node.Simulation`: its `sim`, `ports` and logger)."""
+
+    @staticmethod
+    def _who(port):
+        return f"instrument '{port.name}': " if port.name else ''
+
+    def on_grasp_event(self, port, event):
+        """Say a grasp, its opening or its slip (a slip as a warning)."""
+        inst = self.sim.instruments[port.index]
+        if event == 'slip':
+            self.get_logger().warning(
+                f'{self._who(port)}the grasp slipped: its force passed grasp_max_force_n = '
+                f'{self.sim.grasp_max_force:g} N (slip {inst.counts.slips})')
+        else:
+            self.get_logger().info(f'{self._who(port)}{event} at coarse node '
+                                   f'{inst.tracker.node}')
+
+    def watch_instruments(self):
+        """An instrument whose poses stopped for instrument_timeout_s is released (its
+        contact and grasp end, the tissue relaxes) and no longer shares the haptic
+        period."""
+        now = now_s()
+        for port in self.ports:
+            if port.live and port.quiet_for(now) > self.quiet_after_s:
+                port.live = False
+                touching = self.sim.instruments[port.index].touching
+                self.sim.release(port.index)
+                self.record_input(port, 'quiet')
+                self.get_logger().warning(
+                    f"instrument '{port.name}': no pose for {self.quiet_after_s:g} s"
+                    + (': its contact released' if touching else ''))

@@ -25,7 +25,7 @@ from hapticsub_ros.nodes.params import check_changes, declare, declare_common, \
     declare_tissue, resolve_tissue
 from hapticsub_ros.nodes.stats import Window, health
 from hapticsub_ros.nodes.runner import until_shutdown
-from hapticsub_ros.nodes.instrument_port import InstrumentPort, now_s
+from hapticsub_ros.nodes.instrument_port import InstrumentEvents, InstrumentPort, now_s
 
 
 def port_names(ports):
@@ -65,7 +65,7 @@ def load_simulator(node):
     return scene, tissue, sim
 
 
-class Simulation(Node):
+class Simulation(Node, InstrumentEvents):
     """One haptic step per pose of any instrument (each pose steps h / the instruments
     with poses coming, so the tissue keeps real time); each instrument's wrench out with
     its pose's stamp (`instrument_port.py`)."""
@@ -108,9 +108,6 @@ class Simulation(Node):
         """The session writer of `record_bag` (None without one)."""
         if not bag:
             return None
-        if self.sim.instruments[0].name:
-            raise SystemExit("record_bag: a session of named instruments cannot be recorded "
-                             "yet (record each hand's topics with ros2 bag record instead)")
         from hapticsub_ros.recording.bags import BagError
         from hapticsub_ros.recording.session import SessionWriter, record_step, sim_settings
         self.record_step = record_step  # the recording modules only when recording
@@ -178,6 +175,7 @@ class Simulation(Node):
         if self.shared:   # the instruments' poses share the haptic period
             if port.arrived(now_s()):
                 self.get_logger().info(f"instrument '{port.name}': poses coming")
+                self.record_input(port, 'live')
             h = self.sim.h / max(1, sum(p.live for p in self.ports))
         force = self.sim.step(tip, stamp * 1e-9, instrument=port.index, h=h)
         if force is None:
@@ -199,41 +197,12 @@ class Simulation(Node):
             self.old_model_pub.publish(local)
         dt_us = (time.perf_counter_ns() - t0) * 1e-3
         if self.recorder is not None:
-            self.record(data, stamp, tip, wrench, force, dt_us, model)
+            self.record(port, data, stamp, tip, wrench, force, dt_us, model)
         self.step_us.add(dt_us)
         if self.all_steps is not None:
             self.all_steps.append(dt_us)
         self.missed += dt_us > 1e6 * self.sim.h
         port.poses.tick()
-
-    @staticmethod
-    def _who(port):
-        return f"instrument '{port.name}': " if port.name else ''
-
-    def on_grasp_event(self, port, event):
-        """Say a grasp, its opening or its slip (a slip as a warning)."""
-        inst = self.sim.instruments[port.index]
-        if event == 'slip':
-            self.get_logger().warning(
-                f'{self._who(port)}the grasp slipped: its force passed grasp_max_force_n = '
-                f'{self.sim.grasp_max_force:g} N (slip {inst.counts.slips})')
-        else:
-            self.get_logger().info(f'{self._who(port)}{event} at coarse node '
-                                   f'{inst.tracker.node}')
-
-    def watch_instruments(self):
-        """An instrument whose poses stopped for instrument_timeout_s is released (its
-        contact and grasp end, the tissue relaxes) and no longer shares the haptic
-        period."""
-        now = now_s()
-        for port in self.ports:
-            if port.live and port.quiet_for(now) > self.quiet_after_s:
-                port.live = False
-                touching = self.sim.instruments[port.index].touching
-                self.sim.release(port.index)
-                self.get_logger().warning(
-                    f"instrument '{port.name}': no pose for {self.quiet_after_s:g} s"
-                    + (': its contact released' if touching else ''))
 
     def on_parameters(self, params):
         ok, reason = check_changes(self, params, self.sim.contact >= 0)
@@ -257,13 +226,31 @@ class Simulation(Node):
         self.get_logger().info(response.message)
         return response
 
-    def record(self, pose, stamp, tip, wrench, force, dt_us, model):
-        """`pose`, `wrench` and `model` are the serialised messages as received and sent."""
+    def record(self, port, pose, stamp, tip, wrench, force, dt_us, model):
+        """`pose`, `wrench` and `model` are the serialised messages as received and sent,
+        under the instrument's name in the bag (recording/hands.py)."""
         now = self.get_clock().now().nanoseconds
-        self.record_step(self.recorder, self.sim, now, stamp, tip, force, dt_us, live=False)
-        self.recorder.bag.write('stylus/pose', now, pose)
-        self.recorder.bag.write('tissue/wrench', now, wrench)
-        self.recorder.bag.write(FORCE_MODEL_TOPIC, now, model)
+        prefix = f'{port.name}/' if port.name else ''
+        self.record_step(self.recorder, self.sim, now, stamp, tip, force, dt_us, live=False,
+                         prefix=prefix)
+        bag = self.recorder.bag
+        bag.write(prefix + 'stylus/pose', now, pose)
+        bag.write(prefix + 'tissue/wrench', now, wrench)
+        bag.write(prefix + FORCE_MODEL_TOPIC, now, model)
+
+    def record_input(self, port, event, buttons=None):
+        """Record what came between steps (recording/hands.py's input events: after the
+        step count now), and a buttons message as it came."""
+        if self.recorder is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        prefix = f'{port.name}/' if port.name else ''
+        stamp = max(0, port.gate.last)
+        if buttons is not None and port.name:
+            self.recorder.buttons(now, stamp, buttons, prefix)
+        if event:
+            self.recorder.event(now, stamp, event, self.sim.instruments[port.index].tracker.node,
+                                self.sim.mesh.n_nodes, self.sim.counters.steps, prefix=prefix)
 
     def publish_mesh(self):
         if self.mesh_pub.get_subscription_count() == 0:

@@ -334,10 +334,13 @@ def read_poses(path, topic='stylus/pose'):
     return log, stamp, pos
 
 
-def read_frames(path):
-    """HapticFrames as arrays: dict of stamp_ns, stylus (K, 3), force (K, 3), contact, ..."""
-    msgs = [m for _, m in read_topic(path, 'haptic/frame')]
+def read_frames(path, topic='haptic/frame'):
+    """HapticFrames as arrays: dict of stamp_ns, stylus (K, 3), force (K, 3), contact, ...,
+    and log_ns (when each was written: the order the simulation stepped them in)."""
+    logged = read_topic(path, topic)
+    msgs = [m for _, m in logged]
     return {
+        'log_ns': np.array([t for t, _ in logged], dtype=np.int64),
         'stamp_ns': np.array([m.stamp.sec * 1_000_000_000 + m.stamp.nanosec for m in msgs],
                              dtype=np.int64),
         'stylus': np.array([[m.stylus.x, m.stylus.y, m.stylus.z] for m in msgs]).reshape(-1, 3),

@@ -15,10 +15,11 @@ import time
 
 import numpy as np
 
+from hapticsub_ros.recording.hands import model_values, prefix_of
 from hapticsub_ros.recording.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
     read_frames, read_topic
 from hapticsub_ros.core.config import load_scene, load_tissue
-from hapticsub_ros.core.local_model import ForceCurve, duration, message_values, model_of
+from hapticsub_ros.core.local_model import ForceCurve, duration, model_of
 from hapticsub_ros.core.simulator import build_simulator
 
 MODEL_TOPIC = 'tissue/local_force_model'
@@ -27,6 +28,7 @@ TOPICS = {'haptic/frame': 'hapticsub_interfaces/msg/HapticFrame',
           'stylus/pose': 'geometry_msgs/msg/PoseStamped',
           'tissue/wrench': 'geometry_msgs/msg/WrenchStamped',
           MODEL_TOPIC: 'hapticsub_interfaces/msg/LocalForceModel'}
+JOY = 'sensor_msgs/msg/Joy'
 # Where older bags carry the force model (std_msgs/Float64MultiArray of FIELDS), newest first.
 OLD_MODEL_TOPICS = ('tissue/force_model', 'tissue/contact_model')
 
@@ -40,13 +42,19 @@ def sim_settings(sim):
     """What a simulator was built with beyond its scene file (the simulation node's `rings`,
     `integrator` and `contact` parameters override the scene's): recorded in a session bag
     so that its replay builds the same simulator."""
-    return {'rings': sim.rings, 'integrator': sim.method, 'contact': sim.contact_kind,
-            'tool_radius': sim.tool_radius}
+    out = {'rings': sim.rings, 'integrator': sim.method, 'contact': sim.contact_kind,
+           'tool_radius': sim.tool_radius}
+    names = [i.name for i in sim.instruments]
+    if names != ['']:
+        out['instruments'] = names
+    return out
 
 
 class SessionWriter:
     """Writes a session bag: frames, poses, wrenches and events, scene/tissue embedded, and
-    `settings` (`sim_settings`) when given."""
+    `settings` (`sim_settings`) when given. Named instruments (`settings['instruments']`)
+    each have their topics under their name (`left/haptic/frame`, `left/stylus/pose`,
+    `left/stylus/buttons`, ...; `recording/hands.py`)."""
 
     def __init__(self, path, scene, tissue, *, storage='mcap', segment_s=1.0,
                  background=False, settings=None):
@@ -68,8 +76,12 @@ class SessionWriter:
             custom['hapticsub.mesh_name'] = 'mesh' + os.path.splitext(mesh_path)[1]
         self.bag = BagRecorder(path, storage=storage, segment_s=segment_s,
                                custom_data=custom, background=background)
-        for topic, msgtype in TOPICS.items():
-            self.bag.add_topic(topic, msgtype)
+        names = (settings or {}).get('instruments', [''])
+        for name in names:
+            for topic, msgtype in TOPICS.items():
+                self.bag.add_topic(prefix_of(name) + topic, msgtype)
+            if name:
+                self.bag.add_topic(prefix_of(name) + 'stylus/buttons', JOY)
         self._ts = self.bag.store  # the bag's own: its serialisers are the ones warmed
         store = self._ts.types
         self._pose = store['geometry_msgs/msg/PoseStamped']
@@ -97,9 +109,15 @@ class SessionWriter:
             anchor=point(x=v[8], y=v[9], z=v[10]), normal=vector(x=v[11], y=v[12], z=v[13]),
             stiffness=v[14])
 
-    def model(self, log_ns, values):
+    def model(self, log_ns, values, prefix=''):
         """Record the local force model sent with a step's wrench."""
-        self.bag.write_message(MODEL_TOPIC, log_ns, self._model_msg(values))
+        self.bag.write_message(prefix + MODEL_TOPIC, log_ns, self._model_msg(values))
+
+    def buttons(self, log_ns, stamp_ns, buttons, prefix):
+        """Record an instrument's stylus/buttons message (sensor_msgs/Joy)."""
+        msg = self._types[JOY](header=self._header(stamp_ns), axes=np.zeros(0, np.float32),
+                               buttons=np.asarray(buttons, dtype=np.int32))
+        self.bag.write_message(prefix + 'stylus/buttons', log_ns, msg)
 
     def _header(self, stamp_ns):
         Time = self._types['builtin_interfaces/msg/Time']
@@ -109,15 +127,17 @@ class SessionWriter:
                       frame_id='stylus_base')
 
     def frame(self, log_ns, stamp_ns, tip, force, info, kh, km, step_us, energy,
-              live=True):
+              live=True, prefix=''):
         """Record one haptic step (and, with `live`, its pose and wrench messages)."""
         sec, nsec = int(stamp_ns // 1_000_000_000), int(stamp_ns % 1_000_000_000)
-        self.bag.write('haptic/frame', log_ns, pack_haptic_frame(
+        self.bag.write(prefix + 'haptic/frame', log_ns, pack_haptic_frame(
             sec, nsec, tip, force, info.contact, info.depth, info.rings, kh, km, step_us,
             energy))
         if live:
-            self.bag.write_message('stylus/pose', log_ns, self._pose_msg(stamp_ns, tip))
-            self.bag.write_message('tissue/wrench', log_ns, self._wrench_msg(stamp_ns, force))
+            self.bag.write_message(prefix + 'stylus/pose', log_ns,
+                                   self._pose_msg(stamp_ns, tip))
+            self.bag.write_message(prefix + 'tissue/wrench', log_ns,
+                                   self._wrench_msg(stamp_ns, force))
 
     def _pose_msg(self, stamp_ns, tip):
         t = self._types
@@ -141,26 +161,28 @@ class SessionWriter:
                            event=name, contact_node=int(contact), n_nodes=int(n_nodes),
                            step=int(step))
 
-    def event(self, log_ns, stamp_ns, name, contact, n_nodes, step):
-        """Record a subdivision event."""
-        self.bag.write_message('haptic/event', log_ns,
+    def event(self, log_ns, stamp_ns, name, contact, n_nodes, step, prefix=''):
+        """Record a subdivision event (or an instrument's: `recording/hands.py`)."""
+        self.bag.write_message(prefix + 'haptic/event', log_ns,
                                self._event_msg(stamp_ns, name, contact, n_nodes, step))
 
     def close(self):
         self.bag.close()
 
 
-def record_step(writer, sim, log_ns, stamp_ns, tip, force, step_us, live=True):
-    """Write the frame (and event) of the step `sim` just made."""
+def record_step(writer, sim, log_ns, stamp_ns, tip, force, step_us, live=True, prefix=''):
+    """Write the frame (and event) of the step `sim` just made (by the instrument whose
+    topics `prefix` names)."""
     info = sim.info
     mesh = sim.mesh
     # The scales are 1 without a subdivided contact: K'h, K'm are then Kh, Km.
     kh, km = info.kh_scale * sim.base_kh, info.km_scale * sim.base_km
     u, t = sim.energy()
-    writer.frame(log_ns, stamp_ns, tip, force, info, kh, km, step_us, u + t, live=live)
+    writer.frame(log_ns, stamp_ns, tip, force, info, kh, km, step_us, u + t, live=live,
+                 prefix=prefix)
     if info.event:
         writer.event(log_ns, stamp_ns, info.event, info.contact, mesh.n_nodes,
-                     sim.counters.steps)
+                     sim.counters.steps, prefix=prefix)
 
 
 def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap',
@@ -198,14 +220,6 @@ def make_session(path, scene_name, stylus, *, tissue_name='', storage='mcap',
     return k
 
 
-def model_values(msg):
-    """core/local_model.FIELDS values of a recorded force model: a LocalForceModel, or the
-    Float64MultiArray of older bags."""
-    if hasattr(msg, 'data'):
-        return np.asarray(msg.data, dtype=np.float64)
-    return np.array(message_values(msg)[0], dtype=np.float64)
-
-
 def _recorded_models(path, topics, sim, scene):
     """({stamp_ns: the local force model's values}, the scene's force curve) as recorded
     (under an old topic in bags of earlier releases); ({}, None) without."""
@@ -232,8 +246,10 @@ def replay(path, *, tolerance=None, sim_override=None):
         if key not in custom:
             raise BagError(f"{path}: metadata custom_data lacks {key!r} (not a hapticsub "
                            'session bag, or recorded without --embed)')
-    frames = read_frames(path)
-    if len(frames['stamp_ns']) == 0:
+    settings = json.loads(custom.get('hapticsub.settings', '{}'))
+    names = settings.get('instruments')
+    frames = None if names else read_frames(path)
+    if frames is not None and len(frames['stamp_ns']) == 0:
         raise BagError(f'{path}: holds no haptic/frame messages')
     with tempfile.TemporaryDirectory() as tmp:
         scene_path = os.path.join(tmp, f"{custom.get('hapticsub.scene_name', 'scene')}.yaml")
@@ -254,33 +270,53 @@ def replay(path, *, tolerance=None, sim_override=None):
         if sim_override is not None:
             sim_override(scene, tissue)
         # A bag recorded before its settings were: the embedded scene's own.
-        settings = json.loads(custom.get('hapticsub.settings', '{}'))
         sim = build_simulator(scene, tissue, rings=settings.get('rings'),
                               method=settings.get('integrator'),
                               contact_kind=settings.get('contact'),
-                              tool_radius=settings.get('tool_radius'))
+                              tool_radius=settings.get('tool_radius'),
+                              instruments=names or [''])
+    if names:
+        from hapticsub_ros.recording.hands import replay_hands
+        recorded, produced, model_errors = replay_hands(
+            path, sim, topics, ForceCurve.of_simulator(sim, scene.contact_node))
+        return _compared(recorded, produced, model_errors, tolerance)
     recorded = frames['force']
-    peak = float(np.linalg.norm(recorded, axis=1).max())
-    tol = tolerance if tolerance is not None else 1e-6 * peak + 1e-12
-    errors = np.empty(len(recorded))
     produced = np.empty_like(recorded)
     # The live step saw each pose's time (a burst of lost poses is no jump) and re-anchored
     # where the recorded events say so.
+    events = [m for _, m in (read_topic(path, 'haptic/event') if 'haptic/event' in topics
+                             else [])]
     reanchored = {int(m.stamp.sec) * 1_000_000_000 + int(m.stamp.nanosec)
-                  for _, m in (read_topic(path, 'haptic/event') if 'haptic/event' in topics
-                               else []) if m.event == 'reanchor'}
+                  for m in events if m.event == 'reanchor'}
+    grasps = {}     # the grasper's closing and opening, after the step they follow
+    for m in events:
+        if m.event in ('grasp', 'ungrasp'):
+            grasps.setdefault(int(m.step), []).append(m.event == 'grasp')
     models, curve = _recorded_models(path, topics, sim, scene)
     model_errors = []
     for i, tip in enumerate(frames['stylus']):
         stamp = int(frames['stamp_ns'][i])
+        for closed in grasps.pop(sim.counters.steps, ()):
+            sim.set_grasp(0, closed)
         force = sim.step(tip, stamp * 1e-9, reanchor=stamp in reanchored)
         produced[i] = np.full(3, np.nan) if force is None else force
-        errors[i] = np.linalg.norm(produced[i] - recorded[i]) if force is not None else np.inf
         if force is not None and stamp in models:
             again = np.array(model_of(sim, curve, tip, force, stamp).to_list())
             # Relative to each field's size: forces, metres, N/m side by side.
             model_errors.append(float(np.max(np.abs(again - models[stamp])
                                              / (1.0 + np.abs(models[stamp])))))
+    return _compared(recorded, produced, model_errors, tolerance)
+
+
+def _compared(recorded, produced, model_errors, tolerance):
+    """`replay`'s result: the replayed forces against the recorded ones (a dropped input,
+    NaN, differs infinitely), and the force models'."""
+    if len(recorded) == 0:
+        raise BagError('the bag holds no haptic frames')
+    peak = float(np.linalg.norm(recorded, axis=1).max())
+    tol = tolerance if tolerance is not None else 1e-6 * peak + 1e-12
+    errors = np.linalg.norm(produced - recorded, axis=1)
+    errors[~np.isfinite(errors)] = np.inf
     bad = np.flatnonzero(errors > tol)
     worst = int(np.argmax(errors))
     model_tol = 1e-6
@@ -339,3 +375,52 @@ def summarise_bag(path, *, plot=''):
         plt.close(fig)
         lines.append(f'  plot: {plot}')
     return '\n'.join(lines)
+
+
+def make_hands_session(path, scene, tissue, styluses, *, storage='mcap', tool_radius=None):
+    """Simulate instruments `styluses` ({name: stylus backend}) on one tissue offline in
+    exact 1 ms periods (each period every stylus with a sample steps h / their number, in
+    the order given) and write the session bag; returns the number of steps. A stylus's
+    first button closes its grasper (recording/hands.py)."""
+    from hapticsub_ros.recording.hands import apply_input, shared_step
+    names = list(styluses)
+    sim = build_simulator(scene, tissue, tool_radius=tool_radius, instruments=names)
+    writer = SessionWriter(path, scene, tissue, storage=storage, segment_s=3600.0,
+                           settings=sim_settings(sim))
+    curve = ForceCurve.of_simulator(sim, scene.contact_node)
+    t0 = 1_700_000_000_000_000_000
+    live, buttons, k = set(), {}, 0
+    try:
+        while True:
+            now = t0 + k * 1_000_000
+            samples = [(i, styluses[n].read(now)) for i, n in enumerate(names)]
+            if all(s is None for _, s in samples):
+                break
+            for i, sample in samples:
+                log, prefix = now + i, prefix_of(names[i])  # the order of the steps
+                event = 'quiet' if sample is None and i in live else \
+                    'live' if sample is not None and i not in live else ''
+                if event:
+                    apply_input(sim, live, i, event)
+                    writer.event(log, now, event, sim.instruments[i].tracker.node,
+                                 sim.mesh.n_nodes, sim.counters.steps, prefix=prefix)
+                if sample is None:
+                    continue
+                closed = int(sample.buttons[0]) if len(sample.buttons) else 0
+                if buttons.get(i, 0) != closed:
+                    buttons[i] = closed
+                    writer.buttons(log, now, sample.buttons, prefix)
+                    event = sim.set_grasp(i, bool(closed))
+                    if event:
+                        writer.event(log, now, event, sim.instruments[i].tracker.node,
+                                     sim.mesh.n_nodes, sim.counters.steps, prefix=prefix)
+                force = sim.step(sample.position, instrument=i, h=shared_step(sim, live))
+                if force is not None:
+                    record_step(writer, sim, log, now, sample.position, force, 0.0,
+                                prefix=prefix)
+                    writer.model(log, model_of(sim, curve, sample.position, force, now,
+                                               i).to_list(), prefix=prefix)
+            k += 1
+    finally:
+        writer.close()
+    return sim.counters.steps

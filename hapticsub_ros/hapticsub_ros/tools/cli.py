@@ -80,6 +80,7 @@ def _live_commands(sub):
 
 def _offline_commands(sub):
     """replay, make-session, bench, report: the commands on files alone."""
+    from hapticsub_ros.devices.scripted import TRAJECTORIES
     rep = sub.add_parser('replay', help='replay a session bag through the core and compare '
                          'the wrenches with the recorded ones')
     rep.add_argument('bag', help='rosbag2 folder holding haptic/frame')
@@ -94,8 +95,13 @@ def _offline_commands(sub):
     mk.add_argument('out', help='bag folder to create')
     mk.add_argument('--scene', default='flat_patch')
     mk.add_argument('--tissue', default='')
-    mk.add_argument('--trajectory', default=None, choices=['press', 'sweep', 'poke',
-                                                           'random_walk'])
+    mk.add_argument('--trajectory', default=None, nargs='+', choices=TRAJECTORIES,
+                    help='the scripted trajectory; with --instruments one for each (or one '
+                         'for all)')
+    mk.add_argument('--instruments', nargs='+', default=[], metavar='NAME',
+                    help='several instruments on one tissue, instrument k pressing the rest '
+                         "node nearest to 2 k element sizes along x from the scene's "
+                         'contact node (a two-hand session: recording/hands.py)')
     mk.add_argument('--depth', type=float, default=None, help='[m]')
     mk.add_argument('--ramp-s', type=float, default=None,
                     help="[s] (default: the scene's device.ramp_s, else 1.0)")
@@ -243,13 +249,29 @@ def _make_session(args):
         scene = load_scene(args.scene)
         size = scene.build_mesh(load_tissue(args.tissue or scene.tissue)).element_size()
         args.tool_radius = ratio_of(args.tool_radius, size) * size
-    stylus = ScriptedStylus.for_scene(args.scene, trajectory=args.trajectory, depth=args.depth,
-                                      ramp_s=args.ramp_s, hold_s=args.hold_s,
-                                      sweep_length=args.sweep_length,
-                                      frequency_hz=args.frequency_hz, cycles=args.cycles,
-                                      tool_radius=args.tool_radius)
-    steps = make_session(args.out, args.scene, stylus, tissue_name=args.tissue,
-                         storage=args.storage, tool_radius=args.tool_radius)
+    trajectories = args.trajectory or [None]
+    names = args.instruments or ['']
+    if len(trajectories) not in (1, len(names)):
+        raise SystemExit(f'hapticsub make-session: {len(trajectories)} trajectories for '
+                         f'{len(names)} instruments (give one, or one each)')
+    styluses = {name: ScriptedStylus.for_scene(
+        args.scene, trajectory=trajectories[k % len(trajectories)], depth=args.depth,
+        ramp_s=args.ramp_s, hold_s=args.hold_s, sweep_length=args.sweep_length,
+        frequency_hz=args.frequency_hz, cycles=args.cycles, tool_radius=args.tool_radius,
+        press_at=press_place(args.scene, k) if k else None)
+        for k, name in enumerate(names)}
+    if args.instruments:
+        from hapticsub_ros.core.config import load_scene, load_tissue
+        from hapticsub_ros.core.instruments import check_instruments
+        from hapticsub_ros.recording.session import make_hands_session
+        check_instruments(names)
+        scene = load_scene(args.scene)
+        steps = make_hands_session(args.out, scene, load_tissue(args.tissue or scene.tissue),
+                                   styluses, storage=args.storage,
+                                   tool_radius=args.tool_radius)
+    else:
+        steps = make_session(args.out, args.scene, styluses[''], tissue_name=args.tissue,
+                             storage=args.storage, tool_radius=args.tool_radius)
     print(f'wrote {args.out}: {steps} haptic steps')
     return 0
 
