@@ -59,12 +59,13 @@ def static_two_node_solve(mesh, held, targets):
     return f[held]
 
 
-def press(scene, tissue, nodes, depth=DEPTH, steps=1500, **options):
-    """Each instrument presses its node to `depth`, ramped over 500 steps, held; the
-    instruments take turns at h / their number. Returns (forces, simulator)."""
+def press(scene, tissue, nodes, depth=DEPTH, steps=1500, off=(0.0, 0.0, 0.0), **options):
+    """Each instrument presses its node (`off` [m] beside it) to `depth`, ramped over 500
+    steps, held; the instruments take turns at h / their number. Returns (forces,
+    simulator)."""
     sim = build_simulator(scene, tissue, instruments=[f'hand{k}' for k in range(len(nodes))],
                           **options)
-    rest = sim.coarse.node_rest
+    rest = sim.coarse.node_rest + off
     for k in range(steps):
         x = depth * min(1.0, k / 500)
         for i, n in enumerate(nodes):
@@ -106,15 +107,20 @@ def test_two_points_at_neighbouring_nodes_hold_the_statics_of_both_nodes_held(fl
     assert forces[0][2] < alone[0][2] * (1 - 5e-3)
 
 
-def test_two_points_far_apart_each_feel_a_single_press(flat):
+@pytest.mark.parametrize('off, apart', [((0.0, 0.0, 0.0), 0.060),
+                                        ((0.006, 0.004, 0.0), 0.090)])
+def test_two_points_far_apart_each_feel_a_single_press(flat, off, apart):
+    """On the nodes 60 mm apart, and between nodes (the point held in the merged area's own
+    triangles) 90 mm apart, each wrench is the single press's within 0.5% (between nodes
+    60 mm apart: 0.63%, the lateral part; docs/benchmarks/instruments.md)."""
     scene, tissue = flat
     sim = build_simulator(scene, tissue)
     a = scene.contact_node
-    b = neighbours(sim, a, 0.060)
-    both, sim2 = press(scene, tissue, [a, b])
+    b = neighbours(sim, a, apart)
+    both, sim2 = press(scene, tissue, [a, b], off=off)
     assert sim2.config.owners is not None
     for node, force in zip((a, b), both):
-        alone, _ = press(scene, tissue, [node])
+        alone, _ = press(scene, tissue, [node], off=off)
         assert np.linalg.norm(force - alone[0]) <= 5e-3 * np.linalg.norm(alone[0])
 
 

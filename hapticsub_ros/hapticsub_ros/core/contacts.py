@@ -82,7 +82,9 @@ class PointContact:
         self.coarse = coarse
         self.spread = spread
         self.element_size = element_size
-        self._surfaces = {}      # contact node -> (fine Surface, coarse Surface)
+        # (contact node, configuration) -> (fine Surface, coarse Surface): a node's surface
+        # in each configuration it is met in (its own area, or areas merged with others')
+        self._surfaces = {}
         self._found = PointFound(np.zeros(3, dtype=np.int64), np.zeros(3), np.zeros(3))
         self._under, self._fill = fast(point_under), fast(from_point)
         self._tri_nodes = coarse.tri_nodes.tolist()
@@ -90,7 +92,7 @@ class PointContact:
     def surfaces(self, cfg, node):
         """Where a contact at coarse `node` can lie: the triangles of `cfg`'s mesh, and of
         the coarse mesh, with a vertex within the longest coarse edge at `node`."""
-        got = self._surfaces.get(node)
+        got = self._surfaces.get((node, cfg))
         if got is None:
             edges = self.coarse.edge_nodes
             at = (edges[:, 0] == node) | (edges[:, 1] == node)
@@ -101,7 +103,7 @@ class PointContact:
             got = (Surface(cfg.mesh.node_rest, cfg.rest_normals(), cfg.mesh.tri_nodes, tris[0]),
                    Surface(self.coarse.node_rest, np.zeros((0, 3)), self.coarse.tri_nodes,
                            tris[1]))
-            self._surfaces[node] = got
+            self._surfaces[node, cfg] = got
         return got
 
     def prepare(self, cfg, coarse_cfg, node):

@@ -120,8 +120,11 @@ class Instrument:
         self.tip = np.zeros(3)
         self.force = np.zeros(3)        # the reaction on this stylus at the last step [N]
         self.grasp = None               # a Grasp while the grasper holds
-        self.last_hold = None           # (cfg, Held) of its last step in contact
         self.counts = InstrumentCounts()
+        # (configuration, groups, Hold, scales) of its last step: what it holds while its
+        # tip stays (another instrument's step); None once the tip moves or a grasp
+        # changes. A ball's is never kept (what it holds depends on where the nodes are).
+        self.held_cache = None
 
     def reset(self, armed=None):
         """Nothing held nor grasped, no force, the ring chooser at its start; the contact
@@ -131,6 +134,7 @@ class Instrument:
             self.filter.reset(armed=armed)
         self.holder.release()
         self.grasp = None
+        self.held_cache = None
         self.force = np.zeros(3)
         if self.chooser is not None:
             self.chooser.reset()
@@ -146,14 +150,15 @@ class Instrument:
 
 
 def make_instrument(sim, name, parts):
-    """A new instrument: its own filter, tracker, ring chooser; a point or node contact
-    shares the first one's holder (it keeps nothing from step to step), a ball has its
-    own (it carries its held set)."""
+    """A new instrument: its own filter, tracker, ring chooser and holder (its compiled
+    calls then see the same arguments step after step); a point contact shares the first
+    one's contact surfaces (built once, ahead of contact)."""
     tracker = ContactTracker(sim.coarse, sim.coarse_normals, sim.element_size,
                              **parts['tracker'])
-    holder = sim.instruments[0].holder if sim.instruments and not sim.tool_radius \
-        else make_holder(sim.contact_choice, sim.coarse, tracker, parts['spread'],
+    holder = make_holder(sim.contact_choice, sim.coarse, tracker, parts['spread'],
                          sim.element_size)
+    if sim.instruments and hasattr(holder, '_surfaces'):
+        holder._surfaces = sim.instruments[0].holder._surfaces
     chooser = ring_choice.RingChooser(sim.tool_radius / sim.element_size) \
         if sim.rings == ring_choice.AUTO else None
     return Instrument(name, InputFilter(**parts['filter']), tracker, holder, chooser,
@@ -184,6 +189,7 @@ def set_grasp(sim, inst, closed):
         event = 'ungrasp'
     else:
         return ''
+    inst.held_cache = None
     sim.counters.events.append((sim.counters.steps, event, inst.tracker.node))
     return event
 
@@ -214,30 +220,35 @@ def hold_all(sim, cfg, info, inst, touching):
     `sim.grasp_max_force` slips (event 'slip'). Returns `inst`'s force [N]."""
     groups, owner, holds = [], [], []
     for j in touching:
-        mine, hold = _groups_of(sim, cfg, j)
+        cached = j.held_cache
+        if j is inst or cached is None or cached[0] is not cfg:
+            mine, hold = _groups_of(sim, cfg, j)
+            scales = sim.table.at(hold, j.ring_count) if sim.max_rings else None
+            cached = (cfg, mine, hold, scales)
+            if not sim.tool_radius:
+                j.held_cache = cached
+        _cfg, mine, hold, scales = cached
         owner.extend([len(holds)] * len(mine))
         groups.extend(mine)
-        holds.append(hold)
-        if sim.max_rings:
-            scales = sim.table.at(hold, j.ring_count)
-            if j is inst:
-                info.kh_scale, info.km_scale = scales
-            holds[-1] = (hold, scales)
-        else:
-            holds[-1] = (hold, None)
+        holds.append((hold, scales))
         if j is inst:
             info.depth = hold.depth
+            if scales is not None:
+                info.kh_scale, info.km_scale = scales
     if sim.max_rings:
         _apply(cfg, sim._key, touching, [s for _h, s in holds])
     merger = getattr(sim, '_merger', None)
     if merger is None:
-        merger = sim._merger = GroupedHolds(sim.coarse.n_nodes + len(sim.coarse.edge_nodes))
+        merger = sim._merger = GroupedHolds()
     held, kept, ranges = merger.fill(groups)
     cfg.stepper.hold(held)
-    forces = [np.zeros(3) for _ in touching]
+    forces = [None] * len(touching)
     for i, f in zip(kept, GroupedHolds.results(held, groups, kept, ranges)):
-        forces[owner[i]] += f
+        k = owner[i]
+        forces[k] = f if forces[k] is None else forces[k] + f
     for j, f, (hold, _s) in zip(touching, forces, holds):
+        if f is None:              # all it holds another instrument holds: nothing here
+            f = np.zeros(3)
         j.force = f if j.grasp is not None else push_only(f, hold.normal)
     if inst.grasp is not None and float(np.linalg.norm(inst.force)) > sim.grasp_max_force:
         inst.grasp = None

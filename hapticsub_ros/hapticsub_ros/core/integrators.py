@@ -11,6 +11,8 @@ set, the step's settings, the work arrays and the active set. The reaction of a 
 sum_k w_k f_k, f_k all spring forces on held node k, its home spring included
 (`held.reaction`); for one held node, the force needed to hold it.
 """
+import math
+
 import numba as nb
 import numpy as np
 
@@ -175,8 +177,10 @@ class Stepper:
         if h != self.settings.h:
             if not 0.0 < h <= self.h_max * (1.0 + 1e-12):
                 raise InputError(f'a step of {h!r} s: at most {self.h_max} s here')
-            if h not in self._settings:
-                self._settings[h] = self.settings._replace(h=float(h))
+            if h not in self._settings:   # sub-steps no longer than those chosen for h_max
+                base = self._settings[self.h_max]
+                self._settings[h] = base._replace(h=float(h), substeps=max(
+                    1, math.ceil(base.substeps * h / self.h_max - 1e-9)))
             self.settings, self.h = self._settings[h], float(h)
 
     @property

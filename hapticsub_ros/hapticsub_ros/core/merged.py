@@ -23,33 +23,38 @@ from hapticsub_ros.core.model import BALL_GROUP, END, POINT_GROUP, PUSH, REACTIO
 class GroupedHolds:
     """One step's grouped held set from the instruments' groups."""
 
-    def __init__(self, n_max):
-        self._buffers = {}
-        self._taken = np.zeros(n_max, dtype=bool)
+    def __init__(self):
+        self._buffers = {}     # shape -> (its grouped Held, the group tuples last put in)
 
     def fill(self, groups):
         """`groups`: [(nodes, weights, target (3,) or None, planes (k, 6) or None), ...]
         (planes: a ball's nodes). Returns (the grouped Held, [index into `groups` of each
         group stepped], [(first, end) node range of each]); groups on nodes already taken
         are left out."""
-        taken = self._taken
+        taken = set()
         kept = []
         for i, (nodes, _w, _t, _p) in enumerate(groups):
-            if len(nodes) and not taken[nodes].any():
-                taken[nodes] = True
+            ids = nodes.tolist()
+            if ids and taken.isdisjoint(ids):
+                taken.update(ids)
                 kept.append(i)
-        for i in kept:
-            taken[groups[i][0]] = False
         shape = tuple((len(groups[i][0]), groups[i][3] is not None) for i in kept)
-        held = self._buffers.get(shape)
-        if held is None:
+        got = self._buffers.get(shape)
+        if got is None:
             kinds = tuple(BALL_GROUP if ball else POINT_GROUP for _k, ball in shape)
-            held = self._buffers[shape] = grouped_held(sum(k for k, _b in shape), kinds)
+            got = self._buffers[shape] = (grouped_held(sum(k for k, _b in shape), kinds),
+                                          [None] * len(kept))
+        held, last = got
         ranges = []
         a = 0
         for g, i in enumerate(kept):
             nodes, weights, target, planes = groups[i]
             b = a + len(nodes)
+            ranges.append((a, b))
+            if groups[i] is last[g] and planes is None:
+                a = b         # the same group as last time (an instrument that stayed)
+                continue
+            last[g] = groups[i]
             held.nodes[a:b] = nodes
             held.weights[a:b] = weights
             held.groups[g, END] = b
@@ -57,7 +62,6 @@ class GroupedHolds:
                 held.group_out[g, TARGET:TARGET + 3] = target
             else:
                 held.planes[a:b] = planes
-            ranges.append((a, b))
             a = b
         return held, kept, ranges
 

@@ -194,6 +194,7 @@ class Simulator(SimulatorViews):
             self.counters.reanchors += 1
             counts.reanchors += 1
         inst.tip[:] = tip
+        inst.held_cache = None
         event = self._track(inst, tip)
         contact = inst.tracker.node
         info = StepInfo(contact=contact, event='reanchor' if verdict != ACCEPTED else event,

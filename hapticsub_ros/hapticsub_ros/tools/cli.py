@@ -163,14 +163,18 @@ def _bringup(args):
     if not from_file or args.tissue:
         sim_params['tissue'] = tissue
     sim_extra = extra + (['--params-file', args.params_file] if args.params_file else [])
-    sim = bringup.start('simulation', sim_params, extra=sim_extra, watch={'ready': 'ready:'})
-    sim.wait_for('ready', 120.0)
-    drivers = [bringup.start('device_driver', params,
-                             label=f"device_driver{'/' + name if name else ''}",
-                             extra=['-r', f'__ns:={ns}'] if ns else [])
-               for name, ns, params in driver_plan(args)]
-    code = bringup.wait(until=drivers if args.backend != 'openhaptics' else None)
-    codes = bringup.stop_all()
+    plan = driver_plan(args)     # refused here, before anything starts
+    try:    # whatever fails from here on, nothing started is left running
+        sim = bringup.start('simulation', sim_params, extra=sim_extra,
+                            watch={'ready': 'ready:'})
+        sim.wait_for('ready', 120.0)
+        drivers = [bringup.start('device_driver', params,
+                                 label=f"device_driver{'/' + name if name else ''}",
+                                 extra=['-r', f'__ns:={ns}'] if ns else [])
+                   for name, ns, params in plan]
+        code = bringup.wait(until=drivers if args.backend != 'openhaptics' else None)
+    finally:
+        codes = bringup.stop_all()
     print(f'[bringup] stopped: {codes}', flush=True)
     bad = {k: v for k, v in codes.items() if v not in (0, None)}
     if bad:
