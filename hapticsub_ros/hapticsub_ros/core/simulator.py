@@ -275,8 +275,7 @@ class Simulator(SimulatorViews):
         self.instruments[instrument].counts.releases += 1
 
     def set_grasp(self, instrument, closed):
-        """The grasper of `instrument` (an index) closed or opened: 'grasp' when closing
-        while it touches the tissue, 'ungrasp' when opening a grasp, else ''."""
+        """Instrument i's grasper closed or opened (`instruments.set_grasp`): its event."""
         return tools.set_grasp(self, self.instruments[instrument], closed)
 
     def _hold(self, cfg, info, inst):

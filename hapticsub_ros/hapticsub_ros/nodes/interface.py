@@ -235,7 +235,7 @@ def help_text(node_name):
         effect = f'; run time: {p.runtime}' if p.runtime else '; read-only'
         lines += textwrap.wrap(f'{p.description}{unit} (default {p.shown_default()}'
                                f'{allowed}{effect})', width=99,
-                               initial_indent=f'  {p.name:<23}', subsequent_indent=' ' * 25)
+                               initial_indent=f'  {p.name:<23} ', subsequent_indent=' ' * 26)
     return '\n'.join(lines)
 
 

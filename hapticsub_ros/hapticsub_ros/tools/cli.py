@@ -218,7 +218,7 @@ def press_place(scene_name, k):
 
 
 def _report(args):
-    from hapticsub_ros.recording.session import summarise_bag
+    from hapticsub_ros.recording.summary import summarise_bag
     print(summarise_bag(args.bag, plot=args.plot))
     return 0
 
