@@ -29,6 +29,7 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
+from benchmarks.bench_latency import _stop  # noqa: E402
 from benchmarks.common import BIN, emit, machine  # noqa: E402
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
 from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
@@ -138,16 +139,6 @@ def _ping_pair(seconds, env, out):
                              '--out', out], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     return pong, ping
-
-
-def _stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(2)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def round_trip_rows(seconds, rounds):
