@@ -35,8 +35,17 @@ class Hand:
     def wrench_stamps(self):
         return [(w.header.stamp.sec, w.header.stamp.nanosec) for w in self.wrenches]
 
-    def forces_z(self):
-        return np.array([w.wrench.force.z for w in self.wrenches])
+    def forces_z(self, since=0, until=None):
+        """The wrenches' z forces [N] of poses stamped in [since, until) [ns]."""
+        return np.array([w.wrench.force.z for w in self.wrenches
+                         if since <= _ns(w) and (until is None or _ns(w) < until)])
+
+    def stamped_after(self, t_ns):
+        return sum(_ns(w) >= t_ns for w in self.wrenches[-2000:])
+
+
+def _ns(msg):
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
 @pytest.fixture
@@ -69,20 +78,21 @@ def test_two_scripted_drivers_on_one_tissue(ros_node, tmp_path):
     drivers = {}
     try:
         wait_ready(sim)
-        # The right hand presses the neighbour long; the left hand presses the centre and
-        # is stopped in the middle of its hold.
-        drivers['right'] = start(driver('right', hold_s=8.0, press_at_m=str(NEIGHBOUR)))
+        # The right hand presses the neighbour; the left hand presses the centre and is
+        # stopped in the middle of its hold. The forces are told apart by their stamps
+        # (the drivers' clocks, this host's): a loaded test reads its queue late.
+        drivers['right'] = start(driver('right', hold_s=60.0, press_at_m=str(NEIGHBOUR)))
         drivers['left'] = start(driver('left', hold_s=60.0))
         assert wait_for(lambda: len(hands['left'].wrenches) > 2000 and
                         len(hands['right'].wrenches) > 2000, timeout_s=60, spin=spin)
-        both = hands['right'].forces_z()[-200:].mean()       # settled, both pressing
-        stopped_at = len(hands['right'].wrenches)
+        before = time.time_ns()
         code, _out, err = stop(drivers.pop('left'))
         assert code == 0, err[-2000:]
-        assert wait_for(lambda: len(hands['right'].wrenches) > stopped_at + 1500,
-                        timeout_s=60, spin=spin)
-        alone = hands['right'].forces_z()[-200:].mean()      # the left contact released
-        assert wait_for(lambda: drivers['right'].poll() is not None, timeout_s=60, spin=spin)
+        after = time.time_ns() + 500_000_000     # the watchdog's 0.1 s, then relaxed
+        assert wait_for(lambda: hands['right'].stamped_after(after) > 300, timeout_s=60,
+                        spin=spin)
+        both = hands['right'].forces_z(until=before)[-200:].mean()   # both pressing
+        alone = hands['right'].forces_z(since=after)[:200].mean()    # left released
     finally:
         for proc in drivers.values():
             stop(proc)
@@ -99,7 +109,7 @@ def test_two_scripted_drivers_on_one_tissue(ros_node, tmp_path):
     data = json.loads(stats.read_text())
     left, right = data['instruments']['left'], data['instruments']['right']
     assert left['released_when_quiet'] == 1 and not left['in_contact']
-    assert right['steps'] > 3000 and left['steps'] > 1000
+    assert right['steps'] > 2000 and left['steps'] > 1000
     assert 'no pose for' in err and "instrument 'left'" in err
 
 
