@@ -73,39 +73,44 @@ def test_two_scripted_drivers_on_one_tissue(ros_node, tmp_path):
     n, spin = ros_node
     hands = {name: Hand(n, name) for name in ('left', 'right')}
     stats = tmp_path / 'sim.json'
-    sim = start(node('simulation', instruments='[left, right]', stats_file=str(stats),
-                     pose_queue_depth=5000))
+    # The default pose queue: a loaded simulation drops old poses rather than working
+    # through a backlog (which would keep a stopped driver's poses coming for a while).
+    sim = start(node('simulation', instruments='[left, right]', stats_file=str(stats)))
     drivers = {}
     try:
         wait_ready(sim)
         # The right hand presses the neighbour; the left hand presses the centre and is
         # stopped in the middle of its hold. The forces are told apart by their stamps
         # (the drivers' clocks, this host's): a loaded test reads its queue late.
-        drivers['right'] = start(driver('right', hold_s=60.0, press_at_m=str(NEIGHBOUR)))
-        drivers['left'] = start(driver('left', hold_s=60.0))
+        drivers['right'] = start(driver('right', hold_s=60.0, press_at_m=str(NEIGHBOUR),
+                                        stats_file=str(tmp_path / 'right.json')))
+        drivers['left'] = start(driver('left', hold_s=60.0,
+                                       stats_file=str(tmp_path / 'left.json')))
         assert wait_for(lambda: len(hands['left'].wrenches) > 2000 and
                         len(hands['right'].wrenches) > 2000, timeout_s=60, spin=spin)
         before = time.time_ns()
         code, _out, err = stop(drivers.pop('left'))
         assert code == 0, err[-2000:]
         after = time.time_ns() + 500_000_000     # the watchdog's 0.1 s, then relaxed
-        assert wait_for(lambda: hands['right'].stamped_after(after) > 300, timeout_s=60,
+        assert wait_for(lambda: hands['right'].stamped_after(after) > 1500, timeout_s=90,
                         spin=spin)
         both = hands['right'].forces_z(until=before)[-200:].mean()   # both pressing
-        alone = hands['right'].forces_z(since=after)[:200].mean()    # left released
+        alone = hands['right'].forces_z(since=after)[-200:].mean()   # left released
     finally:
         for proc in drivers.values():
             stop(proc)
         code, _out, err = stop(sim)
     assert code == 0, err[-3000:]
     for name, other in (('left', 'right'), ('right', 'left')):
-        got = hands[name].wrench_stamps()
-        assert got and set(got) <= hands[name].pose_stamps()     # each its own wrench
-        assert not set(got) & hands[other].pose_stamps()        # no cross-talk of stamps
+        # Each driver's wrenches all answer poses it sent (its own count, exact), and none
+        # answers one of the other hand's (the poses this process saw of it).
+        sent = json.loads((tmp_path / f'{name}.json').read_text())
+        assert sent['wrenches'] > 1000 and sent['answered'] == sent['wrenches'], sent
+        assert not set(hands[name].wrench_stamps()) & hands[other].pose_stamps()
     # The coupling: with the left hand pressing beside it, the right hand needs less
     # force (the subdivided pair's 0.9%, test_instruments.py); alone again, the single
     # press's force.
-    assert alone > 0.5 and both < alone * (1 - 3e-3), (both, alone)
+    assert alone > 0.5 and both < alone * (1 - 3e-3), (both, alone, err[-3000:])
     data = json.loads(stats.read_text())
     left, right = data['instruments']['left'], data['instruments']['right']
     assert left['released_when_quiet'] == 1 and not left['in_contact']
@@ -153,25 +158,29 @@ def test_a_grasp_through_the_button_topic_lifts_slips_and_releases(ros_node, tmp
         assert wait_for(lambda: pub.get_subscription_count() > 0 and
                         buttons.get_subscription_count() > 0, timeout_s=30, spin=spin)
         down = [np.array([0.0, 0.0, -0.003])] * 300
-        stamp = _send(n, spin, pub, down, 100 * 10 ** 9)
-        for state in ([], [1, 0]):        # a broken message, then the grasper closes
+
+        def button(state):
+            """Once the poses sent so far are answered (a loaded simulation lags)."""
+            assert wait_for(lambda: hand.wrenches and _ns(hand.wrenches[-1]) >=
+                            stamp - 20_000_000, timeout_s=60, spin=spin)
             buttons.publish(Joy(buttons=state))
-        wait_for(lambda: False, timeout_s=0.3, spin=spin)
+            wait_for(lambda: False, timeout_s=0.5, spin=spin)
+        stamp = _send(n, spin, pub, down, 100 * 10 ** 9)
+        button([])                  # a broken message, then the grasper closes
+        button([1, 0])
         lift = [np.array([0.0, 0.0, -0.003 + 0.018 * min(1.0, k / 600)]) for k in range(900)]
         stamp = _send(n, spin, pub, lift, stamp)
-        buttons.publish(Joy(buttons=[0, 0]))   # open after the slip: nothing to release
-        wait_for(lambda: False, timeout_s=0.3, spin=spin)
+        button([0, 0])              # open after the slip: nothing to release
         stamp = _send(n, spin, pub, [np.array([0.0, 0.0, 0.005])] * 200 + down, stamp)
-        buttons.publish(Joy(buttons=[1, 0]))
-        wait_for(lambda: False, timeout_s=0.3, spin=spin)
+        button([1, 0])
         small = [np.array([0.0, 0.0, -0.003 + 0.006 * min(1.0, k / 300)]) for k in range(500)]
+        held = (stamp + 400_000_000, stamp + 500_000_000)   # its last 100 poses, 3 mm up
         stamp = _send(n, spin, pub, small, stamp)
-        pulled = hand.forces_z()[-50:].mean() if hand.wrenches else 0.0
-        buttons.publish(Joy(buttons=[0, 0]))
-        wait_for(lambda: False, timeout_s=0.3, spin=spin)
+        button([0, 0])
         _send(n, spin, pub, [np.array([0.0, 0.0, 0.003])] * 300, stamp)
-        assert wait_for(lambda: len(hand.wrenches) > 2000, timeout_s=30, spin=spin)
-        wait_for(lambda: False, timeout_s=0.5, spin=spin)
+        assert wait_for(lambda: _ns(hand.wrenches[-1]) >= stamp + 250_000_000,
+                        timeout_s=60, spin=spin)
+        pulled = hand.forces_z(*held).mean()
     finally:
         code, _out, err = stop(sim)
     assert code == 0, err[-3000:]
