@@ -290,3 +290,26 @@ def test_the_local_model_of_a_grasp_pulls_and_its_end_is_ramped_not_stepped():
     steps = np.abs(np.diff(out[99:]))
     assert steps.max() <= 0.7 / 100 * 1.01        # a 100 ms ramp: at most 1% a tick
     assert out[205] == pytest.approx(0.0, abs=1e-9) and hand.releases == 1
+
+
+def test_each_share_of_a_merged_area_takes_its_own_contacts_constants(flat):
+    """Pressed 4 and 14 mm deep 60 mm apart (one merged area, two shares at different
+    calibrated constants): against the coarse mesh with both nodes held (the solve written
+    here), the deep press within 0.5%, the shallow one's normal force too (its lateral
+    part is the coarse mesh's stronger coupling, as for neighbours). One set of constants
+    for the whole area puts the deep press 30% off."""
+    scene, tissue = flat
+    sim = build_simulator(scene, tissue, instruments=['left', 'right'])
+    rest = sim.coarse.node_rest
+    b = neighbours(sim, 0, 0.060)
+    depths = (0.004, 0.014)
+    for k in range(1500):
+        w = min(1.0, k / 500)
+        for i, (node, depth) in enumerate(zip((0, b), depths)):
+            sim.step(rest[node] - [0.0, 0.0, depth * w], instrument=i, h=sim.h / 2)
+    assert sim.config.owners is not None
+    goals = np.array([rest[0] - [0, 0, depths[0]], rest[b] - [0, 0, depths[1]]])
+    shallow, deep = static_two_node_solve(sim.coarse, [0, b], goals)
+    got_shallow, got_deep = (inst.force for inst in sim.instruments)
+    assert np.linalg.norm(got_deep - deep) <= 5e-3 * np.linalg.norm(deep)
+    assert abs(got_shallow[2] / shallow[2] - 1) <= 5e-3
