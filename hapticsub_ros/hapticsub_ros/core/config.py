@@ -46,6 +46,7 @@ from hapticsub_ros.core.lut_files import LutTable, _parse_lut  # noqa: F401
 from hapticsub_ros.core.ring_choice import AUTO
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
 from hapticsub_ros.core.mesh_files import load_mesh
+from hapticsub_ros.core.user_dirs import user_dir  # noqa: F401  (defined there)
 
 
 def package_root():
@@ -58,14 +59,6 @@ def package_root():
         return get_package_share_directory('hapticsub_ros')
     except (ImportError, LookupError):
         return here
-
-
-def user_dir(kind):
-    """Where calibration writes tables when the package's own files are an install space
-    (the next `colcon build` overwrites install/share): $ROS_HOME/hapticsub_ros/<kind>s
-    (ROS_HOME defaults to ~/.ros)."""
-    home = os.environ.get('ROS_HOME') or os.path.join(os.path.expanduser('~'), '.ros')
-    return os.path.join(home, 'hapticsub_ros', f'{kind}s')
 
 
 def installed():

@@ -3,8 +3,10 @@
 A node start must not recompute what only depends on files that did not change: the point
 contact's calibrated spread (seconds), the local force model's static curve (about 0.5 s).
 Each is kept under `config.user_dir(kind)` in a file named by a hash of everything it
-depends on (the `key` its caller gives) and of the core package's sources, so a change of
-the step, the statics or the calibration makes another name and the old file is ignored.
+depends on (the `key` its caller gives) and of the core package's sources
+(`user_dirs.core_digest`, numba's and numpy's versions with them), so a change of the step,
+the statics or the calibration makes another name and the old file is ignored. The kernels
+that computed a result were compiled from those same sources (core/jit.py).
 A file that cannot be read is a miss; one that cannot be written only costs the next start
 the computation. Writes are atomic (a reader never sees half a file).
 """
@@ -12,22 +14,10 @@ import hashlib
 import json
 import os
 
+from hapticsub_ros.core.user_dirs import core_digest
+
 # Bump when what a kept result means changes without a source change of the core.
 FORMAT = 1
-_DIGEST = []
-
-
-def core_digest():
-    """A hash of the core package's sources (once a process)."""
-    if not _DIGEST:
-        digest = hashlib.sha256()
-        here = os.path.dirname(os.path.abspath(__file__))
-        for name in sorted(os.listdir(here)):
-            if name.endswith('.py'):
-                with open(os.path.join(here, name), 'rb') as fh:
-                    digest.update(fh.read())
-        _DIGEST.append(digest.hexdigest())
-    return _DIGEST[0]
 
 
 def path(kind, key):

@@ -37,8 +37,8 @@ carried across configuration switches; each (sub-)step advances it exactly for f
 over the step: q += (1 - e^(-h/tau)) (p f_e - q).
 
 The kernel helpers here are inlined into springs.py, symplectic.py, implicit.py and
-held.py: numba's cache is keyed on the calling function's file, so after an edit here touch
-those files (or clear their __pycache__) before trusting a cached kernel.
+held.py; an edit here recompiles those kernels too (their cache is named by every core
+source, core/jit.py).
 """
 from dataclasses import dataclass
 

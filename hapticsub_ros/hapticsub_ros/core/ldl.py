@@ -18,8 +18,10 @@ import numpy as np
 import numba as nb
 import scipy.sparse.linalg as spla
 
+from hapticsub_ros.core.jit import CACHE
 
-@nb.njit(cache=True)
+
+@nb.njit(**CACHE)
 def _symbolic(ap, ai, perm, pinv, lp, parent, lnz, flag):
     """Elimination tree `parent` and column counts `lnz` of L for P A P^T; fills lp."""
     n = perm.shape[0]
@@ -42,7 +44,7 @@ def _symbolic(ap, ai, perm, pinv, lp, parent, lnz, flag):
         lp[k + 1] = lp[k] + lnz[k]
 
 
-@nb.njit(cache=True)
+@nb.njit(**CACHE)
 def _numeric(structure, ax, factors, work):
     """Numeric LDL^T of P A P^T (up-looking, row k of L from a sparse triangular solve):
     `structure` = (ap, ai, perm, pinv, lp, parent) of the pattern, `ax` A's values, the
@@ -94,7 +96,7 @@ def _numeric(structure, ax, factors, work):
     return bad
 
 
-@nb.njit(cache=True)
+@nb.njit(**CACHE)
 def _solve(perm, lp, li, lx, d, b, out):
     """out = A^-1 b from the factors of P A P^T."""
     n = perm.shape[0]
