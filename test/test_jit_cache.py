@@ -89,18 +89,20 @@ def test_a_users_numba_cache_dir_is_kept_as_the_root(monkeypatch, tmp_path):
 
 
 def test_the_digest_covers_every_source_of_the_tree_and_the_versions(tmp_path):
+    top = (tmp_path / 'top').with_suffix('.py')
+    sub = (tmp_path / 'sub' / 'inner').with_suffix('.py')        # a subpackage's module
     (tmp_path / 'sub' / '__pycache__').mkdir(parents=True)
-    (tmp_path / 'a.py').write_text('x = 1\n')
-    (tmp_path / 'sub' / 'b.py').write_text('y = 1\n')
+    top.write_text('x = 1\n')
+    sub.write_text('y = 1\n')
     first = user_dirs.tree_digest(tmp_path, ('numba 1',))
-    (tmp_path / 'sub' / '__pycache__' / 'b.cpython-311.pyc').write_bytes(b'\0')
+    (tmp_path / 'sub' / '__pycache__' / 'inner.cpython-311.pyc').write_bytes(b'\0')
     (tmp_path / 'notes.txt').write_text('not a source')
     assert user_dirs.tree_digest(tmp_path, ('numba 1',)) == first
     assert user_dirs.tree_digest(tmp_path, ('numba 2',)) != first
-    (tmp_path / 'sub' / 'b.py').write_text('y = 2\n')
+    sub.write_text('y = 2\n')
     assert user_dirs.tree_digest(tmp_path, ('numba 1',)) != first
-    (tmp_path / 'sub' / 'b.py').write_text('y = 1\n')
-    (tmp_path / 'sub' / 'b.py').rename(tmp_path / 'sub' / 'c.py')    # same bytes, moved
+    sub.write_text('y = 1\n')
+    sub.rename(sub.with_name('moved' + sub.suffix))      # the same bytes, another module
     assert user_dirs.tree_digest(tmp_path, ('numba 1',)) != first
 
 
