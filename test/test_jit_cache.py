@@ -89,21 +89,31 @@ def test_a_users_numba_cache_dir_is_kept_as_the_root(monkeypatch, tmp_path):
 
 
 def test_the_digest_covers_every_source_of_the_tree_and_the_versions(tmp_path):
-    top = (tmp_path / 'top').with_suffix('.py')
-    sub = (tmp_path / 'sub' / 'inner').with_suffix('.py')        # a subpackage's module
-    (tmp_path / 'sub' / '__pycache__').mkdir(parents=True)
+    tree = tmp_path / 'tree'
+    top = (tree / 'top').with_suffix('.py')
+    sub = (tree / 'sub' / 'inner').with_suffix('.py')            # a subpackage's module
+    (tree / 'sub' / '__pycache__').mkdir(parents=True)
     top.write_text('x = 1\n')
     sub.write_text('y = 1\n')
-    first = user_dirs.tree_digest(tmp_path, ('numba 1',))
-    (tmp_path / 'sub' / '__pycache__' / 'inner.cpython-311.pyc').write_bytes(b'\0')
-    (tmp_path / 'notes.txt').write_text('not a source')
-    assert user_dirs.tree_digest(tmp_path, ('numba 1',)) == first
-    assert user_dirs.tree_digest(tmp_path, ('numba 2',)) != first
+
+    def digest(numba='numba 1'):
+        return user_dirs.tree_digest(tree, (numba,))
+    first = digest()
+    (tree / 'sub' / '__pycache__' / 'inner.cpython-311.pyc').write_bytes(b'\0')
+    (tree / 'notes.txt').write_text('not a source')
+    assert digest() == first and digest('numba 2') != first
     sub.write_text('y = 2\n')
-    assert user_dirs.tree_digest(tmp_path, ('numba 1',)) != first
+    assert digest() != first
     sub.write_text('y = 1\n')
     sub.rename(sub.with_name('moved' + sub.suffix))      # the same bytes, another module
-    assert user_dirs.tree_digest(tmp_path, ('numba 1',)) != first
+    moved = digest()
+    assert moved != first
+    (tmp_path / 'elsewhere').mkdir()
+    (tree / 'sub' / 'linked').symlink_to(tmp_path / 'elsewhere')    # a linked subpackage
+    (tree / 'sub' / 'loop').symlink_to(tree / 'sub')                # walked once
+    assert digest() == moved
+    ((tmp_path / 'elsewhere' / 'deep').with_suffix('.py')).write_text('z = 1\n')
+    assert digest() != moved
 
 
 def test_the_core_digest_is_the_core_trees_with_numbas_and_numpys_versions():

@@ -63,10 +63,14 @@ def user_dir(kind):
 
 def tree_digest(folder, extra=()):
     """A hash of every .py file under `folder` (its path relative to `folder` and its bytes,
-    in sorted order, symlinked folders not followed) and of the strings `extra`."""
+    in sorted order; symlinked folders followed, as Python imports through them, each real
+    folder once) and of the strings `extra`."""
     digest = hashlib.sha256(repr(tuple(extra)).encode())
-    for root, dirs, files in os.walk(folder):
-        dirs[:] = sorted(d for d in dirs if d != '__pycache__')
+    seen = set()
+    for root, dirs, files in os.walk(folder, followlinks=True):
+        seen.add(os.path.realpath(root))
+        dirs[:] = sorted(d for d in dirs if d != '__pycache__' and
+                         os.path.realpath(os.path.join(root, d)) not in seen)
         for name in sorted(f for f in files if f.endswith('.py')):
             path = os.path.join(root, name)
             digest.update(os.path.relpath(path, folder).replace(os.sep, '/').encode() + b'\0')
