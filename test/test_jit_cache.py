@@ -214,3 +214,31 @@ def test_a_folder_renamed_away_while_a_start_locks_it_is_made_again(tmp_path, mo
             real(probe, fcntl.LOCK_EX | fcntl.LOCK_NB)
     finally:
         os.close(probe)
+
+
+# A start, then removals of everything but the newest folder, over and over, while other
+# such processes do the same; at the end its own folder must still be its and writable.
+START_AND_REMOVE = '''
+import os, sys, time
+from hapticsub_ros.core import user_dirs
+root, digest = sys.argv[1], sys.argv[2]
+folder = user_dirs.kernel_folder(root, digest)
+for k in range(300):
+    user_dirs.remove_stale(root, time.time(), keep=1, max_age_s=0.0)
+    with open(os.path.join(folder, f'{k % 7}.nbi'), 'w') as fh:   # as numba writes
+        fh.write('x')
+held = os.fstat(user_dirs._HELD[folder]).st_ino
+assert held == os.stat(os.path.join(folder, user_dirs.LOCK)).st_ino
+print('ok')
+'''
+
+
+def test_starts_at_once_never_remove_each_others_folders(tmp_path):
+    env = dict(os.environ, PYTHONPATH=os.path.join(PACKAGE_DIR))
+    procs = [subprocess.Popen([sys.executable, '-c', START_AND_REMOVE, str(tmp_path),
+                               f'{k:016x}'], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for k in range(4)]
+    results = [p.communicate(timeout=120) for p in procs]
+    assert [(p.returncode, out.strip()) for p, (out, _err) in zip(procs, results)] == \
+        [(0, 'ok')] * 4, [err[-2000:] for _out, err in results]
+    assert sorted(os.listdir(tmp_path)) == [f'{k:016x}' for k in range(4)]
