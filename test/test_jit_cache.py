@@ -1,4 +1,5 @@
 """Compiled kernels follow the core's sources (core/jit.py, core/user_dirs.py)."""
+import errno
 import fcntl
 import json
 import os
@@ -243,3 +244,19 @@ def test_starts_at_once_never_remove_each_others_folders(tmp_path):
         [(0, 'ok')] * 4, [err[-2000:] for _out, err in results]
     # a folder whose process ended may be removed by those still running; nothing else is left
     assert set(os.listdir(tmp_path)) <= {f'{k:016x}' for k in range(4)}
+
+
+def test_a_file_system_without_locks_keeps_the_cache_and_removes_nothing(tmp_path,
+                                                                        monkeypatch, release):
+    old = _folder(tmp_path, 'b' * 16, 2 * user_dirs.MAX_AGE_S)
+
+    class NoLocks:
+        LOCK_SH, LOCK_EX, LOCK_NB = fcntl.LOCK_SH, fcntl.LOCK_EX, fcntl.LOCK_NB
+
+        @staticmethod
+        def flock(_fd, _op):
+            raise OSError(errno.ENOLCK, 'No locks available')
+
+    monkeypatch.setattr(user_dirs, 'fcntl', NoLocks)
+    assert user_dirs.kernel_folder(str(tmp_path), 'a' * 16) == str(tmp_path / ('a' * 16))
+    assert old.exists()

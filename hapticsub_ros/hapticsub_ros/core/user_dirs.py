@@ -28,9 +28,11 @@ process uses (each process holds a shared `flock` on its folder's lock file whil
 POSIX only, elsewhere nothing is removed) and that was last used (its mtime, touched at
 every start) over `MAX_AGE_S` ago or is older than the `KEEP` newest. It is renamed away
 first, under the exclusive lock, then deleted; symlinks are never followed, errors are
-ignored. A process that locked a folder just renamed away sees its lock file's path gone
-and makes the folder again, so two starts at once never remove each other's folder.
+ignored (on a file system without locks nothing is removed, and the cache is still used). A
+process that locked a folder just renamed away sees its lock file's path gone and makes the
+folder again, so two starts at once never remove each other's folder.
 """
+import errno
 import hashlib
 import os
 import re
@@ -126,8 +128,7 @@ def hold(folder):
         except FileNotFoundError:
             continue                             # renamed away between the two
         try:
-            if fcntl is not None:
-                fcntl.flock(fd, fcntl.LOCK_SH)   # waits only while a remover renames it
+            _share(fd)
             opened, named = os.fstat(fd), os.stat(lock, follow_symlinks=False)
             if (opened.st_dev, opened.st_ino) == (named.st_dev, named.st_ino):
                 _HELD[folder] = fd
@@ -139,6 +140,18 @@ def hold(folder):
             raise
         os.close(fd)
     raise OSError(f'{folder}: removed by another process as often as it was made')
+
+
+def _share(fd):
+    """A shared lock on `fd`, waiting only while a remover renames its folder; none where
+    the file system has no locks (then no remover can take one either)."""
+    if fcntl is None:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH)
+    except OSError as exc:
+        if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP):
+            raise
 
 
 def remove_stale(root, now, keep=KEEP, max_age_s=MAX_AGE_S):
