@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from hapticsub_ros.core.atomic_files import write_text
 from hapticsub_ros.core.errors import InputError
 
 COLUMNS = ('depth_m', 'force_n', 'time_s')
@@ -148,12 +149,10 @@ def _check_order(curve, lines):
 
 def write_curve(path, curve, comments=()):
     """Write `curve` as a CSV that `read_curve` reads back, `comments` as '#' lines first."""
-    with open(path, 'w', encoding='utf-8') as fh:
-        for text in comments:
-            fh.write(f'# {text}\n')
-        timed = curve.time is not None
-        fh.write('time_s,depth_m,force_n\n' if timed else 'depth_m,force_n\n')
-        for k in range(len(curve.depth)):
-            lead = f'{curve.time[k]:.6g},' if timed else ''
-            fh.write(f'{lead}{curve.depth[k]:.9g},{curve.force[k]:.9g}\n')
-    return path
+    timed = curve.time is not None
+    lines = [f'# {text}' for text in comments]
+    lines.append('time_s,depth_m,force_n' if timed else 'depth_m,force_n')
+    for k in range(len(curve.depth)):
+        lead = f'{curve.time[k]:.6g},' if timed else ''
+        lines.append(f'{lead}{curve.depth[k]:.9g},{curve.force[k]:.9g}')
+    return write_text(path, '\n'.join(lines) + '\n')

@@ -6,8 +6,10 @@ mesh (`identify.fit_curve`), write the tissue file, calibrate its table on the s
 a tool radius), and write the report (data against fit, the residual, the constants with
 their standard errors and the fit's conditioning, the warnings).
 """
+import contextlib
 import dataclasses
 import os
+import tempfile
 
 import numpy as np
 
@@ -15,6 +17,8 @@ from hapticsub_ros.calibration.curves import read_curve
 from hapticsub_ros.calibration.identify import ILL_CONDITIONED, TARGET_RMS, fit_curve
 from hapticsub_ros.core.config import ConfigError, Tissue, installed, load_scene, load_tissue, \
     package_root, user_dir
+from hapticsub_ros.core.atomic_files import check_writable, lock_path, locked, write_bytes, \
+    write_text
 from hapticsub_ros.core.laws import LINEAR
 from hapticsub_ros.core.tissue_files import write_tissue
 
@@ -56,6 +60,9 @@ def identify_tissue(curve_path, scene_name, name, *, tool_radius=0.0, output='',
     base = dataclasses.replace(load_tissue(base_tissue), law=LINEAR)
     path = os.path.abspath(output) if output else default_output(name)
     _check_output(path, name, bool(output))
+    report = report or os.path.splitext(path)[0] + '.identify.md'
+    check_writable(path)            # refused now, not after the fit and the solve
+    check_writable(report)
     coarse = scene.build_mesh(base)
     kind = f'a ball of R = {tool_radius * 1e3:g} mm' if tool_radius else 'its contact node'
     log(f'identify {name}: {len(curve.depth)} points of {curve_path} (peak '
@@ -76,9 +83,19 @@ def identify_tissue(curve_path, scene_name, name, *, tool_radius=0.0, output='',
                     mesh_stiffness=fit.mesh_stiffness, node_mass=base.node_mass,
                     damping=base.damping, description=what,
                     source=source or ' '.join(curve.comments) or str(curve_path), law=fit.law)
-    # Written and calibrated beside the output, moved into place once both are done: an
-    # error or a Ctrl-C leaves the file that was there as it was.
-    draft = f'{path}.identify-draft.yaml'
+    _write_calibrated(path, tissue, scene, rings, points, jobs, tool_radius, log)
+    write_report(report, curve, fit, scene.name, kind, path)
+    log(f'{report}: the report')
+    return path, report, fit
+
+
+def _write_calibrated(path, tissue, scene, rings, points, jobs, tool_radius, log):
+    """Write `tissue` and calibrate its table as a draft beside `path` (a fresh name, made
+    by mkstemp), then write that file to `path` (`atomic_files`): an error or a Ctrl-C
+    leaves the file that was there as it was."""
+    fd, draft = tempfile.mkstemp(prefix=f'.{os.path.basename(path)}.', suffix='.draft.yaml',
+                                 dir=os.path.dirname(path))
+    os.close(fd)
     try:
         write_tissue(draft, tissue, {})
         log(f'{path}: fitted; calibrating its table on {scene.name}')
@@ -86,15 +103,15 @@ def identify_tissue(curve_path, scene_name, name, *, tool_radius=0.0, output='',
         calibrate_tissue(draft, scene.path, output=draft, rings=tuple(rings), points=points,
                          jobs=jobs, log=log, tool_radii=(repr(float(tool_radius)),)
                          if tool_radius else ())
-        os.replace(draft, path)
+        with open(draft, 'rb') as fh:
+            data = fh.read()
+        with locked(path):
+            write_bytes(path, data, check=load_tissue)
         log(f'{path}: the tissue file, with its table')
     finally:
-        if os.path.exists(draft):
-            os.remove(draft)
-    report = report or os.path.splitext(path)[0] + '.identify.md'
-    write_report(report, curve, fit, scene.name, kind, path)
-    log(f'{report}: the report')
-    return path, report, fit
+        for name in (draft, lock_path(draft)):
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(name)
 
 
 def write_report(path, curve, fit, scene, kind, tissue_path):
@@ -123,6 +140,4 @@ def write_report(path, curve, fit, scene, kind, tissue_path):
         err = 100 * (fit.model_force[k] - curve.force[k]) / fit.peak
         lines.append(f'| {lead}{curve.depth[k] * 1e3:.4g} | {curve.force[k]:.5g} | '
                      f'{fit.model_force[k]:.5g} | {err:+.3f} |')
-    with open(path, 'w', encoding='utf-8') as fh:
-        fh.write('\n'.join(lines) + '\n')
-    return path
+    return write_text(path, '\n'.join(lines) + '\n')

@@ -17,7 +17,8 @@ from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, SolveErro
     choose_ratio_for_shape, default_grid, lut_entry
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.lut import table_inputs
-from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
+from hapticsub_ros.core.tissue_files import lut_to_document, tissue_document, write_tissue
+from hapticsub_ros.core.atomic_files import check_writable, locked
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.statics import StaticsError
 
@@ -77,11 +78,14 @@ def calibrate_tissue(tissue_name, scene_name, *, output='', report_dir='', rings
 
 def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, jobs,
                progress, force, tool_radii=()):
+    path = output or default_output(tissue, log)
+    check_writable(path)            # refused now, not after the solve
+    if report_dir:
+        check_writable(report_dir, folder=True)
     coarse = scene.build_mesh(tissue)
     cal = Calibrator(coarse, scene.contact_node)
     grid = default_grid(points)
     q = _ratio(cal, ratio, max(rings), log)
-    path = output or default_output(tissue, log)
     current = _table_in(path, scene.name)
     wanted = table_inputs(coarse, tissue, scene.contact_node, rings, grid, q)
     ratios = parse_radii(tool_radii, cal.element_size)
@@ -128,11 +132,8 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
             else:
                 log(f'{path}: the ball tables for {scene.name} were calibrated for other '
                     'inputs: dropped (recalibrate them with --tool-radius)')
-    luts = {name: lut_to_document(t) for name, t in tissue.lut.items() if name != scene.name}
-    luts[scene.name] = table
-    luts = dict(sorted(luts.items()))
     progress.finish('table calibrated')
-    path = write_tissue(path, tissue, luts)
+    path = _merge_and_write(path, tissue, scene.name, table)
     log(f'wrote {path}')
     return _report(report_dir, cal, scene, tissue, grid, log, progress, path)
 
@@ -230,6 +231,35 @@ def _check_samples(work, coarse, samples, table, rings, estimate, log):
     table['provenance']['sampled_node_max_force_error'] = {
         int(n): {f'rings_{k}': float(e) for k, e in errors.items()}
         for n, errors in spread.items()}
+
+
+def _merge_and_write(path, tissue, scene_name, table):
+    """Write `table` as `scene_name`'s into the tissue file `path`; return `path`.
+
+    Under the file's lock, the file as it is now is read again and merged: the tables that
+    another calibration wrote there meanwhile (another scene of this tissue) are kept. A
+    file of other constants is replaced (an --output elsewhere), unless it is the tissue's
+    own file, whose constants then changed during the solve: refused, nothing written.
+    """
+    with locked(path):
+        now = _tissue_at(path)
+        luts = {name: lut_to_document(t) for name, t in tissue.lut.items()}
+        if now is not None and tissue_document(now, {}) == tissue_document(tissue, {}):
+            luts.update((name, lut_to_document(t)) for name, t in now.lut.items())
+        elif now is not None and os.path.samefile(path, tissue.path):
+            raise CalibrationError(f'{path}: its tissue constants changed during the '
+                                   'calibration; nothing written (calibrate again)')
+        luts[scene_name] = table
+        return write_tissue(path, tissue, dict(sorted(luts.items())))
+
+
+def _tissue_at(path):
+    """The tissue file at `path` as it is now (config.Tissue); None when missing or
+    unreadable (then it is replaced)."""
+    try:
+        return load_tissue(os.path.abspath(path)) if os.path.isfile(path) else None
+    except ConfigError:
+        return None
 
 
 def _table_in(path, scene_name):

@@ -1,9 +1,12 @@
 """Calibration report: the CSV tables and the paper's Figures 5 to 11 from them."""
+import contextlib
 import csv
+import io
 import os
 
 import numpy as np
 
+from hapticsub_ros.core.atomic_files import write_figure, write_text
 from hapticsub_ros.calibration.tables import PAPER_RATIOS, SHAPE_CANDIDATES, flat_table_error, \
     shape_table
 
@@ -16,6 +19,14 @@ FIGURES = {
     10: "K'h/Kh vs x/L, two-ring subdivision, K'm/K'h = 4, 1, 0.25",
     11: "K'm/Km vs x/L, two-ring subdivision, K'm/K'h = 4, 1, 0.25",
 }
+
+
+@contextlib.contextmanager
+def _csv(path):
+    """A csv.writer whose rows are written to `path` at the block's end (atomic_files)."""
+    buffer = io.StringIO(newline='')
+    yield csv.writer(buffer)
+    write_text(path, buffer.getvalue())
 
 
 def _fmt(v):
@@ -40,15 +51,13 @@ def write_report(folder, cal, scene, tissue, grid, *, log=print, shape_points=10
     res = cal.run(grid, rings=(1, 2), ratios=ratios,
                   methods=('fixed_ratio', 'eq5', 'kh_unchanged'), unchanged=True,
                   progress=step)
-    with open(os.path.join(folder, 'force_curve.csv'), 'w', newline='') as fh:
-        w = csv.writer(fh)
+    with _csv(os.path.join(folder, 'force_curve.csv')) as w:
         w.writerow(['x_over_l', 'coarse_n', 'ring1_unchanged_n', 'ring2_unchanged_n'])
         for i, x in enumerate(grid):
             w.writerow([_fmt(x), _fmt(res.coarse_force[i]), _fmt(res.unchanged_force[1][i]),
                         _fmt(res.unchanged_force[2][i])])
     for k in (1, 2):
-        with open(os.path.join(folder, f'calibration_ring{k}.csv'), 'w', newline='') as fh:
-            w = csv.writer(fh)
+        with _csv(os.path.join(folder, f'calibration_ring{k}.csv')) as w:
             w.writerow(['x_over_l', 'q', 'kh_scale', 'km_scale', 'method'])
             for q in ratios:
                 kh, km = res.fixed_ratio[(k, q)]
@@ -61,8 +70,7 @@ def write_report(folder, cal, scene, tissue, grid, *, log=print, shape_points=10
                     w.writerow([_fmt(x), _fmt(q), _fmt(kh[i]), _fmt(km[i]), method])
     shape_grid = np.linspace(grid[0], grid[-1], shape_points)
     shapes = {k: shape_table(cal, shape_grid, k, SHAPE_CANDIDATES) for k in (1, 2)}
-    with open(os.path.join(folder, 'shape.csv'), 'w', newline='') as fh:
-        w = csv.writer(fh)
+    with _csv(os.path.join(folder, 'shape.csv')) as w:
         w.writerow(['rings', 'q', 'x_over_l', 'shape_error'])
         for k, table in shapes.items():
             for q, errors in table.items():
@@ -70,15 +78,14 @@ def write_report(folder, cal, scene, tissue, grid, *, log=print, shape_points=10
                     w.writerow([k, _fmt(q), _fmt(x), _fmt(e)])
     flat = flat_table_error(cal, tissue, grid) if scene.name != 'flat_patch' else {}
     if flat:
-        with open(os.path.join(folder, 'flat_table_error.csv'), 'w', newline='') as fh:
-            w = csv.writer(fh)
+        with _csv(os.path.join(folder, 'flat_table_error.csv')) as w:
             w.writerow(['x_over_l'] + [f'ring{k}_relative_force_error' for k in flat])
             for i, x in enumerate(grid):
                 w.writerow([_fmt(x)] + [_fmt(flat[k][i]) for k in flat])
     _figures(folder, res, ratios, shapes, shape_grid, scene, tissue)
     summary = _summary(res, ratios, shapes, flat, cal)
-    with open(os.path.join(folder, 'summary.md'), 'w') as fh:
-        fh.write(f'# Calibration report: {tissue.name} on {scene.name}\n\n' + summary)
+    write_text(os.path.join(folder, 'summary.md'),
+               f'# Calibration report: {tissue.name} on {scene.name}\n\n' + summary)
     if progress is not None:
         progress.finish('table and report done')
     log(f'wrote report to {folder}')
@@ -128,7 +135,7 @@ def _figures(folder, res, ratios, shapes, shape_grid, scene, tissue):
     def save(number, fig):
         fig.suptitle(f'Figure {number}: {FIGURES[number]}\n{title}', fontsize=9)
         fig.tight_layout()
-        fig.savefig(os.path.join(folder, f'figure{number}.png'), dpi=110)
+        write_figure(os.path.join(folder, f'figure{number}.png'), fig, dpi=110)
         plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -161,5 +168,5 @@ def _figures(folder, res, ratios, shapes, shape_grid, scene, tissue):
            title='shape against the globally subdivided reference')
     ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
-    fig.savefig(os.path.join(folder, 'shape.png'), dpi=110)
+    write_figure(os.path.join(folder, 'shape.png'), fig, dpi=110)
     plt.close(fig)

@@ -6,12 +6,13 @@ Each is kept under `config.user_dir(kind)` in a file named by a hash of everythi
 depends on (the `key` its caller gives) and of the core package's sources, so a change of
 the step, the statics or the calibration makes another name and the old file is ignored.
 A file that cannot be read is a miss; one that cannot be written only costs the next start
-the computation. Writes are atomic (a reader never sees half a file).
+the computation. Writes go through `atomic_files` (a reader never sees half a file).
 """
 import hashlib
 import json
 import os
 
+from hapticsub_ros.core.atomic_files import write_json
 # Bump when what a kept result means changes without a source change of the core.
 FORMAT = 1
 _DIGEST = []
@@ -50,11 +51,8 @@ def write(file, doc):
     """Keep `doc` at `file`; an unwritable folder is no error."""
     try:
         os.makedirs(os.path.dirname(file), exist_ok=True)
-        tmp = f'{file}.{os.getpid()}.tmp'
-        with open(tmp, 'w', encoding='utf-8') as fh:
-            json.dump(doc, fh)
-        os.replace(tmp, file)
-    except OSError:
+        write_json(file, doc)
+    except OSError:     # atomic_files.WriteError too: nothing is left behind
         pass
 
 

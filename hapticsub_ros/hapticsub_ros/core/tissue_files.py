@@ -1,9 +1,8 @@
 """Writing tissue parameter files: a tissue and its tables as the ROS 2 --params-file YAML
 that `config.load_tissue` reads back."""
-import os
-
 import yaml
 
+from hapticsub_ros.core.atomic_files import write_text
 from hapticsub_ros.core.config import GRASP_MAX_FORCE_N, load_tissue
 
 
@@ -58,15 +57,12 @@ _Dumper.add_representer(dict, lambda d, v: d.represent_mapping(
 
 
 def write_tissue(path, tissue, luts):
-    """Write a tissue parameter file atomically (a crash never leaves half a file)."""
+    """Write a tissue parameter file atomically (`atomic_files.write_text`: a crash, a full
+    disk or a planted link never leaves half a file); it must load as a tissue before it
+    replaces the old file. A read-modify-write holds `atomic_files.locked(path)`."""
     text = HEADER + yaml.dump(tissue_document(tissue, luts), Dumper=_Dumper, sort_keys=False,
                               width=96)
-    tmp = f'{path}.tmp'
-    with open(tmp, 'w', encoding='utf-8') as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-    load_tissue(path)  # what was written must read back
-    return path
+    return write_text(path, text, check=load_tissue)
 
 
 def _rings_doc(kh, km, by_valence=None):

@@ -5,7 +5,6 @@ Imported by `nodes/device_driver.py`'s main() only after `--help` (this module i
 rclpy). The hand's force loop runs in a process of its own (devices/force_process.py),
 which this node feeds; the backend is chosen by devices/backends.py.
 """
-import json
 import math
 import os
 import time
@@ -19,6 +18,7 @@ from sensor_msgs.msg import Joy
 from std_srvs.srv import SetBool
 
 from hapticsub_interfaces.msg import LocalForceModel
+from hapticsub_ros.core.atomic_files import write_json
 from hapticsub_ros.devices import force_process as fp
 from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface
@@ -244,11 +244,10 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
             c = self.counts()
             self.loop.close()     # the loop zeroes the force and closes the device
             if self.stats_file:
-                with open(self.stats_file, 'w') as fh:
-                    json.dump({'round_trip_us': self.round_trips.all,
-                               'answered': self.round_trips.count,
-                               'poses': self.poses.count, 'wrenches': self.wrenches.count,
-                               'peak_wrench_n': self.peak_wrench, **self.health.stats(),
-                               'force_model': self.force_model,
-                               'lost_samples': self.loop.lost_samples, **c}, fh)
+                write_json(self.stats_file, {
+                    'round_trip_us': self.round_trips.all, 'answered': self.round_trips.count,
+                    'poses': self.poses.count, 'wrenches': self.wrenches.count,
+                    'peak_wrench_n': self.peak_wrench, **self.health.stats(),
+                    'force_model': self.force_model, 'lost_samples': self.loop.lost_samples,
+                    **c})
         return super().destroy_node()

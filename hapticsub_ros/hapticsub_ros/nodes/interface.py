@@ -8,6 +8,7 @@ docs/nodes.md` rewrites them; test_interface.py fails when the page and the code
 from dataclasses import dataclass
 import sys
 
+from hapticsub_ros.core.atomic_files import write_text
 from hapticsub_ros.core.choices import CONTACTS, FORCE_MODES, INTEGRATORS
 from hapticsub_ros.devices.scripted import SCENE_DEFAULTS, TRAJECTORIES
 
@@ -275,5 +276,4 @@ if __name__ == '__main__':
     path = sys.argv[1] if len(sys.argv) > 1 else 'docs/nodes.md'
     with open(path) as fh:
         text = fh.read()
-    with open(path, 'w') as fh:
-        fh.write(rewrite(text))
+    write_text(path, rewrite(text))

@@ -3,7 +3,6 @@
 Imported by `nodes/simulation.py`'s main() only after `--help` (this module imports rclpy).
 The physics is `core.simulator.Simulator`; this class converts messages and keeps counts.
 """
-import json
 import sys
 import time
 
@@ -15,6 +14,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
 from hapticsub_ros.core.ball import check_radius
+from hapticsub_ros.core.atomic_files import write_json
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
 from hapticsub_ros.core.mesh import MeshError
@@ -312,6 +312,5 @@ class Simulation(Node, InstrumentEvents):
                 now = self.get_clock().now().nanoseconds
                 data['instruments'] = {p.name: p.stats(self.sim, now) for p in self.ports}
             data['step_us'] = self.all_steps
-            with open(self.stats_file, 'w') as fh:
-                json.dump(data, fh, default=float)
+            write_json(self.stats_file, data, default=float)
         return super().destroy_node()

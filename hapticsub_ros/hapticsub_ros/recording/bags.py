@@ -28,6 +28,7 @@ import time
 import numpy as np
 import yaml
 
+from hapticsub_ros.core.atomic_files import write_text
 from hapticsub_ros.core.config import YAML_LOADER, package_root
 from hapticsub_ros.core.errors import HapticsubError
 
@@ -227,12 +228,13 @@ class BagRecorder:
             duration={'nanoseconds': max(ends) - min(starts)},
             topics_with_message_count=list(topics.values()))
         first.pop('custom_data', None)
-        tmp = os.path.join(self.path, 'metadata.yaml.tmp')
-        with open(tmp, 'w') as fh:
-            yaml.dump({'rosbag2_bagfile_information': first}, fh, Dumper=_DUMPER,
-                      sort_keys=False)
-            fh.write(self._custom_yaml)  # the last key of the same block mapping
-        os.replace(tmp, os.path.join(self.path, 'metadata.yaml'))
+        head = yaml.dump({'rosbag2_bagfile_information': first}, Dumper=_DUMPER,
+                         sort_keys=False)
+        # Read back byte for byte; only the part dumped now is parsed back: the embedded
+        # tissue's lines (fixed at start, the last key of the same mapping) would hold the
+        # GIL at every segment close for as long as rendering them once was made to avoid.
+        write_text(os.path.join(self.path, 'metadata.yaml'), head + self._custom_yaml,
+                   check=lambda _: yaml.load(head, Loader=YAML_LOADER))
 
     def write(self, topic, stamp_ns, data):
         """Append one serialised message logged at `stamp_ns` [ns]."""

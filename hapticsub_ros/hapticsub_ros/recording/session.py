@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from hapticsub_ros.core.atomic_files import write_text
 from hapticsub_ros.recording.hands import model_values, prefix_of
 from hapticsub_ros.recording.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
     read_frames, read_topic
@@ -260,12 +261,10 @@ def replay(path, *, tolerance=None, sim_override=None):
             doc = yaml.safe_load(scene_text)
             doc['scene']['geometry']['file'] = custom['hapticsub.mesh_name']
             scene_text = yaml.safe_dump(doc)
-            with open(os.path.join(tmp, custom['hapticsub.mesh_name']), 'w') as fh:
-                fh.write(custom['hapticsub.mesh'])
-        with open(scene_path, 'w') as fh:
-            fh.write(scene_text)
-        with open(tissue_path, 'w') as fh:
-            fh.write(custom['hapticsub.tissue'])
+            write_text(os.path.join(tmp, custom['hapticsub.mesh_name']),
+                       custom['hapticsub.mesh'])
+        write_text(scene_path, scene_text)
+        write_text(tissue_path, custom['hapticsub.tissue'])
         scene, tissue = load_scene(scene_path), load_tissue(tissue_path)
         if sim_override is not None:
             sim_override(scene, tissue)

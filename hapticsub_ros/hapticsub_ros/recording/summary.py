@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 
+from hapticsub_ros.core.atomic_files import write_figure
 from hapticsub_ros.recording.bags import BagError, bag_info, read_frames, read_topic
 from hapticsub_ros.recording.hands import prefix_of
 
@@ -74,5 +75,7 @@ def _plot(curves, path):
         a.legend()
     b.set(xlabel='time [s]', ylabel='depth [mm]')
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        write_figure(path, fig, dpi=110)
+    finally:
+        plt.close(fig)

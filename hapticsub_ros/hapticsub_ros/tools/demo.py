@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from hapticsub_ros.core.atomic_files import write_figure, write_text
 
 def environment():
     """Keep the demo on this machine and off any lab domain unless told otherwise."""
@@ -151,8 +152,7 @@ def summarise(out, bag_path, sim_stats, drv_stats, scene, tissue_name, counts, e
         '- figures: `force.png` (force against depth, with Fc), `mesh.png` (deformed mesh at '
         'the deepest point, subdivided area coloured)']
     text = '\n'.join(lines) + '\n'
-    with open(os.path.join(out, 'summary.md'), 'w') as fh:
-        fh.write(text)
+    write_text(os.path.join(out, 'summary.md'), text)
     _plots(out, bag_path, depth, force, grid * cal.element_size, target)
     return text
 
@@ -171,7 +171,7 @@ def _plots(out, bag_path, depth, force, target_depth, target):
     ax.set(xlabel='depth [mm]', ylabel='force along the normal [N]')
     ax.legend()
     fig.tight_layout()
-    fig.savefig(os.path.join(out, 'force.png'), dpi=110)
+    write_figure(os.path.join(out, 'force.png'), fig, dpi=110)
     plt.close(fig)
     try:
         meshes = read_topic(bag_path, 'tissue/mesh')
@@ -195,7 +195,7 @@ def _plots(out, bag_path, depth, force, target_depth, target):
     ax.set_box_aspect((span[0], span[1], max(span[0], span[1]) * 0.35))
     ax.view_init(elev=25, azim=-60)
     fig.tight_layout()
-    fig.savefig(os.path.join(out, 'mesh.png'), dpi=110)
+    write_figure(os.path.join(out, 'mesh.png'), fig, dpi=110)
     plt.close(fig)
 
 

@@ -9,7 +9,7 @@ default's ratio to sqrt(Kh m) (0.2 N s/m at 60 N/m and 1 g).
 import math
 import os
 
-import yaml
+from hapticsub_ros.core.atomic_files import write_yaml
 
 BASE = dict(home_stiffness=60.0, mesh_stiffness=60.0, node_mass=1e-3, element_size=0.03)
 CASES = {
@@ -41,18 +41,16 @@ def write_case(folder, case, *, patch_rings=6, rings=2, samples=4):
     os.makedirs(folder, exist_ok=True)
     tissue = os.path.join(folder, f'{case}.yaml')
     scene = os.path.join(folder, f'{case}_patch.yaml')
-    with open(tissue, 'w') as fh:
-        yaml.safe_dump({'/**': {'ros__parameters': {'tissue': {
-            'name': case, 'description': f'tissue-range case {case}',
-            'home_stiffness': c['home_stiffness'], 'mesh_stiffness': c['mesh_stiffness'],
-            'node_mass': c['node_mass'], 'damping': c['damping']}}}}, fh)
-    with open(scene, 'w') as fh:
-        yaml.safe_dump({'scene': {
+    write_yaml(tissue, {'/**': {'ros__parameters': {'tissue': {
+        'name': case, 'description': f'tissue-range case {case}',
+        'home_stiffness': c['home_stiffness'], 'mesh_stiffness': c['mesh_stiffness'],
+        'node_mass': c['node_mass'], 'damping': c['damping']}}}})
+    write_yaml(scene, {'scene': {
             'name': f'{case}_patch',
             'geometry': {'type': 'flat_patch', 'rings': patch_rings,
                          'element_size': c['element_size']},
             'tissue': tissue, 'contact_node': 0, 'calibration_samples': samples,
             'rings': rings, 'integrator': 'auto', 'time_step': 0.001,
-            'device': {'backend': 'scripted', 'trajectory': 'press',
-                       'depth': 0.5 * c['element_size']}}}, fh)
+        'device': {'backend': 'scripted', 'trajectory': 'press',
+                   'depth': 0.5 * c['element_size']}}})
     return tissue, scene

@@ -1,0 +1,307 @@
+"""Every file the package writes is written whole or not at all: a link planted at a
+temporary name, two writers at once, a full disk, a missing or unwritable folder; and two
+calibrations of one tissue on two scenes keep both tables (core/atomic_files.py)."""
+import builtins
+import errno
+import os
+import re
+import shutil
+import subprocess
+import sys
+import threading
+
+import pytest
+import yaml
+
+from hapticsub_ros.calibration import identify_job, job
+from hapticsub_ros.core import disk_cache
+from hapticsub_ros.core.config import load_tissue
+from hapticsub_ros.core.errors import HapticsubError
+from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
+from hapticsub_ros.recording.bags import BagRecorder, pack_haptic_frame, read_frames
+
+from ros_helpers import PACKAGE_DIR, executable
+
+SHIPPED = os.path.join(PACKAGE_DIR, 'config', 'tissues', 'paper_default.yaml')
+VICTIM = 'the victim: nothing may write here\n'
+
+
+@pytest.fixture
+def tissue_copy(tmp_path):
+    """A copy of the shipped paper_default tissue file (with its tables) in tmp_path."""
+    path = tmp_path / 'T.yaml'
+    shutil.copyfile(SHIPPED, path)
+    return path
+
+
+def _luts(tissue):
+    return {name: lut_to_document(t) for name, t in tissue.lut.items()}
+
+
+def _plant(folder, names):
+    """Links at `names` in `folder`, all to one victim file outside it; the victim."""
+    victim = folder.parent / f'{folder.name}_victim.txt'
+    victim.write_text(VICTIM)
+    for name in names:
+        os.symlink(victim, folder / name)
+    return victim
+
+
+def _write_cache(path):
+    disk_cache.write(str(path), {'x': [1.0, 2.0]})
+    assert disk_cache.read(str(path)) == {'x': [1.0, 2.0]}
+
+
+def _write_bag_metadata(path):
+    rec = BagRecorder(str(path))
+    rec.add_topic('haptic/frame', 'hapticsub_interfaces/msg/HapticFrame')
+    return rec
+
+
+def test_a_link_planted_at_a_temporary_name_is_not_written_through(tmp_path, tissue_copy):
+    pid = os.getpid()
+    victim = _plant(tmp_path, ['T.yaml.tmp', f'T.yaml.{pid}.tmp', '.T.yaml.tmp'])
+    tissue = load_tissue(str(tissue_copy))
+    write_tissue(str(tissue_copy), tissue, _luts(tissue))
+    assert load_tissue(str(tissue_copy)).lut.keys() == tissue.lut.keys()
+    cache = tmp_path / 'cache.json'
+    _plant(tmp_path, ['cache.json.tmp', f'cache.json.{pid}.tmp'])
+    _write_cache(cache)
+    assert victim.read_text() == VICTIM
+
+
+def test_a_link_planted_in_a_bag_folder_is_not_written_through(tmp_path):
+    rec = _write_bag_metadata(tmp_path / 'bag')
+    victim = _plant(tmp_path / 'bag', ['metadata.yaml.tmp', f'metadata.yaml.{os.getpid()}.tmp'])
+    rec.write('haptic/frame', 10**9, pack_haptic_frame(
+        1, 0, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0, 0.0, 0, 1.0, 1.0, 1.0, 0.0))
+    rec.close()
+    assert victim.read_text() == VICTIM
+    assert len(read_frames(str(tmp_path / 'bag'))['stamp_ns']) == 1
+
+
+def test_two_overlapping_writers_leave_one_whole_document(tmp_path, tissue_copy):
+    tissue = load_tissue(str(tissue_copy))
+    documents = [(tissue, _luts(tissue)), (tissue, {})]   # 200 KB and 1 KB
+    expected = []
+    for k, (t, luts) in enumerate(documents):
+        write_tissue(str(tmp_path / f'ref{k}.yaml'), t, luts)
+        expected.append((tmp_path / f'ref{k}.yaml').read_bytes())
+    barrier, errors = threading.Barrier(2), []
+
+    def writer(t, luts):
+        try:
+            for _ in range(15):
+                barrier.wait()
+                write_tissue(str(tissue_copy), t, luts)
+        except Exception as exc:  # noqa: BLE001 - any failure of a writer fails the test
+            errors.append(exc)
+            barrier.abort()
+
+    threads = [threading.Thread(target=writer, args=doc) for doc in documents]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert tissue_copy.read_bytes() in expected
+    yaml.safe_load(tissue_copy.read_text())
+    assert sorted(os.listdir(tmp_path)) == ['T.yaml', 'ref0.yaml', 'ref1.yaml']
+
+
+def _full_disk(monkeypatch, folder):
+    """Writes into `folder` stop after half their bytes with ENOSPC, through os.write and
+    through files opened for writing, as a full disk does."""
+    folder = str(folder)
+    real_write, real_open = os.write, builtins.open
+
+    def inside(fd):
+        try:
+            return os.readlink(f'/proc/self/fd/{fd}').startswith(folder)
+        except OSError:
+            return False
+
+    def write(fd, data):
+        if inside(fd):
+            real_write(fd, bytes(data[:len(data) // 2]))
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(fd, data)
+
+    class Full:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def write(self, data):
+            self.fh.write(data[:len(data) // 2])
+            self.fh.flush()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        def __getattr__(self, name):
+            return getattr(self.fh, name)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+    def open_(file, mode='r', *args, **kwargs):
+        fh = real_open(file, mode, *args, **kwargs)
+        if any(m in mode for m in 'wax+') and str(file).startswith(folder):
+            return Full(fh)
+        return fh
+
+    monkeypatch.setattr(os, 'write', write)
+    monkeypatch.setattr(builtins, 'open', open_)
+
+
+def test_a_full_disk_is_one_line_and_leaves_the_old_file_and_nothing_else(
+        tmp_path, tissue_copy, monkeypatch):
+    tissue = load_tissue(str(tissue_copy))
+    before, listing = tissue_copy.read_bytes(), sorted(os.listdir(tmp_path))
+    _full_disk(monkeypatch, tmp_path)
+    with pytest.raises(HapticsubError) as info:
+        write_tissue(str(tissue_copy), tissue, {})
+    text = str(info.value)
+    assert '\n' not in text and text.startswith(str(tissue_copy)) and 'No space left' in text
+    monkeypatch.undo()
+    assert tissue_copy.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == listing
+
+
+def test_a_full_disk_loses_no_cache_file_and_leaves_nothing(tmp_path, monkeypatch):
+    cache = tmp_path / 'cache.json'
+    _write_cache(cache)
+    _full_disk(monkeypatch, tmp_path)
+    disk_cache.write(str(cache), {'y': 1})      # a cache that cannot be written: no error
+    monkeypatch.undo()
+    assert disk_cache.read(str(cache)) == {'x': [1.0, 2.0]}
+    assert os.listdir(tmp_path) == ['cache.json']
+
+
+def _no_solve(monkeypatch):
+    """Calibrator (every solve starts from one) and the fit fail the test when reached."""
+    def reached(*args, **kwargs):
+        raise AssertionError('the solve started before the output was checked')
+    monkeypatch.setattr(job, 'Calibrator', reached)
+    monkeypatch.setattr(identify_job, 'fit_curve', reached)
+
+
+def _unwritable_targets(tmp_path):
+    a_file = tmp_path / 'plain_file'
+    a_file.write_text('not a folder\n')
+    return [tmp_path / 'missing' / 'T.yaml', a_file / 'T.yaml', tmp_path]
+
+
+def test_a_missing_output_folder_is_refused_before_the_solve(tmp_path, tissue_copy,
+                                                              monkeypatch):
+    _no_solve(monkeypatch)
+    for target in _unwritable_targets(tmp_path):
+        with pytest.raises(HapticsubError, match=f'^{re.escape(str(target))}: cannot write'):
+            job.calibrate_tissue(str(tissue_copy), 'flat_patch', output=str(target))
+    with pytest.raises(HapticsubError, match='cannot write'):
+        job.calibrate_tissue(str(tissue_copy), 'flat_patch', output=str(tmp_path / 'o.yaml'),
+                             report_dir=str(tmp_path / 'plain_file' / 'report'))
+    curve = os.path.join(PACKAGE_DIR, 'config', 'curves')
+    curve = os.path.join(curve, sorted(os.listdir(curve))[0])
+    for target in _unwritable_targets(tmp_path):
+        with pytest.raises(HapticsubError, match=f'^{re.escape(str(target))}: cannot write'):
+            identify_job.identify_tissue(curve, 'flat_patch', 'mine', output=str(target))
+    with pytest.raises(HapticsubError, match='cannot write'):
+        identify_job.identify_tissue(curve, 'flat_patch', 'mine',
+                                     output=str(tmp_path / 'mine.yaml'),
+                                     report=str(tmp_path / 'missing' / 'r.md'))
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason='root writes into a folder of mode 0o555')
+def test_an_unwritable_output_folder_is_refused_before_the_solve(tmp_path, tissue_copy,
+                                                                  monkeypatch):
+    _no_solve(monkeypatch)
+    folder = tmp_path / 'ro'
+    folder.mkdir(mode=0o555)
+    with pytest.raises(HapticsubError, match='is not writable'):
+        job.calibrate_tissue(str(tissue_copy), 'flat_patch', output=str(folder / 'T.yaml'))
+
+
+def test_the_cli_refuses_a_missing_output_folder_in_one_line_before_the_solve(tmp_path):
+    out = tmp_path / 'missing' / 'T.yaml'
+    result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', 'paper_default',
+                             '--scene', 'flat_patch', '--output', str(out), '--rings', '1',
+                             '--points', '40', '--jobs', '1'],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        f'hapticsub calibrate: {out}: cannot write: the folder {out.parent} does not exist']
+    assert 'calibrating' not in result.stdout
+
+
+@pytest.mark.dds
+def test_the_calibration_node_refuses_a_missing_output_folder_before_the_solve(tmp_path):
+    out = tmp_path / 'missing' / 'T.yaml'
+    result = subprocess.run([executable('calibration'), '--ros-args', '-p', 'scene:=flat_patch',
+                             '-p', f'output:={out}', '-p', 'rings:=[1]', '-p', 'points:=40'],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1, result.stderr
+    assert f'{out}: cannot write: the folder {out.parent} does not exist' in result.stderr
+    assert 'calibrating' not in result.stdout + result.stderr
+
+
+@pytest.mark.slow
+def test_two_calibrations_of_one_tissue_on_two_scenes_keep_both_tables(tmp_path, tissue_copy):
+    """Both run at once as `hapticsub calibrate`; each re-reads the file under its lock
+    before merging its table, so the one that writes last keeps the other's."""
+    def calibrate(scene):
+        return subprocess.Popen([executable('hapticsub'), 'calibrate', '--tissue',
+                                 str(tissue_copy), '--scene', scene, '--rings', '1',
+                                 '--points', '40', '--jobs', '1'],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    runs = [calibrate('flat_patch'), calibrate('hemisphere')]
+    for run in runs:
+        out, err = run.communicate(timeout=600)
+        assert run.returncode == 0, err[-2000:]
+    tables = load_tissue(str(tissue_copy)).lut
+    for scene in ('flat_patch', 'hemisphere'):
+        assert sorted(tables[scene].kh_scale) == [1], scene     # the new one-ring tables
+        assert len(tables[scene].x_over_l) == 40, scene
+    assert sorted(os.listdir(tmp_path)) == ['.T.yaml.lock', 'T.yaml']
+
+
+def test_a_written_file_keeps_the_old_files_mode_or_gets_opens(tmp_path, tissue_copy):
+    tissue = load_tissue(str(tissue_copy))
+    os.chmod(tissue_copy, 0o640)
+    write_tissue(str(tissue_copy), tissue, {})
+    assert os.stat(tissue_copy).st_mode & 0o777 == 0o640
+    mask = os.umask(0o027)
+    try:
+        write_tissue(str(tmp_path / 'new.yaml'), tissue, {})
+    finally:
+        os.umask(mask)
+    assert os.stat(tmp_path / 'new.yaml').st_mode & 0o777 == 0o640
+
+
+def test_a_link_planted_at_the_lock_name_is_refused(tmp_path):
+    from hapticsub_ros.core.atomic_files import locked
+    victim = _plant(tmp_path, ['.T.yaml.lock'])
+    with pytest.raises(HapticsubError, match='cannot lock'):
+        with locked(tmp_path / 'T.yaml'):
+            pass
+    assert victim.read_text() == VICTIM
+
+
+def test_a_figure_is_written_whole_in_its_suffixs_format(tmp_path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from hapticsub_ros.core.atomic_files import write_figure
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    write_figure(tmp_path / 'f.png', fig, dpi=50)
+    write_figure(tmp_path / 'f.svg', fig)
+    plt.close(fig)
+    assert (tmp_path / 'f.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert b'<svg' in (tmp_path / 'f.svg').read_bytes()[:400]
+    assert sorted(os.listdir(tmp_path)) == ['f.png', 'f.svg']
+
+
+if __name__ == '__main__':
+    sys.exit(pytest.main([__file__]))
