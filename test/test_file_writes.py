@@ -2,13 +2,13 @@
 temporary name, two writers at once, a full disk, a missing or unwritable folder; and two
 calibrations of one tissue on two scenes keep both tables (core/atomic_files.py)."""
 import builtins
+import dataclasses
 import errno
 import os
 import re
 import shutil
 import subprocess
 import sys
-import threading
 
 import pytest
 import yaml
@@ -80,33 +80,42 @@ def test_a_link_planted_in_a_bag_folder_is_not_written_through(tmp_path):
     assert len(read_frames(str(tmp_path / 'bag'))['stamp_ns']) == 1
 
 
+WRITER = """
+import dataclasses, sys
+from hapticsub_ros.core.config import load_tissue
+from hapticsub_ros.core.tissue_files import write_tissue
+source, target, description, times = sys.argv[1:]
+tissue = dataclasses.replace(load_tissue(source), description=description)
+print('ready', flush=True)
+sys.stdin.readline()
+for _ in range(int(times)):
+    write_tissue(target, tissue, {})
+"""
+
+
 def test_two_overlapping_writers_leave_one_whole_document(tmp_path, tissue_copy):
-    tissue = load_tissue(str(tissue_copy))
-    documents = [(tissue, _luts(tissue)), (tissue, {})]   # 200 KB and 1 KB
-    expected = []
-    for k, (t, luts) in enumerate(documents):
-        write_tissue(str(tmp_path / f'ref{k}.yaml'), t, luts)
+    """Two processes write one tissue file 300 times each at once, two documents of other
+    lengths: the file is whole, one of the two, and alone in its folder."""
+    target, descriptions = tmp_path / 'W.yaml', ['short', 'long ' * 400]
+    tissue, expected = load_tissue(str(tissue_copy)), []
+    for k, text in enumerate(descriptions):
+        write_tissue(str(tmp_path / f'ref{k}.yaml'),
+                     dataclasses.replace(tissue, description=text), {})
         expected.append((tmp_path / f'ref{k}.yaml').read_bytes())
-    barrier, errors = threading.Barrier(2), []
-
-    def writer(t, luts):
-        try:
-            for _ in range(15):
-                barrier.wait()
-                write_tissue(str(tissue_copy), t, luts)
-        except Exception as exc:  # noqa: BLE001 - any failure of a writer fails the test
-            errors.append(exc)
-            barrier.abort()
-
-    threads = [threading.Thread(target=writer, args=doc) for doc in documents]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert errors == []
-    assert tissue_copy.read_bytes() in expected
-    yaml.safe_load(tissue_copy.read_text())
-    assert sorted(os.listdir(tmp_path)) == ['T.yaml', 'ref0.yaml', 'ref1.yaml']
+    writers = [subprocess.Popen([sys.executable, '-c', WRITER, str(tissue_copy), str(target),
+                                 text, '300'], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True) for text in descriptions]
+    for w in writers:
+        assert w.stdout.readline() == 'ready\n', w.stderr.read()
+    for w in writers:
+        w.stdin.write('go\n')
+        w.stdin.flush()
+    for w in writers:
+        _, err = w.communicate(timeout=300)
+        assert w.returncode == 0, err[-2000:]
+    assert target.read_bytes() in expected
+    yaml.safe_load(target.read_text())
+    assert sorted(os.listdir(tmp_path)) == ['T.yaml', 'W.yaml', 'ref0.yaml', 'ref1.yaml']
 
 
 def _full_disk(monkeypatch, folder):
