@@ -9,12 +9,14 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 
 import pytest
 import yaml
 
 from hapticsub_ros.calibration import identify_job, job
 from hapticsub_ros.core import disk_cache
+from hapticsub_ros.core.atomic_files import locked
 from hapticsub_ros.core.config import load_tissue
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
@@ -275,6 +277,51 @@ def test_two_calibrations_of_one_tissue_on_two_scenes_keep_both_tables(tmp_path,
     assert sorted(os.listdir(tmp_path)) == ['.T.yaml.lock', 'T.yaml']
 
 
+def test_the_merge_keeps_a_table_written_meanwhile_and_refuses_changed_constants(
+        tissue_copy):
+    start = load_tissue(str(tissue_copy))
+    table = lut_to_document(start.lut['flat_patch'])
+    meanwhile = {n: t for n, t in _luts(start).items() if n != 'hemisphere'}
+    meanwhile['other_scene'] = table           # what another calibration wrote there
+    write_tissue(str(tissue_copy), start, meanwhile)
+    job._merge_and_write(str(tissue_copy), start, 'flat_patch', table)
+    assert {'other_scene', 'flat_patch', 'hemisphere'} <= set(load_tissue(
+        str(tissue_copy)).lut)
+    edited = dataclasses.replace(start, home_stiffness=2 * start.home_stiffness)
+    write_tissue(str(tissue_copy), edited, {})
+    before = tissue_copy.read_bytes()
+    with pytest.raises(HapticsubError, match='constants changed during the calibration'):
+        job._merge_and_write(str(tissue_copy), start, 'flat_patch', table)
+    assert tissue_copy.read_bytes() == before
+
+
+def _waits_on(lock_file, thread):
+    """True once /proc/locks shows a blocked flock on `lock_file`; False if `thread`
+    ended first (then nothing waited for the lock)."""
+    inode = f':{os.stat(lock_file).st_ino} '
+    while thread.is_alive():
+        with open('/proc/locks', encoding='ascii') as fh:
+            if any('->' in line and inode in line for line in fh):
+                return True
+        thread.join(0.01)
+    return False
+
+
+def test_the_merge_waits_for_the_lock_and_reads_the_file_after_it(tissue_copy):
+    """A merge started while another writer holds the file's lock waits, then merges into
+    what that writer left (the read is under the lock, not before it)."""
+    start = load_tissue(str(tissue_copy))
+    table = lut_to_document(start.lut['flat_patch'])
+    with locked(tissue_copy) as lock_file:
+        merge = threading.Thread(target=job._merge_and_write,
+                                 args=(str(tissue_copy), start, 'flat_patch', table))
+        merge.start()
+        assert _waits_on(lock_file, merge), 'the merge did not wait for the lock'
+        write_tissue(str(tissue_copy), start, dict(_luts(start), written_meanwhile=table))
+    merge.join()
+    assert 'written_meanwhile' in load_tissue(str(tissue_copy)).lut
+
+
 def test_a_written_file_keeps_the_old_files_mode_or_gets_opens(tmp_path, tissue_copy):
     tissue = load_tissue(str(tissue_copy))
     os.chmod(tissue_copy, 0o640)
@@ -289,7 +336,6 @@ def test_a_written_file_keeps_the_old_files_mode_or_gets_opens(tmp_path, tissue_
 
 
 def test_a_link_planted_at_the_lock_name_is_refused(tmp_path):
-    from hapticsub_ros.core.atomic_files import locked
     victim = _plant(tmp_path, ['.T.yaml.lock'])
     with pytest.raises(HapticsubError, match='cannot lock'):
         with locked(tmp_path / 'T.yaml'):
