@@ -148,6 +148,8 @@ def test_the_command_writes_a_calibrated_tissue_and_its_report(tmp_path, patch_s
     assert set(tissue.lut['flat_patch'].kh_scale) == {2}
     report = (tmp_path / 'lab_liver.identify.md').read_text()
     assert '| relaxation_time_s | 1.86' in report and 'Conditioning' in report
+    assert sorted(os.listdir(tmp_path)) == ['.lab_liver.yaml.lock', 'lab.csv',  # no draft
+                                            'lab_liver.identify.md', 'lab_liver.yaml']
     # A curve no press follows: written with its warning in the log, the report and the
     # file's description (never a silent bad tissue).
     d = np.linspace(0.0, 0.01, 12)
