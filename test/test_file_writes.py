@@ -221,7 +221,7 @@ def test_a_missing_output_folder_is_refused_before_the_solve(tmp_path, tissue_co
     with pytest.raises(HapticsubError, match='cannot write'):
         identify_job.identify_tissue(curve, 'flat_patch', 'mine',
                                      output=str(tmp_path / 'mine.yaml'),
-                                     report=str(tmp_path / 'missing' / 'r.md'))
+                                     report=str(tmp_path / 'missing' / 'report_file'))
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason='root writes into a folder of mode 0o555')
