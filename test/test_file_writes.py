@@ -257,6 +257,19 @@ def test_the_calibration_node_refuses_a_missing_output_folder_before_the_solve(t
     assert 'calibrating' not in result.stdout + result.stderr
 
 
+@pytest.mark.dds
+@pytest.mark.parametrize('name', ['simulation', 'device_driver'])
+def test_a_node_whose_stats_file_cannot_be_written_says_so_in_one_line(tmp_path, name):
+    stats = tmp_path / 'missing' / 'stats.json'
+    result = subprocess.run([executable(name), '--ros-args', '-p', 'run_duration_s:=1',
+                             '-p', f'stats_file:={stats}'], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert 'Traceback' not in result.stderr, result.stderr[-2000:]
+    lines = [line for line in result.stderr.splitlines() if str(stats) in line]
+    assert len(lines) == 1 and 'cannot write' in lines[0], result.stderr[-2000:]
+
+
 @pytest.mark.slow
 def test_two_calibrations_of_one_tissue_on_two_scenes_keep_both_tables(tmp_path, tissue_copy):
     """Both run at once as `hapticsub calibrate`; each re-reads the file under its lock

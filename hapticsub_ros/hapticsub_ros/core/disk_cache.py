@@ -13,6 +13,7 @@ import json
 import os
 
 from hapticsub_ros.core.atomic_files import write_json
+
 # Bump when what a kept result means changes without a source change of the core.
 FORMAT = 1
 _DIGEST = []

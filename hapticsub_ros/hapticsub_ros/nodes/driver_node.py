@@ -18,7 +18,7 @@ from sensor_msgs.msg import Joy
 from std_srvs.srv import SetBool
 
 from hapticsub_interfaces.msg import LocalForceModel
-from hapticsub_ros.core.atomic_files import write_json
+from hapticsub_ros.core.atomic_files import WriteError, write_json
 from hapticsub_ros.devices import force_process as fp
 from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface
@@ -239,15 +239,22 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
         self.last_model_ns = self.get_clock().now().nanoseconds
         self.loop.set_model(values, self.last_model_ns, valid_for_s)
 
+    def _write_stats(self, counts):
+        """The run's statistics into `stats_file` (JSON); a failure is one logged line."""
+        try:
+            write_json(self.stats_file, {
+                'round_trip_us': self.round_trips.all, 'answered': self.round_trips.count,
+                'poses': self.poses.count, 'wrenches': self.wrenches.count,
+                'peak_wrench_n': self.peak_wrench, **self.health.stats(),
+                'force_model': self.force_model, 'lost_samples': self.loop.lost_samples,
+                **counts})
+        except WriteError as exc:   # the force is zeroed already; the clean-up goes on
+            self.get_logger().error(str(exc))
+
     def destroy_node(self):
         if self.loop is not None:
             c = self.counts()
             self.loop.close()     # the loop zeroes the force and closes the device
             if self.stats_file:
-                write_json(self.stats_file, {
-                    'round_trip_us': self.round_trips.all, 'answered': self.round_trips.count,
-                    'poses': self.poses.count, 'wrenches': self.wrenches.count,
-                    'peak_wrench_n': self.peak_wrench, **self.health.stats(),
-                    'force_model': self.force_model, 'lost_samples': self.loop.lost_samples,
-                    **c})
+                self._write_stats(c)
         return super().destroy_node()

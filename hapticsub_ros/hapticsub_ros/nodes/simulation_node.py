@@ -14,7 +14,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
 from hapticsub_ros.core.ball import check_radius
-from hapticsub_ros.core.atomic_files import write_json
+from hapticsub_ros.core.atomic_files import WriteError, write_json
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
 from hapticsub_ros.core.mesh import MeshError
@@ -312,5 +312,14 @@ class Simulation(Node, InstrumentEvents):
                 now = self.get_clock().now().nanoseconds
                 data['instruments'] = {p.name: p.stats(self.sim, now) for p in self.ports}
             data['step_us'] = self.all_steps
-            write_json(self.stats_file, data, default=float)
+            _write_stats(self.get_logger(), self.stats_file, data)
         return super().destroy_node()
+
+
+def _write_stats(logger, path, data):
+    """The run's statistics into `path` (JSON); a failure is one logged line and the node's
+    clean-up goes on."""
+    try:
+        write_json(path, data, default=float)
+    except WriteError as exc:
+        logger.error(str(exc))
