@@ -163,7 +163,7 @@ def test_the_force_loop_process_renders_models_and_ramps_out_when_fed_nothing(tm
         while time.monotonic() < end:
             now = time.time_ns()
             loop.set_model(LocalForceModel(now, (0, 0, -0.01), (0, 0, 1.0), (0, 0, 0), N,
-                                        100.0).to_list(), now)
+                                        100.0).to_list())
             time.sleep(0.002)
         assert loop.output[2] == pytest.approx(1.0, abs=0.02)
         stopped = time.time_ns()

@@ -302,8 +302,9 @@ class Passivity:
 
     def __init__(self, *, max_damping=5.0):
         self.max_damping = float(max_damping)
-        self.energy = 0.0          # W: energy given to the hand so far [J]
+        self.energy = 0.0          # W: energy given to the hand so far [J], always finite
         self.active_steps = 0
+        self.refused = 0           # samples refused by `observe` (not finite)
         self._x = None
         self._t = None
         self._f = (0.0, 0.0, 0.0)
@@ -314,13 +315,27 @@ class Passivity:
         self.__init__(max_damping=self.max_damping)
 
     def observe(self, t_s, x, y, z):
-        """Take the device position at t_s [s]: adds the last force's work to W."""
+        """Take the device position at t_s [s]: adds the last force's work to W. A sample
+        whose position, velocity or work is not finite is refused and counted in
+        `refused` (W and the last position stay as they were): W is always finite."""
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and
+                math.isfinite(t_s)):
+            self.refused += 1
+            return
+        v = (0.0, 0.0, 0.0)
+        energy = self.energy
         if self._x is not None:
             dx, dy, dz = x - self._x[0], y - self._x[1], z - self._x[2]
             f = self._f
-            self.energy += f[0] * dx + f[1] * dy + f[2] * dz
+            energy += f[0] * dx + f[1] * dy + f[2] * dz
             dt = t_s - self._t
-            self._v = (dx / dt, dy / dt, dz / dt) if dt > 0.0 else (0.0, 0.0, 0.0)
+            if dt > 0.0:
+                v = (dx / dt, dy / dt, dz / dt)
+            if not (math.isfinite(energy) and math.isfinite(v[0] * v[0] + v[1] * v[1] +
+                                                            v[2] * v[2])):
+                self.refused += 1
+                return
+        self.energy, self._v = energy, v
         self._x = (x, y, z)
         self._t = t_s
 
@@ -341,8 +356,10 @@ class Passivity:
         return lowered((fx, fy, fz), b * vx, b * vy, b * vz)
 
     def commanded(self, fx, fy, fz):
-        """The force that was actually sent (after the clamp and the rate limit)."""
-        self._f = (fx, fy, fz)
+        """The force that was actually sent (after the clamp and the rate limit); a
+        non-finite one (never sent: ForceCommand drops it) does no work."""
+        finite = math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)
+        self._f = (fx, fy, fz) if finite else (0.0, 0.0, 0.0)
 
 
 def model_of(sim, curve, tip, force, stamp_ns, instrument=0):

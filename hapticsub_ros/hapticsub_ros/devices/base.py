@@ -28,6 +28,12 @@ class StylusSample:
     buttons: tuple = (0, 0)
 
 
+def finite(position):
+    """True when the three coordinates of `position` are finite (a device sample to use)."""
+    return math.isfinite(position[0]) and math.isfinite(position[1]) and \
+        math.isfinite(position[2])
+
+
 class StylusBackend(Protocol):
     """What the device driver needs from a backend."""
 
@@ -57,6 +63,8 @@ class ForceCommand:
         Duration of the ramp from the last force to zero [s].
     max_rate : float
         Largest change of the commanded force per second [N/s] (limits jolts).
+
+    All times are one monotonic clock's [ns] (the force loop's: devices/force_process.py).
     """
 
     def __init__(self, *, max_force=10.0, timeout_s=0.05, ramp_s=0.1, max_rate=2000.0):
@@ -75,6 +83,7 @@ class ForceCommand:
         self.clamped = 0
         self.dropped = 0
         self.enabled = True
+        self._enabled_at = None    # (time [ns], force then): an enable, ramped in
 
     def configure(self, *, max_force=None, timeout_s=None, ramp_s=None):
         """Change the clamp [N], the stale timeout [s] or the ramp [s] while running. A
@@ -90,10 +99,14 @@ class ForceCommand:
 
     def set_enabled(self, enabled, now_ns):
         """Disabled, the force ramps to zero over the ramp time and stays there, whatever
-        the wrenches say, until enabled again (then it follows them, rate-limited)."""
+        the wrenches say, until enabled again; then it goes from the force it commanded to
+        the one the wrenches ask for linearly over the ramp time, never as a step."""
         if self.enabled and not enabled:
             self.stale_since_ns = now_ns
             self._stale_from = self._out
+            self._enabled_at = None
+        elif enabled and not self.enabled:
+            self._enabled_at = (None, None)      # from the first fresh tick on
         self.enabled = bool(enabled)
 
     def _clamp(self, fx, fy, fz, *, count=True):
@@ -132,11 +145,15 @@ class ForceCommand:
     def update(self, now_ns):
         """The force to command at `now_ns` [N] (plain floats: this runs at 1 kHz)."""
         window = min(self.timeout_ns, self.valid_ns) if self.valid_ns > 0 else self.timeout_ns
+        # An input stamped more than a window after now came from another clock (the
+        # loop's is monotonic, its arrivals too: microseconds apart at most): not fresh.
         fresh = self.enabled and self.last_wrench_ns is not None and \
-            now_ns - self.last_wrench_ns <= window
+            -window <= now_ns - self.last_wrench_ns <= window
         out = self._out
         if fresh:
             goal = self._target
+            if self._enabled_at is not None:
+                goal = self._ramped_in(goal, now_ns)
         else:
             if self.stale_since_ns is None:
                 self.stale_since_ns = now_ns
@@ -162,3 +179,19 @@ class ForceCommand:
         self.last_update_ns = now_ns
         self.output = np.array(out)
         return self.output
+
+    def _ramped_in(self, goal, now_ns):
+        """`goal` blended, over the ramp time, from the force commanded at the first fresh
+        tick after force was enabled."""
+        start, held = self._enabled_at
+        if start is None:
+            start, held = now_ns, self._out
+            self._enabled_at = (start, held)
+        gx, gy, gz = held
+        w = (now_ns - start) / self.ramp_ns
+        if w >= 1.0:
+            self._enabled_at = None
+            return goal
+        w = max(0.0, w)
+        return (w * goal[0] + (1.0 - w) * gx, w * goal[1] + (1.0 - w) * gy,
+                w * goal[2] + (1.0 - w) * gz)

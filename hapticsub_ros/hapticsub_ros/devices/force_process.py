@@ -10,6 +10,13 @@ stale ramp) at the device's rate. The ROS process only feeds it, through shared 
   settings (max_force, timeout, ramp, enable_force), go (a finite script starts), stop.
 - loop -> ROS: every stylus sample (a ring), the commanded force, counters.
 
+One clock judges staleness: CLOCK_MONOTONIC (`time.monotonic_ns`), system-wide on Linux,
+so the arrival stamp the ROS process writes and the loop's tick compare directly. Neither a
+peer (`use_sim_time`, `/clock`) nor NTP moves it; the node's ROS clock never enters the
+loop. Sample stamps (the poses' header stamps) and the force log's times are wall time
+read once at the loop's start and carried on by the monotonic clock (`SteadyWall`): a
+later step of the wall clock neither reorders the poses nor moves the loop.
+
 Each record is written under a sequence number (odd while written, a seqlock), so a reader
 never takes half of one. If the ROS process stalls, the model it last wrote grows old and
 the loop ramps the force out within timeout + ramp, at its own rate; if the ROS process
@@ -26,7 +33,7 @@ import numpy as np
 
 from hapticsub_ros.core.local_model import SIZE
 from hapticsub_ros.devices.backends import make_backend
-from hapticsub_ros.devices.base import StylusSample
+from hapticsub_ros.devices.base import StylusSample, finite
 
 RING = 1024                    # stylus samples kept for the ROS side (1 s at 1 kHz)
 _INTS, _FLOATS = 64, 64        # control slots
@@ -35,7 +42,7 @@ _SAMPLE = 9                    # x y z qx qy qz qw b0 b1
 # int64 slots
 STOP, GO, CONFIG_SEQ, MODEL_SEQ, MODEL_NS, WRENCH_SEQ, WRENCH_NS, ENABLE_SEQ = range(8)
 HEAD, FINISHED, CLAMPED, DROPPED, TICKS, STALLS, SERVO_ERRORS, HEARTBEAT = range(16, 24)
-OUT_SEQ, PASSIVE_STEPS, MODELS = 24, 25, 26
+OUT_SEQ, PASSIVE_STEPS, MODELS, BAD_SAMPLES = 24, 25, 26, 27
 # float64 slots
 F_MAX, F_TIMEOUT, F_RAMP, F_ENABLED = range(4)
 MODEL_SLOTS = SIZE + 1           # core/local_model.FIELDS, then valid_for [s]
@@ -64,6 +71,18 @@ _MODEL = struct.Struct(f'<{MODEL_SLOTS}d')
 _SAMPLE_STRUCT = struct.Struct(f'<{_SAMPLE}d')
 
 
+class SteadyWall:
+    """Wall time [ns] that a step of the wall clock does not move: the wall clock read
+    once, then advanced by CLOCK_MONOTONIC (which NTP slews with it but never steps)."""
+
+    def __init__(self):
+        self.offset_ns = time.time_ns() - time.monotonic_ns()
+
+    def at(self, monotonic_ns):
+        """The wall time [ns] of the monotonic time `monotonic_ns` [ns]."""
+        return monotonic_ns + self.offset_ns
+
+
 class ForceProcess:
     """The ROS side's handle on the force loop process.
 
@@ -78,7 +97,8 @@ class ForceProcess:
     max_force, timeout_s, ramp_s : float
         `ForceCommand` settings (changed later with `configure`).
     force_log : str
-        File to append (t_ns, x, y, z, fx, fy, fz) of every tick to ('' = none).
+        File to append (t_ns, x, y, z, fx, fy, fz) of every tick to ('' = none); t_ns is
+        the tick's wall time as `SteadyWall` gives it [ns].
     """
 
     def __init__(self, spec, *, rate_hz=1000.0, mode='local', passivity=True,
@@ -145,14 +165,16 @@ class ForceProcess:
         _INT.pack_into(buf, 8 * ns_slot, now_ns)
         ints[seq_slot] += 1
 
-    def set_model(self, values, now_ns, valid_for_s=0.0):
-        """A force model (core/local_model.FIELDS) that arrived at `now_ns`, to be rendered
-        at most `valid_for_s` [s] (0: the timeout's)."""
-        self._stamped(MODEL_SEQ, _MODEL, F_MODEL, (*values, valid_for_s), MODEL_NS, now_ns)
+    def set_model(self, values, *, valid_for_s=0.0):
+        """A force model (core/local_model.FIELDS) that arrived now, to be rendered at most
+        `valid_for_s` [s] (0: the timeout's). Stamped here with the monotonic clock the
+        loop judges its age by (the module's doc), never with a clock a caller chose."""
+        self._stamped(MODEL_SEQ, _MODEL, F_MODEL, (*values, valid_for_s), MODEL_NS,
+                      time.monotonic_ns())
 
-    def set_wrench(self, force, now_ns):
-        """A wrench (fx, fy, fz) that arrived at `now_ns`."""
-        self._stamped(WRENCH_SEQ, _VEC, F_WRENCH, force, WRENCH_NS, now_ns)
+    def set_wrench(self, force):
+        """A wrench (fx, fy, fz) that arrived now (stamped as `set_model`)."""
+        self._stamped(WRENCH_SEQ, _VEC, F_WRENCH, force, WRENCH_NS, time.monotonic_ns())
 
     def go(self):
         """Start reading the backend (a finite script starts now)."""
@@ -240,6 +262,7 @@ class _Loop:
         self.backend = make_backend(spec)
         self.position = None
         self.last_tick_ns = None
+        self.wall = SteadyWall()
 
     def _read(self, seq_slot, read):
         """read() under the seqlock, when the record changed since last time."""
@@ -294,6 +317,7 @@ class _Loop:
         ints[DROPPED] = self.command.dropped
         ints[PASSIVE_STEPS] = self.hand.passivity.active_steps if self.hand.passivity else 0
         ints[MODELS] = self.hand.models
+        ints[BAD_SAMPLES] = self.hand.bad_samples
         ints[TICKS] += 1
         ints[HEARTBEAT] = now_ns
         if self.last_tick_ns is not None:
@@ -304,7 +328,7 @@ class _Loop:
                 f[F_LONGEST_GAP_MS] = gap_ms
         self.last_tick_ns = now_ns
         if self.log is not None:
-            self.log_buf += np.array([now_ns], np.int64).tobytes() + np.array(
+            self.log_buf += np.array([self.wall.at(now_ns)], np.int64).tobytes() + np.array(
                 [position[0], position[1], position[2], out[0], out[1], out[2]]).tobytes()
             if len(self.log_buf) >= 560:       # every 10 ticks
                 self.log.write(bytes(self.log_buf))
@@ -323,13 +347,12 @@ class _Loop:
         return os.getppid() != self.parent_pid
 
     def run(self):
-        """Tick at rate_hz (or let the device's servo loop tick) until stopped."""
+        """Tick at rate_hz (or let the device's servo loop tick) until stopped. Every tick
+        is timed by the monotonic clock (the module's doc)."""
         backend = self.backend
         servo = hasattr(backend, 'set_force_source')
         if servo:
-            def source(now_ns, position):
-                return self.force(now_ns, position)
-            backend.set_force_source(source)
+            backend.set_force_source(self.force)
         period_ns = int(1e9 / self.rate_hz)
         next_ns = time.monotonic_ns()
         zero = np.zeros(3)
@@ -337,26 +360,30 @@ class _Loop:
         while not self.ints[STOP] and not self.parent_gone():
             if servo:
                 sample = backend.read(time.monotonic_ns()) if self.ints[GO] else None
-                if sample is not None and sample.stamp_ns != last_sample_ns:
+                # The servo source has judged (and counted) the sample: a non-finite one
+                # is never published as a pose.
+                if sample is not None and sample.stamp_ns != last_sample_ns and \
+                        finite(sample.position):
                     last_sample_ns = sample.stamp_ns
-                    self.push_sample(StylusSample(time.time_ns(), sample.position,
-                                                  sample.orientation, sample.buttons))
+                    self.push_sample(StylusSample(self.wall.at(time.monotonic_ns()),
+                                                  sample.position, sample.orientation,
+                                                  sample.buttons))
                 self.ints[SERVO_ERRORS] = getattr(backend, 'servo_errors', 0)
                 time.sleep(0.0005)
                 continue
-            now_ns = time.time_ns()
-            sample = backend.read(time.monotonic_ns()) if self.ints[GO] else None
+            now_ns = time.monotonic_ns()
+            sample = backend.read(now_ns) if self.ints[GO] else None
             if sample is None and self.ints[GO] and backend.finished():
                 self.ints[FINISHED] = 1
-            if sample is not None and all(math.isfinite(v) for v in sample.position):
+            if sample is not None and self.hand.accept(sample.position):
                 self.position = sample.position
-                sample = StylusSample(now_ns, sample.position, sample.orientation,
-                                      sample.buttons)
-                self.push_sample(sample)
+                self.push_sample(StylusSample(self.wall.at(now_ns), sample.position,
+                                              sample.orientation, sample.buttons))
             if self.position is not None:
                 backend.command_force(self.force(now_ns, self.position))
             else:
                 self.take_inputs(now_ns)
+                self.ints[BAD_SAMPLES] = self.hand.bad_samples
                 backend.command_force(zero)
             next_ns += period_ns
             delay = next_ns - time.monotonic_ns()

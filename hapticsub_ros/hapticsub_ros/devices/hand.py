@@ -13,6 +13,11 @@ enable_force).
   rendered as in `echo` (a simulation that sends no models still works).
 - `echo`: the last wrench as it came (no local model; kept for comparison).
 
+Every device sample is checked before the observer or the model sees it (`accept`): a
+non-finite position is dropped and counted in `bad_samples`, and the tick renders at the
+last finite position (zero force before the first), so one bad reading neither freezes the
+force nor poisons the observer's energy.
+
 A grasp (a model of KIND_GRASP) that ends, opened or slipped, is followed by a model of
 another kind whose force can be far from the grasp's pull: the loop then goes from the
 force it commanded to the new model's linearly over the ramp time (`ForceCommand`'s
@@ -23,6 +28,7 @@ import threading
 
 from hapticsub_ros.core.choices import FORCE_MODES
 from hapticsub_ros.core.local_model import KIND_GRASP, Passivity, lowered
+from hapticsub_ros.devices.base import finite
 
 MODES = FORCE_MODES
 
@@ -58,6 +64,20 @@ class HandForce:
         self._x = None
         self._release = None   # (start [ns], force then): a grasp's end, ramped out
         self.releases = 0
+        self.dropped_positions = 0     # non-finite device positions (`accept`)
+
+    @property
+    def bad_samples(self):
+        """Device samples dropped: non-finite positions, and those the passivity observer
+        refused (a non-finite velocity or energy step)."""
+        return self.dropped_positions + (self.passivity.refused if self.passivity else 0)
+
+    def accept(self, position):
+        """True for a device position (3,) [m] to use; a non-finite one is counted."""
+        if finite(position):
+            return True
+        self.dropped_positions += 1
+        return False
 
     def set_model(self, model, now_ns):
         """A force model arrived at `now_ns` (used in `local` mode)."""
@@ -86,7 +106,13 @@ class HandForce:
                 self.command.fresh(now_ns)
 
     def update(self, now_ns, position):
-        """The force to render now [N] (3,), for the device at `position` [m]."""
+        """The force to render now [N] (3,), for the device at `position` [m]; a
+        non-finite position is dropped (`accept`): the last finite one stands for it."""
+        if not self.accept(position):
+            if self._x is None:
+                self.command.set_target((0.0, 0.0, 0.0))
+                return self.command.update(now_ns)
+            position = self._x
         x, y, z = float(position[0]), float(position[1]), float(position[2])
         if self._last_ns is None:
             self._t0_ns = now_ns

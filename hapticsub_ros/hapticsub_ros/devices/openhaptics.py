@@ -208,15 +208,16 @@ class OpenHapticsStylus:
         self._step(self.hd.get_transform(), self.hd.get_buttons(), self.hd.set_force)
 
     def _step(self, transform, buttons, set_force):
-        sample = sample_from_transform(transform, buttons, time.monotonic_ns(), self.offset_m,
-                                       self.scale)
+        now_ns = time.monotonic_ns()
+        sample = sample_from_transform(transform, buttons, now_ns, self.offset_m, self.scale)
         with self._lock:
             self._sample = sample
             force = self._force
             source = self._source
         if source is not None:
-            # The node's ROS clock is the system clock: the same ns its wrenches carry.
-            force = source(time.time_ns(), sample.position)
+            # The force loop's clock (monotonic: devices/force_process.py); the source
+            # checks the position (HandForce.accept) before anything uses it.
+            force = source(now_ns, sample.position)
         norm = float(np.linalg.norm(force))
         limit = self.peak_force_n
         if self._mean_force > self.continuous_force_n:   # too much for too long: back off

@@ -18,6 +18,7 @@ class DriverDiagnostics:
         return {'clamped': loop.counter(fp.CLAMPED),
                 'dropped': loop.counter(fp.DROPPED) + self.bad_models,
                 'passivity_steps': loop.counter(fp.PASSIVE_STEPS),
+                'bad_device_samples': loop.counter(fp.BAD_SAMPLES),
                 'energy_to_hand_j': loop.energy,
                 'force_loop_ticks': loop.counter(fp.TICKS),
                 'force_loop_longest_gap_ms': loop.longest_gap_ms}
@@ -34,6 +35,7 @@ class DriverDiagnostics:
                   'clamped_ticks': c['clamped'],
                   **self.health.values(),
                   'dropped_wrenches_or_models': c['dropped'],
+                  'dropped_device_samples': c['bad_device_samples'],
                   'energy_to_hand_j': c['energy_to_hand_j'],
                   'passivity_active_ticks': c['passivity_steps'],
                   'force_loop_longest_gap_ms': c['force_loop_longest_gap_ms']}
@@ -48,9 +50,10 @@ class DriverDiagnostics:
         self.old_model_sub.poll()
         now_ns = self.get_clock().now().nanoseconds
         values = self.diagnostic_values(now_ns)
+        # Ages on the loop's monotonic clock (force_process.py), as the loop judges them.
         last = self.loop.counter(fp.WRENCH_NS) if self.force_model == 'echo' or \
             self.last_model_ns is None else self.last_model_ns
-        stale = last > 0 and now_ns - last > self.loop.floats[fp.F_TIMEOUT] * 1e9
+        stale = last > 0 and time.monotonic_ns() - last > self.loop.floats[fp.F_TIMEOUT] * 1e9
         level, message = health(pose_rate_hz=values['pose_rate_hz'],
                                 expected_hz=self.rate_hz, wrench_stale=stale,
                                 stall_ms=self.health.new_stall_ms(),

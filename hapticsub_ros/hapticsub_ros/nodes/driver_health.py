@@ -12,7 +12,7 @@ RECENT_REBUILD_NS = 10_000_000_000   # diagnostics say ERROR this long after a r
 
 # What a rebuilt driver takes over from the one whose participant went deaf (hand_over).
 CARRIED = ('started_ns', 'waiting', 'ticks', 'round_trips', 'poses', 'wrenches', 'buttons',
-           'peak_wrench', 'bad_models', 'last_model_ns', 'health')
+           'peak_wrench', 'bad_models', 'last_model_ns', 'health', 'parameter_start')
 # A test's way to make the ROS side deaf on purpose (test_hand_dds.py): after this many
 # answers it drops every wrench and model, as a participant that no longer hears its peer
 # does, until the participant is rebuilt. Not a parameter: no user should set it.

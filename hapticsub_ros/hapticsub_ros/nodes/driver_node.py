@@ -115,7 +115,8 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
 
     def on_enable_force(self, request, response):
         """std_srvs/SetBool: false ramps the force to zero over ramp_down_s and holds it
-        there; true follows the simulation again."""
+        there; true follows the simulation again, ramped in over ramp_down_s (never a step).
+        Any peer on the domain may call it (no authentication without DDS Security)."""
         self.loop.set_enabled(request.data)
         response.success = True
         response.message = 'force enabled' if request.data else \
@@ -125,7 +126,9 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
 
     def on_parameters(self, params):
         """The safety values take effect at the force loop's next tick (docs/safety.md);
-        read-only parameters are refused by rclpy with the reason."""
+        read-only parameters are refused by rclpy with the reason; names outside the
+        interface table (use_sim_time) and a limit raised above its start value by
+        `check_changes`."""
         ok, reason = check_changes(self, params)
         if not ok:
             return SetParametersResult(successful=False, reason=reason)
@@ -221,7 +224,7 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
         self.wrenches.tick()
         self.peak_wrench = max(self.peak_wrench, math.sqrt(
             force[0] * force[0] + force[1] * force[1] + force[2] * force[2]))
-        self.loop.set_wrench(force, self.get_clock().now().nanoseconds)
+        self.loop.set_wrench(force)     # stamped there with the loop's monotonic clock
 
     def on_model(self, data):
         parsed = convert.LocalModelBytes.parse(data)
@@ -236,8 +239,10 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
         if values is None:
             self.bad_models += 1
             return
-        self.last_model_ns = self.get_clock().now().nanoseconds
-        self.loop.set_model(values, self.last_model_ns, valid_for_s)
+        # Monotonic, as the loop's own stamp (force_process.py): the ROS clock is a peer's
+        # to move (use_sim_time and /clock), the system clock NTP's.
+        self.last_model_ns = time.monotonic_ns()
+        self.loop.set_model(values, valid_for_s=valid_for_s)
 
     def destroy_node(self):
         if self.loop is not None:

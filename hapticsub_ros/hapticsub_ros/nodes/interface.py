@@ -16,7 +16,9 @@ from hapticsub_ros.devices.scripted import SCENE_DEFAULTS, TRAJECTORIES
 class Param:
     """One parameter. `default` None: computed at start-up, as `default_text` says.
     `runtime` empty: read-only (refused at run time with the reason); else what a change
-    does while the node runs."""
+    does while the node runs. `looser` (LOOSER, LOOSER_OFF) marks a safety limit and the
+    direction that loosens it: its start value is then a ceiling at run time
+    (params.check_ceiling)."""
 
     name: str
     default: object
@@ -27,6 +29,17 @@ class Param:
     choices: tuple = ()
     runtime: str = ''
     default_text: str = ''
+    looser: str = ''
+
+    @property
+    def effect(self):
+        """What a run-time change does, with the ceiling of a safety limit (`looser`)."""
+        if not self.looser:
+            return self.runtime
+        what = 'higher' if self.looser == LOOSER else 'higher, and 0 (off) loosest'
+        return (f'{self.runtime}; a safety limit ({what} is looser): it may be lowered, '
+                'and raised again up to its start value, never beyond (refused with the '
+                'reason)')
 
     def shown_default(self):
         if self.default is None:
@@ -51,6 +64,10 @@ class Topic:
     qos: str
     rate: str
 
+
+# The direction that loosens a safety limit (Param.looser): a higher value; a higher
+# value with 0 meaning off, the loosest.
+LOOSER, LOOSER_OFF = 'higher', 'higher, 0 = off'
 
 # A topic of the last release, made only while a peer of that release is in the graph.
 DEPRECATED = 'deprecated: only while the graph holds an old '
@@ -94,11 +111,15 @@ DEVICE_DRIVER = (
               'sequence', 'clock')),
     Param('max_force_n', 8.0, "force clamp (with openhaptics: at most the device's nominal peak "
           'force)', 'N', 0.0, 100.0,
-          runtime='the commanded force respects it at the next tick'),
-    Param('wrench_timeout_s', 0.05, 'a wrench older than this is stale', 's', 1e-3, 10.0,
-          runtime='the next staleness test uses it'),
-    Param('ramp_down_s', 0.1, 'ramp of a stale (or disabled) force to zero', 's', 1e-3, 10.0,
-          runtime='the next ramp uses it'),
+          runtime='the commanded force respects it at the next tick', looser=LOOSER),
+    Param('wrench_timeout_s', 0.05, 'a wrench or force model older than this is stale (its '
+          "age on the force loop's monotonic clock, from its arrival: no peer's clock or "
+          'stamp enters it)', 's', 1e-3, 10.0,
+          runtime='the next staleness test uses it', looser=LOOSER),
+    Param('ramp_down_s', 0.1, 'ramp of a stale (or disabled) force to zero, and of the force '
+          'back in after enable_force', 's', 1e-3, 10.0,
+          runtime='the next ramp uses it (longer leaves a stale force on longer)',
+          looser=LOOSER),
     Param('force_model', 'local', 'local: each tick renders the last local force model at the '
           "device's position now (no round trip in the loop); echo: the last wrench as it "
           'came', choices=FORCE_MODES),
@@ -107,7 +128,8 @@ DEVICE_DRIVER = (
     Param('passivity_max_damping', 5.0, "the passivity controller's damping bound", 'N s/m',
           0.0, 100.0),
     Param('force_log', '', "append every tick's time [ns], position [m] and commanded force "
-          "[N] there, 7 little-endian values (int64, 6 float64) ('' = no)"),
+          "[N] there, 7 little-endian values (int64, 6 float64) ('' = no); the time is wall "
+          "time read at the loop's start and carried on by the monotonic clock"),
     Param('wait_subscribers', 1, 'hold a finite script until this many stylus/pose '
           'subscribers and a tissue/wrench publisher (with force_model local: and a '
           'tissue/local_force_model one) are matched; 0: no hold', '', 0, 100),
@@ -162,9 +184,11 @@ SIMULATION = (
     Param('record_storage', 'mcap', 'bag storage', choices=('mcap', 'sqlite3')),
     Param('max_jump_m', 0.05, 'a pose further than this from the last accepted one (more '
           'than 5 m/s allows) is a jump', 'm', 1e-4, 1.0,
-          runtime='the next pose is judged with it'),
-    Param('stale_s', 0.0, 'drop poses older than this (0 = off; needs synced clocks)', 's',
-          0.0, 10.0, runtime='the next pose is judged with it'),
+          runtime='the next pose is judged with it', looser=LOOSER),
+    Param('stale_s', 0.0, "drop poses older than this, by the host's system clock against "
+          "the pose's stamp, never the node's ROS clock (0 = off; needs the hosts' clocks "
+          'in sync)', 's', 0.0, 10.0, runtime='the next pose is judged with it',
+          looser=LOOSER_OFF),
     Param('pose_queue_depth', 5, 'stylus/pose queue (raise it for a regression replay on a '
           'loaded machine)', '', 1, 100000),
     Param('base_frame', 'stylus_base', "frame of wrenches and meshes, under the node's "
@@ -236,7 +260,7 @@ def help_text(node_name):
     for p in NODES[node_name][0]:
         unit = f' [{p.unit}]' if p.unit else ''
         allowed = f'; {p.allowed()}' if p.allowed() else ''
-        effect = f'; run time: {p.runtime}' if p.runtime else '; read-only'
+        effect = f'; run time: {p.effect}' if p.runtime else '; read-only'
         lines += textwrap.wrap(f'{p.description}{unit} (default {p.shown_default()}'
                                f'{allowed}{effect})', width=99,
                                initial_indent=f'  {p.name:<23} ', subsequent_indent=' ' * 26)
@@ -251,7 +275,7 @@ def markdown(node_name):
            '| --- | --- | --- | --- | --- | --- |']
     for p in params:
         out.append(f'| `{p.name}` | {p.shown_default()} | {p.unit} | {p.allowed()} | '
-                   f'{p.runtime or "read-only"} | {p.description} |')
+                   f'{p.effect or "read-only"} | {p.description} |')
     if topics:
         out += ['', '| topic | type | in/out | QoS | rate |', '| --- | --- | --- | --- | --- |']
         out += [f'| `{t.name}` | {t.type} | {t.direction} | {t.qos} | {t.rate} |'

@@ -9,6 +9,8 @@ import math
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
+from hapticsub_ros.nodes.interface import LOOSER_OFF
+
 
 def _kind(default):
     if isinstance(default, bool):
@@ -87,6 +89,7 @@ def declare(node, name, default=_FROM_TABLE):
     spec = (kind, low, high, choices)
     if not hasattr(node, 'parameter_specs'):
         node.parameter_specs = {}
+        node.parameter_start = {}
     node.parameter_specs[name] = spec
     try:
         value = node.declare_parameter(name, default, desc).value
@@ -99,12 +102,24 @@ def declare(node, name, default=_FROM_TABLE):
     ok, reason, value = check_value(name, value, spec)
     if not ok:
         raise SystemExit(reason)
+    node.parameter_start.setdefault(name, value)   # a rebuilt node keeps the first run's
     return value
 
 
+# Declared by rclpy on every node, outside the interface tables. use_sim_time would put the
+# node's clock in the hands of whoever publishes /clock.
+NOT_AT_RUN_TIME = {'use_sim_time': "'use_sim_time' cannot change at run time: the node's "
+                   'clock is not for a peer to set (restart the node to run on /clock)'}
+
+
 def check_changes(node, params, in_contact=False):
-    """(ok, reason) for a run-time change of `params` (rclpy Parameters) on `node`."""
+    """(ok, reason) for a run-time change of `params` (rclpy Parameters) on `node`: a name
+    outside its interface table (`use_sim_time` among them), a value out of its range, or
+    a safety limit raised above its start value is refused with a one-line reason."""
     for p in params:
+        if p.name not in node.interface:
+            return False, NOT_AT_RUN_TIME.get(p.name, f"'{p.name}' is not a parameter of "
+                                              f'{node.get_name()}: refused at run time')
         spec = getattr(node, 'parameter_specs', {}).get(p.name)
         if spec is not None:
             ok, reason, _value = check_value(p.name, p.value, spec)
@@ -113,7 +128,34 @@ def check_changes(node, params, in_contact=False):
         ok, reason = check_runtime_change(p.name, p.value, in_contact)
         if not ok:
             return False, reason
+        ok, reason = check_ceiling(node.interface[p.name], p.value,
+                                   getattr(node, 'parameter_start', {}).get(p.name))
+        if not ok:
+            return False, reason
     return True, ''
+
+
+def check_ceiling(param, value, start):
+    """(ok, reason) for setting the safety limit `param` (interface.Param) to `value`
+    while the node runs: its start value `start` is a ceiling in the direction
+    `param.looser` names ('higher'; 'higher, 0 = off': 0 is the loosest of all). A change
+    may tighten the limit, and loosen it again up to `start`, never beyond."""
+    if not param.looser or start is None:
+        return True, ''
+    value = float(value)
+    off = param.looser == LOOSER_OFF
+    if off and start == 0.0:
+        return True, ''                 # started off: nothing looser exists
+    unit = f' {param.unit}' if param.unit else ''
+    if off and value == 0.0:
+        return False, (f"'{param.name}' cannot be turned off (0) at run time: it started "
+                       f'at {start:g}{unit}, its ceiling (restart the node to loosen it)')
+    if value > start:
+        return False, (f"'{param.name}' cannot rise above its start value {start:g}{unit} "
+                       f'at run time, got {value:g}{unit} (a ceiling: restart the node to '
+                       'raise it)')
+    return True, ''
+
 
 
 def declare_common(node):

@@ -168,8 +168,8 @@ class Simulation(Node, InstrumentEvents):
             return
         sec, nanosec, tip = parsed
         stamp = sec * 1_000_000_000 + nanosec
-        if not port.gate.admit(stamp, self.get_clock().now().nanoseconds
-                               if port.gate.max_age_ns else 0):
+        # Aged by the system clock the stamps come from, not the ROS clock (use_sim_time).
+        if not port.gate.admit(stamp, time.time_ns() if port.gate.max_age_ns else 0):
             return   # out of order or too old: never integrated
         h = None
         if self.shared:   # the instruments' poses share the haptic period
