@@ -58,38 +58,44 @@ class SteppedHD:
 
 def test_one_nan_device_sample_on_the_servo_path_leaves_the_force_following_the_model():
     """The servo loop of the OpenHaptics backend (its step, fed by a stand-in device)
-    renders HandForce with the passivity observer on. One (nan, y, z) sample between
-    finite ones is dropped and counted; the next commanded forces follow the model at each
-    depth again and the observer's energy stays finite (it was NaN for good, and the force
-    frozen at the value before, 3 N here)."""
+    renders HandForce with the passivity observer on, the hand pressing on. One
+    (nan, y, z) sample between finite ones is dropped and counted; the commanded force
+    follows the model along the press again and the observer's energy stays finite (it
+    was NaN for good, and while the hand moved the force stayed where it was)."""
     hd = SteppedHD()
     frames = []
     stylus = OpenHapticsStylus(hd=hd, device_factory=lambda step: frames.append(step))
     hand = HandForce(ForceCommand(max_force=10.0, timeout_s=TIMEOUT_S, ramp_s=RAMP_S),
                      passivity=True)
-    # A plane at z = 0 with the normal +z, 300 N/m: 3 N at 10 mm deep, fresh every frame.
+    k = 300.0        # [N/m]: a plane at z = 0, normal +z, 3 N at 10 mm; fresh every frame
     model = LocalForceModel(0, (0.0, 0.0, -0.01), (0.0, 0.0, 3.0), (0.0, 0.0, 0.0),
-                            (0.0, 0.0, 1.0), 300.0)
+                            (0.0, 0.0, 1.0), k)
 
     def source(now_ns, position):
         hand.set_model(model, now_ns)
         return hand.update(now_ns, position)
     stylus.set_force_source(source)
 
-    def hold(depth_mm, frames_n=40):
-        for _ in range(frames_n):
-            hd.tip_mm = (0.0, -depth_mm, 0.0)      # device y is stylus_base z
+    def press(from_mm, to_mm, frames_n):
+        """The tip from `from_mm` to `to_mm` deep in `frames_n` servo frames; the force
+        commanded last along stylus_base z [N] (device y)."""
+        for i in range(1, frames_n + 1):
+            hd.tip_mm = (0.0, -(from_mm + (to_mm - from_mm) * i / frames_n), 0.0)
             frames[0]()
             time.sleep(0.001)
-        return hd.forces[-1][1]                   # device y: stylus_base z [N]
+        return hd.forces[-1][1]
 
-    assert hold(10.0) == pytest.approx(3.0, rel=1e-3)
+    assert press(10.0, 10.0, 40) == pytest.approx(3.0, rel=1e-3)
     hd.tip_mm = (math.nan, -10.0, 0.0)
     frames[0]()
     assert all(math.isfinite(v) for v in hd.forces[-1])
-    for depth_mm in (15.0, 5.0, 12.0):
-        assert hold(depth_mm) == pytest.approx(0.3 * depth_mm, rel=1e-3), depth_mm
+    # Pressing on at 0.1 mm a frame: the model's force there, with the rendered spring's
+    # own damping k dx (0.03 N) on top.
+    for depth_mm in (15.0, 20.0):
+        assert press(depth_mm - 5.0, depth_mm, 50) == pytest.approx(
+            k * depth_mm * 1e-3 + k * 1e-4, abs=0.01), depth_mm
         assert math.isfinite(hand.energy)
+    assert press(20.0, 20.0, 20) == pytest.approx(6.0, rel=1e-3)
     assert hand.bad_samples == 1
     stylus.close()
 
@@ -109,6 +115,45 @@ def test_the_passivity_observer_refuses_non_finite_steps_and_its_energy_stays_fi
     pc.observe(0.003, 0.0, 0.0, 0.002)
     assert math.isfinite(pc.energy)
     assert pc.energy == pytest.approx(energy)
+
+
+def test_a_nan_pose_of_a_bag_replay_is_dropped_and_counted_in_the_force_loop(monkeypatch):
+    """The timed loop (scripted and bag backends) on a recorded press with one NaN pose:
+    the pose is neither rendered nor published (the ring holds the other 199), and the
+    count the driver puts on /diagnostics (dropped_device_samples) says 1."""
+    import threading
+    from multiprocessing import shared_memory
+    from hapticsub_ros.devices import force_process as fp
+    from hapticsub_ros.devices.bag import BagStylus
+    bag = BagStylus(os.path.join(ROOT, 'hapticsub_ros', 'bags', 'press_flat_patch'))
+    bag.offsets, bag.positions = bag.offsets[:200], bag.positions[:200].copy()
+    bag.positions[50, 0] = math.nan
+    monkeypatch.setattr(fp, 'make_backend', lambda spec: bag)
+    shm = shared_memory.SharedMemory(create=True, size=fp._SIZE)
+    ints, floats, _stamps, ring = fp._layout(shm.buf)
+    try:
+        ints[:] = 0
+        floats[:] = 0.0
+        floats[[fp.F_MAX, fp.F_TIMEOUT, fp.F_RAMP, fp.F_ENABLED]] = (8.0, TIMEOUT_S, RAMP_S,
+                                                                     1.0)
+        ints[fp.GO] = 1
+        loop = fp._Loop(shm.name, ('bag', {}), dict(rate_hz=1000.0, mode='local',
+                                                    passivity=True, max_damping=5.0,
+                                                    force_log=''), os.getppid())
+        thread = threading.Thread(target=loop.run)
+        thread.start()
+        deadline = time.monotonic() + 30.0
+        while not ints[fp.FINISHED] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        ints[fp.STOP] = 1
+        thread.join(10.0)
+        assert ints[fp.FINISHED] and ints[fp.HEAD] == 199
+        assert np.isfinite(ring[:199]).all()
+        assert ints[fp.BAD_SAMPLES] == 1 and math.isfinite(floats[fp.F_ENERGY])
+    finally:
+        del ints, floats, _stamps, ring
+        shm.close()
+        shm.unlink()
 
 
 # -- enable_force ramps the force back in ---------------------------------------------------
@@ -200,6 +245,7 @@ def test_the_docs_say_each_safety_limit_is_a_ceiling():
 # A stand-in for an NTP step inside the driver's processes (its ROS process and the force
 # loop's, spawned from it): once the file STEP_WALL_CLOCK exists, time.time and
 # time.time_ns read 10 s earlier. The ROS clock (rcl, in C) is not moved by it.
+SITE_HOOK = 'sitecustomize'      # the module Python imports at start-up from its path
 SITECUSTOMIZE = '''
 import os
 import time
@@ -235,6 +281,10 @@ class _Session:
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node('force_clock_check', context=self.context)
         self.params = AsyncParameterClient(self.node, 'device_driver')
+        self.statuses = []
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                      lambda m: self.statuses.extend(m.status), 50)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -348,7 +398,7 @@ def test_a_wall_clock_stepped_back_in_the_drivers_processes_leaves_the_watchdog_
     still zero within timeout + ramp + 50 ms (it stayed on for seconds)."""
     hook = tmp_path / 'hook'
     hook.mkdir()
-    (hook / 'sitecustomize.py').write_text(SITECUSTOMIZE)
+    (hook / (SITE_HOOK + '.py')).write_text(SITECUSTOMIZE)
     flag = tmp_path / 'stepped'
     path = os.pathsep.join([str(hook)] + [p for p in [os.environ.get('PYTHONPATH')] if p])
     s = _Session(tmp_path, fresh_domain(2), PYTHONPATH=path, STEP_WALL_CLOCK=str(flag))
@@ -385,6 +435,11 @@ def test_a_peer_cannot_raise_max_force_above_its_start_value(tmp_path):
         assert s.until(lambda: abs(s.force() - 0.5) < 1e-9, 10.0), s.force()
         assert s.set('max_force_n', 8.0) == (True, '')
         assert s.until(lambda: abs(s.force() - 1.0) < 1e-9, 10.0), s.force()
+
+        def dropped_samples():
+            return [kv.value for st in s.statuses for kv in st.values
+                    if kv.key == 'dropped_device_samples']
+        assert s.until(dropped_samples, 5.0) and dropped_samples()[-1] == '0'
     finally:
         code, err = s.close()
     assert code == 0, err[-3000:]

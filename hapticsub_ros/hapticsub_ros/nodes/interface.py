@@ -36,10 +36,10 @@ class Param:
         """What a run-time change does, with the ceiling of a safety limit (`looser`)."""
         if not self.looser:
             return self.runtime
-        what = 'higher' if self.looser == LOOSER else 'higher, and 0 (off) loosest'
-        return (f'{self.runtime}; a safety limit ({what} is looser): it may be lowered, '
-                'and raised again up to its start value, never beyond (refused with the '
-                'reason)')
+        what = '' if self.looser == LOOSER else ', 0 (off) the loosest'
+        return (f'{self.runtime}; a safety limit (a higher value is looser{what}): it may '
+                'be lowered, and raised again up to its start value, never beyond (refused '
+                'with the reason)')
 
     def shown_default(self):
         if self.default is None:
