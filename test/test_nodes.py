@@ -828,8 +828,9 @@ def test_a_new_force_clamp_set_over_the_parameter_service_holds_at_once(ros_cont
     sim = start(node('simulation'))
     wait_ready(sim)
     log = tmp_path / 'force.bin'
+    # Started with a 5 s timeout: a run-time change may only lower it (its ceiling).
     drv = start(node('device_driver', wait_subscribers=2, ramp_s=0.3, hold_s=60.0,
-                     force_log=str(log)))
+                     wrench_timeout_s=5.0, force_log=str(log)))
     try:
         assert listener.spin_until(
             lambda: listener.commands and listener.commands[-1][1] > 1.0, 60.0)
@@ -849,7 +850,7 @@ def test_a_new_force_clamp_set_over_the_parameter_service_holds_at_once(ros_cont
         assert not bad[0].successful and 'max_force_n' in bad[0].reason
         read_only = _set_parameters(listener.node, spin, '/device_driver', rate_hz=500.0)
         assert not read_only[0].successful
-        # A new timeout changes when the ramp starts: 3 s instead of 0.05 s after the
+        # A new timeout changes when the ramp starts: 3 s instead of 5 s after the
         # simulation's last wrench, here when it is killed. Read from the force loop's own
         # log: the ROS side's echo can stall for seconds inside Fast DDS after a killed
         # peer under load (docs/safety.md), the force at the hand does not.
