@@ -22,7 +22,6 @@ never takes half of one. If the ROS process stalls, the model it last wrote grow
 the loop ramps the force out within timeout + ramp, at its own rate; if the ROS process
 dies, the loop zeroes the force and exits.
 """
-import math
 import multiprocessing
 import os
 import struct

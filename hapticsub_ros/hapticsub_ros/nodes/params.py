@@ -157,7 +157,6 @@ def check_ceiling(param, value, start):
     return True, ''
 
 
-
 def declare_common(node):
     """Declare `run_duration_s` (when > 0, the spin ends after that long) and `executor`."""
     duration = declare(node, 'run_duration_s')
