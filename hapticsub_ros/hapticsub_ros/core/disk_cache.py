@@ -2,7 +2,7 @@
 
 A node start must not recompute what only depends on files that did not change: the point
 contact's calibrated spread (seconds), the local force model's static curve (about 0.5 s).
-Each is kept under `config.user_dir(kind)` in a file named by a hash of everything it
+Each is kept under `user_dirs.user_dir(kind)` in a file named by a hash of everything it
 depends on (the `key` its caller gives) and of the core package's sources
 (`user_dirs.core_digest`, numba's and numpy's versions with them), so a change of the step,
 the statics or the calibration makes another name and the old file is ignored. The kernels
@@ -15,7 +15,7 @@ import json
 import os
 
 from hapticsub_ros.core.atomic_files import write_json
-from hapticsub_ros.core.user_dirs import core_digest
+from hapticsub_ros.core.user_dirs import core_digest, user_dir
 
 # Bump when what a kept result means changes without a source change of the core.
 FORMAT = 1
@@ -23,7 +23,6 @@ FORMAT = 1
 
 def path(kind, key):
     """The file of the result of `kind` computed for `key` (a repr-able value)."""
-    from hapticsub_ros.core.config import user_dir
     name = hashlib.sha256(repr((FORMAT, core_digest(), kind, key)).encode()).hexdigest()
     return os.path.join(user_dir(kind), f'{name[:32]}.json')
 
