@@ -443,3 +443,49 @@ def test_a_peer_cannot_raise_max_force_above_its_start_value(tmp_path):
     finally:
         code, err = s.close()
     assert code == 0, err[-3000:]
+
+
+@pytest.mark.dds
+def test_the_simulation_refuses_a_peers_clock_names_and_looser_limits_over_dds(ros_context):
+    """The simulation as a user meets it: from another node over its parameter service,
+    use_sim_time, a name outside its table and max_jump_m above its start value are each
+    refused with a reason, and the node runs on; a lower max_jump_m is taken."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    from ros_helpers import executable, start, wait_for
+    sim = start([executable('simulation'), '--ros-args', '-p', 'max_jump_m:=0.05'])
+    probe = rclpy.create_node('sim_param_check', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(probe)
+    spin = lambda: executor.spin_once(timeout_sec=0.05)  # noqa: E731
+    client = AsyncParameterClient(probe, 'simulation')
+
+    def change(name, value):
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert wait_for(future.done, timeout_s=10.0, spin=spin)
+        result = future.result().results[0]
+        return result.successful, result.reason
+    try:
+        assert wait_for(client.services_are_ready, timeout_s=60.0, spin=spin)
+        ok, reason = change('use_sim_time', True)
+        assert not ok and "'use_sim_time' cannot change at run time" in reason, reason
+        ok, reason = change('no_such_limit', 1.0)
+        assert not ok and ('is not a parameter of simulation' in reason
+                           or 'undeclared parameter' in reason), reason
+        ok, reason = change('max_jump_m', 0.5)
+        assert not ok and 'cannot rise above its start value' in reason, reason
+        assert change('max_jump_m', 0.01) == (True, '')
+        future = client.get_parameters(['use_sim_time', 'max_jump_m'])
+        assert wait_for(future.done, timeout_s=10.0, spin=spin)
+        values = [v.bool_value if v.type == 1 else v.double_value
+                  for v in future.result().values]
+        assert values == [False, 0.01], values
+        assert sim.poll() is None
+    finally:
+        code, _out, err = stop(sim)
+        executor.shutdown()
+        probe.destroy_node()
+    assert code == 0, err[-3000:]
