@@ -41,7 +41,10 @@ import yaml
 
 from hapticsub_ros.core.choices import CONTACTS, INTEGRATORS
 from hapticsub_ros.core.config_keys import ConfigError, _get, _in_range  # noqa: F401
+from hapticsub_ros.core.errors import shown
 from hapticsub_ros.core.laws import LINEAR, TissueLaw
+from hapticsub_ros.core.limits import MAX_FLAT_PATCH_RINGS, MAX_ICOSPHERE_SUBDIVISIONS, \
+    MAX_NODES, MAX_YAML_FILE_BYTES
 from hapticsub_ros.core.lut_files import LutTable, _parse_lut  # noqa: F401
 from hapticsub_ros.core.ring_choice import AUTO
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
@@ -95,13 +98,28 @@ YAML_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 def _read_yaml(path, kind):
+    """The top-level mapping of a scene or tissue file; every failure one ConfigError line
+    naming the file (and the line of a YAML error)."""
     if not os.path.isfile(path):
         raise ConfigError(f'{path}: no such {kind} file')
+    size = os.path.getsize(path)
+    if size > MAX_YAML_FILE_BYTES:
+        raise ConfigError(f'{path}: {size} bytes, more than the {MAX_YAML_FILE_BYTES} a {kind} '
+                          'file may have (core/limits.py)')
     try:
         with open(path, encoding='utf-8') as fh:
             data = yaml.load(fh, Loader=YAML_LOADER)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        at = f':{mark.line + 1}:{mark.column + 1}' if mark else ''
+        raise ConfigError(f'{path}{at}: not valid YAML: {exc.problem or exc.context}') from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
+        raise ConfigError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f'{path}: not UTF-8 text (byte {exc.start})') from None
+    except (ValueError, OverflowError, RecursionError) as exc:
+        # YAML's constructors: an integer of over 4300 digits, a date such as 2001-13-45
+        raise ConfigError(f'{path}: a value YAML cannot build: {shown(str(exc))}') from None
     if not isinstance(data, dict):
         raise ConfigError(f'{path}: expected a mapping at the top level')
     return data
@@ -233,6 +251,9 @@ class Scene:
             if not os.path.isabs(mesh_path):
                 mesh_path = os.path.join(os.path.dirname(self.path), mesh_path)
             v, f = load_mesh(mesh_path, scale=float(g.get('scale', 1.0)))
+        if not 0 <= self.contact_node < len(v):
+            raise ConfigError(f"{self.path or self.name}: key 'scene.contact_node' must be a "
+                              f'node of the mesh, 0..{len(v) - 1}, got {self.contact_node}')
         return v + np.asarray(self.origin, dtype=np.float64), f
 
     def build_mesh(self, tissue):
@@ -246,6 +267,21 @@ class Scene:
 GEOMETRIES = {'flat_patch': {'rings': int, 'element_size': float},
               'hemisphere': {'subdivisions': int, 'radius': float},
               'mesh_file': {'file': str, 'scale': float}}
+
+
+# The builders' sizes a scene sets (core/limits.py): (largest value, what it builds).
+SIZE_LIMITS = {('flat_patch', 'rings'): (MAX_FLAT_PATCH_RINGS, 'a flat patch'),
+               ('hemisphere', 'subdivisions'): (MAX_ICOSPHERE_SUBDIVISIONS, 'an icosphere')}
+
+
+def _contact_node(path, s):
+    """The scene's `contact_node`: a node index >= 0 (its range is checked against the
+    mesh when it is built, `Scene.build_vertices_faces`; never counted from the end)."""
+    node = _get(path, s, 'contact_node', int, required=False, default=0, where='scene.')
+    if node < 0:
+        raise ConfigError(f"{path}: key 'scene.contact_node' must be a node index >= 0, "
+                          f'got {node}')
+    return node
 
 
 def _samples(path, s):
@@ -278,12 +314,17 @@ def load_scene(name_or_path):
     kind = _get(path, geometry, 'type', str, where=w + 'geometry.')
     if kind not in GEOMETRIES:
         raise ConfigError(f"{path}: key 'scene.geometry.type' must be one of "
-                          f"{sorted(GEOMETRIES)}, got {kind!r}")
+                          f"{sorted(GEOMETRIES)}, got {shown(kind)}")
     for key, typ in GEOMETRIES[kind].items():
         required = kind == 'mesh_file' and key == 'file'
         value = _get(path, geometry, key, typ, required=required, where=w + 'geometry.')
         if typ in (int, float) and value is not None and value <= 0:
             raise ConfigError(f"{path}: key 'scene.geometry.{key}' must be > 0, got {value}")
+        limit = SIZE_LIMITS.get((kind, key))
+        if limit is not None and value is not None and value > limit[0]:
+            raise ConfigError(f"{path}: key 'scene.geometry.{key}' must be at most {limit[0]} "
+                              f'({limit[1]} of at most {MAX_NODES} nodes, core/limits.py), '
+                              f'got {value}')
     if s.get('rings') == 'auto':     # chosen from the contact's reach (core/ring_choice.py)
         rings = AUTO
     else:
@@ -293,11 +334,11 @@ def load_scene(name_or_path):
     integrator = _get(path, s, 'integrator', str, required=False, default='auto', where=w)
     if integrator not in INTEGRATORS:
         raise ConfigError(f"{path}: key 'scene.integrator' must be one of {INTEGRATORS}, "
-                          f"got {integrator!r}")
+                          f"got {shown(integrator)}")
     contact = _get(path, s, 'contact', str, required=False, default='node', where=w)
     if contact not in CONTACTS:
         raise ConfigError(f"{path}: key 'scene.contact' must be one of {CONTACTS}, "
-                          f"got {contact!r}")
+                          f"got {shown(contact)}")
     dt = _in_range(path, w + 'time_step', _get(path, s, 'time_step', float, required=False,
                                                 default=1e-3, where=w), 1e-5, 0.01, 's')
     origin = s.get('origin', [0.0, 0.0, 0.0])
@@ -316,8 +357,7 @@ def load_scene(name_or_path):
                  geometry=geometry, tissue=_get(path, s, 'tissue', str, where=w),
                  rings=rings, integrator=integrator, time_step=dt,
                  origin=tuple(float(v) for v in origin),
-                 contact_node=_get(path, s, 'contact_node', int, required=False, default=0,
-                                   where=w),
+                 contact_node=_contact_node(path, s),
                  contact=contact, tool_radius=_tool_radius(path, s),
                  calibration_samples=_samples(path, s),
                  node_corrections=_get(path, s, 'node_corrections', bool, required=False,

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from hapticsub_ros.core.errors import HapticsubError
+from hapticsub_ros.core.errors import HapticsubError, shown
 
 
 class ConfigError(HapticsubError, ValueError):
@@ -20,25 +20,26 @@ def _get(path, mapping, key, kind, *, default=None, required=True, where=''):
     value = mapping[key]
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{path}: key '{full}' must be a number, got {value!r}")
+            raise ConfigError(f"{path}: key '{full}' must be a number, got {shown(value)}")
         value = float(value)
         if not math.isfinite(value):
-            raise ConfigError(f"{path}: key '{full}' must be finite, got {value!r}")
+            raise ConfigError(f"{path}: key '{full}' must be finite, got {shown(value)}")
     elif kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{path}: key '{full}' must be an integer, got {value!r}")
+            raise ConfigError(f"{path}: key '{full}' must be an integer, got {shown(value)}")
     elif kind is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{path}: key '{full}' must be a string, got {value!r}")
+            raise ConfigError(f"{path}: key '{full}' must be a string, got {shown(value)}")
     elif kind is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{path}: key '{full}' must be a mapping, got {value!r}")
+            raise ConfigError(f"{path}: key '{full}' must be a mapping, got {shown(value)}")
     elif kind is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{path}: key '{full}' must be true or false, got {value!r}")
+            raise ConfigError(f"{path}: key '{full}' must be true or false, got {shown(value)}")
     elif kind is list:
         if not isinstance(value, list) or not value:
-            raise ConfigError(f"{path}: key '{full}' must be a non-empty list, got {value!r}")
+            raise ConfigError(f"{path}: key '{full}' must be a non-empty list, "
+                              f"got {shown(value)}")
         try:
             value = np.array([float(v) for v in value if not isinstance(v, bool)])
         except (TypeError, ValueError):
@@ -53,3 +54,12 @@ def _in_range(path, key, value, low, high, unit):
         raise ConfigError(f"{path}: key '{key}' must be in [{low:g}, {high:g}] {unit}, "
                           f"got {value:g} (SI units: {unit})")
     return value
+
+
+def _index_in(text):
+    """The integer of a key's index part (`ring3`, `node_12`: '3', '12'), None unless it is
+    at most nine ASCII digits (int() of a digit string over 4300 digits raises, and of '²'
+    too)."""
+    if 0 < len(text) <= 9 and text.isascii() and text.isdigit():
+        return int(text)
+    return None

@@ -11,6 +11,7 @@ from bisect import bisect_right
 import numpy as np
 
 from hapticsub_ros.core.config import ConfigError
+from hapticsub_ros.core.errors import shown
 
 
 def _interp(xp, fp, x):
@@ -151,6 +152,12 @@ class LookupTable:
                 f"{self.source}: key 'node_corrections.mesh_fingerprint' is "
                 f'{self.table.node_mesh}, the scene\'s mesh is {mesh.fingerprint()}: the '
                 'table was calibrated on another mesh (recalibrate the tissue on this scene)')
+        for rings, per in sorted(self.by_node.items()):
+            beyond = sorted(n for n in per if not 0 <= n < mesh.n_nodes)
+            if beyond:   # a hand-edited file: its fingerprint matches, a node does not
+                raise ConfigError(
+                    f"{self.source}: key 'node_corrections.ring{rings}.node_{beyond[0]}' "
+                    f'names no node of the mesh (0..{mesh.n_nodes - 1})')
 
     def check_inputs(self, coarse, tissue, scene, *, command=None):
         """Raise StaleTable, naming what changed and the command that refreshes the table,
@@ -168,7 +175,7 @@ class LookupTable:
 
         def was(key):   # a linear table's stiffening is 0
             return inputs.get(key, 0.0 if key in LAW_KEYS else None)
-        changed = [f'{STALE_NAMES[k]} {was(k)!r} -> {v!r}' for k, v in now.items()
+        changed = [f'{STALE_NAMES[k]} {shown(was(k))} -> {shown(v)}' for k, v in now.items()
                    if was(k) != v]
         if changed:
             mode = self.table.provenance.get('ratio_mode')
@@ -234,7 +241,7 @@ def ball_table(lut, coarse, tissue, scene, radius, rings):
     recorded = lut.table.ball_inputs.get('point_fingerprint')
     if recorded != (lut.table.inputs or {}).get('fingerprint'):
         raise StaleTable(f"{lut.source}: key 'ball.inputs.point_fingerprint' is "
-                         f'{recorded!r}: the ball tables were calibrated for other inputs '
+                         f'{shown(recorded)}: the ball tables were calibrated for other inputs '
                          f'than the point table; refresh them with: {command}')
     return ball
 
@@ -245,13 +252,15 @@ def refresh_command(tissue, scene, inputs):
     import shlex
     cmd = ['hapticsub', 'calibrate', '--tissue', tissue.path or tissue.name, '--scene',
            scene.path if getattr(scene, 'path', '') else scene.name]
+    # Values of the file's `inputs`: only those of the right type are used (anything else
+    # from a hand-edited file is left to the command's defaults, never printed whole).
     rings = inputs.get('rings')
-    if rings and list(rings) != [1, 2, 3]:
+    if isinstance(rings, list) and all(type(k) is int for k in rings) and rings != [1, 2, 3]:
         cmd += ['--rings'] + [str(k) for k in rings]
     points = inputs.get('grid_points')
-    if points and int(points) != 50:
-        cmd += ['--points', str(int(points))]
+    if type(points) is int and points != 50:
+        cmd += ['--points', str(points)]
     ratio = inputs.get('ratio_mode')
-    if ratio and ratio != 'paper':
-        cmd += ['--ratio', str(ratio)]
+    if isinstance(ratio, str) and ratio and ratio != 'paper':
+        cmd += ['--ratio', ratio]
     return ' '.join(shlex.quote(c) for c in cmd)

@@ -4,7 +4,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hapticsub_ros.core.config_keys import ConfigError, _get
+from hapticsub_ros.core.config_keys import ConfigError, _get, _index_in
 
 
 @dataclass
@@ -33,11 +33,10 @@ def _parse_rings(path, where, table, n_grid):
     """{rings: kh_scale}, {rings: km_scale} of the ringK_kh_scale / ringK_km_scale keys."""
     kh, km = {}, {}
     for key in table:
-        if key.startswith('ring') and key.endswith('_kh_scale'):
-            rings = key[4:-9]
-            if not rings.isdigit() or int(rings) < 1:
+        if isinstance(key, str) and key.startswith('ring') and key.endswith('_kh_scale'):
+            k = _index_in(key[4:-9])
+            if not k:
                 raise ConfigError(f"{path}: key '{where}{key}' names no ring count")
-            k = int(rings)
             kh[k] = _get(path, table, key, list, where=where)
             km[k] = _get(path, table, f'ring{k}_km_scale', list, where=where)
             for name, arr in ((key, kh[k]), (f'ring{k}_km_scale', km[k])):
@@ -81,11 +80,13 @@ def _parse_scales(path, where, table, n_grid):
     by_valence = {}
     classes = _get(path, table, 'by_valence', dict, required=False, default={}, where=where)
     for key, sub in classes.items():
-        if not (isinstance(key, str) and key.startswith('valence_') and key[8:].isdigit()):
+        valence = _index_in(key[8:]) if isinstance(key, str) and key.startswith('valence_') \
+            else None
+        if valence is None:
             raise ConfigError(f"{path}: key '{where}by_valence.{key}' must be valence_<N>")
         if not isinstance(sub, dict):
             raise ConfigError(f"{path}: key '{where}by_valence.{key}' must be a mapping")
-        by_valence[int(key[8:])] = _parse_rings(path, f'{where}by_valence.{key}.', sub, n_grid)
+        by_valence[valence] = _parse_rings(path, f'{where}by_valence.{key}.', sub, n_grid)
     return kh, km, by_valence
 
 
@@ -126,20 +127,24 @@ def _parse_node_corrections(path, where, table, kh):
     for key, nodes in doc.items():
         if key in ('x_over_l', 'mesh_fingerprint'):
             continue
-        if not (isinstance(key, str) and key.startswith('ring') and key[4:].isdigit()
-                and int(key[4:]) in kh):
+        rings = _index_in(key[4:]) if isinstance(key, str) and key.startswith('ring') \
+            else None
+        if rings not in kh:
             raise ConfigError(f"{path}: key '{w}{key}' must be ring<K> for a ring count "
                               f'the table holds ({sorted(kh)})')
         if not isinstance(nodes, dict):
             raise ConfigError(f"{path}: key '{w}{key}' must be a mapping node_<i>: [...]")
         per = {}
         for name in nodes:
-            if not (isinstance(name, str) and name.startswith('node_') and name[5:].isdigit()):
-                raise ConfigError(f"{path}: key '{w}{key}.{name}' must be node_<index>")
+            node = _index_in(name[5:]) if isinstance(name, str) and name.startswith('node_') \
+                else None
+            if node is None:
+                raise ConfigError(f"{path}: key '{w}{key}.{name}' must be node_<index> "
+                                  '(at most nine digits)')
             arr = _get(path, nodes, name, list, where=f'{w}{key}.')
             if len(arr) != len(grid) or not (arr > 0).all():
                 raise ConfigError(f"{path}: key '{w}{key}.{name}' must hold {len(grid)} "
                                   'positive factors (one per node_corrections.x_over_l)')
-            per[int(name[5:])] = arr
-        out[int(key[4:])] = per
+            per[node] = arr
+        out[rings] = per
     return grid, out, fingerprint

@@ -11,6 +11,7 @@ import numpy as np
 
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.laws import LINEAR
+from hapticsub_ros.core.limits import MAX_FLAT_PATCH_RINGS, MAX_ICOSPHERE_SUBDIVISIONS, MAX_NODES
 from hapticsub_ros.core.model import TissueModel
 from hapticsub_ros.core.springs import incidence_csr
 
@@ -279,13 +280,17 @@ def flat_patch(rings=6, element_size=0.03):
     -------
     vertices : (N, 3) float64 [m], faces : (T, 3) int32
     """
-    if rings < 1:
-        raise MeshError(f'flat_patch: rings must be >= 1, got {rings}')
-    # Axial hexagonal coordinates (a, b) with |a|, |b|, |a + b| <= rings.
+    if not 1 <= rings <= MAX_FLAT_PATCH_RINGS:
+        raise MeshError(f'flat_patch: rings must be in 1..{MAX_FLAT_PATCH_RINGS} (at most '
+                        f'{MAX_NODES} nodes, core/limits.py), got {rings}')
+    # Axial hexagonal coordinates (a, b) with |a|, |b|, |a + b| <= rings, ring by ring, each
+    # ring in increasing (a, b): for |a| < r only its two ends lo, hi reach max(|a|, |b|,
+    # |a + b|) = r.
     coords = [(0, 0)]
     for r in range(1, rings + 1):
-        coords += [(a, b) for a in range(-r, r + 1) for b in range(-r, r + 1)
-                   if max(abs(a), abs(b), abs(a + b)) == r]
+        for a in range(-r, r + 1):
+            lo, hi = max(-r, -r - a), min(r, r - a)
+            coords += [(a, b) for b in range(lo, hi + 1)] if abs(a) == r else [(a, lo), (a, hi)]
     index = {c: i for i, c in enumerate(coords)}
     ab = np.array(coords, dtype=np.float64)
     e1 = np.array([1.0, 0.0])
@@ -307,7 +312,11 @@ def icosphere(subdivisions=2, radius=1.0):
     """Unit icosahedron refined `subdivisions` times (midpoints pushed to the sphere).
 
     A vertex sits at the north pole (0, 0, radius). Returns (vertices, faces), outward CCW.
+    It has 10 4^s + 2 nodes.
     """
+    if not 0 <= subdivisions <= MAX_ICOSPHERE_SUBDIVISIONS:
+        raise MeshError(f'icosphere: subdivisions must be in 0..{MAX_ICOSPHERE_SUBDIVISIONS} '
+                        f'(at most {MAX_NODES} nodes, core/limits.py), got {subdivisions}')
     t = (1.0 + 5.0 ** 0.5) / 2.0
     v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0],
                   [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
