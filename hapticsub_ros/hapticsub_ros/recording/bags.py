@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from hapticsub_ros.core.config import YAML_LOADER, package_root
-from hapticsub_ros.core.errors import HapticsubError
+from hapticsub_ros.core.errors import HapticsubError, shown
 
 STORAGES = ('mcap', 'sqlite3')
 _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
@@ -277,6 +277,24 @@ class BagRecorder:
         self._close_segment()
 
 
+def _check_file_names(path):
+    """A BagError when the bag's metadata names a data file outside its folder (rosbags
+    opens `relative_file_paths` and `files[].path` relative to it): a bag never chooses a
+    path. Metadata that does not parse is left to rosbags' reader to report."""
+    try:
+        with open(os.path.join(path, 'metadata.yaml'), encoding='utf-8') as fh:
+            info = yaml.load(fh, Loader=YAML_LOADER)['rosbag2_bagfile_information']
+        names = list(info.get('relative_file_paths') or []) + [
+            f.get('path') for f in info.get('files') or [] if isinstance(f, dict)]
+    except Exception:  # any damage: the reader below names it
+        return
+    for name in names:
+        if not (isinstance(name, str) and name and name == os.path.basename(name)
+                and name not in ('.', '..') and '\\' not in name and '\0' not in name):
+            raise BagError(f'{path}: metadata.yaml names the data file {shown(name)}, which '
+                           'is not a file name inside the bag folder')
+
+
 def _open_reader(path):
     from rosbags.rosbag2 import Reader
     if not os.path.isdir(path):
@@ -284,6 +302,7 @@ def _open_reader(path):
     if not os.path.isfile(os.path.join(path, 'metadata.yaml')):
         raise BagError(f'{path}: no metadata.yaml (not a rosbag2 folder, or a recording '
                        'that never finished its first segment)')
+    _check_file_names(path)
     try:
         reader = Reader(path)
         reader.open()
@@ -301,7 +320,10 @@ def bag_info(path):
         reader.close()
     with open(os.path.join(path, 'metadata.yaml')) as fh:
         info = yaml.load(fh, Loader=YAML_LOADER).get('rosbag2_bagfile_information', {})
-    return topics, dict(info.get('custom_data') or {})
+    custom = info.get('custom_data') or {}
+    if not isinstance(custom, dict):
+        raise BagError(f'{path}: metadata custom_data must be a mapping, got {shown(custom)}')
+    return topics, dict(custom)
 
 
 def read_topic(path, topic):

@@ -16,6 +16,8 @@ import time
 import numpy as np
 
 from hapticsub_ros.recording.hands import model_values, prefix_of
+from hapticsub_ros.recording.metadata import MESH, MESH_NAME, SCENE, SCENE_NAME, SETTINGS, \
+    TISSUE, TISSUE_NAME, mesh_extension, name_of, plain_name, settings_of, text
 from hapticsub_ros.recording.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
     read_frames, read_topic
 from hapticsub_ros.core.config import load_scene, load_tissue
@@ -58,22 +60,22 @@ class SessionWriter:
 
     def __init__(self, path, scene, tissue, *, storage='mcap', segment_s=1.0,
                  background=False, settings=None):
-        custom = {'hapticsub.scene_name': scene.name, 'hapticsub.scene': _read(scene.path),
-                  'hapticsub.tissue': _read(tissue.path),
-                  'hapticsub.tissue_name': tissue.name}
+        custom = {SCENE_NAME: plain_name(scene.path, "key 'scene.name'", scene.name),
+                  SCENE: _read(scene.path), TISSUE: _read(tissue.path),
+                  TISSUE_NAME: plain_name(tissue.path, "key 'tissue.name'", tissue.name)}
         if settings is not None:
-            custom['hapticsub.settings'] = json.dumps(settings, sort_keys=True)
+            custom[SETTINGS] = json.dumps(settings, sort_keys=True)
         if scene.geometry['type'] == 'mesh_file':
             # The mesh goes into the bag too, so that the replay needs nothing beside it.
             mesh_path = scene.geometry['file']
             if not os.path.isabs(mesh_path):
                 mesh_path = os.path.join(os.path.dirname(scene.path), mesh_path)
             try:
-                custom['hapticsub.mesh'] = _read(mesh_path)
+                custom[MESH] = _read(mesh_path)
             except UnicodeDecodeError:
                 raise BagError(f'{mesh_path}: a binary mesh cannot be embedded in a session '
                                'bag; use OBJ or ASCII PLY') from None
-            custom['hapticsub.mesh_name'] = 'mesh' + os.path.splitext(mesh_path)[1]
+            custom[MESH_NAME] = 'mesh' + os.path.splitext(mesh_path)[1].lower()
         self.bag = BagRecorder(path, storage=storage, segment_s=segment_s,
                                custom_data=custom, background=background)
         names = (settings or {}).get('instruments', [''])
@@ -233,6 +235,42 @@ def _recorded_models(path, topics, sim, scene):
     return models, ForceCurve.of_simulator(sim, scene.contact_node)
 
 
+def _rebuilt(path, custom, texts, settings, sim_override):
+    """(scene, tissue, simulator) of a session bag, from the files it embeds.
+
+    They are written under fixed names (scene.yaml, tissue.yaml, mesh.obj or mesh.ply) in
+    a folder of the replay's own (tempfile) and read from there: no name or path from the
+    bag's metadata or embedded scene becomes a path. A mesh_file scene reads the mesh the
+    bag embeds, whatever file its scene names.
+    """
+    scene_name = name_of(path, custom, SCENE_NAME, 'scene')
+    with tempfile.TemporaryDirectory(prefix='hapticsub-replay-') as tmp:
+        scene_path, tissue_path = os.path.join(tmp, 'scene.yaml'), os.path.join(tmp, 'tissue.yaml')
+        _write(scene_path, texts[SCENE])
+        _write(tissue_path, texts[TISSUE])
+        scene, tissue = load_scene(scene_path), load_tissue(tissue_path)
+        if scene.name == 'scene':   # the scene has no name key: its file's name in the bag
+            scene.name = scene_name
+        if scene.geometry['type'] == 'mesh_file':
+            mesh_path = os.path.join(tmp, 'mesh' + mesh_extension(path, custom))
+            _write(mesh_path, text(path, custom, MESH))
+            scene.geometry = dict(scene.geometry, file=mesh_path)
+        if sim_override is not None:
+            sim_override(scene, tissue)
+        # A bag recorded before its settings were: the embedded scene's own.
+        sim = build_simulator(scene, tissue, rings=settings.get('rings'),
+                              method=settings.get('integrator'),
+                              contact_kind=settings.get('contact'),
+                              tool_radius=settings.get('tool_radius'),
+                              instruments=settings.get('instruments') or [''])
+    return scene, tissue, sim
+
+
+def _write(path, content):
+    with open(path, 'x', encoding='utf-8') as fh:
+        fh.write(content)
+
+
 def replay(path, *, tolerance=None, sim_override=None):
     """Feed a session bag's frames through this build's core; compare the forces.
 
@@ -242,39 +280,13 @@ def replay(path, *, tolerance=None, sim_override=None):
     is thousands of times larger.
     """
     topics, custom = bag_info(path)
-    for key in ('hapticsub.scene', 'hapticsub.tissue'):
-        if key not in custom:
-            raise BagError(f"{path}: metadata custom_data lacks {key!r} (not a hapticsub "
-                           'session bag, or recorded without --embed)')
-    settings = json.loads(custom.get('hapticsub.settings', '{}'))
+    texts = {key: text(path, custom, key) for key in (SCENE, TISSUE)}
+    settings = settings_of(path, custom)
     names = settings.get('instruments')
     frames = None if names else read_frames(path)
     if frames is not None and len(frames['stamp_ns']) == 0:
         raise BagError(f'{path}: holds no haptic/frame messages')
-    with tempfile.TemporaryDirectory() as tmp:
-        scene_path = os.path.join(tmp, f"{custom.get('hapticsub.scene_name', 'scene')}.yaml")
-        tissue_path = os.path.join(tmp, 'tissue.yaml')
-        scene_text = custom['hapticsub.scene']
-        if 'hapticsub.mesh' in custom:
-            import yaml
-            doc = yaml.safe_load(scene_text)
-            doc['scene']['geometry']['file'] = custom['hapticsub.mesh_name']
-            scene_text = yaml.safe_dump(doc)
-            with open(os.path.join(tmp, custom['hapticsub.mesh_name']), 'w') as fh:
-                fh.write(custom['hapticsub.mesh'])
-        with open(scene_path, 'w') as fh:
-            fh.write(scene_text)
-        with open(tissue_path, 'w') as fh:
-            fh.write(custom['hapticsub.tissue'])
-        scene, tissue = load_scene(scene_path), load_tissue(tissue_path)
-        if sim_override is not None:
-            sim_override(scene, tissue)
-        # A bag recorded before its settings were: the embedded scene's own.
-        sim = build_simulator(scene, tissue, rings=settings.get('rings'),
-                              method=settings.get('integrator'),
-                              contact_kind=settings.get('contact'),
-                              tool_radius=settings.get('tool_radius'),
-                              instruments=names or [''])
+    scene, tissue, sim = _rebuilt(path, custom, texts, settings, sim_override)
     if names:
         from hapticsub_ros.recording.hands import replay_hands
         recorded, produced, model_errors = replay_hands(

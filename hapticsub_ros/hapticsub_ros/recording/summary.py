@@ -1,20 +1,18 @@
 """A text summary of a session bag (`hapticsub report`), hand by hand for a two-hand bag,
 and its figure of force and depth against time."""
-import json
-
 import numpy as np
 
 from hapticsub_ros.recording.bags import BagError, bag_info, read_frames, read_topic
 from hapticsub_ros.recording.hands import prefix_of
+from hapticsub_ros.recording.metadata import SCENE_NAME, TISSUE_NAME, label, settings_of
 
 
 def summarise_bag(path, *, plot=''):
     """A text summary of a session bag (and optionally a PNG of force and depth); a
     two-hand bag's, hand by hand."""
     topics, custom = bag_info(path)
-    names = json.loads(custom.get('hapticsub.settings', '{}')).get('instruments', [''])
-    lines = [f'{path}: scene {custom.get("hapticsub.scene_name", "?")}, tissue '
-             f'{custom.get("hapticsub.tissue_name", "?")}']
+    names = settings_of(path, custom).get('instruments') or ['']
+    lines = [f'{path}: scene {label(custom, SCENE_NAME)}, tissue {label(custom, TISSUE_NAME)}']
     curves = []
     for name in names:
         prefix = prefix_of(name)
