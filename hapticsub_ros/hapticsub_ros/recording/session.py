@@ -244,6 +244,7 @@ def _rebuilt(path, custom, texts, settings, sim_override):
     bag embeds, whatever file its scene names.
     """
     scene_name = name_of(path, custom, SCENE_NAME, 'scene')
+    ext = mesh_extension(path, custom) if MESH in custom or MESH_NAME in custom else None
     with tempfile.TemporaryDirectory(prefix='hapticsub-replay-') as tmp:
         scene_path, tissue_path = os.path.join(tmp, 'scene.yaml'), os.path.join(tmp, 'tissue.yaml')
         _write(scene_path, texts[SCENE])
@@ -252,8 +253,8 @@ def _rebuilt(path, custom, texts, settings, sim_override):
         if scene.name == 'scene':   # the scene has no name key: its file's name in the bag
             scene.name = scene_name
         if scene.geometry['type'] == 'mesh_file':
-            mesh_path = os.path.join(tmp, 'mesh' + mesh_extension(path, custom))
-            _write(mesh_path, text(path, custom, MESH))
+            mesh_text, mesh_path = text(path, custom, MESH), os.path.join(tmp, f'mesh{ext}')
+            _write(mesh_path, mesh_text)
             scene.geometry = dict(scene.geometry, file=mesh_path)
         if sim_override is not None:
             sim_override(scene, tissue)
