@@ -69,12 +69,12 @@ def test_a_bag_with_hostile_metadata_names_is_refused_and_writes_nothing(
     monkeypatch.setattr(tempfile, 'tempdir', str(tmp_path / 't1' / 't2'))
     before = _tree(tmp_path)
     code = cli(['replay', str(bag), '--check'])
-    err = capsys.readouterr().err.strip()
-    assert code == 2
-    assert len(err.splitlines()) == 1 and str(bag) in err and 'plain name' in err
     for target in targets:
         assert not (tmp_path / target).exists(), target
     assert _tree(tmp_path) == before
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and str(bag) in err and 'plain name' in err
 
 
 def test_a_bag_naming_a_data_file_outside_its_folder_is_refused(tmp_path):

@@ -81,6 +81,12 @@ yaml_values = st.recursive(
     lambda children: st.one_of(st.lists(children, max_size=4),
                                st.dictionaries(st.text(max_size=8), children, max_size=4)),
     max_leaves=12)
+# Built-in geometries of any size, small or beyond core/limits.py (refused before building).
+geometries = st.one_of(
+    st.fixed_dictionaries({'type': st.just('flat_patch'), 'rings': st.one_of(
+        st.integers(-1, 4), st.integers(258, 10 ** 6), yaml_values)}),
+    st.fixed_dictionaries({'type': st.just('hemisphere'), 'subdivisions': st.one_of(
+        st.integers(-1, 2), st.integers(8, 40), yaml_values)}))
 TISSUE_KEYS = ['name', 'home_stiffness', 'mesh_stiffness', 'node_mass', 'damping']
 
 
@@ -129,15 +135,18 @@ def test_any_node_corrections_load_or_name_their_problem(tmp_path, corrections):
 @settings(max_examples=200, deadline=None, suppress_health_check=[
     HealthCheck.function_scoped_fixture])
 @given(st.dictionaries(st.sampled_from(['geometry', 'tissue', 'rings', 'integrator',
-                                        'time_step', 'origin', 'outputs', 'device']),
-                       yaml_values, max_size=8))
-def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene):
+                                        'time_step', 'origin', 'outputs', 'device',
+                                        'contact_node', 'name']),
+                       st.one_of(yaml_values, geometries), max_size=8), geometries)
+def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene, geometry):
+    from hapticsub_ros.core.mesh import MeshError
     path = tmp_path / 'fuzz_scene.yaml'
-    path.write_text(yaml.safe_dump({'scene': scene}))
+    path.write_text(yaml.safe_dump({'scene': {'geometry': geometry, 'tissue': 'fuzz',
+                                              **scene}}))
     try:
-        load_scene(str(path))
-    except ConfigError as exc:
-        assert str(path) in str(exc)
+        load_scene(str(path)).build_vertices_faces()
+    except (ConfigError, MeshError) as exc:
+        assert str(path) in str(exc) and '\n' not in str(exc)
 
 
 @settings(max_examples=400, deadline=None)
@@ -160,3 +169,59 @@ def test_every_declared_parameter_of_every_node_judges_any_value(entry, value):
         assert used in p.choices
     if ok and p.low is not None:
         assert p.low <= used <= p.high
+
+
+ply_types = st.sampled_from(['float', 'double', 'int', 'uint', 'uchar', 'char', 'short',
+                             'float128', 'list'])
+ply_tokens = st.sampled_from(['0', '1', '2', '3', '-1', '255', '1e20', 'nan', 'inf', 'x',
+                              '100000000000000000000', '0.5', '-0', '4294967295'])
+ply_header_lines = st.one_of(
+    st.builds('element {} {}'.format, st.sampled_from(['vertex', 'face', 'edge']),
+              st.one_of(st.integers(-2, 6), st.just(10 ** 12), st.text('0123456789-e',
+                                                                       max_size=25))),
+    st.builds('property {} {}'.format, ply_types, st.sampled_from(['x', 'y', 'z', 'red'])),
+    st.builds('property list {} {} {}'.format, ply_types, ply_types,
+              st.sampled_from(['vertex_indices', 'vertex_index', 'x'])),
+    st.sampled_from(['format ascii 1.0', 'format binary_little_endian 1.0',
+                     'format binary_big_endian 1.0', 'format ebcdic 1.0', 'comment c',
+                     'bogus', 'element', 'property', 'property list']))
+PLY_TRIANGLE_HEADER = ['element vertex 3', 'property float x', 'property float y',
+                       'property float z', 'element face 1',
+                       'property list uchar int vertex_indices']
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[
+    HealthCheck.function_scoped_fixture])
+@given(st.sampled_from(['ascii', 'binary_little_endian', 'binary_big_endian']),
+       st.one_of(st.just(PLY_TRIANGLE_HEADER), st.lists(ply_header_lines, max_size=9)),
+       st.one_of(st.binary(max_size=120), st.lists(ply_tokens, max_size=30).map(
+           lambda t: ' '.join(t).encode())))
+def test_any_ply_file_loads_or_is_one_meshError_line_naming_it(tmp_path, fmt, header, body):
+    from hapticsub_ros.core.mesh import MeshError
+    from hapticsub_ros.core.mesh_files import load_mesh
+    path = tmp_path / 'fuzz.ply'
+    path.write_bytes('\n'.join(['ply', f'format {fmt} 1.0', *header, 'end_header', ''])
+                     .encode() + body)
+    try:
+        v, f = load_mesh(str(path))
+    except MeshError as exc:
+        assert str(path) in str(exc) and '\n' not in str(exc) and len(str(exc)) < 600
+    else:
+        assert np.isfinite(v).all() and f.min() >= 0 and f.max() < len(v)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[
+    HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.sampled_from(['v', 'f', 'vt', '#', 'g']),
+                          st.lists(ply_tokens, max_size=5)), max_size=12))
+def test_any_obj_file_loads_or_is_one_meshError_line_naming_it(tmp_path, lines):
+    from hapticsub_ros.core.mesh import MeshError
+    from hapticsub_ros.core.mesh_files import load_mesh
+    path = tmp_path / 'fuzz.obj'
+    path.write_text(''.join(f"{k} {' '.join(t)}\n" for k, t in lines))
+    try:
+        v, f = load_mesh(str(path))
+    except MeshError as exc:
+        assert str(path) in str(exc) and '\n' not in str(exc) and len(str(exc)) < 600
+    else:
+        assert np.isfinite(v).all() and f.min() >= 0 and f.max() < len(v)

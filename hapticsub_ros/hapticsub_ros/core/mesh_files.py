@@ -165,10 +165,15 @@ def _ply_header(path, fh):
             fmt = words[1]
         elif words[0] == 'element':
             elements.append(_ply_element(where, words))
+            if [e[0] for e in elements].count(elements[-1][0]) > 1:
+                raise MeshError(f'{where}: element {shown(words[1])} is declared twice')
         elif words[0] == 'property':
             if not elements:
                 raise MeshError(f'{where}: a property before any element')
-            elements[-1][2].append(_ply_property(where, words))
+            prop = _ply_property(where, words)
+            if prop[0] in [p for p, _ in elements[-1][2]]:
+                raise MeshError(f'{where}: property {shown(prop[0])} is declared twice')
+            elements[-1][2].append(prop)
         else:
             raise MeshError(f'{where}: unknown PLY header line {shown(line.strip())}')
     else:
@@ -262,8 +267,9 @@ def _read_ply(path):
         rows = _ply_rows(body, name, count, props)
         names = [p for p, _ in props]
         if name == 'vertex':
-            if not {'x', 'y', 'z'} <= set(names):
-                raise MeshError(f'{path}: PLY vertex element lacks x, y or z')
+            if not {'x', 'y', 'z'} <= {p for p, t in props if isinstance(t, str)}:
+                raise MeshError(f'{path}: PLY vertex element lacks x, y or z (scalar '
+                                'properties)')
             ix = [names.index(c) for c in 'xyz']
             verts = np.column_stack([rows[f'p{i}'] for i in ix]) \
                 if isinstance(rows, np.ndarray) else [[r[i] for i in ix] for r in rows]
