@@ -32,6 +32,9 @@ it, as older bags carry). Every error names the file and the key. `outputs.hapti
 `outputs.record` and `device.backend`, which older files carry (recorded bags embed them),
 are accepted and not read: the wrench is always published, a session is recorded with the
 simulation's `record_bag` parameter, and the backend is the device driver's `backend`.
+The sizes a scene gives its built-in geometry (flat patch `rings`, hemisphere
+`subdivisions`) are bounded by core/limits.py, and `contact_node` must be a node of the
+mesh (checked when the mesh is built; never counted from the end).
 """
 from dataclasses import dataclass, field
 import os
