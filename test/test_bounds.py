@@ -335,3 +335,19 @@ def test_a_file_yaml_cannot_read_is_one_line_naming_it(tmp_path, case):
         load_scene(str(path))
     assert str(path) in str(err.value) and '\n' not in str(err.value)
     assert expected in str(err.value)
+
+
+def test_a_scene_device_block_holds_scalars_of_the_right_kind(tmp_path):
+    from hapticsub_ros.core.errors import InputError
+    from hapticsub_ros.devices.scripted import scene_defaults
+    path = tmp_path / 'scene.yaml'
+    path.write_text('anchors:\n' + _bomb('  ') + _scene_text(
+        {'type': 'flat_patch', 'rings': 2}) + '  device: {trajectory: *j}\n')
+    with pytest.raises(ConfigError, match=r"key 'scene.device.trajectory' must be a number "
+                                          r'or a string, got \[\[\['):
+        load_scene(str(path))
+    path.write_text(_scene_text({'type': 'flat_patch', 'rings': 2},
+                                device={'depth': 'deep'}))
+    with pytest.raises(InputError, match=r"key 'scene.device.depth' must be a number, "
+                                         "got 'deep'"):
+        scene_defaults(load_scene(str(path)))

@@ -355,6 +355,10 @@ def load_scene(name_or_path):
                               f"({', '.join(OUTPUTS)})")
         _get(path, outputs, key, bool, where=w + 'outputs.')
     device = _get(path, s, 'device', dict, required=False, default={}, where=w)
+    for key, value in device.items():   # read by devices/scripted.py: scalars only
+        if isinstance(value, (list, dict)):
+            raise ConfigError(f"{path}: key 'scene.device.{key}' must be a number or a "
+                              f'string, got {shown(value)}')
     return Scene(name=_get(path, s, 'name', str, required=False,
                            default=os.path.splitext(os.path.basename(path))[0], where=w),
                  geometry=geometry, tissue=_get(path, s, 'tissue', str, where=w),

@@ -19,7 +19,7 @@ lowest point).
 """
 import numpy as np
 
-from hapticsub_ros.core.errors import InputError
+from hapticsub_ros.core.errors import InputError, shown
 from hapticsub_ros.devices.base import StylusSample
 
 TRAJECTORIES = ('press', 'sweep', 'poke', 'random_walk', 'grasp')
@@ -33,7 +33,16 @@ def scene_defaults(scene):
     """`trajectory`, `depth` [m], `ramp_s`, `hold_s` [s] of `scene`'s scripted stylus: its
     `device` block's values, the package's defaults elsewhere (`scene` None: all defaults)."""
     device = scene.device if scene is not None else {}
-    return {k: type(v)(device.get(k, v)) for k, v in SCENE_DEFAULTS.items()}
+    out = {}
+    for k, v in SCENE_DEFAULTS.items():
+        value = device.get(k, v)
+        if isinstance(value, bool) or not isinstance(value, str if isinstance(v, str)
+                                                     else (int, float)):
+            raise InputError(f"{scene.path or scene.name}: key 'scene.device.{k}' must be "
+                             f'{"a string" if isinstance(v, str) else "a number"}, '
+                             f'got {shown(value)}')
+        out[k] = type(v)(value)
+    return out
 
 
 def scene_arguments(scene, press_at=None, **overrides):
