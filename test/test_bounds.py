@@ -351,3 +351,26 @@ def test_a_scene_device_block_holds_scalars_of_the_right_kind(tmp_path):
     with pytest.raises(InputError, match=r"key 'scene.device.depth' must be a number, "
                                          "got 'deep'"):
         scene_defaults(load_scene(str(path)))
+
+
+def test_an_alias_bomb_in_a_bags_metadata_is_reported_and_refused_in_one_line(tmp_path):
+    from ros_helpers import executable
+    bag = _hostile_bag(tmp_path)
+    meta = (bag / 'metadata.yaml').read_text()
+    assert meta.count('hapticsub.scene_name: flat_patch') == 1
+    (bag / 'metadata.yaml').write_text('anchors:\n' + _bomb('  ') + meta.replace(
+        'hapticsub.scene_name: flat_patch', 'hapticsub.scene_name: *j'))
+    runs = {}
+    for command in ('report', 'replay'):
+        try:
+            runs[command] = subprocess.run(
+                [executable('hapticsub'), command, str(bag)], capture_output=True, text=True,
+                timeout=HANG_TIMEOUT_S + 10, preexec_fn=_limit_memory)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f'hapticsub {command} did not end within {HANG_TIMEOUT_S + 10} s')
+    report = runs['report'].stdout.splitlines()
+    assert runs['report'].returncode == 0 and len(report[0]) < 300
+    assert report[0].startswith(f'{bag}: scene [[[')
+    err = runs['replay'].stderr.strip()
+    assert runs['replay'].returncode == 2 and len(err.splitlines()) == 1 and len(err) < 400
+    assert "metadata 'hapticsub.scene_name' must be a plain name" in err
