@@ -87,6 +87,18 @@ geometries = st.one_of(
         st.integers(-1, 4), st.integers(258, 10 ** 6), yaml_values)}),
     st.fixed_dictionaries({'type': st.just('hemisphere'), 'subdivisions': st.one_of(
         st.integers(-1, 2), st.integers(8, 40), yaml_values)}))
+
+
+def _shared(value, depth):
+    """`value` nested `depth` times in lists of nine references to one list: safe_dump
+    writes it with anchors, a few lines; walked, it is 9^depth values (an alias bomb)."""
+    for _ in range(depth):
+        value = [value] * 9
+    return value
+
+
+alias_bombs = st.builds(_shared, st.one_of(st.text(max_size=3), st.integers()),
+                        st.integers(1, 9))
 TISSUE_KEYS = ['name', 'home_stiffness', 'mesh_stiffness', 'node_mass', 'damping']
 
 
@@ -97,13 +109,14 @@ def _loads_or_names_the_file(tmp_path, doc):
     try:
         return load_tissue(str(path))
     except ConfigError as exc:
-        assert str(path) in str(exc)
+        assert str(path) in str(exc) and '\n' not in str(exc) and len(str(exc)) < 1000
         return None
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[
     HealthCheck.function_scoped_fixture])
-@given(st.dictionaries(st.sampled_from(TISSUE_KEYS + ['x']), yaml_values, max_size=6),
+@given(st.dictionaries(st.sampled_from(TISSUE_KEYS + ['x']), st.one_of(yaml_values,
+                                                                     alias_bombs), max_size=6),
        st.one_of(st.none(), st.dictionaries(st.text(max_size=6), yaml_values, max_size=3)))
 def test_any_tissue_file_loads_or_names_its_problem(tmp_path, tissue, lut):
     doc = {'/**': {'ros__parameters': {'tissue': tissue}}}
@@ -137,7 +150,8 @@ def test_any_node_corrections_load_or_name_their_problem(tmp_path, corrections):
 @given(st.dictionaries(st.sampled_from(['geometry', 'tissue', 'rings', 'integrator',
                                         'time_step', 'origin', 'outputs', 'device',
                                         'contact_node', 'name']),
-                       st.one_of(yaml_values, geometries), max_size=8), geometries)
+                       st.one_of(yaml_values, geometries, alias_bombs), max_size=8),
+       geometries)
 def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene, geometry):
     from hapticsub_ros.core.mesh import MeshError
     path = tmp_path / 'fuzz_scene.yaml'
@@ -146,7 +160,7 @@ def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene, geometry):
     try:
         load_scene(str(path)).build_vertices_faces()
     except (ConfigError, MeshError) as exc:
-        assert str(path) in str(exc) and '\n' not in str(exc)
+        assert str(path) in str(exc) and '\n' not in str(exc) and len(str(exc)) < 1000
 
 
 @settings(max_examples=400, deadline=None)
