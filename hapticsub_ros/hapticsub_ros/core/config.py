@@ -120,6 +120,8 @@ def _read_yaml(path, kind):
         raise ConfigError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f'{path}: not UTF-8 text (byte {exc.start})') from None
+    except OSError as exc:
+        raise ConfigError(f'{path}: cannot be read ({exc.strerror or exc})') from None
     except (ValueError, OverflowError, RecursionError) as exc:
         # YAML's constructors: an integer of over 4300 digits, a date such as 2001-13-45
         raise ConfigError(f'{path}: a value YAML cannot build: {shown(str(exc))}') from None

@@ -32,7 +32,10 @@ def load_mesh(path, *, scale=1.0):
     if size > MAX_MESH_FILE_BYTES:
         raise MeshError(f'{path}: {size} bytes, more than the {MAX_MESH_FILE_BYTES} a mesh '
                         'file may have (core/limits.py)')
-    v, f = _read_obj(path) if ext == '.obj' else _read_ply(path)
+    try:
+        v, f = _read_obj(path) if ext == '.obj' else _read_ply(path)
+    except OSError as exc:
+        raise MeshError(f'{path}: cannot be read ({exc.strerror or exc})') from None
     v = np.asarray(v, dtype=np.float64).reshape(-1, 3) * scale
     f = np.asarray(f, dtype=np.int64).reshape(-1, 3)
     validate(v, f, source=path)
