@@ -374,3 +374,20 @@ def test_an_alias_bomb_in_a_bags_metadata_is_reported_and_refused_in_one_line(tm
     err = runs['replay'].stderr.strip()
     assert runs['replay'].returncode == 2 and len(err.splitlines()) == 1 and len(err) < 400
     assert "metadata 'hapticsub.scene_name' must be a plain name" in err
+
+
+@pytest.mark.parametrize('kind', ['mesh', 'scene'])
+def test_a_file_that_exists_but_cannot_be_read_is_one_line(tmp_path, monkeypatch, kind):
+    import hapticsub_ros.core.config as config
+    import hapticsub_ros.core.mesh_files as mesh_files
+
+    def refuse(*_args, **_kwargs):
+        raise PermissionError(13, 'Permission denied')
+    path = tmp_path / ('m.obj' if kind == 'mesh' else 'scene.yaml')
+    path.write_text(TRIANGLE_OBJ)
+    monkeypatch.setattr(mesh_files if kind == 'mesh' else config, 'open', refuse,
+                        raising=False)
+    with pytest.raises(MeshError if kind == 'mesh' else ConfigError,
+                       match=r'cannot be read \(Permission denied\)$') as err:
+        load_mesh(str(path)) if kind == 'mesh' else load_scene(str(path))
+    assert str(err.value).startswith(str(path))
