@@ -391,3 +391,18 @@ def test_a_file_that_exists_but_cannot_be_read_is_one_line(tmp_path, monkeypatch
                        match=r'cannot be read \(Permission denied\)$') as err:
         load_mesh(str(path)) if kind == 'mesh' else load_scene(str(path))
     assert str(err.value).startswith(str(path))
+
+
+@pytest.mark.parametrize('case', ['nested 990 deep', 'holding itself'])
+def test_a_document_nested_without_bound_is_refused_naming_the_file(tmp_path, case):
+    """Free-form parts of a file (a table's provenance) are kept and walked later (the point
+    contact's cache key pickles the table): their depth is bounded at load."""
+    text = open(os.path.join(PACKAGE_DIR, 'config', 'tissues', 'paper_default.yaml')).read()
+    deep = '[' * 990 + ']' * 990 if case == 'nested 990 deep' else '&me [1, *me]'
+    assert text.count('\n        provenance:\n') >= 1   # lut.<scene>.provenance
+    path = tmp_path / 'deep.yaml'
+    path.write_text(text.replace('\n        provenance:\n',
+                                 f'\n        provenance:\n          deep: {deep}\n', 1))
+    with pytest.raises(ConfigError, match='nested deeper than 32 levels') as err:
+        load_tissue(str(path))
+    assert str(err.value).startswith(f'{path}: ')

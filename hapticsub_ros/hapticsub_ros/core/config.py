@@ -47,7 +47,7 @@ from hapticsub_ros.core.config_keys import ConfigError, _get, _in_range  # noqa:
 from hapticsub_ros.core.errors import shown
 from hapticsub_ros.core.laws import LINEAR, TissueLaw
 from hapticsub_ros.core.limits import MAX_FLAT_PATCH_RINGS, MAX_ICOSPHERE_SUBDIVISIONS, \
-    MAX_NODES, MAX_YAML_FILE_BYTES
+    MAX_NODES, MAX_YAML_DEPTH, MAX_YAML_FILE_BYTES
 from hapticsub_ros.core.lut_files import LutTable, _parse_lut  # noqa: F401
 from hapticsub_ros.core.ring_choice import AUTO
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
@@ -127,7 +127,28 @@ def _read_yaml(path, kind):
         raise ConfigError(f'{path}: a value YAML cannot build: {shown(str(exc))}') from None
     if not isinstance(data, dict):
         raise ConfigError(f'{path}: expected a mapping at the top level')
+    if not _depth_within(data, MAX_YAML_DEPTH):
+        raise ConfigError(f'{path}: nested deeper than {MAX_YAML_DEPTH} levels of mappings '
+                          'and lists (core/limits.py), or holding itself')
     return data
+
+
+def _depth_within(data, limit):
+    """True when no mapping or list in `data` lies more than `limit` levels deep. A shared
+    container (a YAML alias) is walked again only when reached deeper than before, so an
+    alias bomb costs its distinct containers times `limit`, not its size once expanded; one
+    that holds itself is nested without end."""
+    deepest, stack = {}, [(data, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > limit:
+            return False
+        if deepest.get(id(node), 0) >= depth:
+            continue
+        deepest[id(node)] = depth
+        items = node.values() if isinstance(node, dict) else node
+        stack += [(c, depth + 1) for c in items if isinstance(c, (dict, list))]
+    return True
 
 
 OUTPUTS = ('mesh',)                     # what a scene can switch off

@@ -28,3 +28,8 @@ coordinates and MAX_TRIANGLES faces is about 50 MB."""
 MAX_YAML_FILE_BYTES = 64 * 2 ** 20
 """A scene or tissue file [bytes]: a tissue with per-node factors for three scenes is about
 0.6 MB."""
+
+MAX_YAML_DEPTH = 32
+"""Levels of mappings and lists in a scene or tissue file (a shipped tissue has 10), so
+that nothing that walks a loaded document (the pickled table the point contact's cache key
+hashes, a copy) runs out of stack."""
