@@ -204,6 +204,18 @@ PLY_TRIANGLE_HEADER = ['element vertex 3', 'property float x', 'property float y
                        'property list uchar int vertex_indices']
 
 
+def _loads_or_is_one_line(path):
+    """A mesh file loads into valid arrays, or fails as one MeshError line naming it."""
+    from hapticsub_ros.core.mesh import MeshError
+    from hapticsub_ros.core.mesh_files import load_mesh
+    try:
+        v, f = load_mesh(str(path))
+    except MeshError as exc:
+        assert str(path) in str(exc) and '\n' not in str(exc) and len(str(exc)) < 600
+    else:
+        assert np.isfinite(v).all() and f.min() >= 0 and f.max() < len(v)
+
+
 @settings(max_examples=300, deadline=None, suppress_health_check=[
     HealthCheck.function_scoped_fixture])
 @given(st.sampled_from(['ascii', 'binary_little_endian', 'binary_big_endian']),
@@ -211,17 +223,10 @@ PLY_TRIANGLE_HEADER = ['element vertex 3', 'property float x', 'property float y
        st.one_of(st.binary(max_size=120), st.lists(ply_tokens, max_size=30).map(
            lambda t: ' '.join(t).encode())))
 def test_any_ply_file_loads_or_is_one_meshError_line_naming_it(tmp_path, fmt, header, body):
-    from hapticsub_ros.core.mesh import MeshError
-    from hapticsub_ros.core.mesh_files import load_mesh
     path = tmp_path / 'fuzz.ply'
     path.write_bytes('\n'.join(['ply', f'format {fmt} 1.0', *header, 'end_header', ''])
                      .encode() + body)
-    try:
-        v, f = load_mesh(str(path))
-    except MeshError as exc:
-        assert str(path) in str(exc) and '\n' not in str(exc) and len(str(exc)) < 600
-    else:
-        assert np.isfinite(v).all() and f.min() >= 0 and f.max() < len(v)
+    _loads_or_is_one_line(path)
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[
@@ -229,13 +234,6 @@ def test_any_ply_file_loads_or_is_one_meshError_line_naming_it(tmp_path, fmt, he
 @given(st.lists(st.tuples(st.sampled_from(['v', 'f', 'vt', '#', 'g']),
                           st.lists(ply_tokens, max_size=5)), max_size=12))
 def test_any_obj_file_loads_or_is_one_meshError_line_naming_it(tmp_path, lines):
-    from hapticsub_ros.core.mesh import MeshError
-    from hapticsub_ros.core.mesh_files import load_mesh
     path = tmp_path / 'fuzz.obj'
     path.write_text(''.join(f"{k} {' '.join(t)}\n" for k, t in lines))
-    try:
-        v, f = load_mesh(str(path))
-    except MeshError as exc:
-        assert str(path) in str(exc) and '\n' not in str(exc) and len(str(exc)) < 600
-    else:
-        assert np.isfinite(v).all() and f.min() >= 0 and f.max() < len(v)
+    _loads_or_is_one_line(path)

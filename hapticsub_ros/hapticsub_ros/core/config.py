@@ -47,7 +47,7 @@ from hapticsub_ros.core.config_keys import ConfigError, _get, _in_range  # noqa:
 from hapticsub_ros.core.errors import shown
 from hapticsub_ros.core.laws import LINEAR, TissueLaw
 from hapticsub_ros.core.limits import MAX_FLAT_PATCH_RINGS, MAX_ICOSPHERE_SUBDIVISIONS, \
-    MAX_NODES, MAX_YAML_DEPTH, MAX_YAML_FILE_BYTES
+    MAX_NODES, MAX_YAML_DEPTH, MAX_YAML_FILE_BYTES, check_file
 from hapticsub_ros.core.lut_files import LutTable, _parse_lut  # noqa: F401
 from hapticsub_ros.core.ring_choice import AUTO
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
@@ -96,12 +96,7 @@ YAML_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 def _read_yaml(path, kind):
     """The top-level mapping of a scene or tissue file; every failure one ConfigError line
     naming the file (and the line of a YAML error)."""
-    if not os.path.isfile(path):
-        raise ConfigError(f'{path}: no such {kind} file')
-    size = os.path.getsize(path)
-    if size > MAX_YAML_FILE_BYTES:
-        raise ConfigError(f'{path}: {size} bytes, more than the {MAX_YAML_FILE_BYTES} a {kind} '
-                          'file may have (core/limits.py)')
+    check_file(path, MAX_YAML_FILE_BYTES, kind, ConfigError)
     try:
         with open(path, encoding='utf-8') as fh:
             data = yaml.load(fh, Loader=YAML_LOADER)

@@ -7,6 +7,7 @@ patch, 6 rings) to 331 nodes (hemisphere, 3 subdivisions), the scaling benchmark
 vertices (2194 for one liver scan). The limits allow about twenty times the benchmark's
 mesh; refusing a file at a limit takes milliseconds.
 """
+import os
 
 MAX_NODES = 200_000
 """Vertices of a mesh, built or read from a file."""
@@ -33,3 +34,14 @@ MAX_YAML_DEPTH = 32
 """Levels of mappings and lists in a scene or tissue file (a shipped tissue has 10), so
 that nothing that walks a loaded document (the pickled table the point contact's cache key
 hashes, a copy) runs out of stack."""
+
+
+def check_file(path, limit, kind, error):
+    """Refuse a file that is missing or larger than `limit` [bytes] before it is read: one
+    `error` line naming the file (`kind`: 'mesh', 'scene', 'tissue')."""
+    if not os.path.isfile(path):
+        raise error(f'{path}: no such {kind} file')
+    size = os.path.getsize(path)
+    if size > limit:
+        raise error(f'{path}: {size} bytes, more than the {limit} a {kind} file may have '
+                    '(core/limits.py)')

@@ -12,7 +12,8 @@ import re
 import numpy as np
 
 from hapticsub_ros.core.errors import shown
-from hapticsub_ros.core.limits import MAX_MESH_FILE_BYTES, MAX_NODES, MAX_TRIANGLES
+from hapticsub_ros.core.limits import MAX_MESH_FILE_BYTES, MAX_NODES, MAX_TRIANGLES, \
+    check_file
 from hapticsub_ros.core.mesh import MeshError, validate
 
 
@@ -24,14 +25,9 @@ def load_mesh(path, *, scale=1.0):
     validated with `validate`, which names the file and the offending element.
     """
     ext = os.path.splitext(path)[1].lower()
-    if not os.path.isfile(path):
-        raise MeshError(f'{path}: no such mesh file')
+    check_file(path, MAX_MESH_FILE_BYTES, 'mesh', MeshError)
     if ext not in ('.obj', '.ply'):
         raise MeshError(f'{path}: unknown mesh format {shown(ext)} (OBJ and PLY are read)')
-    size = os.path.getsize(path)
-    if size > MAX_MESH_FILE_BYTES:
-        raise MeshError(f'{path}: {size} bytes, more than the {MAX_MESH_FILE_BYTES} a mesh '
-                        'file may have (core/limits.py)')
     try:
         v, f = _read_obj(path) if ext == '.obj' else _read_ply(path)
     except OSError as exc:
