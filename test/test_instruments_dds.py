@@ -204,7 +204,7 @@ def test_bringup_starts_one_simulation_and_a_driver_per_instrument(tmp_path):
     have played, everything exiting 0."""
     import subprocess
     import sys
-    from hapticsub_ros.tools.cli import press_place
+    from hapticsub_ros.tools.plan import press_place
     assert press_place('flat_patch', 0) == [0.0, 0.0, 0.0]
     assert press_place('flat_patch', 1)[0] == pytest.approx(0.06)
     out = subprocess.run([sys.executable, '-m', 'hapticsub_ros.tools.cli', 'bringup',

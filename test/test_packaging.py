@@ -87,8 +87,10 @@ def test_installed_executable_runs_from_the_install_space(colcon_install):
     assert 'ros2 run hapticsub_ros simulation' in result.stdout
 
 
-def test_launch_file_parses_and_names_installed_executables():
-    """`launch` is not installable here: check the file's syntax and what it starts."""
+def test_launch_file_parses_and_imports_launch_only_inside_its_function():
+    """`launch` is not installable here: check the file's syntax, that it starts RViz and
+    the bring-up plan's nodes, and that `launch`/`launch_ros` are imported only inside
+    generate_launch_description (the plan stays importable without them)."""
     import ast
     path = os.path.join(PACKAGE_DIR, 'launch', 'hapticsub.launch.py')
     tree = ast.parse(open(path).read())
@@ -96,8 +98,9 @@ def test_launch_file_parses_and_names_installed_executables():
              if isinstance(node, ast.Call)
              for kw in node.keywords if kw.arg == 'executable'
              for pkg in node.keywords if pkg.arg == 'package'}
-    assert names == {('hapticsub_ros', 'simulation'), ('hapticsub_ros', 'device_driver'),
-                     ('rviz2', 'rviz2')}
+    assert names == {('rviz2', 'rviz2')}
+    top = {n.module for n in tree.body if isinstance(n, ast.ImportFrom)}
+    assert top == {'hapticsub_ros.tools.plan'}, top
     assert any(isinstance(n, ast.FunctionDef) and n.name == 'generate_launch_description'
                for n in tree.body)
 
@@ -198,15 +201,11 @@ def test_package_xml_declares_every_third_party_import_and_a_matching_license():
 def test_the_launch_file_takes_the_choices_of_bringup_each_described():
     """Issue 12: launch/hapticsub.launch.py takes namespace, backend, bag_path,
     params_file, tissue and scene like `hapticsub bringup`, each with a description, the
-    backend with its choices (read from the file: `launch` is no wheel)."""
-    import ast
+    backend with its choices (the launch file declares tools/plan.py's LAUNCH_ARGUMENTS)."""
     from hapticsub_ros.tools.cli import build_parser
-    with open(os.path.join(PACKAGE_DIR, 'launch', 'hapticsub.launch.py')) as fh:
-        tree = ast.parse(fh.read())
-    arguments = next(ast.literal_eval(n.value) for n in ast.walk(tree)
-                     if isinstance(n, ast.Assign) and getattr(n.targets[0], 'id', '') ==
-                     'ARGUMENTS')
-    by_name = {name: (default, text, choices) for name, default, text, choices in arguments}
+    from hapticsub_ros.tools.plan import LAUNCH_ARGUMENTS
+    by_name = {name: (default, text, choices)
+               for name, default, text, choices in LAUNCH_ARGUMENTS}
     bringup = next(a for a in build_parser()._subparsers._group_actions[0].choices.values()
                    if a.prog.endswith('bringup'))
     options = {a.dest: a for a in bringup._actions if a.dest != 'help'}

@@ -7,6 +7,8 @@ given where the scene sets it).
 """
 from hapticsub_ros.core.errors import InputError
 
+# Every backend's name, the one list of them (the CLI, the launch file and the driver's
+# parameter take their choices from it).
 KINDS = ('scripted', 'bag', 'openhaptics')
 
 
@@ -35,7 +37,7 @@ def backend_spec(param):
         # Opened once, in the loop's process (a second open of a device fails).
         return 'openhaptics', dict(device_name=param('device_name'), offset_m=list(offset),
                                    scale=param('workspace_scale'))
-    raise InputError(f"parameter 'backend' must be scripted, bag or openhaptics, got "
+    raise InputError(f"parameter 'backend' must be one of {', '.join(KINDS)}, got "
                      f'{backend!r}')
 
 

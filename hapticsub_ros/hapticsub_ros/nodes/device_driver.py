@@ -2,9 +2,10 @@
 
 The node class is `nodes/driver_node.py`, imported only once `--help` is ruled out.
 """
+from hapticsub_ros.devices.backends import KINDS
 from hapticsub_ros.nodes.runner import run
 
-DOC = ('Publishes stylus/pose at rate_hz from the chosen backend (scripted, bag, openhaptics)\n'
+DOC = (f"Publishes stylus/pose at rate_hz from the chosen backend ({', '.join(KINDS)})\n"
        'and commands the device force: by default each tick renders the last\n'
        'local force model (tissue/local_force_model) at the device position now (force_model local;\n'
        'echo renders '

@@ -10,6 +10,7 @@ import sys
 
 from hapticsub_ros.core.atomic_files import write_text
 from hapticsub_ros.core.choices import CONTACTS, FORCE_MODES, INTEGRATORS
+from hapticsub_ros.devices.backends import KINDS
 from hapticsub_ros.devices.scripted import SCENE_DEFAULTS, TRAJECTORIES
 
 
@@ -82,7 +83,7 @@ COMMON = (
 SENSOR = 'best effort, keep last (sensor data QoS)'
 
 DEVICE_DRIVER = (
-    Param('backend', 'scripted', 'stylus backend', choices=('scripted', 'bag', 'openhaptics')),
+    Param('backend', 'scripted', 'stylus backend', choices=KINDS),
     Param('rate_hz', 1000.0, 'pose rate', 'Hz', 1.0, 10000.0),
     Param('scene', 'flat_patch', "scene whose device section and contact node set the script "
           "('' = none; scripted)"),

@@ -10,6 +10,8 @@ import sys
 import threading
 import time
 
+from hapticsub_ros.tools.plan import argument_value, entry_argv
+
 
 def executable(name):
     """A node's console script next to this interpreter (venv bin/ or lib/hapticsub_ros)."""
@@ -86,9 +88,7 @@ def node_argv(name, params, extra=()):
     """argv of `ros2 run hapticsub_ros NAME --ros-args -p k:=v ...`, as a console script."""
     argv = [executable(name), '--ros-args']
     for key, value in params.items():
-        if isinstance(value, bool):
-            value = 'true' if value else 'false'
-        argv += ['-p', f'{key}:={value}']
+        argv += ['-p', f'{key}:={argument_value(value)}']
     return argv + list(extra)
 
 
@@ -103,6 +103,14 @@ class Bringup:
         """Start node `name` (its output prefixed by `label`, default the name)."""
         proc = Process(label or name, node_argv(name, params, extra), out=self.out,
                        watch=watch)
+        self.processes.append(proc)
+        return proc
+
+    def start_planned(self, entry, *, watch=None):
+        """Start a node of the bring-up plan (tools/plan.py's PlannedNode), its output
+        prefixed by its label."""
+        proc = Process(entry.label, [executable(entry.executable)] + entry_argv(entry),
+                       out=self.out, watch=watch)
         self.processes.append(proc)
         return proc
 

@@ -22,6 +22,7 @@ def build_parser():
 
 def _live_commands(sub):
     """demo, bringup, calibrate, record: the commands that start nodes or talk DDS."""
+    from hapticsub_ros.devices.backends import KINDS
     demo = sub.add_parser('demo', help='run the main job on the embedded default scene')
     demo.add_argument('--out', default='out/demo', help='folder for the summary and figures')
     demo.add_argument('--scene', default='flat_patch', help='scene name or file')
@@ -32,7 +33,7 @@ def _live_commands(sub):
                         '(calibrating first when the table is missing); Ctrl-C stops all')
     up.add_argument('--scene', default='flat_patch', help='scene name or file')
     up.add_argument('--tissue', default='', help="tissue name or file ('' = the scene's)")
-    up.add_argument('--backend', default='scripted', choices=['scripted', 'bag', 'openhaptics'])
+    up.add_argument('--backend', default='scripted', choices=KINDS)
     up.add_argument('--bag-path', default='', help='bag to replay with --backend bag')
     up.add_argument('--namespace', default='', help='ROS namespace of the pair (/left ...)')
     up.add_argument('--params-file', default='',
@@ -42,7 +43,8 @@ def _live_commands(sub):
                          'and one device driver per instrument in its namespace (scripted: '
                          'each presses its own place, two element sizes apart)')
     up.add_argument('--device-names', nargs='+', default=[], metavar='NAME',
-                    help='with --backend openhaptics and --instruments: the device of each')
+                    help='with --backend openhaptics: the device of each instrument (of '
+                         'the one stylus without --instruments)')
     up.set_defaults(func=_bringup)
 
     cal = sub.add_parser('calibrate', help='calibrate a tissue on a scene, write its table')
@@ -192,31 +194,23 @@ def _bringup(args):
     from hapticsub_ros.tools.bringup import Bringup
     from hapticsub_ros.core.config import load_scene
     from hapticsub_ros.tools.demo import ensure_calibrated
+    from hapticsub_ros.tools.plan import bringup_plan
     from hapticsub_ros.nodes.params import tissue_from_params_files
+    # Refused here (InputError, one line), before anything starts.
+    plan = bringup_plan(scene=args.scene, tissue=args.tissue, backend=args.backend,
+                        bag_path=args.bag_path, namespace=args.namespace,
+                        params_file=args.params_file, instruments=args.instruments,
+                        device_names=args.device_names)
     from_file = tissue_from_params_files(['--ros-args', '--params-file', args.params_file]) \
         if args.params_file else ''
     tissue = args.tissue or from_file or load_scene(args.scene).tissue
     bringup = Bringup()
     if ensure_calibrated(bringup, tissue, args.scene) != 0:
         return 1
-    extra = ['-r', f'__ns:={args.namespace}'] if args.namespace else []
-    sim_params = {'scene': args.scene}
-    if args.instruments:
-        from hapticsub_ros.core.instruments import check_instruments
-        check_instruments(args.instruments)      # InputError: one line naming the name
-        sim_params['instruments'] = '[' + ', '.join(args.instruments) + ']'
-    if not from_file or args.tissue:
-        sim_params['tissue'] = tissue
-    sim_extra = extra + (['--params-file', args.params_file] if args.params_file else [])
-    plan = driver_plan(args)     # refused here, before anything starts
     try:    # whatever fails from here on, nothing started is left running
-        sim = bringup.start('simulation', sim_params, extra=sim_extra,
-                            watch={'ready': 'ready:'})
+        sim = bringup.start_planned(plan[0], watch={'ready': 'ready:'})
         sim.wait_for('ready', 120.0)
-        drivers = [bringup.start('device_driver', params,
-                                 label=f"device_driver{'/' + name if name else ''}",
-                                 extra=['-r', f'__ns:={ns}'] if ns else [])
-                   for name, ns, params in plan]
+        drivers = [bringup.start_planned(entry) for entry in plan[1:]]
         code = bringup.wait(until=drivers if args.backend != 'openhaptics' else None)
     finally:
         codes = bringup.stop_all()
@@ -225,41 +219,6 @@ def _bringup(args):
     if bad:
         print(f'hapticsub bringup: exit codes {codes}', file=sys.stderr)
     return code if code not in (0, 130) else (1 if bad else 0)
-
-
-def driver_plan(args):
-    """[(instrument name, namespace, driver parameters), ...] of `hapticsub bringup`: one
-    driver, or one per instrument under the namespace; a scripted instrument k presses the
-    rest vertex nearest to 2 k element sizes along x from the scene's contact node."""
-    base = {'scene': args.scene, 'backend': args.backend}
-    if args.bag_path:
-        base['bag_path'] = args.bag_path
-    if not args.instruments:
-        return [('', args.namespace, base)]
-    if args.backend == 'openhaptics' and len(args.device_names) != len(args.instruments):
-        raise SystemExit('hapticsub bringup: --backend openhaptics with --instruments needs '
-                         'one --device-names entry per instrument')
-    plan = []
-    for k, name in enumerate(args.instruments):
-        params = dict(base)
-        if args.backend == 'scripted':
-            params['press_at_m'] = str(press_place(args.scene, k))
-        elif args.backend == 'openhaptics':
-            params['device_name'] = args.device_names[k]
-        plan.append((name, f"{args.namespace.rstrip('/')}/{name}", params))
-    return plan
-
-
-def press_place(scene_name, k):
-    """Where scripted instrument k presses [m]: the rest vertex nearest to the contact
-    node's rest position plus 2 k L along x."""
-    import numpy as np
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    scene = load_scene(scene_name)
-    coarse = scene.build_mesh(load_tissue(scene.tissue))
-    goal = coarse.node_rest[scene.contact_node] + [2 * k * coarse.element_size(), 0.0, 0.0]
-    node = int(np.argmin(np.linalg.norm(coarse.node_rest - goal, axis=1)))
-    return [round(float(v), 9) for v in coarse.node_rest[node]]
 
 
 def _report(args):
@@ -292,6 +251,7 @@ def _replay(args):
 def _make_session(args):
     from hapticsub_ros.devices.scripted import ScriptedStylus
     from hapticsub_ros.recording.session import make_session
+    from hapticsub_ros.tools import plan
     if args.tool_radius is not None:
         from hapticsub_ros.calibration.ball_job import ratio_of
         from hapticsub_ros.core.config import load_scene, load_tissue
@@ -307,7 +267,7 @@ def _make_session(args):
         args.scene, trajectory=trajectories[k % len(trajectories)], depth=args.depth,
         ramp_s=args.ramp_s, hold_s=args.hold_s, sweep_length=args.sweep_length,
         frequency_hz=args.frequency_hz, cycles=args.cycles, tool_radius=args.tool_radius,
-        press_at=press_place(args.scene, k) if k else None)
+        press_at=plan.press_place(args.scene, k) if k else None)
         for k, name in enumerate(names)}
     if args.instruments:
         from hapticsub_ros.core.config import load_scene, load_tissue
