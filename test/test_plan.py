@@ -16,7 +16,7 @@ from hapticsub_ros.tools.plan import LAUNCH_ARGUMENTS, bringup_plan, entry_argv,
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGE_DIR = os.path.join(ROOT, 'hapticsub_ros')
 LAUNCH_FILE = os.path.join(PACKAGE_DIR, 'launch', 'hapticsub.launch.py')
-MISMATCH = 'bring-up: 1 device name(s) for instruments left, right: give one device name ' \
+MISMATCH = '1 device name(s) for instruments left, right: give one device name ' \
            'per instrument'
 
 
@@ -54,9 +54,9 @@ def test_openhaptics_instruments_open_one_device_each():
 @pytest.mark.parametrize('choices, message', [
     (dict(backend='openhaptics', instruments=['left', 'right'], device_names=['a']), MISMATCH),
     (dict(backend='openhaptics', instruments=['left', 'right']),
-     'bring-up: 0 device name(s) for instruments left, right'),
+     '0 device name(s) for instruments left, right'),
     (dict(backend='openhaptics', device_names=['a', 'b']),
-     'bring-up: 2 device name(s) for one stylus'),
+     '2 device name(s) for one stylus'),
     (dict(device_names=['a']), 'device names are for backend openhaptics, not scripted'),
     (dict(bag_path='b'), 'a bag path is for backend bag, not scripted'),
     (dict(backend='bag'), 'backend bag needs a bag path'),

@@ -103,25 +103,26 @@ def bringup_plan(*, scene='flat_patch', tissue='', backend='scripted', bag_path=
 
 def _check(backend, bag_path, instruments, device_names):
     """InputError, one line, for choices that do not fit together."""
+    # Imported here: core.instruments pulls in the contact stack (numpy, numba kernels),
+    # which a launch file's import of this module does not need.
     from hapticsub_ros.core.instruments import check_instruments
     if backend not in KINDS:
-        raise InputError(f"bring-up: backend must be one of {', '.join(KINDS)}, got "
-                         f'{backend!r}')
+        raise InputError(f"backend must be one of {', '.join(KINDS)}, got {backend!r}")
     if instruments:
         check_instruments(instruments)
     if bag_path and backend != 'bag':
-        raise InputError(f'bring-up: a bag path is for backend bag, not {backend}')
+        raise InputError(f'a bag path is for backend bag, not {backend}')
     if backend == 'bag' and not bag_path:
-        raise InputError('bring-up: backend bag needs a bag path')
+        raise InputError('backend bag needs a bag path')
     if device_names and backend != 'openhaptics':
-        raise InputError(f'bring-up: device names are for backend openhaptics, not {backend}')
+        raise InputError(f'device names are for backend openhaptics, not {backend}')
     # One device name per instrument: required with openhaptics and instruments; for
     # the one stylus at most one (else its default device).
     wanted = len(instruments) if instruments else 1
     needed = backend == 'openhaptics' and bool(instruments)
     if len(device_names) > wanted or needed and len(device_names) != wanted:
         who = f"instruments {', '.join(instruments)}" if instruments else 'one stylus'
-        raise InputError(f'bring-up: {len(device_names)} device name(s) for {who}: give '
+        raise InputError(f'{len(device_names)} device name(s) for {who}: give '
                          'one device name per instrument')
 
 
