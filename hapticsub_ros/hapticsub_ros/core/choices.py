@@ -5,6 +5,10 @@ parameters and their --help all take them from here."""
 # suffice, the implicit step otherwise.
 INTEGRATORS = ('auto', 'symplectic', 'implicit')
 
+# The `rings` value that asks for the ring count to be chosen each step from the contact's
+# reach (ring_choice.py): a scene's `rings: auto`, the simulation node's `rings` parameter.
+AUTO_RINGS = -2
+
 # What the contact holds (contacts.py): 'node' the nearest node on its normal line (the
 # paper's contact), 'point' the surface point under the tip, shared by its triangle's nodes.
 CONTACTS = ('node', 'point')

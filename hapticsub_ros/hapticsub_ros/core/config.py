@@ -42,14 +42,13 @@ import os
 import numpy as np
 import yaml
 
-from hapticsub_ros.core.choices import CONTACTS, INTEGRATORS
+from hapticsub_ros.core.choices import AUTO_RINGS, CONTACTS, INTEGRATORS
 from hapticsub_ros.core.config_keys import ConfigError, _get, _in_range  # noqa: F401
 from hapticsub_ros.core.errors import shown
 from hapticsub_ros.core.laws import LINEAR, TissueLaw
 from hapticsub_ros.core.limits import MAX_FLAT_PATCH_RINGS, MAX_ICOSPHERE_SUBDIVISIONS, \
     MAX_NODES, MAX_YAML_DEPTH, MAX_YAML_FILE_BYTES, check_file
 from hapticsub_ros.core.lut_files import LutTable, _parse_lut  # noqa: F401
-from hapticsub_ros.core.ring_choice import AUTO
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
 from hapticsub_ros.core.mesh_files import load_mesh
 from hapticsub_ros.core.user_dirs import user_dir  # noqa: F401  (defined there)
@@ -239,7 +238,7 @@ class Scene:
     name: str
     geometry: dict
     tissue: str
-    rings: int = 2                # ring_choice.AUTO (-2): chosen from the contact's reach
+    rings: int = 2                # choices.AUTO_RINGS: chosen from the contact's reach
     integrator: str = 'auto'
     time_step: float = 1e-3
     origin: tuple = (0.0, 0.0, 0.0)
@@ -340,7 +339,7 @@ def load_scene(name_or_path):
                               f'({limit[1]} of at most {MAX_NODES} nodes, core/limits.py), '
                               f'got {value}')
     if s.get('rings') == 'auto':     # chosen from the contact's reach (core/ring_choice.py)
-        rings = AUTO
+        rings = AUTO_RINGS
     else:
         rings = _get(path, s, 'rings', int, required=False, default=2, where=w)
         if not 0 <= rings <= 4:

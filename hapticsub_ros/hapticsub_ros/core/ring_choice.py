@@ -11,8 +11,9 @@ switch: a state transfer, core/configurations.py). Every count has its calibrate
 so the force does not depend on which one is chosen (within the tables' 0.5%).
 """
 
-#: The `rings` value that asks for the choice (a scene's `rings: auto`, the node's -2).
-AUTO = -2
+#: The `rings` value that asks for the choice (declared with the other choices).
+from hapticsub_ros.core.choices import AUTO_RINGS as AUTO  # noqa: F401
+
 MAX_RINGS = 3
 #: Reach (x + R) / L at which 2 and then 3 rings are taken.
 RISE = (0.3, 0.6)

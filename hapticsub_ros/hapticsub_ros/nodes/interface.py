@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import sys
 
 from hapticsub_ros.core.atomic_files import write_text
-from hapticsub_ros.core.choices import CONTACTS, FORCE_MODES, INTEGRATORS
+from hapticsub_ros.core.choices import AUTO_RINGS, CONTACTS, FORCE_MODES, INTEGRATORS
 from hapticsub_ros.devices.scripted import SCENE_DEFAULTS, TRAJECTORIES
 
 
@@ -164,8 +164,9 @@ SIMULATION = (
     Param('scene', 'flat_patch', 'scene name or file'),
     Param('tissue', '', "tissue name or file ('' = the scene's, or the tissue file given "
           'with --params-file)'),
-    Param('rings', -1, "rings subdivided around the contact (-1 = the scene's, -2 = auto: "
-          "chosen from the contact's depth and the tool's size)", '', -2, 6),
+    Param('rings', -1, "rings subdivided around the contact (-1 = the scene's, "
+          f"{AUTO_RINGS} = auto: chosen from the contact's depth and the tool's size)", '',
+          AUTO_RINGS, 6),
     Param('integrator', '', "'' = the scene's", choices=('',) + INTEGRATORS),
     Param('contact', '', "'' = the scene's; point: the surface point under the tip is held "
           '(a slide has no bumps); node: the nearest node (the paper)',

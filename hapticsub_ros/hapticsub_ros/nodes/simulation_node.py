@@ -14,6 +14,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
 from hapticsub_ros.core.ball import check_radius
+from hapticsub_ros.core.choices import AUTO_RINGS
 from hapticsub_ros.core.atomic_files import WriteError, write_json
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.local_model import ForceCurve, model_of
@@ -97,7 +98,7 @@ class Simulation(Node, InstrumentEvents):
         self.get_logger().info(
             f'ready: scene {self.scene.name}, tissue {self.tissue.name}, '
             f'{self.sim.coarse.n_nodes} nodes, rings '
-            f"{'auto' if self.sim.rings == -2 else self.sim.rings}, "
+            f"{'auto' if self.sim.rings == AUTO_RINGS else self.sim.rings}, "
             f'integrator {self.sim.config.stepper.method}, contact '
             f'{self.sim.contact_kind}; force curve for the local '
             f'model in {curve_s:.2f} s' + (
