@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import emit, kept_section, machine  # noqa: E402
 from benchmarks.bench_sliding import HEADING as SLIDING_HEADING  # noqa: E402
-from hapticsub_ros.core.lut_calibration import AreaProblem, PressProblem, _solve_monotone  # noqa
+from hapticsub_ros.core.lut_calibration import AreaProblem, PressProblem, solve_monotone  # noqa
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
 from hapticsub_ros.core.lut import LookupTable  # noqa: E402
 from hapticsub_ros.core.mesh import flat_patch, make_mesh  # noqa: E402
@@ -102,8 +102,8 @@ def static_errors(coarse, lut, level, fc, reference_u, ref_keys):
             if isinstance(level, int):
                 scales = lut(level, x)
             else:
-                s = _solve_monotone(lambda v: problem.force_with(depth, v * kh, v * km),
-                                    target, 0.7)
+                s = solve_monotone(lambda v: problem.force_with(depth, v * kh, v * km),
+                                   target, 0.7)
                 scales = (s, s)
             problem.set_constants(scales[0] * kh, scales[1] * km)
             f_cal = problem.force(depth)

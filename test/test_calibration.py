@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, check_force, default_grid, \
-    _solve_monotone
+    solve_monotone
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.lut import LookupTable
 
@@ -131,7 +131,7 @@ def test_fixed_ratio_tends_to_one_and_eq5_blows_up_as_depth_vanishes():
 
 def test_a_target_no_constant_reaches_is_reported_not_invented():
     with pytest.raises(NoSolution, match='no value'):
-        _solve_monotone(lambda s: min(s, 2.0), 5.0, 1.0)
+        solve_monotone(lambda s: min(s, 2.0), 5.0, 1.0)
     cal = Calibrator(patch(3), 0)
     area = cal.area(1)
     # More force than any K'h up to 1e4 Kh can give at this depth: NaN, not a number.
@@ -401,10 +401,10 @@ def test_symmetric_nodes_share_a_class_and_get_the_same_constants():
 
 
 def test_run_time_interpolation_is_numpys_to_the_bit():
-    from hapticsub_ros.core.lut import _interp
+    from hapticsub_ros.core.lut import interp
     rng = np.random.default_rng(3)
     xp = np.sort(rng.uniform(0.02, 1.0, 50))
     fp = rng.uniform(0.5, 1.5, 50)
     xs = np.concatenate([rng.uniform(-0.5, 1.5, 5000), xp, [xp[0], xp[-1]]])
-    ours = np.array([_interp(xp.tolist(), fp.tolist(), float(x)) for x in xs])
+    ours = np.array([interp(xp.tolist(), fp.tolist(), float(x)) for x in xs])
     np.testing.assert_array_equal(ours, np.interp(xs, xp, fp))

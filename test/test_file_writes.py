@@ -297,14 +297,14 @@ def test_the_merge_keeps_a_table_written_meanwhile_and_refuses_changed_constants
     meanwhile = {n: t for n, t in _luts(start).items() if n != 'hemisphere'}
     meanwhile['other_scene'] = table           # what another calibration wrote there
     write_tissue(str(tissue_copy), start, meanwhile)
-    job._merge_and_write(str(tissue_copy), start, 'flat_patch', table)
+    job.merge_and_write(str(tissue_copy), start, 'flat_patch', table)
     assert {'other_scene', 'flat_patch', 'hemisphere'} <= set(load_tissue(
         str(tissue_copy)).lut)
     edited = dataclasses.replace(start, home_stiffness=2 * start.home_stiffness)
     write_tissue(str(tissue_copy), edited, {})
     before = tissue_copy.read_bytes()
     with pytest.raises(HapticsubError, match='constants changed during the calibration'):
-        job._merge_and_write(str(tissue_copy), start, 'flat_patch', table)
+        job.merge_and_write(str(tissue_copy), start, 'flat_patch', table)
     assert tissue_copy.read_bytes() == before
 
 
@@ -326,7 +326,7 @@ def test_the_merge_waits_for_the_lock_and_reads_the_file_after_it(tissue_copy):
     start = load_tissue(str(tissue_copy))
     table = lut_to_document(start.lut['flat_patch'])
     with locked(tissue_copy) as lock_file:
-        merge = threading.Thread(target=job._merge_and_write,
+        merge = threading.Thread(target=job.merge_and_write,
                                  args=(str(tissue_copy), start, 'flat_patch', table))
         merge.start()
         assert _waits_on(lock_file, merge), 'the merge did not wait for the lock'

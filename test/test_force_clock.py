@@ -129,17 +129,17 @@ def test_a_nan_pose_of_a_bag_replay_is_dropped_and_counted_in_the_force_loop(mon
     bag.offsets, bag.positions = bag.offsets[:200], bag.positions[:200].copy()
     bag.positions[50, 0] = math.nan
     monkeypatch.setattr(fp, 'make_backend', lambda spec: bag)
-    shm = shared_memory.SharedMemory(create=True, size=fp._SIZE)
-    ints, floats, _stamps, ring = fp._layout(shm.buf)
+    shm = shared_memory.SharedMemory(create=True, size=fp.SHM_SIZE)
+    ints, floats, _stamps, ring = fp.shm_layout(shm.buf)
     try:
         ints[:] = 0
         floats[:] = 0.0
         floats[[fp.F_MAX, fp.F_TIMEOUT, fp.F_RAMP, fp.F_ENABLED]] = (8.0, TIMEOUT_S, RAMP_S,
                                                                      1.0)
         ints[fp.GO] = 1
-        loop = fp._Loop(shm.name, ('bag', {}), dict(rate_hz=1000.0, mode='local',
-                                                    passivity=True, max_damping=5.0,
-                                                    force_log=''), os.getppid())
+        loop = fp.ForceLoop(shm.name, ('bag', {}), dict(rate_hz=1000.0, mode='local',
+                                                        passivity=True, max_damping=5.0,
+                                                        force_log=''), os.getppid())
         thread = threading.Thread(target=loop.run)
         thread.start()
         deadline = time.monotonic() + 30.0

@@ -54,7 +54,7 @@ def _assembled(mesh, contact, n_parts):
     fs = fullstep.FullStep(model, n_parts)
     kc = int(fs.parts.where[contact])
     fm, flat = fs.flat(model, state)
-    fullstep._start(fm, flat, 1e-3, kc, fs.index, fs.terms, fs.work)
+    fullstep.cg_start(fm, flat, 1e-3, kc, fs.index, fs.terms, fs.work)
     return fs, kc
 
 
@@ -65,8 +65,8 @@ def _apply(fs, kc, r, beta=0.0, p_old=None):
     work.res[:] = r
     work.res[3 * kc:3 * kc + 3] = 0.0
     work.p_b[:] = 0.0 if p_old is None else p_old
-    energy = sum(fullstep._part_product(t, beta, fs.index, kc, fs.terms, work, work.p_a,
-                                        work.p_b)
+    energy = sum(fullstep.part_product(t, beta, fs.index, kc, fs.terms, work, work.p_a,
+                                       work.p_b)
                  for t in range(len(pt.nodes) - 1))
     return work.p_a.copy(), work.q.copy(), energy
 

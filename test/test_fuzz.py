@@ -173,10 +173,10 @@ def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene, geometry):
 def test_every_declared_parameter_of_every_node_judges_any_value(entry, value):
     """Issue 12: each declared parameter, any value of any type: accepted as its kind and
     in its range and choices, or refused with one line naming it; never a crash."""
-    from hapticsub_ros.nodes.params import _kind, check_value
+    from hapticsub_ros.nodes.params import kind_of, check_value
     _node, p = entry
     default = p.default if p.default is not None else (0.0 if p.unit else '')
-    spec = (_kind(default), p.low, p.high, p.choices)
+    spec = (kind_of(default), p.low, p.high, p.choices)
     ok, reason, used = check_value(p.name, value, spec)
     assert ok or (f"'{p.name}'" in reason and '\n' not in reason)
     if ok and p.choices:

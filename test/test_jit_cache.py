@@ -128,10 +128,10 @@ def test_the_core_digest_is_the_core_trees_with_numbas_and_numpys_versions():
 @pytest.fixture
 def release():
     """Drop the locks this process took on test folders."""
-    before = set(user_dirs._HELD)
+    before = set(user_dirs.HELD)
     yield
-    for folder in set(user_dirs._HELD) - before:
-        os.close(user_dirs._HELD.pop(folder))
+    for folder in set(user_dirs.HELD) - before:
+        os.close(user_dirs.HELD.pop(folder))
 
 
 def _folder(root, name, age_s=0.0, lock=True):
@@ -207,7 +207,7 @@ def test_a_folder_renamed_away_while_a_start_locks_it_is_made_again(tmp_path, mo
     monkeypatch.setattr(user_dirs, 'fcntl', Racing)
     user_dirs.hold(str(folder))
     assert raced and folder.is_dir()
-    fd = user_dirs._HELD[str(folder)]
+    fd = user_dirs.HELD[str(folder)]
     assert os.fstat(fd).st_ino == os.stat(folder / user_dirs.LOCK).st_ino
     probe = os.open(folder / user_dirs.LOCK, os.O_RDWR)
     try:
@@ -228,7 +228,7 @@ for k in range(300):
     user_dirs.remove_stale(root, time.time(), keep=1, max_age_s=0.0)
     with open(os.path.join(folder, f'{k % 7}.nbi'), 'w') as fh:   # as numba writes
         fh.write('x')
-held = os.fstat(user_dirs._HELD[folder]).st_ino
+held = os.fstat(user_dirs.HELD[folder]).st_ino
 assert held == os.stat(os.path.join(folder, user_dirs.LOCK)).st_ino
 print('ok')
 '''

@@ -9,12 +9,12 @@ from hapticsub_ros.nodes import runner
 CONTEXT_GONE = "parameter 'tissue.name': Failed to publish: publisher's context is invalid"
 
 
-def _spin(factory, interrupts):
+def spin_node(factory, interrupts):
     import rclpy
     saved = signal.getsignal(signal.SIGINT)
     rclpy.init()
     try:
-        return runner._spin(factory, 'simulation', ['simulation'], interrupts)
+        return runner.spin_node(factory, 'simulation', ['simulation'], interrupts)
     finally:
         signal.signal(signal.SIGINT, saved)
         rclpy.try_shutdown()
@@ -33,13 +33,13 @@ def test_a_start_up_a_ctrl_c_cut_short_exits_zero(error, capsys):
     context down, and the node's next rclpy call fails, in rclpy's own error or in the
     node's line that reports it. That is an interrupted start-up: exit 0."""
     import rclpy
-    interrupts = runner._Interrupts()
+    interrupts = runner.Interrupts()
 
     def factory():
         interrupts.count += 1     # our handler counted it; its KeyboardInterrupt was lost
         rclpy.shutdown()          # rclpy's handler
         raise error
-    assert _spin(factory, interrupts) == 0
+    assert spin_node(factory, interrupts) == 0
     err = capsys.readouterr().err
     assert 'context is invalid' not in err and 'Traceback' not in err
 
@@ -49,13 +49,13 @@ def test_a_node_created_after_the_ctrl_c_shut_rclpy_down_exits_zero(capsys):
     down (rclpy.try_shutdown replaces it by an uninitialised one), then the node's creation
     raises rclpy's NotInitializedException: an interrupted start-up, exit 0, one line."""
     import rclpy
-    interrupts = runner._Interrupts()
+    interrupts = runner.Interrupts()
 
     def factory():
         interrupts.count += 1
         rclpy.try_shutdown()
         return rclpy.create_node('too_late')
-    assert _spin(factory, interrupts) == 0
+    assert spin_node(factory, interrupts) == 0
     assert 'Traceback' not in capsys.readouterr().err
 
 
@@ -64,13 +64,13 @@ def test_a_node_created_after_the_ctrl_c_shut_rclpy_down_exits_zero(capsys):
 def test_an_error_the_ctrl_c_did_not_cause_is_one_line_and_exit_one(error, capsys):
     """After a Ctrl-C too, an error that is not rclpy's shutdown is reported, not hidden."""
     import rclpy
-    interrupts = runner._Interrupts()
+    interrupts = runner.Interrupts()
 
     def factory():
         interrupts.count += 1
         rclpy.shutdown()
         raise error
-    assert _spin(factory, interrupts) == 1
+    assert spin_node(factory, interrupts) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(error) in err[0], err
 
@@ -79,11 +79,11 @@ def test_an_error_the_ctrl_c_did_not_cause_is_one_line_and_exit_one(error, capsy
                                    HapticsubError("scene 'nowhere' not found"),
                                    RuntimeError('a bug in the node')])
 def test_a_bad_start_up_without_a_ctrl_c_still_says_why_and_exits_one(error, capsys):
-    interrupts = runner._Interrupts()
+    interrupts = runner.Interrupts()
 
     def factory():
         raise error
-    assert _spin(factory, interrupts) == 1
+    assert spin_node(factory, interrupts) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(error) in err[0], err
 
@@ -91,7 +91,7 @@ def test_a_bad_start_up_without_a_ctrl_c_still_says_why_and_exits_one(error, cap
 def test_once_spinning_a_ctrl_c_is_counted_not_raised():
     """The handler raises only during start-up: inside an executor's callback a raised
     KeyboardInterrupt is logged as FATAL with a traceback."""
-    interrupts = runner._Interrupts()
+    interrupts = runner.Interrupts()
     with pytest.raises(KeyboardInterrupt):
         interrupts(signal.SIGINT, None)
     interrupts.raising = False
@@ -154,7 +154,7 @@ def test_a_ctrl_c_lost_in_the_console_scripts_imports_still_ends_the_start_up(ca
                            timeout=60)
     assert fresh.stdout.strip() == '1', (fresh.stdout, fresh.stderr)
     with pytest.raises(KeyboardInterrupt):
-        hapticsub_ros._counting_default_handler(signal.SIGINT, None)
+        hapticsub_ros.counting_default_handler(signal.SIGINT, None)
     assert getattr(sys, hapticsub_ros.SIGINTS_SEEN) >= 1
     _start_up_ends_at_once(capsys)
     assert getattr(sys, hapticsub_ros.SIGINTS_SEEN) == 0   # read once

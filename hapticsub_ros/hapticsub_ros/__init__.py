@@ -16,11 +16,11 @@ __version__ = '0.1.0'
 SIGINTS_SEEN = '_hapticsub_sigints'
 
 
-def _counting_default_handler(signum, frame):
+def counting_default_handler(signum, frame):
     setattr(_sys, SIGINTS_SEEN, getattr(_sys, SIGINTS_SEEN, 0) + 1)
     raise KeyboardInterrupt
 
 
 if (_threading.current_thread() is _threading.main_thread()
         and _signal.getsignal(_signal.SIGINT) is _signal.default_int_handler):
-    _signal.signal(_signal.SIGINT, _counting_default_handler)
+    _signal.signal(_signal.SIGINT, counting_default_handler)

@@ -133,7 +133,7 @@ def _calibrate(tissue, scene, *, output, report_dir, rings, points, ratio, log, 
                 log(f'{path}: the ball tables for {scene.name} were calibrated for other '
                     'inputs: dropped (recalibrate them with --tool-radius)')
     progress.finish('table calibrated')
-    path = _merge_and_write(path, tissue, scene.name, table)
+    path = merge_and_write(path, tissue, scene.name, table)
     log(f'wrote {path}')
     return _report(report_dir, cal, scene, tissue, grid, log, progress, path)
 
@@ -233,7 +233,7 @@ def _check_samples(work, coarse, samples, table, rings, estimate, log):
         for n, errors in spread.items()}
 
 
-def _merge_and_write(path, tissue, scene_name, table):
+def merge_and_write(path, tissue, scene_name, table):
     """Write `table` as `scene_name`'s into the tissue file `path`; return `path`.
 
     Under the file's lock, the file as it is now is read again and merged: the tables that

@@ -6,7 +6,7 @@ import numpy as np
 
 from hapticsub_ros.core.lut_calibration import ShapeReference, check_forces, \
     choose_ratio_for_shape
-from hapticsub_ros.core.config import _parse_lut
+from hapticsub_ros.core.lut_files import parse_lut
 from hapticsub_ros.core.lut import LookupTable
 from hapticsub_ros.core.subdivision import Topology
 
@@ -73,7 +73,7 @@ def check_points(coarse, node, table, rings, *, every=5):
     times the node's factor where the table has one), at every `every`-th grid point and,
     where the table has node factors, half-way between their grid points (where their
     interpolation is worst)."""
-    lut = LookupTable(_parse_lut('calibration', 'lut.', table))
+    lut = LookupTable(parse_lut('calibration', 'lut.', table))
     valence = int(np.diff(coarse.neighbours()[0])[node])
     grid = lut.grid[::every]
     if lut.node_grid is not None:
@@ -125,7 +125,7 @@ def node_corrections_from_rows(coarse, table, rings, groups, rows, *, grid=NODE_
     where the class's press has no solution): the class's own over its valence class
     table's. Returns {'node_corrections': mapping, '_provenance': dict}; nodes without a
     solution keep their class table (listed under 'uncorrected')."""
-    lut = LookupTable(_parse_lut('calibration', 'lut.', table))
+    lut = LookupTable(parse_lut('calibration', 'lut.', table))
     valence = np.diff(coarse.neighbours()[0])
     prov = {'grid_points': len(grid), 'rings': int(rings), 'classes': len(groups),
             'uncorrected': []}

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from hapticsub_ros.core.press_problems import _solve_monotone, continued
+from hapticsub_ros.core.press_problems import solve_monotone, continued
 from hapticsub_ros.core.springs import internal_forces, potential, stopping_measures_of
 from hapticsub_ros.core.statics import FLOOR_FACTOR, FORCE_RTOL, HessianPattern, StaticsError
 
@@ -282,6 +282,6 @@ class BallAreaPress(BallPress):
         def force(s):
             kh_scale, km_scale = law.scales(s)
             return self.force_with(depth, kh_scale * self.kh, km_scale * self.km)
-        s = _solve_monotone(force, target, guess, low=low, high=high)
+        s = solve_monotone(force, target, guess, low=low, high=high)
         force(s)        # leave the constants and the warm start at the root
         return s

@@ -43,12 +43,12 @@ import numpy as np
 import yaml
 
 from hapticsub_ros.core.choices import AUTO_RINGS, CONTACTS, INTEGRATORS
-from hapticsub_ros.core.config_keys import ConfigError, _get, _in_range  # noqa: F401
+from hapticsub_ros.core.config_keys import ConfigError, get_key, in_range  # noqa: F401
 from hapticsub_ros.core.errors import shown
 from hapticsub_ros.core.laws import LINEAR, TissueLaw
 from hapticsub_ros.core.limits import MAX_FLAT_PATCH_RINGS, MAX_ICOSPHERE_SUBDIVISIONS, \
     MAX_NODES, MAX_YAML_DEPTH, MAX_YAML_FILE_BYTES, check_file
-from hapticsub_ros.core.lut_files import LutTable, _parse_lut  # noqa: F401
+from hapticsub_ros.core.lut_files import LutTable, parse_lut  # noqa: F401
 from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
 from hapticsub_ros.core.mesh_files import load_mesh
 from hapticsub_ros.core.user_dirs import user_dir  # noqa: F401  (defined there)
@@ -180,8 +180,8 @@ def _law(path, t, kh):
     w = 'tissue.'
 
     def opt(key, default, low, high, unit):
-        return _in_range(path, w + key, _get(path, t, key, float, required=False,
-                                              default=default, where=w), low, high, unit)
+        return in_range(path, w + key, get_key(path, t, key, float, required=False,
+                                               default=default, where=w), low, high, unit)
     relaxed = opt('relaxed_home_stiffness', kh, 1e-6, kh, 'N/m (at most home_stiffness)')
     if relaxed < kh and 'relaxation_time_s' not in t:
         raise ConfigError(f"{path}: key 'tissue.relaxation_time_s' is missing (needed with "
@@ -203,31 +203,31 @@ def load_tissue(name_or_path):
     params = data[node_key]
     if not isinstance(params, dict) or 'ros__parameters' not in params:
         raise ConfigError(f"{path}: key '{node_key}.ros__parameters' is missing")
-    params = _get(path, params, 'ros__parameters', dict, where=f'{node_key}.')
-    t = _get(path, params, 'tissue', dict)
+    params = get_key(path, params, 'ros__parameters', dict, where=f'{node_key}.')
+    t = get_key(path, params, 'tissue', dict)
     w = 'tissue.'
     tissue = Tissue(
-        name=_get(path, t, 'name', str, where=w),
-        home_stiffness=_in_range(path, w + 'home_stiffness',
-                                 _get(path, t, 'home_stiffness', float, where=w),
-                                 1e-6, 1e7, 'N/m'),
-        mesh_stiffness=_in_range(path, w + 'mesh_stiffness',
-                                 _get(path, t, 'mesh_stiffness', float, where=w),
-                                 0.0, 1e7, 'N/m'),
-        node_mass=_in_range(path, w + 'node_mass', _get(path, t, 'node_mass', float, where=w),
-                            1e-9, 10.0, 'kg'),
-        damping=_in_range(path, w + 'damping', _get(path, t, 'damping', float, where=w),
-                          0.0, 1e4, 'N s/m'),
-        grasp_max_force_n=_in_range(path, w + 'grasp_max_force_n', _get(
+        name=get_key(path, t, 'name', str, where=w),
+        home_stiffness=in_range(path, w + 'home_stiffness',
+                                get_key(path, t, 'home_stiffness', float, where=w),
+                                1e-6, 1e7, 'N/m'),
+        mesh_stiffness=in_range(path, w + 'mesh_stiffness',
+                                get_key(path, t, 'mesh_stiffness', float, where=w),
+                                0.0, 1e7, 'N/m'),
+        node_mass=in_range(path, w + 'node_mass', get_key(path, t, 'node_mass', float, where=w),
+                           1e-9, 10.0, 'kg'),
+        damping=in_range(path, w + 'damping', get_key(path, t, 'damping', float, where=w),
+                         0.0, 1e4, 'N s/m'),
+        grasp_max_force_n=in_range(path, w + 'grasp_max_force_n', get_key(
             path, t, 'grasp_max_force_n', float, required=False, default=GRASP_MAX_FORCE_N,
             where=w), 1e-3, 1e4, 'N'),
-        description=_get(path, t, 'description', str, required=False, default='', where=w),
-        source=_get(path, t, 'source', str, required=False, default='', where=w),
+        description=get_key(path, t, 'description', str, required=False, default='', where=w),
+        source=get_key(path, t, 'source', str, required=False, default='', where=w),
         path=path)
     tissue.law, tissue.relaxed_home_stiffness = _law(path, t, tissue.home_stiffness)
-    luts = _get(path, params, 'lut', dict, required=False, default={})
+    luts = get_key(path, params, 'lut', dict, required=False, default={})
     for scene, table in luts.items():
-        tissue.lut[scene] = _parse_lut(path, f'lut.{scene}.', table)
+        tissue.lut[scene] = parse_lut(path, f'lut.{scene}.', table)
     return tissue
 
 
@@ -290,7 +290,7 @@ SIZE_LIMITS = {('flat_patch', 'rings'): (MAX_FLAT_PATCH_RINGS, 'a flat patch'),
 def _contact_node(path, s):
     """The scene's `contact_node`: a node index >= 0 (its range is checked against the
     mesh when it is built, `Scene.build_vertices_faces`; never counted from the end)."""
-    node = _get(path, s, 'contact_node', int, required=False, default=0, where='scene.')
+    node = get_key(path, s, 'contact_node', int, required=False, default=0, where='scene.')
     if node < 0:
         raise ConfigError(f"{path}: key 'scene.contact_node' must be a node index >= 0, "
                           f'got {node}')
@@ -298,7 +298,7 @@ def _contact_node(path, s):
 
 
 def _samples(path, s):
-    n = _get(path, s, 'calibration_samples', int, required=False, default=1, where='scene.')
+    n = get_key(path, s, 'calibration_samples', int, required=False, default=1, where='scene.')
     if not 1 <= n <= 20:
         raise ConfigError(f"{path}: key 'scene.calibration_samples' must be in 1..20, got {n}")
     return n
@@ -306,12 +306,12 @@ def _samples(path, s):
 
 def _tool_radius(path, s):
     """The scene's `tool: {radius: R}` [m] (0 without the key)."""
-    tool = _get(path, s, 'tool', dict, required=False, default={}, where='scene.')
+    tool = get_key(path, s, 'tool', dict, required=False, default={}, where='scene.')
     for key in tool:
         if key != 'radius':
             raise ConfigError(f"{path}: key 'scene.tool.{key}' is unknown (radius)")
-    radius = _get(path, tool, 'radius', float, required=False, default=0.0,
-                  where='scene.tool.')
+    radius = get_key(path, tool, 'radius', float, required=False, default=0.0,
+                     where='scene.tool.')
     if radius < 0.0:
         raise ConfigError(f"{path}: key 'scene.tool.radius' must be >= 0 [m], got {radius:g}")
     return radius
@@ -321,16 +321,16 @@ def load_scene(name_or_path):
     """Read and validate a scene file."""
     path = resolve('scene', name_or_path)
     data = _read_yaml(path, 'scene')
-    s = _get(path, data, 'scene', dict)
+    s = get_key(path, data, 'scene', dict)
     w = 'scene.'
-    geometry = _get(path, s, 'geometry', dict, where=w)
-    kind = _get(path, geometry, 'type', str, where=w + 'geometry.')
+    geometry = get_key(path, s, 'geometry', dict, where=w)
+    kind = get_key(path, geometry, 'type', str, where=w + 'geometry.')
     if kind not in GEOMETRIES:
         raise ConfigError(f"{path}: key 'scene.geometry.type' must be one of "
                           f"{sorted(GEOMETRIES)}, got {shown(kind)}")
     for key, typ in GEOMETRIES[kind].items():
         required = kind == 'mesh_file' and key == 'file'
-        value = _get(path, geometry, key, typ, required=required, where=w + 'geometry.')
+        value = get_key(path, geometry, key, typ, required=required, where=w + 'geometry.')
         if typ in (int, float) and value is not None and value <= 0:
             raise ConfigError(f"{path}: key 'scene.geometry.{key}' must be > 0, got {value}")
         limit = SIZE_LIMITS.get((kind, key))
@@ -341,44 +341,44 @@ def load_scene(name_or_path):
     if s.get('rings') == 'auto':     # chosen from the contact's reach (core/ring_choice.py)
         rings = AUTO_RINGS
     else:
-        rings = _get(path, s, 'rings', int, required=False, default=2, where=w)
+        rings = get_key(path, s, 'rings', int, required=False, default=2, where=w)
         if not 0 <= rings <= 4:
             raise ConfigError(f"{path}: key 'scene.rings' must be in 0..4 or auto, got {rings}")
-    integrator = _get(path, s, 'integrator', str, required=False, default='auto', where=w)
+    integrator = get_key(path, s, 'integrator', str, required=False, default='auto', where=w)
     if integrator not in INTEGRATORS:
         raise ConfigError(f"{path}: key 'scene.integrator' must be one of {INTEGRATORS}, "
                           f"got {shown(integrator)}")
-    contact = _get(path, s, 'contact', str, required=False, default='node', where=w)
+    contact = get_key(path, s, 'contact', str, required=False, default='node', where=w)
     if contact not in CONTACTS:
         raise ConfigError(f"{path}: key 'scene.contact' must be one of {CONTACTS}, "
                           f"got {shown(contact)}")
-    dt = _in_range(path, w + 'time_step', _get(path, s, 'time_step', float, required=False,
-                                                default=1e-3, where=w), 1e-5, 0.01, 's')
+    dt = in_range(path, w + 'time_step', get_key(path, s, 'time_step', float, required=False,
+                                                 default=1e-3, where=w), 1e-5, 0.01, 's')
     origin = s.get('origin', [0.0, 0.0, 0.0])
     if not (isinstance(origin, list) and len(origin) == 3
             and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in origin)):
         raise ConfigError(f"{path}: key 'scene.origin' must be a list of three numbers [m]")
-    outputs = _get(path, s, 'outputs', dict, required=False, default={}, where=w)
+    outputs = get_key(path, s, 'outputs', dict, required=False, default={}, where=w)
     for key in outputs:
         if key not in OUTPUTS + LEGACY_OUTPUTS:
             raise ConfigError(f"{path}: key 'scene.outputs.{key}' is unknown "
                               f"({', '.join(OUTPUTS)})")
-        _get(path, outputs, key, bool, where=w + 'outputs.')
-    device = _get(path, s, 'device', dict, required=False, default={}, where=w)
+        get_key(path, outputs, key, bool, where=w + 'outputs.')
+    device = get_key(path, s, 'device', dict, required=False, default={}, where=w)
     for key, value in device.items():   # read by devices/scripted.py: scalars only
         if isinstance(value, (list, dict)):
             raise ConfigError(f"{path}: key 'scene.device.{key}' must be a number or a "
                               f'string, got {shown(value)}')
-    return Scene(name=_get(path, s, 'name', str, required=False,
-                           default=os.path.splitext(os.path.basename(path))[0], where=w),
-                 geometry=geometry, tissue=_get(path, s, 'tissue', str, where=w),
+    return Scene(name=get_key(path, s, 'name', str, required=False,
+                              default=os.path.splitext(os.path.basename(path))[0], where=w),
+                 geometry=geometry, tissue=get_key(path, s, 'tissue', str, where=w),
                  rings=rings, integrator=integrator, time_step=dt,
                  origin=tuple(float(v) for v in origin),
                  contact_node=_contact_node(path, s),
                  contact=contact, tool_radius=_tool_radius(path, s),
                  calibration_samples=_samples(path, s),
-                 node_corrections=_get(path, s, 'node_corrections', bool, required=False,
-                                       default=True, where=w),
+                 node_corrections=get_key(path, s, 'node_corrections', bool, required=False,
+                                          default=True, where=w),
                  outputs={'mesh': True, **{k: v for k, v in outputs.items()
                                            if k in OUTPUTS}},
                  device={k: v for k, v in device.items() if k not in LEGACY_DEVICE},

@@ -11,7 +11,7 @@ class ConfigError(HapticsubError, ValueError):
     """A tissue or scene file that cannot be used; the message names the file and key."""
 
 
-def _get(path, mapping, key, kind, *, default=None, required=True, where=''):
+def get_key(path, mapping, key, kind, *, default=None, required=True, where=''):
     full = f'{where}{key}'
     if key not in mapping:
         if required:
@@ -49,14 +49,14 @@ def _get(path, mapping, key, kind, *, default=None, required=True, where=''):
     return value
 
 
-def _in_range(path, key, value, low, high, unit):
+def in_range(path, key, value, low, high, unit):
     if not low <= value <= high:
         raise ConfigError(f"{path}: key '{key}' must be in [{low:g}, {high:g}] {unit}, "
                           f"got {value:g} (SI units: {unit})")
     return value
 
 
-def _index_in(text):
+def index_in(text):
     """The integer of a key's index part (`ring3`, `node_12`: '3', '12'), None unless it is
     at most nine ASCII digits (int() of a digit string over 4300 digits raises, and of '²'
     too)."""

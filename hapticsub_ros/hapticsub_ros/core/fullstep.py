@@ -202,7 +202,7 @@ def _product_cut(ei, ej, own_i, beta, d, terms, q):
 
 
 @nb.njit(**FAST)
-def _part_product(t, beta, ix, kc, terms, work, p_new, p_old):
+def part_product(t, beta, ix, kc, terms, work, p_new, p_old):
     """Part t's direction p = z + beta p_old (z = r / diag(A)) into p_new, and q = A p over
     its nodes, in one pass of its own (no other part writes what it reads); returns its
     share of p . A p (a cut edge half)."""
@@ -284,7 +284,7 @@ def _advance(where, pos, vel, dv, posi, veli, dvi, h):
 
 
 @nb.njit(**PAR)
-def _start(fm, fs, h, kc, ix, terms, work):
+def cg_start(fm, fs, h, kc, ix, terms, work):
     """The assembly and the first preconditioned residual, one region, every part in its
     own thread (kc: the held node's internal index, or -1); returns (|b|^2, r . z, r . r)."""
     for t in nb.prange(ix.seg.shape[0]):
@@ -295,7 +295,7 @@ def _start(fm, fs, h, kc, ix, terms, work):
 
 @nb.njit(**PAR)
 def _solve(kc, threshold, sums, max_iter, ix, terms, work):
-    """Jacobi-preconditioned CG from `_start`'s state, as `implicit.implicit_step` runs it,
+    """Jacobi-preconditioned CG from `cg_start`'s state, as `implicit.implicit_step` runs it,
     two regions an iteration (the direction with the product; the update), p in two
     buffers taken in turn; `sums` = (r . z, r . r) to start from. Returns the
     iterations."""
@@ -310,7 +310,7 @@ def _solve(kc, threshold, sums, max_iter, ix, terms, work):
         p_new = work.p_a if first else work.p_b
         p_old = work.p_b if first else work.p_a
         for t in nb.prange(n_parts):
-            acc[t, 0] = _part_product(t, beta, ix, kc, terms, work, p_new, p_old)
+            acc[t, 0] = part_product(t, beta, ix, kc, terms, work, p_new, p_old)
         pq = acc[:, 0].sum()
         if pq <= 0.0:
             break
@@ -329,7 +329,7 @@ def _solve(kc, threshold, sums, max_iter, ix, terms, work):
 @nb.njit(**PAR)
 def _step(fm, fs, held, settings, ix, terms, work):
     """The whole step in one call (one dispatch: at 2562 nodes three cost 20 us a step):
-    the held node's dv set so that it lands on its target, `_start`, `_solve`, then v += dv,
+    the held node's dv set so that it lands on its target, `cg_start`, `_solve`, then v += dv,
     x += h v into the mesh, each thread a run of mesh nodes. Returns the CG iterations."""
     h = settings.h
     pos, vel, dv = fs.pos, fs.vel, fs.dv
@@ -340,7 +340,7 @@ def _step(fm, fs, held, settings, ix, terms, work):
         for c in range(3):
             m = 3 * node + c
             dv[m] = (held.target[c] - pos[m]) / h - vel[m]
-    bnorm, rz, rr = _start(fm, fs, h, kc, ix, terms, work)
+    bnorm, rz, rr = cg_start(fm, fs, h, kc, ix, terms, work)
     threshold = max(settings.cg_tol * np.sqrt(bnorm), h * settings.cg_force_tol)
     it = _solve(kc, threshold, (rz, rr), settings.cg_max_iter, ix, terms, work)
     for t in nb.prange(ix.nodes.shape[0] - 1):

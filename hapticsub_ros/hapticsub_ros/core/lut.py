@@ -14,7 +14,7 @@ from hapticsub_ros.core.config import ConfigError
 from hapticsub_ros.core.errors import shown
 
 
-def _interp(xp, fp, x):
+def interp(xp, fp, x):
     """np.interp(x, xp, fp) for one float on Python lists: the same arithmetic (so the
     same bits), without numpy's per-call overhead (about 1.5 us a call, 3 calls a step)."""
     if x <= xp[0]:
@@ -95,7 +95,7 @@ class LookupTable:
             np.asarray(table.node_x_over_l, dtype=np.float64)
         self.by_node = {k: {n: np.asarray(a, dtype=np.float64) for n, a in per.items()}
                         for k, per in table.by_node.items()}
-        # Python lists for the per-step look-up (see _interp).
+        # Python lists for the per-step look-up (see interp).
         self._grid = self.grid.tolist()
         self._tables = {v: ({k: a.tolist() for k, a in kh.items()},
                             {k: a.tolist() for k, a in km.items()})
@@ -136,11 +136,11 @@ class LookupTable:
             self.clamped_low += 1
         elif x > grid[-1]:
             self.clamped_high += 1
-        kh = _interp(grid, kh_t[rings], x)
-        km = _interp(grid, km_t[rings], x)
+        kh = interp(grid, kh_t[rings], x)
+        km = interp(grid, km_t[rings], x)
         factors = self._factors.get(rings)
         if factors and node in factors:
-            c = _interp(self._node_grid, factors[node], x)
+            c = interp(self._node_grid, factors[node], x)
             return kh * c, km * c
         return kh, km
 

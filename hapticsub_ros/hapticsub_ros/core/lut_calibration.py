@@ -29,14 +29,14 @@ from hapticsub_ros.core.ball_statics import BallAreaPress, BallPress
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.core.press_newton import AreaLaw
 from hapticsub_ros.core.press_problems import ROOT_RTOL, SOLVERS, AreaProblem, NoSolution, \
-    PressProblem, _solve_monotone
+    PressProblem, solve_monotone
 from hapticsub_ros.core.statics import FLOOR_FACTOR, FORCE_RTOL, StaticsError
 from hapticsub_ros.core.subdivision import Topology, refine
 
 __all__ = ['AreaProblem', 'Calibration', 'Calibrator', 'NoSolution', 'PressProblem',
            'ROOT_RTOL', 'SOLVERS', 'SolveError', 'check_force', 'check_forces',
            'choose_ratio_for_shape', 'default_grid', 'lut_entry', 'shape_error',
-           '_solve_monotone']
+           'solve_monotone']
 
 
 class SolveError(HapticsubError, RuntimeError):

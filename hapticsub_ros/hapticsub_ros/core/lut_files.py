@@ -4,7 +4,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hapticsub_ros.core.config_keys import ConfigError, _get, _index_in
+from hapticsub_ros.core.config_keys import ConfigError, get_key, index_in
 
 
 @dataclass
@@ -34,11 +34,11 @@ def _parse_rings(path, where, table, n_grid):
     kh, km = {}, {}
     for key in table:
         if isinstance(key, str) and key.startswith('ring') and key.endswith('_kh_scale'):
-            k = _index_in(key[4:-9])
+            k = index_in(key[4:-9])
             if not k:
                 raise ConfigError(f"{path}: key '{where}{key}' names no ring count")
-            kh[k] = _get(path, table, key, list, where=where)
-            km[k] = _get(path, table, f'ring{k}_km_scale', list, where=where)
+            kh[k] = get_key(path, table, key, list, where=where)
+            km[k] = get_key(path, table, f'ring{k}_km_scale', list, where=where)
             for name, arr in ((key, kh[k]), (f'ring{k}_km_scale', km[k])):
                 if len(arr) != n_grid:
                     raise ConfigError(f"{path}: key '{where}{name}' has {len(arr)} entries, "
@@ -52,10 +52,10 @@ def _parse_rings(path, where, table, n_grid):
     return kh, km
 
 
-def _parse_lut(path, where, table):
+def parse_lut(path, where, table):
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: key '{where[:-1]}' must be a mapping")
-    grid = _get(path, table, 'x_over_l', list, where=where)
+    grid = get_key(path, table, 'x_over_l', list, where=where)
     if (grid <= 0).any() or (np.diff(grid) <= 0).any():
         bad = int(np.argmax(np.concatenate([[grid[0] <= 0], np.diff(grid) <= 0])))
         raise ConfigError(f"{path}: key '{where}x_over_l' must be positive and strictly "
@@ -65,7 +65,7 @@ def _parse_lut(path, where, table):
                                                     len(grid))
     node_grid, by_node, node_mesh = _parse_node_corrections(path, where, table, kh)
     prov = table.get('provenance', {})
-    inputs = _get(path, table, 'inputs', dict, required=False, default={}, where=where)
+    inputs = get_key(path, table, 'inputs', dict, required=False, default={}, where=where)
     for key in ('mesh', 'fingerprint'):
         if inputs and not isinstance(inputs.get(key), str):
             raise ConfigError(f"{path}: key '{where}inputs.{key}' must be a string")
@@ -78,9 +78,9 @@ def _parse_scales(path, where, table, n_grid):
     """The ring tables of `table` and its `by_valence` classes: (kh, km, by_valence)."""
     kh, km = _parse_rings(path, where, table, n_grid)
     by_valence = {}
-    classes = _get(path, table, 'by_valence', dict, required=False, default={}, where=where)
+    classes = get_key(path, table, 'by_valence', dict, required=False, default={}, where=where)
     for key, sub in classes.items():
-        valence = _index_in(key[8:]) if isinstance(key, str) and key.startswith('valence_') \
+        valence = index_in(key[8:]) if isinstance(key, str) and key.startswith('valence_') \
             else None
         if valence is None:
             raise ConfigError(f"{path}: key '{where}by_valence.{key}' must be valence_<N>")
@@ -97,29 +97,29 @@ def _parse_ball(path, where, ball, n_grid):
         return {}, {}, {}
     if not isinstance(ball, dict):
         raise ConfigError(f"{path}: key '{where[:-1]}' must be a mapping")
-    radii = _get(path, ball, 'radius_over_l', list, where=where)
+    radii = get_key(path, ball, 'radius_over_l', list, where=where)
     if (radii <= 0).any() or (np.diff(radii) <= 0).any():
         raise ConfigError(f"{path}: key '{where}radius_over_l' must be positive and strictly "
                           'increasing')
     out = {}
     for i, ratio in enumerate(radii, 1):
-        sub = _get(path, ball, f'radius_{i}', dict, where=where)
+        sub = get_key(path, ball, f'radius_{i}', dict, where=where)
         out[float(ratio)] = _parse_scales(path, f'{where}radius_{i}.', sub, n_grid)
     prov = ball.get('provenance', {})
-    return out, dict(_get(path, ball, 'inputs', dict, required=False, default={}, where=where)), \
-        dict(prov) if isinstance(prov, dict) else {}
+    inputs = get_key(path, ball, 'inputs', dict, required=False, default={}, where=where)
+    return out, dict(inputs), dict(prov) if isinstance(prov, dict) else {}
 
 
 def _parse_node_corrections(path, where, table, kh):
     """(grid, {rings: {node: factors}}, mesh fingerprint) of the optional
     `node_corrections` mapping."""
-    doc = _get(path, table, 'node_corrections', dict, required=False, default=None,
-               where=where)
+    doc = get_key(path, table, 'node_corrections', dict, required=False, default=None,
+                  where=where)
     if doc is None:
         return None, {}, ''
     w = f'{where}node_corrections.'
-    fingerprint = _get(path, doc, 'mesh_fingerprint', str, where=w)
-    grid = _get(path, doc, 'x_over_l', list, where=w)
+    fingerprint = get_key(path, doc, 'mesh_fingerprint', str, where=w)
+    grid = get_key(path, doc, 'x_over_l', list, where=w)
     if len(grid) < 2 or (grid <= 0).any() or (np.diff(grid) <= 0).any():
         raise ConfigError(f"{path}: key '{w}x_over_l' must hold at least 2 positive, "
                           'strictly increasing values')
@@ -127,7 +127,7 @@ def _parse_node_corrections(path, where, table, kh):
     for key, nodes in doc.items():
         if key in ('x_over_l', 'mesh_fingerprint'):
             continue
-        rings = _index_in(key[4:]) if isinstance(key, str) and key.startswith('ring') \
+        rings = index_in(key[4:]) if isinstance(key, str) and key.startswith('ring') \
             else None
         if rings not in kh:
             raise ConfigError(f"{path}: key '{w}{key}' must be ring<K> for a ring count "
@@ -136,12 +136,12 @@ def _parse_node_corrections(path, where, table, kh):
             raise ConfigError(f"{path}: key '{w}{key}' must be a mapping node_<i>: [...]")
         per = {}
         for name in nodes:
-            node = _index_in(name[5:]) if isinstance(name, str) and name.startswith('node_') \
+            node = index_in(name[5:]) if isinstance(name, str) and name.startswith('node_') \
                 else None
             if node is None:
                 raise ConfigError(f"{path}: key '{w}{key}.{name}' must be node_<index> "
                                   '(at most nine digits)')
-            arr = _get(path, nodes, name, list, where=f'{w}{key}.')
+            arr = get_key(path, nodes, name, list, where=f'{w}{key}.')
             if len(arr) != len(grid) or not (arr > 0).all():
                 raise ConfigError(f"{path}: key '{w}{key}.{name}' must hold {len(grid)} "
                                   'positive factors (one per node_corrections.x_over_l)')

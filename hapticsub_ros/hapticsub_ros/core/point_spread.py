@@ -24,7 +24,7 @@ import warnings
 import numpy as np
 
 from hapticsub_ros.core import disk_cache
-from hapticsub_ros.core.lut import _interp
+from hapticsub_ros.core.lut import interp
 
 # x/L at which the spread is calibrated; between them it is interpolated linearly.
 GRID = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)
@@ -75,7 +75,7 @@ class SpreadTable:
             return 1.0
         grid, mid, third = self._lists
         x = float(x_over_l)
-        l_mid, l_third = _interp(grid, mid, x), _interp(grid, third, x)
+        l_mid, l_third = interp(grid, mid, x), interp(grid, third, x)
         k_mid, k_third = self._log_knots
         lq = math.log(w2)
         if lq >= k_third:       # between a node (log s = 0) and the third

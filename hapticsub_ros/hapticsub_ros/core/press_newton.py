@@ -2,7 +2,7 @@
 
 The calibration asks for the scale s of the subdivided area's spring constants at which the
 press of the contact node C to depth x needs the coarse mesh's force T. Brent's method on
-s (core.lut_calibration._solve_monotone) finds it with a full equilibrium solve per trial
+s (core.lut_calibration.solve_monotone) finds it with a full equilibrium solve per trial
 value: ten or more solves of a few Newton iterations each. Here the equilibrium and the
 force condition are one system of n + 1 equations in the free coordinates u and s,
 

@@ -137,9 +137,9 @@ class AreaProblem(PressProblem):
                         return out.s
                     self.fallbacks['outside the range'] = \
                         self.fallbacks.get('outside the range', 0) + 1
-        s = _solve_monotone(lambda v: self.force_with(depth, law.scales(v)[0] * self.kh,
-                                                      law.scales(v)[1] * self.km),
-                            target, guess, low=low, high=high)
+        s = solve_monotone(lambda v: self.force_with(depth, law.scales(v)[0] * self.kh,
+                                                     law.scales(v)[1] * self.km),
+                           target, guess, low=low, high=high)
         self.set_constants(law.scales(s)[0] * self.kh, law.scales(s)[1] * self.km)
         path[key] = (s, self.solve(depth))
         return s
@@ -198,7 +198,7 @@ ROOT_RTOL = 1e-12
 SOLVERS = ('newton', 'brent')
 
 
-def _solve_monotone(fn, target, guess, *, low=1e-4, high=1e4, rtol=ROOT_RTOL):
+def solve_monotone(fn, target, guess, *, low=1e-4, high=1e4, rtol=ROOT_RTOL):
     """Root of fn(s) = target for fn increasing in s > 0, bracketed around `guess`.
 
     Where the energy is not convex (a buckling membrane) the equilibrium, hence fn, can

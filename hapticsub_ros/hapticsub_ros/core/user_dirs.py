@@ -52,7 +52,7 @@ LOCK = 'in-use.lock'            # shared-locked by every process using its folde
 DIGEST_NAME = re.compile(r'[0-9a-f]{16}')
 REMOVED_NAME = re.compile(r'[0-9a-f]{16}\.\d+\.[0-9a-f]{8}\.removed')
 _DIGEST = []                    # the core's digest, computed once a process
-_HELD = {}                      # folder -> fd whose shared lock marks it in use (process-wide)
+HELD = {}                      # folder -> fd whose shared lock marks it in use (process-wide)
 
 
 def user_dir(kind):
@@ -118,7 +118,7 @@ def kernel_folder(root=None, digest=None):
 def hold(folder):
     """Make `folder` and take a shared lock on its lock file until the process ends (at once
     when it is held already). Raises OSError when that cannot be done."""
-    if folder in _HELD:
+    if folder in HELD:
         return
     lock = os.path.join(folder, LOCK)
     for _attempt in range(5):
@@ -131,7 +131,7 @@ def hold(folder):
             _share(fd)
             opened, named = os.fstat(fd), os.stat(lock, follow_symlinks=False)
             if (opened.st_dev, opened.st_ino) == (named.st_dev, named.st_ino):
-                _HELD[folder] = fd
+                HELD[folder] = fd
                 return
         except FileNotFoundError:
             pass                                 # renamed away under us: make it again
@@ -166,7 +166,7 @@ def remove_stale(root, now, keep=KEEP, max_age_s=MAX_AGE_S):
         return
     for rank, (mtime, path) in enumerate(used):
         aged = now - mtime > max_age_s
-        if path not in _HELD and (rank >= keep or aged):
+        if path not in HELD and (rank >= keep or aged):
             _remove_unheld(path, aged)
     for e in entries:
         if REMOVED_NAME.fullmatch(e.name):

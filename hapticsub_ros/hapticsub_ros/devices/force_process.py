@@ -51,7 +51,7 @@ F_OUT = 32                     # 3: the commanded force
 F_ENERGY, F_LONGEST_GAP_MS = 35, 36
 
 
-def _layout(buf):
+def shm_layout(buf):
     ints = np.ndarray((_INTS,), np.int64, buffer=buf, offset=0)
     floats = np.ndarray((_FLOATS,), np.float64, buffer=buf, offset=8 * _INTS)
     ring_ns = np.ndarray((RING,), np.int64, buffer=buf, offset=8 * (_INTS + _FLOATS))
@@ -60,7 +60,7 @@ def _layout(buf):
     return ints, floats, ring_ns, ring
 
 
-_SIZE = 8 * (_INTS + _FLOATS + RING + RING * _SAMPLE)
+SHM_SIZE = 8 * (_INTS + _FLOATS + RING + RING * _SAMPLE)
 _FLOAT0 = 8 * _INTS                      # byte offsets of the float slots, the ring
 _RING_NS0 = 8 * (_INTS + _FLOATS)
 _RING0 = 8 * (_INTS + _FLOATS + RING)
@@ -103,8 +103,8 @@ class ForceProcess:
     def __init__(self, spec, *, rate_hz=1000.0, mode='local', passivity=True,
                  max_damping=5.0, max_force=10.0, timeout_s=0.05, ramp_s=0.1, force_log='',
                  start_timeout_s=60.0):
-        self.shm = shared_memory.SharedMemory(create=True, size=_SIZE)
-        self.ints, self.floats, self.ring_ns, self.ring = _layout(self.shm.buf)
+        self.shm = shared_memory.SharedMemory(create=True, size=SHM_SIZE)
+        self.ints, self.floats, self.ring_ns, self.ring = shm_layout(self.shm.buf)
         self.ints[:] = 0
         self.floats[:] = 0.0
         self.floats[F_ENABLED] = 1.0
@@ -239,14 +239,14 @@ class ForceProcess:
             pass
 
 
-class _Loop:
+class ForceLoop:
     """The loop process's state (runs in the child)."""
 
     def __init__(self, shm_name, spec, settings, parent_pid):
         from hapticsub_ros.devices.base import ForceCommand
         from hapticsub_ros.devices.hand import HandForce
         self.shm = shared_memory.SharedMemory(name=shm_name)
-        self.ints, self.floats, self.ring_ns, self.ring = _layout(self.shm.buf)
+        self.ints, self.floats, self.ring_ns, self.ring = shm_layout(self.shm.buf)
         self.parent_pid = parent_pid
         f = self.floats
         self.command = ForceCommand(max_force=f[F_MAX], timeout_s=f[F_TIMEOUT], ramp_s=f[F_RAMP])
@@ -412,7 +412,7 @@ def _child_main(shm_name, spec, settings, pipe, parent_pid):
     # after it has zeroed the force, so the loop itself ignores SIGINT.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        loop = _Loop(shm_name, spec, settings, parent_pid)
+        loop = ForceLoop(shm_name, spec, settings, parent_pid)
     except SystemExit as exc:
         pipe.send(('error', str(exc.code)))
         return

@@ -12,7 +12,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from hapticsub_ros.nodes.interface import LOOSER_OFF
 
 
-def _kind(default):
+def kind_of(default):
     if isinstance(default, bool):
         return 'bool'
     if isinstance(default, int):
@@ -76,7 +76,7 @@ def declare(node, name, default=_FROM_TABLE):
     default = entry.default if default is _FROM_TABLE else default
     unit = f' [{entry.unit}]' if entry.unit else ''
     low, high, choices = entry.low, entry.high, entry.choices
-    kind = _kind(default)
+    kind = kind_of(default)
     desc = ParameterDescriptor(description=f'{entry.description}{unit}',
                                read_only=not entry.runtime,
                                dynamic_typing=kind in ('float', 'floats'))

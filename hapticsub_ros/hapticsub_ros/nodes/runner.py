@@ -23,7 +23,7 @@ def wants_help(argv):
     return '--help' in user or '-h' in user
 
 
-class _Interrupts:
+class Interrupts:
     """SIGINT handler that remembers: during start-up it raises KeyboardInterrupt as
     Python's does, and counts. A KeyboardInterrupt raised inside a finaliser (`__del__`, a
     weakref callback), a ctypes callback or under a bare `except:` is printed or dropped by
@@ -43,7 +43,7 @@ class _Interrupts:
             raise KeyboardInterrupt
 
 
-_CURRENT = None   # the running node's _Interrupts
+_CURRENT = None   # the running node's Interrupts
 
 
 def interrupted():
@@ -77,7 +77,7 @@ def run(node_factory, *, name, doc, args=None):
         from .interface import help_text
         print(USAGE.format(name=name, doc=doc, params=help_text(name)))
         return 0
-    interrupts = _Interrupts()
+    interrupts = Interrupts()
     global _CURRENT
     _CURRENT = interrupts
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
@@ -101,7 +101,7 @@ def run(node_factory, *, name, doc, args=None):
     if interrupts.count:
         rclpy.try_shutdown()
         return 0
-    return _spin(node_factory, name, argv, interrupts)
+    return spin_node(node_factory, name, argv, interrupts)
 
 
 def _init(name, argv, interrupts):
@@ -168,7 +168,7 @@ def until_shutdown(callback):
     return call
 
 
-def _spin(node_factory, name, argv, interrupts):
+def spin_node(node_factory, name, argv, interrupts):
     """Build the node, spin it until it finishes or a Ctrl-C, clean up; the exit code.
 
     Exit 0: the node finished, a Ctrl-C, or an error that the Ctrl-C caused inside rclpy
