@@ -10,7 +10,8 @@ steps), the variants taking turns cycle by cycle so that a drift of the shared m
 falls on all alike:
 - `typed bytes` (the node as it is): the model object rendered by
   convert.LocalModelBytes.render_model and published raw on a LocalForceModel publisher;
-- `old bytes` (before): the model's FIELDS list rendered by convert.ModelBytes, raw on a
+- `old bytes` (before): the model's FIELDS list rendered as the std_msgs/Float64MultiArray
+  bytes the model was sent as before the typed message (`_OldBytes` here), raw on a
   Float64MultiArray publisher;
 - `typed objects`: a generated LocalForceModel filled field by field and handed to rclpy,
   which serialises it (what a node without the byte templates would do).
@@ -48,6 +49,40 @@ def _typed_objects(frame):
     return render
 
 
+OLD_TOPIC = 'tissue/force_model'   # where the Float64MultiArray model was sent before
+
+
+class _OldBytes:
+    """The force model as the std_msgs/Float64MultiArray it was sent as before the typed
+    message (one dimension labelled core/local_model.LABEL, FIELDS in order), kept
+    serialised: a render packs the values in place of the data; a parse reads them there."""
+
+    def __init__(self):
+        import struct
+        from rclpy.serialization import serialize_message
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+        from hapticsub_ros.core.local_model import LABEL, SIZE
+        probe = [1e300 / (k + 7.0) for k in range(SIZE)]
+        msg = Float64MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label=LABEL, size=SIZE, stride=SIZE)]
+        msg.data = probe
+        raw = bytearray(serialize_message(msg))
+        self.offset = raw.find(struct.pack(f'<{SIZE}d', *probe))
+        self.template = raw
+        self._pack = struct.Struct(f'<{SIZE}d').pack_into
+        self._unpack = struct.Struct(f'<{SIZE}d').unpack_from
+
+    def render(self, values):
+        out = bytearray(self.template)
+        self._pack(out, self.offset, *values)
+        return bytes(out)
+
+    def parse(self, data):
+        if len(data) == len(self.template) and data[:self.offset] == self.template[:self.offset]:
+            return list(self._unpack(data, self.offset))
+        return None
+
+
 class _FromList:
     """The pose callback's model output through FIELDS values, as before the typed message
     (`render_model(m)` = `render(m.to_list())`)."""
@@ -63,21 +98,21 @@ def pose_callback(cycles):
     from std_msgs.msg import Float64MultiArray
     from hapticsub_interfaces.msg import LocalForceModel
     from hapticsub_ros.nodes import convert, transport
-    from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OLD_FORCE_MODEL_TOPIC
+    from hapticsub_ros.nodes.interface import FORCE_MODEL_TOPIC
     from hapticsub_ros.nodes.simulation_node import Simulation
     transport.configure()
     rclpy.init(args=['--ros-args', '-p', 'scene:=flat_patch'])
     sim = Simulation()
     sink = rclpy.create_node('bench_interfaces_sink')
     for kind, topic in ((LocalForceModel, FORCE_MODEL_TOPIC),
-                        (Float64MultiArray, OLD_FORCE_MODEL_TOPIC)):
+                        (Float64MultiArray, OLD_TOPIC)):
         sink.create_subscription(kind, topic, lambda _m: None, qos_profile_sensor_data,
                                  raw=True)
     typed_pub = sim.model_pub
-    old_pub = sim.create_publisher(Float64MultiArray, OLD_FORCE_MODEL_TOPIC,
+    old_pub = sim.create_publisher(Float64MultiArray, OLD_TOPIC,
                                    qos_profile_sensor_data)
     variants = {'typed bytes': (sim.model_out, typed_pub),
-                'old bytes': (_FromList(convert.ModelBytes().render), old_pub),
+                'old bytes': (_FromList(_OldBytes().render), old_pub),
                 'typed objects': (_FromList(_typed_objects(sim.frame)), typed_pub)}
     pose = convert.pose_bytes(sim.frame)
     rest = sim.sim.coarse.node_rest[sim.scene.contact_node]
@@ -112,7 +147,7 @@ def conversions(rounds=20, n=2000):
     from hapticsub_ros.recording.bags import pack_haptic_frame
     values = [12.0, 345.0, 0.01, 0.02, -0.003, 0.1, 0.2, 1.5, 0.01, 0.02, 0.0, 0.0, 0.0, 1.0,
               120.0, 1.0]
-    typed, old = convert.LocalModelBytes(), convert.ModelBytes()
+    typed, old = convert.LocalModelBytes(), _OldBytes()
     from hapticsub_ros.core.local_model import LocalForceModel as Model
     model = Model.from_list(values)
     objects = _typed_objects(convert.FRAME)
@@ -124,14 +159,14 @@ def conversions(rounds=20, n=2000):
             lambda: typed.render_model(model),
         'model render: typed bytes of a list (LocalModelBytes.render)':
             lambda: typed.render(values),
-        'model render: old bytes of the object (ModelBytes.render(m.to_list()))':
+        'model render: old bytes of the object (_OldBytes.render(m.to_list()))':
             lambda: old.render(model.to_list()),
-        'model render: old bytes of a list (ModelBytes.render)': lambda: old.render(values),
+        'model render: old bytes of a list (_OldBytes.render)': lambda: old.render(values),
         'model render: typed objects (fill + serialize_message)':
             lambda: serialize_message(objects(values)),
         'model read: typed bytes (LocalModelBytes.parse)':
             lambda: convert.LocalModelBytes.parse(typed_raw),
-        'model read: old bytes (ModelBytes.parse)': lambda: old.parse(old_raw),
+        'model read: old bytes (_OldBytes.parse)': lambda: old.parse(old_raw),
         'model read: typed objects (deserialize_message)':
             lambda: deserialize_message(typed_raw, LocalForceModel),
         'HapticFrame: hand-packed (pack_haptic_frame)': lambda: pack_haptic_frame(

@@ -1,15 +1,12 @@
 """A stand-in simulation for the kill test: answers every stylus pose with a local force
 model of a 1 N contact at that pose. It starts rclpy at once but creates its endpoints only
 when a line arrives on stdin, so the test can have the next peer ready while it kills this
-one. It publishes hapticsub_interfaces/msg/LocalForceModel on tissue/local_force_model; its
-one argument, if given, is the topic of the deprecated std_msgs/Float64MultiArray model that
-a simulation of the last release published instead (`tissue/force_model`)."""
+one. It publishes hapticsub_interfaces/msg/LocalForceModel on tissue/local_force_model."""
 import sys
 
 import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import qos_profile_sensor_data
-from std_msgs.msg import Float64MultiArray
 
 from hapticsub_interfaces.msg import LocalForceModel as LocalForceModelMsg
 from hapticsub_ros.core.local_model import LocalForceModel
@@ -21,13 +18,9 @@ def main():
     node = rclpy.create_node('model_peer')
     print('up', flush=True)
     sys.stdin.readline()
-    if len(sys.argv) > 1:
-        pub = node.create_publisher(Float64MultiArray, sys.argv[1], qos_profile_sensor_data)
-        render = convert.ModelBytes().render
-    else:
-        pub = node.create_publisher(LocalForceModelMsg, 'tissue/local_force_model',
-                                    qos_profile_sensor_data)
-        render = convert.LocalModelBytes().render
+    pub = node.create_publisher(LocalForceModelMsg, 'tissue/local_force_model',
+                                qos_profile_sensor_data)
+    render = convert.LocalModelBytes().render
 
     first = [True]
 

@@ -64,8 +64,7 @@ def test_the_running_nodes_declare_and_publish_what_the_tables_say(ros_context):
                             probe.get_publisher_names_and_types_by_node(name, '/')}
                 except Exception:  # noqa: BLE001 - NodeNameNonExistentError
                     return set()
-            assert wait_for(lambda: {t.name.lstrip('/') for t in topics if t.direction == 'out'
-                                     and not t.rate.startswith(interface.DEPRECATED)}
+            assert wait_for(lambda: {t.name.lstrip('/') for t in topics if t.direction == 'out'}
                             <= published(),
                             timeout_s=30, spin=spin)
             if name == 'simulation':  # the "latched" mesh really is transient-local
@@ -77,9 +76,6 @@ def test_the_running_nodes_declare_and_publish_what_the_tables_say(ros_context):
             pubs = dict(probe.get_publisher_names_and_types_by_node(name, '/'))
             subs = dict(probe.get_subscriber_names_and_types_by_node(name, '/'))
             for t in topics:
-                if t.rate.startswith(interface.DEPRECATED):
-                    assert '/' + t.name not in pubs and '/' + t.name not in subs, t.name
-                    continue
                 found = pubs if t.direction == 'out' else subs
                 assert found.get('/' + t.name.lstrip('/')) == [t.type], (name, t.name, found)
     finally:

@@ -22,7 +22,6 @@ FORCE_PATH = {
     ('publish', '/stylus/buttons'): 'device_driver',
     ('publish', '/tissue/wrench'): 'simulation',
     ('publish', '/tissue/local_force_model'): 'simulation',
-    ('publish', '/tissue/force_model'): 'simulation',
 }
 
 

@@ -212,3 +212,16 @@ def test_a_table_whose_node_factors_belong_to_another_mesh_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="lut.flat_patch: key 'node_corrections."
                                           "mesh_fingerprint'"):
         build_simulator(load_scene(str(edited)), tissue)
+
+
+def test_the_contact_and_the_force_model_have_one_name_each():
+    """build_simulator takes the contact as `contact_kind` only (another keyword is refused
+    as any unknown one is), and the device-side force model is `LocalForceModel` only."""
+    from hapticsub_ros.core import local_model
+    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.simulator import build_simulator
+    scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
+    assert build_simulator(scene, tissue, contact_kind='node').contact_kind == 'node'
+    with pytest.raises(TypeError, match='contact_model'):
+        build_simulator(scene, tissue, contact_model='node')
+    assert not hasattr(local_model, 'ContactModel')

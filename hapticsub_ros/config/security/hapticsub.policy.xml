@@ -20,7 +20,6 @@
           <topics publish="ALLOW">
             <topic>tissue/wrench</topic>
             <topic>tissue/local_force_model</topic>
-            <topic>tissue/force_model</topic>
             <topic>tissue/mesh</topic>
             <topic>/diagnostics</topic>
             <topic>rosout</topic>
@@ -54,7 +53,6 @@
           <topics subscribe="ALLOW">
             <topic>tissue/wrench</topic>
             <topic>tissue/local_force_model</topic>
-            <topic>tissue/force_model</topic>
           </topics>
           <topics publish="ALLOW" subscribe="ALLOW">
             <topic>/parameter_events</topic>

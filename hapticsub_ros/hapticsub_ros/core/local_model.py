@@ -26,9 +26,8 @@ at 20 ms one way, a linear model with the static tangent stiffness tracked the s
 final loop's figures: docs/benchmarks/latency.md).
 
 Nothing here imports ROS: the nodes carry `LocalForceModel.to_list()` as a
-hapticsub_interfaces/msg/LocalForceModel (nodes/convert.LocalModelBytes; the old
-std_msgs/Float64MultiArray of FIELDS for one release: docs/nodes.md) and rebuild it with
-`from_list`.
+hapticsub_interfaces/msg/LocalForceModel (nodes/convert.LocalModelBytes) and rebuild it
+with `from_list`.
 """
 import math
 
@@ -36,9 +35,9 @@ import numpy as np
 
 from hapticsub_ros.core.errors import InputError
 
-#: Float64MultiArray label of the layout below; a model with another label is refused. (The
-#: wire label keeps the name it was first published under, so that peers of the last
-#: release interoperate.)
+#: Float64MultiArray label of the layout below; a model with another label is refused. (A
+#: shipped regression bag, hapticsub_ros/bags/sweep_hemisphere, carries its models as such
+#: arrays under this label.)
 LABEL = 'hapticsub_contact_model_v1'
 
 #: The layout of the array, one float64 each (docs/nodes.md).
@@ -384,13 +383,3 @@ def model_of(sim, curve, tip, force, stamp_ns, instrument=0):
         return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(abs(depth)),
                                kind=KIND_GRASP)
     return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(depth))
-
-
-def __getattr__(name):
-    """`ContactModel`, the old name of `LocalForceModel`: kept for one release."""
-    if name == 'ContactModel':
-        import warnings
-        warnings.warn('local_model.ContactModel is deprecated: use LocalForceModel',
-                      DeprecationWarning, stacklevel=2)
-        return LocalForceModel
-    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')

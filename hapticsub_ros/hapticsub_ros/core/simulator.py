@@ -347,7 +347,7 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
 
     `contact_kind` ('node' or 'point', default the scene's `contact`) says what the tip
     holds; the point contact's spread is calibrated against the nodal press once a process,
-    unless `point_spread` is given. `contact_model` is its old name (deprecated).
+    unless `point_spread` is given.
     `tool_radius` [m] (default the scene's `tool.radius`, else 0) makes the tip a ball
     (`ball.py`). Other keywords go to `Simulator`. Raises config.ConfigError (naming the
     tissue file and key) when subdivision is on and the tissue has no table for this scene
@@ -386,11 +386,6 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
         scales, bound = lut, (max(b[0] for b in bounds), max(b[1] for b in bounds))
     options = dict(kwargs)
     options.setdefault('grasp_max_force', tissue.grasp_max_force_n)
-    if 'contact_model' in options:
-        import warnings
-        warnings.warn('build_simulator(contact_model=...) is deprecated: use contact_kind=...',
-                      DeprecationWarning, stacklevel=2)
-        options.setdefault('contact_kind', options.pop('contact_model'))
     contact = options.pop('contact_kind', None) or scene.contact
     spread = options.pop('point_spread', None)
     method = scene.integrator if method is None else method

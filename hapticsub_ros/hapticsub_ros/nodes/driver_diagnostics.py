@@ -47,7 +47,6 @@ class DriverDiagnostics:
         return values
 
     def publish_diagnostics(self):
-        self.old_model_sub.poll()
         now_ns = self.get_clock().now().nanoseconds
         values = self.diagnostic_values(now_ns)
         # Ages on the loop's monotonic clock (force_process.py), as the loop judges them.

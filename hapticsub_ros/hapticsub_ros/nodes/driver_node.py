@@ -24,7 +24,7 @@ from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface
 from hapticsub_ros.nodes.driver_diagnostics import DriverDiagnostics
 from hapticsub_ros.nodes.driver_health import DEAF_AFTER_ANSWERS, Deafness, Health
-from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelSubscription
+from hapticsub_ros.nodes.interface import FORCE_MODEL_TOPIC
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common
 from hapticsub_ros.nodes.runner import until_shutdown
 from hapticsub_ros.nodes.stats import RateMeter, RoundTrips
@@ -106,8 +106,6 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
                                                    self.on_wrench, best_effort, raw=True)
         self.model_sub = self.create_subscription(LocalForceModel, FORCE_MODEL_TOPIC,
                                                   self.on_model, best_effort, raw=True)
-        self.old_model_sub = OldModelSubscription(self, best_effort, self.take_model,
-                                                  self.model_sub)
         self.frame = convert.frame_id(self.get_namespace(), declare(self, 'base_frame'))
         self.pose_out = convert.pose_bytes(self.frame)
         self.force_out = convert.wrench_bytes(self.frame)
@@ -149,8 +147,7 @@ class DeviceDriver(Deafness, DriverDiagnostics, Node):
             # match can come seconds after discovery, and a press run meanwhile gets no
             # answer at all.
             answers = self.wrench_sub.get_publisher_count() > 0 and (
-                self.force_model == 'echo' or self.model_sub.get_publisher_count() > 0 or
-                self.old_model_sub.matched())
+                self.force_model == 'echo' or self.model_sub.get_publisher_count() > 0)
             matched = self.wait_subscribers == 0 or (
                 self.pose_pub.get_subscription_count() >= self.wait_subscribers and answers)
             late = time.monotonic_ns() - self.started_ns > self.wait_timeout_s * 1e9

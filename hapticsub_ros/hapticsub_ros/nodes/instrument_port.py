@@ -15,7 +15,7 @@ from sensor_msgs.msg import Joy
 from hapticsub_interfaces.msg import LocalForceModel
 
 from hapticsub_ros.nodes import convert
-from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC
+from hapticsub_ros.nodes.interface import FORCE_MODEL_TOPIC
 from hapticsub_ros.nodes.runner import until_shutdown
 from hapticsub_ros.nodes.stamp_gate import StampGate
 from hapticsub_ros.nodes.stats import RateMeter

@@ -70,8 +70,8 @@ class Topic:
 # value with 0 meaning off, the loosest.
 LOOSER, LOOSER_OFF = 'higher', 'higher, 0 = off'
 
-# A topic of the last release, made only while a peer of that release is in the graph.
-DEPRECATED = 'deprecated: only while the graph holds an old '
+# The device-side force model's topic (hapticsub_interfaces/msg/LocalForceModel), relative.
+FORCE_MODEL_TOPIC = 'tissue/local_force_model'
 
 COMMON = (
     Param('run_duration_s', 0.0, 'stop after this long; 0 runs until shut down', 's', 0.0, 1e9),
@@ -152,10 +152,8 @@ DEVICE_DRIVER_TOPICS = (
     Topic('stylus/force_command', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           '100 Hz echo of the commanded force'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'in', SENSOR, 'one per pose'),
-    Topic('tissue/local_force_model', 'hapticsub_interfaces/msg/LocalForceModel', 'in', SENSOR,
+    Topic(FORCE_MODEL_TOPIC, 'hapticsub_interfaces/msg/LocalForceModel', 'in', SENSOR,
           'one per pose'),
-    Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'in', SENSOR,
-          DEPRECATED + 'publisher'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',
           '1 Hz'),
 )
@@ -205,10 +203,8 @@ SIMULATION_TOPICS = (
           'on change: button 0 closes the grasper (grasp_max_force_n: it slips)'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           'one per pose, stamped with it (each instrument: under its namespace)'),
-    Topic('tissue/local_force_model', 'hapticsub_interfaces/msg/LocalForceModel', 'out',
-          SENSOR, 'one per pose, with its wrench (below)'),
-    Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'out', SENSOR,
-          DEPRECATED + 'subscriber'),
+    Topic(FORCE_MODEL_TOPIC, 'hapticsub_interfaces/msg/LocalForceModel', 'out', SENSOR,
+          'one per pose, with its wrench (below)'),
     Topic('tissue/mesh', 'visualization_msgs/msg/Marker', 'out',
           'reliable, transient local, depth 1', 'mesh_rate_hz, only while subscribed'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',

@@ -9,7 +9,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
@@ -21,7 +21,7 @@ from hapticsub_ros.core.local_model import ForceCurve, model_of
 from hapticsub_ros.core.mesh import MeshError
 from hapticsub_ros.core.simulator import build_simulator, missing_node_factors
 from hapticsub_ros.nodes import convert, interface
-from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC, OldModelPublisher
+from hapticsub_ros.nodes.interface import FORCE_MODEL_TOPIC
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common, \
     declare_tissue, resolve_tissue
 from hapticsub_ros.nodes.stats import Window, health
@@ -125,7 +125,6 @@ class Simulation(Node, InstrumentEvents):
 
     def _endpoints(self):
         """Publishers, subscriptions, timers and services."""
-        best_effort = qos_profile_sensor_data
         base_frame = declare(self, 'base_frame')
         self.frame = convert.frame_id(self.get_namespace(), base_frame)
         pose_qos = QoSProfile(depth=declare(self, 'pose_queue_depth'),
@@ -140,8 +139,6 @@ class Simulation(Node, InstrumentEvents):
                                      base_frame=base_frame, stale_ns=stale_ns)
                       for i, inst in enumerate(self.sim.instruments)]
         self.gate = self.ports[0].gate
-        self.old_model_pub = OldModelPublisher(self, best_effort) \
-            if not self.ports[0].name else None
         self.shared = len(self.ports) > 1
         self.quiet_after_s = declare(self, 'instrument_timeout_s')
         if self.shared or self.ports[0].name:
@@ -194,8 +191,6 @@ class Simulation(Node, InstrumentEvents):
         local = model_of(self.sim, self.curve, tip, force, stamp, port.index)
         model = port.model_out.render_model(local)
         port.model_pub.publish(model)
-        if self.old_model_pub is not None:
-            self.old_model_pub.publish(local)
         dt_us = (time.perf_counter_ns() - t0) * 1e-3
         if self.recorder is not None:
             self.record(port, data, stamp, tip, wrench, force, dt_us, model)
@@ -278,8 +273,6 @@ class Simulation(Node, InstrumentEvents):
                 'resets': c.resets, 'steps': c.steps, 'meshes_sent': self.meshes_sent}
 
     def publish_diagnostics(self):
-        if self.old_model_pub is not None:
-            self.old_model_pub.poll()
         values = self.stats()
         steps = values['steps'] - self.reported[0]
         missed = values['missed_deadlines'] - self.reported[1]

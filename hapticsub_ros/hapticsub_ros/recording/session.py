@@ -4,9 +4,9 @@ A session bag holds `haptic/frame` (hapticsub_interfaces/msg/HapticFrame, one pe
 step, in the order the simulation processed them), `stylus/pose`, `tissue/wrench` and
 `tissue/local_force_model` (the live topics), `haptic/event` (SubdivisionEvent), and in
 metadata.yaml's custom_data the scene and tissue files' full text, so the replay uses
-exactly the constants of the recording. Bags of the last release call the types
-hapticsub_ros/msg/<Name> and carry the force model as a std_msgs/Float64MultiArray on
-`tissue/force_model` (or `tissue/contact_model`): replay reads them too.
+exactly the constants of the recording. Replay also reads the older layout that shipped
+regression bags hold (hapticsub_ros/bags/): types named hapticsub_ros/msg/<Name>, and the
+force model as a std_msgs/Float64MultiArray on `tissue/contact_model` (sweep_hemisphere).
 """
 import json
 import os
@@ -32,8 +32,9 @@ TOPICS = {'haptic/frame': 'hapticsub_interfaces/msg/HapticFrame',
           'tissue/wrench': 'geometry_msgs/msg/WrenchStamped',
           MODEL_TOPIC: 'hapticsub_interfaces/msg/LocalForceModel'}
 JOY = 'sensor_msgs/msg/Joy'
-# Where older bags carry the force model (std_msgs/Float64MultiArray of FIELDS), newest first.
-OLD_MODEL_TOPICS = ('tissue/force_model', 'tissue/contact_model')
+# Where older bags carry the force model (std_msgs/Float64MultiArray of FIELDS): the shipped
+# bag sweep_hemisphere does.
+OLD_MODEL_TOPICS = ('tissue/contact_model',)
 
 
 def _read(path):

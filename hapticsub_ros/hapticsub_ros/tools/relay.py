@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from hapticsub_ros.nodes import transport
-from hapticsub_ros.nodes.deprecated import FORCE_MODEL_TOPIC
+from hapticsub_ros.nodes.interface import FORCE_MODEL_TOPIC
 
 BIN = os.path.dirname(__import__('sys').executable)
 
