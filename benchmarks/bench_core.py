@@ -1,5 +1,5 @@
 """Core timings: haptic step per integrator and mesh size, numpy baseline, subdivision events,
-the whole-mesh step and what limits it (issue 16).
+the whole-mesh step and what limits it.
 
 Run:  .venv/bin/python benchmarks/bench_core.py [--quick] [--out docs/benchmarks/core.md]
 Prints core.md's tables and writes them to --out, and scaling.md beside it. Timings are
@@ -262,7 +262,7 @@ def _poke_goal(mesh):
 
 
 def _serial_steppers(base):
-    """Issue 16's contenders on copies of one mesh, each a (label, stepper):
+    """The whole-mesh step's contenders on copies of one mesh, each a (label, stepper):
     the whole-mesh path on 2 threads and on 1, the active-set kernel, the plain serial CG,
     and last a tight solve (the kernel, CG to 1e-13)."""
     from serial_cg import SerialCG
@@ -282,7 +282,7 @@ BLOCK = 100   # steps a contender of bench_serial_cg takes in a row
 
 
 def bench_serial_cg(quick):
-    """Issue 16: the full-mesh implicit step (nothing asleep) on its whole-mesh path with 2
+    """The full-mesh implicit step (nothing asleep) on its whole-mesh path with 2
     and 1 numba threads, the active-set kernel, and a plain serial numba CG of the same step
     (serial_cg.py), against a tight solve of the same steps, all on the same poke.
 
@@ -347,8 +347,7 @@ def serial_section(rows):
     from bounds import bounds, rates
     threads = rows[0][5] if rows else 2
     peak, roots = rates()
-    out = ['', '## Full-mesh implicit step: threads, paths, and a plain serial numba CG '
-           '(issue 16)', '',
+    out = ['', '## Full-mesh implicit step: threads, paths, and a plain serial numba CG', '',
            'Every node stepped, an icosphere poked at 5 Hz between rest and 2% of the radius '
            '(timed while it moves), each contender on its own copy along the same goals, in '
            f'blocks of {BLOCK} steps taken in turn (the first untimed). "Whole-mesh" = '
@@ -366,7 +365,7 @@ def serial_section(rows):
            '(each array once a pass) at the copy bandwidth one core measures for its '
            'working set, "arithmetic" = its flops at the peak of a vectorised multiply-add '
            f'loop ({peak:.0f} GFLOP/s a core) and its square roots and divisions at a '
-           f'vectorised loop\'s rate ({1e9 / roots:.2f} ns each). Target of issue 16: 10242 '
+           f'vectorised loop\'s rate ({1e9 / roots:.2f} ns each). Target: 10242 '
            'nodes <= 300 us, 40962 <= 1.5 ms, 2562 <= 80 us, both cores allowed, error '
            '<= 1e-6.', '',
            f'| nodes | edges | whole-mesh, {threads} threads us (CG its) | whole-mesh, 1 '

@@ -1,4 +1,4 @@
-"""Force at the hand under network delay: `echo` against `local` (issue 14).
+"""Force at the hand under network delay: `echo` against `local`.
 
 Run:  .venv/bin/python benchmarks/bench_delay.py [--dds] [--out docs/benchmarks/latency.md]
 
@@ -99,7 +99,7 @@ def section(rows, dds, plot_name, command):
            f'Machine: {machine()}. Against the static force at the device\'s current '
            'position; % of the peak static force; "energy" is what the device gave the hand '
            'over the cycle (mJ, <= 0 is passive). `echo` renders the last wrench as it came '
-           '(passivity controller off, as before issue 14); `local` renders the last contact '
+           '(passivity controller off); `local` renders the last contact '
            'model at the position now, with the passivity controller on.', '',
            'Offline chain (hapticsub_ros/tools/teleop.py: exact 1 ms ticks, the same simulator, '
            'model and force loop as the nodes):', '',
@@ -118,9 +118,9 @@ def section(rows, dds, plot_name, command):
             f'(**{l20.rms_error / l0.rms_error:.2f}x**); `echo` at 20 ms '
             f'{100 * e20.rms_error / e20.peak:.2f}%.', '',
             'The sweep\'s max error (about 30% at every delay, in both models) is the force '
-            'step when the contact moves to the next node and the area is subdivided anew '
-            '(issue 17, smooth sliding); the local model reproduces the simulation\'s force, '
-            'step included, and adds no error of its own to it.', '',
+            'step when the contact moves to the next node and the area is subdivided anew; '
+            'the local model reproduces the simulation\'s force, step included, and adds no '
+            'error of its own to it.', '',
             f'![force under delay]({plot_name})', '']
     if dds:
         out += ['Over DDS (hapticsub_ros/tools/relay.py: driver and simulation in two ROS domains, '

@@ -65,7 +65,7 @@ def main():
               'overlay layout and an index indirection in every kernel, which the step has '
               'none of now, to save at most the last column (the outside nodes\' share of '
               'the constants, of all the configurations hold): the constants stay in each '
-              'configuration (issue 15).']
+              'configuration.']
     emit('\n'.join(lines) + '\n', args.out)
 
 

@@ -1,4 +1,4 @@
-"""Sliding across the tissue (issue 17): the force along sweeps at constant depth, today's
+"""Sliding across the tissue: the force along sweeps at constant depth, today's
 nodal contact beside the point contact.
 
 Run:  .venv/bin/python benchmarks/bench_sliding.py [--quick]
@@ -17,7 +17,7 @@ from benchmarks.common import machine, replace_section  # noqa: E402
 from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
 from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
 
-HEADING = '## Sliding across the tissue (issue 17)'
+HEADING = '## Sliding across the tissue'
 SPAN = 0.06          # [m] the sweep runs from -SPAN to +SPAN (an arc of that length)
 
 

@@ -1,4 +1,4 @@
-"""Bounds of the whole-mesh implicit step (issue 16): the fastest this machine could run its
+"""Bounds of the whole-mesh implicit step: the fastest this machine could run its
 bytes and its arithmetic, measured here, against which `bench_core.py` sets each step.
 
 - **Bandwidth bound**: the bytes a step must move (every array a pass touches, read or

@@ -1,4 +1,5 @@
-"""A plain serial numba version of the full-mesh implicit step: the baseline of issue 16.
+"""A plain serial numba version of the full-mesh implicit step: the baseline of the
+whole-mesh path (core/fullstep.py).
 
 The same linearised backward-Euler step as `hapticsub_ros.core.integrators.implicit_step`
 (Baraff-Witkin, the damping Jacobian -D, the contact node's velocity change fixed so that it

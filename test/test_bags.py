@@ -340,7 +340,7 @@ def test_recorded_area_constants_are_the_table_values_at_the_recorded_depth(tmp_
 
 @pytest.mark.slow
 def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, monkeypatch):
-    """Issue 14: the local force model sent with each wrench is recorded (one per step) and
+    """The local force model sent with each wrench is recorded (one per step) and
     `replay --check` recomputes it; a change that leaves the forces alone but alters the
     model (here its stiffness) fails the check."""
     from hapticsub_ros.tools.cli import main as cli

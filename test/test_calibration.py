@@ -65,7 +65,7 @@ def test_every_shipped_tissue_has_tables_for_every_shipped_scene(tissue):
         assert {1, 2} <= set(lut.rings)
         assert len(lut.grid) >= 40
         assert lut.table.provenance.get('scene') == scene
-        # The ball tool's tables (issue 28), tied to this point table's inputs.
+        # The ball tool's tables, tied to this point table's inputs.
         assert sorted(lut.table.by_radius) == pytest.approx([1 / 3, 0.5, 2 / 3, 1.0, 1.5])
         assert lut.table.ball_inputs['point_fingerprint'] == lut.table.inputs['fingerprint']
         for kh, _km, _classes in lut.table.by_radius.values():
@@ -234,10 +234,10 @@ def test_node_and_offline_tool_write_identical_files(tmp_path):
 
 @pytest.mark.slow
 def test_the_readme_calibration_command_with_its_report_completes(tmp_path):
-    """Issue 11: the README's command wrote the table, then crashed in the report's eq. 5
-    solve on another CPU (a Newton tolerance at the round-off floor). Run as a user types
-    it; the written table equals the shipped one to 1e-8 (the shipped files were made by
-    the earlier stopping rule: the tables agree to its precision)."""
+    """The README's command, run as a user types it, writes the table and its report (the
+    report's eq. 5 solve included, whose Newton tolerance must stay above the CPU's
+    round-off floor); the written table equals the shipped one to 1e-8 (the shipped files
+    were made with a stopping rule of that precision)."""
     out, report = tmp_path / 'T.yaml', tmp_path / 'report'
     result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', 'paper_default',
                              '--scene', 'flat_patch', '--output', str(out), '--report',

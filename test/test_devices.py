@@ -212,9 +212,9 @@ def test_bag_backend_names_a_missing_bag():
 
 
 def test_a_lowered_clamp_holds_at_the_next_update_not_only_for_the_next_wrench():
-    """Issue 12: max_force_n := 0.5 was accepted at run time and the device kept getting
-    1.28 N. The clamp now holds for the force being commanded, at once; a new timeout and
-    ramp change when and how fast a stale force goes to zero."""
+    """A clamp lowered at run time (max_force_n := 0.5 while 1.28 N is commanded) holds for
+    the force being commanded, at once; a new timeout and ramp change when and how fast a
+    stale force goes to zero."""
     cmd = ForceCommand(max_force=8.0, timeout_s=0.05, ramp_s=0.1)
     ms = 1_000_000
     for k in range(200):

@@ -62,7 +62,7 @@ def test_runtime_parameter_changes_are_judged_never_crash(name, value, in_contac
        st.one_of(st.floats(allow_nan=True), st.integers(), st.text(max_size=5),
                  st.booleans(), st.none(), st.lists(st.integers(), max_size=3)))
 def test_any_parameter_value_is_judged_with_a_reason_never_a_crash(spec, value):
-    """Issue 12: an integer for a float parameter is accepted (as a float); anything else
+    """An integer for a float parameter is accepted (as a float); anything else
     of the wrong kind or out of range is refused with one line naming the parameter."""
     from hapticsub_ros.nodes.params import check_value
     ok, reason, used = check_value('p', value, spec)
@@ -171,7 +171,7 @@ def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene, geometry):
                  st.text(max_size=6), st.booleans(), st.none(),
                  st.lists(st.integers(), max_size=3)))
 def test_every_declared_parameter_of_every_node_judges_any_value(entry, value):
-    """Issue 12: each declared parameter, any value of any type: accepted as its kind and
+    """Each declared parameter, any value of any type: accepted as its kind and
     in its range and choices, or refused with one line naming it; never a crash."""
     from hapticsub_ros.nodes.params import kind_of, check_value
     _node, p = entry

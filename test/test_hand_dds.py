@@ -1,4 +1,4 @@
-"""The hand's force loop over DDS (issue 14): a delaying relay between the driver and the
+"""The hand's force loop over DDS: a delaying relay between the driver and the
 simulation (two ROS domains), and repeated kills of the peer the driver listens to
 (HAPTICSUB_KILLS, default 20; the stress run in docs/safety.md sets 200).
 

@@ -1,4 +1,4 @@
-"""Issue 12: one declaration per node (hapticsub_ros/nodes/interface.py) is what the nodes
+"""One declaration per node (hapticsub_ros/nodes/interface.py) is what the nodes
 declare over DDS, what --help prints and what docs/nodes.md shows."""
 import os
 import subprocess

@@ -187,17 +187,24 @@ def test_no_package_module_exceeds_450_lines_nor_a_class_250():
 HISTORY = re.compile(r'\b(issue|session|stop)s? #?[0-9]+', re.IGNORECASE)
 
 
+# Where code, data files and their comments live: the Python package, the shipped
+# configuration (scenes, tissues, meshes' notes), the tests and the benchmarks.
+HISTORY_FOLDERS = (PACKAGE, os.path.join(PACKAGE_DIR, 'config'), os.path.join(ROOT, 'test'),
+                   os.path.join(ROOT, 'benchmarks'))
+
+
 def test_the_package_tells_no_history():
-    """Comments state invariants, units and sources; issues and sessions belong in commit
-    messages and notes."""
+    """Comments and docstrings state invariants, units and sources; issues and sessions
+    belong in commit messages and notes."""
     told = []
-    for root, _dirs, files in os.walk(PACKAGE):
-        for name in files:
-            if name.endswith(('.py', '.md', '.yaml', '.txt')):
-                path = os.path.join(root, name)
-                for k, line in enumerate(open(path, encoding='utf-8'), 1):
-                    if HISTORY.search(line):
-                        told.append(f'{os.path.relpath(path, ROOT)}:{k}: {line.strip()}')
+    for folder in HISTORY_FOLDERS:
+        for root, _dirs, files in os.walk(folder):
+            for name in files:
+                if name.endswith(('.py', '.md', '.yaml', '.txt')):
+                    path = os.path.join(root, name)
+                    for k, line in enumerate(open(path, encoding='utf-8'), 1):
+                        if HISTORY.search(line):
+                            told.append(f'{os.path.relpath(path, ROOT)}:{k}: {line.strip()}')
     assert told == []
 
 

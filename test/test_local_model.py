@@ -1,4 +1,4 @@
-"""The local force model (issue 14): the model, its curve, the passivity controller, the
+"""The local force model: the model, its curve, the passivity controller, the
 hand's loop under delay and loss (offline chain, exact ticks), and the force loop's process."""
 import math
 import time
@@ -117,7 +117,7 @@ def test_a_model_or_wrench_older_than_the_timeout_ramps_out(mode):
 
 
 def test_local_tracks_the_current_force_under_delay_and_echo_lags():
-    """The targets of issue 14, offline: at 20 ms one way `local` stays within 2x its own
+    """The local model's targets, offline: at 20 ms one way `local` stays within 2x its own
     0 ms error and 1% of the peak force; `echo` is several times worse."""
     local0 = run_chain(delay_ms=0, mode='local')
     local20 = run_chain(delay_ms=20, mode='local')

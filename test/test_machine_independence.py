@@ -1,4 +1,4 @@
-"""Issue 11: a table built on one machine is the table built on the next.
+"""A table built on one machine is the table built on the next.
 
 The force sums' rounding differs between CPUs (FMA, vector width, the compiler's order of
 the sums), so a stopping rule at the round-off floor failed on one machine and passed on

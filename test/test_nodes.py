@@ -687,10 +687,10 @@ def _stamped_tester(context, name):
 
 def test_a_stylus_jump_over_dds_reanchors_and_the_tissue_answers_again(ros_context,
                                                                        tmp_path):
-    """Issue 11: pressed at (0, 0, -5 mm) for 1 s, then the stylus shows up 8 cm away. The
-    simulation used to answer no pose after that. Now the jump is confirmed by the poses
-    that follow and the simulation re-anchors: it answers again at once, with no force
-    until the tip has been outside the tissue, then the press at the new place is felt.
+    """Pressed at (0, 0, -5 mm) for 1 s, then the stylus shows up 8 cm away: the jump is
+    confirmed by the poses that follow and the simulation re-anchors: it answers again at
+    once, with no force until the tip has been outside the tissue, then the press at the
+    new place is felt.
     Then a stroke at 1 m/s with 60 ms of poses lost: every pose after the gap is answered.
     Counted in the stats file and logged once."""
     import json
@@ -783,7 +783,7 @@ def _slide_over_dds(context, contact):
 
 
 def test_a_slide_over_dds_has_no_bumps_with_the_point_contact(ros_context):
-    """Issue 17 through the simulation node: its largest 1 ms force step along a slide at
+    """The point contact through the simulation node: its largest 1 ms force step along a slide at
     constant depth is under 1% of the force with `contact:=point` (the shipped scenes'),
     and 5% or more with the paper's nodal contact, where the nearest node changes. Only
     steps between two poses a ms apart that were both answered are counted (best effort
@@ -819,9 +819,9 @@ def _set_parameters(node, spin, target, **values):
 
 def test_a_new_force_clamp_set_over_the_parameter_service_holds_at_once(ros_context,
                                                                        tmp_path):
-    """Issue 12: `max_force_n := 0.5` through device_driver/set_parameters was accepted and
-    the commanded force stayed at 1.28 N. Now every echo of the commanded force computed
-    after the change (stamped by the driver) respects it; an integer is accepted for the
+    """`max_force_n := 0.5` through device_driver/set_parameters while 1.28 N is commanded:
+    every echo of the commanded force computed after the change (stamped by the driver)
+    respects it; an integer is accepted for the
     float parameter; a string and a read-only parameter are refused with the reason."""
     listener = Listener(ros_context)
     spin = lambda: listener.spin()  # noqa: E731
@@ -876,8 +876,8 @@ def test_a_new_force_clamp_set_over_the_parameter_service_holds_at_once(ros_cont
 
 
 def test_integer_literals_start_the_nodes_and_bad_values_are_one_line():
-    """Issue 12: `-p run_duration_s:=600` and `-p max_force_n:=5` ended the nodes with a
-    traceback; `-p rings:=-3` started silently with the scene's rings."""
+    """Integer literals for float parameters (`-p run_duration_s:=600`, `-p max_force_n:=5`)
+    start the nodes; a value out of range (`-p rings:=-3`) is refused in one line."""
     ok = subprocess.run(node('device_driver', max_force_n=5, run_duration_s=1),
                         capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0, ok.stderr[-2000:]
@@ -889,9 +889,9 @@ def test_integer_literals_start_the_nodes_and_bad_values_are_one_line():
 
 
 def test_diagnostics_reach_the_absolute_topic_named_by_node_with_real_levels(ros_context):
-    """Issue 12: under a namespace the diagnostics went to /left/diagnostics, where no
-    aggregator listens, always OK. Now: /diagnostics, the status named by the node's fully
-    qualified name, and WARN once the wrench it had is stale."""
+    """Under a namespace the diagnostics still go to /diagnostics, where aggregators
+    listen, the status named by the node's fully qualified name, and WARN once the wrench
+    it had is stale."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
@@ -939,7 +939,7 @@ def _call(node, spin, srv_type, name, request):
 
 
 def test_enable_force_and_reset_services_over_dds(ros_context):
-    """Issue 12: device_driver/enable_force (std_srvs/SetBool) false ramps the commanded
+    """device_driver/enable_force (std_srvs/SetBool) false ramps the commanded
     force to zero within ramp_down_s and holds it while the tissue still pushes; true
     brings it back. simulation/reset (std_srvs/Trigger) puts the tissue at rest: zero
     force while the stylus stays inside. Frames carry the namespace."""
@@ -998,10 +998,9 @@ def test_enable_force_and_reset_services_over_dds(ros_context):
 
 def test_a_tissue_params_file_loads_that_tissue_and_its_constants_are_parameters(
         ros_context):
-    """Issue 12: `--params-file config/tissues/stiff_muscle.yaml` ran paper_default, and
-    `ros2 param get` knew none of the tissue's values. Now the file's tissue is the one
-    simulated, its constants are read-only parameters, and a conflicting tissue:= name is
-    one line naming both."""
+    """With `--params-file config/tissues/stiff_muscle.yaml` the file's tissue is the one
+    simulated (not the scene's paper_default), its constants are read-only parameters,
+    and a conflicting tissue:= name is one line naming both."""
     import rclpy
     from rcl_interfaces.srv import GetParameters
     from hapticsub_ros.core.config import load_tissue
@@ -1038,7 +1037,7 @@ def test_a_tissue_params_file_loads_that_tissue_and_its_constants_are_parameters
 
 def test_the_simulations_run_time_parameters_take_effect_over_the_parameter_service(
         ros_context, tmp_path):
-    """Issue 12: every writable parameter works at run time. stale_s := 0.5 drops the poses
+    """Every writable parameter works at run time. stale_s := 0.5 drops the poses
     whose stamps are older (these carry sec = 100); max_jump_m := 1e-4 drops a 1 mm move
     between poses 1 us apart (the 5 m/s allowance is 5 um there). Counted in the stats."""
     import json

@@ -1,4 +1,4 @@
-"""Issue 13 (in part): the OpenHaptics backend against a stand-in libHD.
+"""The OpenHaptics backend against a stand-in libHD.
 
 test/libhd_standin/standin_hd.c is a test double of the HD API written from its documented
 semantics (not the vendor's code), built here with the system compiler. It runs its own

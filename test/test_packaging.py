@@ -172,8 +172,9 @@ def _imports(folder):
 
 
 def test_package_xml_declares_every_third_party_import_and_a_matching_license():
-    """Issue 12: rosdep would have installed a node without numba, rosbags, matplotlib,
-    ament_index_python or rcl_interfaces; the declared license had no LICENSE file."""
+    """package.xml declares every third-party module the package imports (numba, rosbags,
+    matplotlib, ament_index_python, rcl_interfaces, ...), so rosdep installs them, and its
+    license has its LICENSE file."""
     import xml.etree.ElementTree as ET
     root = ET.parse(os.path.join(PACKAGE_DIR, 'package.xml')).getroot()
     exec_deps = {e.text for e in root.findall('exec_depend') + root.findall('depend')}
@@ -196,7 +197,7 @@ def test_package_xml_declares_every_third_party_import_and_a_matching_license():
 
 
 def test_the_launch_file_takes_the_choices_of_bringup_each_described():
-    """Issue 12: launch/hapticsub.launch.py takes namespace, backend, bag_path,
+    """launch/hapticsub.launch.py takes namespace, backend, bag_path,
     params_file, tissue and scene like `hapticsub bringup`, each with a description, the
     backend with its choices (read from the file: `launch` is no wheel)."""
     import ast
@@ -221,9 +222,9 @@ def test_the_launch_file_takes_the_choices_of_bringup_each_described():
 @pytest.mark.slow
 def test_calibration_from_an_install_space_writes_to_the_users_folder(colcon_install,
                                                                       tmp_path):
-    """Issue 12: calibrating from an install space wrote into install/share, which the
-    next `colcon build` overwrites. Now the table goes to $ROS_HOME/hapticsub_ros/tissues/
-    (said in the log), and the tissue's name finds it there from then on."""
+    """Calibrating from an install space never writes into install/share, which the next
+    `colcon build` overwrites: the table goes to $ROS_HOME/hapticsub_ros/tissues/ (said in
+    the log), and the tissue's name finds it there from then on."""
     prefix = colcon_install / 'hapticsub_ros'
     share_file = prefix / 'share' / 'hapticsub_ros' / 'config' / 'tissues' / 'soft_fat.yaml'
     before = share_file.read_bytes()

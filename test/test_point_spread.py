@@ -1,4 +1,4 @@
-"""Point contact (issue 17): a held point between nodes, and a slide without bumps."""
+"""Point contact: a held point between nodes, and a slide without bumps."""
 import numpy as np
 import pytest
 

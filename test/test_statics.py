@@ -99,9 +99,9 @@ def test_subdivided_flat_patch_response_is_symmetric_under_sixty_degree_rotation
 
 
 def test_a_tolerance_below_the_round_off_floor_ends_at_the_floor_not_in_an_exception():
-    """Issue 11: the old stopping rule sat at the round-off floor, which moves with the
-    CPU: one machine converged, the next raised 'no equilibrium'. Asked for an imbalance no
-    float64 sum can reach (1e-30 N), the solve stops at the floor, reports it, succeeds."""
+    """The round-off floor moves with the CPU, so a stopping rule at the floor converges
+    on one machine and fails on the next. Asked for an imbalance no float64 sum can reach
+    (1e-30 N), the solve stops at the floor, reports it, succeeds."""
     from hapticsub_ros.core.statics import FLOOR_FACTOR, residual_floor
     m = patch(4)
     target = m.node_rest[0] + [0.0, 0.0, -0.5 * L]

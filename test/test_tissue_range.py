@@ -1,4 +1,4 @@
-"""Issue 11: calibration and an offline press complete, with finite results, across the
+"""Calibration and an offline press complete, with finite results, across the
 tissue range (Km / Kh 1e-3..1e3, stiffness to 1e5 N/m, mass 1e-6..1 kg, L 1..100 mm).
 
 A small patch (37 nodes, 1-ring subdivision) keeps this in the suite; the full-size runs

@@ -8,7 +8,7 @@ scene:
   calibration_samples: 4           # check the table at 3 more nodes spread over the patch
   rings: 2                         # 2-ring haptic subdivision
   integrator: auto
-  contact: point                   # the surface point under the tip is held (issue 17)
+  contact: point                   # the surface point under the tip is held: slides without steps
   time_step: 0.001                 # [s] 1 kHz haptic rate
   outputs: {mesh: true}
   device:

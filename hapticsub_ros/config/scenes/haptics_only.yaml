@@ -6,7 +6,7 @@ scene:
   contact_node: 0
   rings: 0
   integrator: auto
-  contact: point                   # the surface point under the tip is held (issue 17)
+  contact: point                   # the surface point under the tip is held: slides without steps
   time_step: 0.001
   outputs: {mesh: false}
   device: {trajectory: press, depth: 0.015}

@@ -8,7 +8,7 @@ scene:
   calibration_samples: 4           # also check the table at 3 nodes spread over the dome
   rings: 2
   integrator: auto
-  contact: point                   # the surface point under the tip is held (issue 17)
+  contact: point                   # the surface point under the tip is held: slides without steps
   time_step: 0.001
   outputs: {mesh: true}
   device:
