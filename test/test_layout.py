@@ -208,6 +208,112 @@ def test_the_package_tells_no_history():
     assert told == []
 
 
+def _private(name):
+    return name.startswith('_') and not name.startswith('__')
+
+
+def _foreign(module):
+    """True for a module whose private names are its own: the package's and numba's."""
+    return module.split('.')[0] in ('hapticsub_ros', 'numba')
+
+
+def _is_module(dotted):
+    if dotted in modules():
+        return True
+    if dotted.split('.')[0] != 'numba':
+        return False
+    import importlib.util
+    try:
+        return importlib.util.find_spec(dotted) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _dotted(node):
+    """'a.b.c' of a Name or a chain of Attributes on one, else None."""
+    parts = []
+    while isinstance(node, ast.Attribute):
+        parts.append(node.attr)
+        node = node.value
+    return '.'.join([node.id] + parts[::-1]) if isinstance(node, ast.Name) else None
+
+
+def private_uses(path, own=None):
+    """'line: what' of each private name (one leading underscore) of another module of the
+    package or of numba that `path` uses: `from m import _x`, a private module
+    (`from numba._m import x`, `import m._x`), or `m._x` where `m` names a module."""
+    tree = ast.parse(open(path, encoding='utf-8').read())
+    bound, uses = {}, []   # name in this file -> the module it is
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if _foreign(a.name):
+                    if any(map(_private, a.name.split('.'))):
+                        uses.append(f'{node.lineno}: import {a.name}')
+                    bound[a.asname or a.name.split('.')[0]] = a.name if a.asname else \
+                        a.name.split('.')[0]
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module and \
+                _foreign(node.module) and node.module != own:
+            if any(map(_private, node.module.split('.'))):
+                uses.append(f'{node.lineno}: from {node.module} import ...')
+            for a in node.names:
+                if _private(a.name):
+                    uses.append(f'{node.lineno}: from {node.module} import {a.name}')
+                elif _is_module(f'{node.module}.{a.name}'):
+                    bound[a.asname or a.name] = f'{node.module}.{a.name}'
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and _private(node.attr):
+            base = _dotted(node.value)
+            if base is None or base.split('.')[0] not in bound:
+                continue
+            head, _, rest = base.partition('.')
+            module = bound[head] + ('.' + rest if rest else '')
+            if module != own and _is_module(module):
+                uses.append(f'{node.lineno}: {module}.{node.attr}')
+    return uses
+
+
+# numba 0.68.1 has no public API for the C type fingerprint its dispatcher keys its cache
+# on; core/model.fast keys its fast path on it, because the public numba.typeof is the
+# Python-level typing (about 1 us for five arrays) that the fast path exists to skip.
+PRIVATE_USES_KEPT = {('hapticsub_ros/hapticsub_ros/core/model.py',
+                      'from numba._dispatcher import ...')}
+
+
+def test_no_module_uses_a_private_name_of_another():
+    """A name with a leading underscore is its module's own: what another module, a test
+    or a benchmark needs is public where it is defined (the one exception, kept above, is
+    still needed)."""
+    found, kept = [], set()
+    by_path = {p: m for m, p in modules().items()}
+    for path in _python_files():
+        rel = os.path.relpath(path, ROOT)
+        for use in private_uses(path, own=by_path.get(path)):
+            what = use.split(': ', 1)[1]
+            if (rel, what) in PRIVATE_USES_KEPT:
+                kept.add((rel, what))
+            else:
+                found.append(f'{rel}:{use}')
+    assert found == []
+    assert kept == PRIVATE_USES_KEPT
+
+
+def test_the_private_name_check_catches_what_it_is_for(tmp_path):
+    """Each form of a private use is found; public names and a module's own are not."""
+    sample = tmp_path / 'sample.py'
+    sample.write_text('from hapticsub_ros.core.lut import interp, _hidden\n'
+                      'from hapticsub_ros.core import config\n'
+                      'import hapticsub_ros.nodes.runner as runner\n'
+                      'import numba\n'
+                      'from numba._dispatcher import compute_fingerprint\n'
+                      'config._x, runner._y, numba._z, config.load_scene, obj._own\n')
+    uses = [u.split(': ', 1)[1] for u in private_uses(str(sample))]
+    assert uses == ['from hapticsub_ros.core.lut import _hidden',
+                    'from numba._dispatcher import ...',
+                    'hapticsub_ros.core.config._x', 'hapticsub_ros.nodes.runner._y',
+                    'numba._z']
+
+
 def test_no_test_module_imports_benchmarks():
     """benchmarks/ holds timing scripts only: what tests need lives in the package or in
     test support."""
