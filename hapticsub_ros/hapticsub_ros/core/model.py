@@ -20,6 +20,7 @@ from operator import is_
 from typing import NamedTuple
 
 import numpy as np
+# numba's own C type fingerprint: no public API has it (numba 0.68.1); `fast` says why.
 from numba._dispatcher import compute_fingerprint as fingerprint
 
 
