@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, check_force, default_grid, \
-    _solve_monotone
+    solve_monotone
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
 from hapticsub_ros.core.lut import LookupTable
 
@@ -65,7 +65,7 @@ def test_every_shipped_tissue_has_tables_for_every_shipped_scene(tissue):
         assert {1, 2} <= set(lut.rings)
         assert len(lut.grid) >= 40
         assert lut.table.provenance.get('scene') == scene
-        # The ball tool's tables (issue 28), tied to this point table's inputs.
+        # The ball tool's tables, tied to this point table's inputs.
         assert sorted(lut.table.by_radius) == pytest.approx([1 / 3, 0.5, 2 / 3, 1.0, 1.5])
         assert lut.table.ball_inputs['point_fingerprint'] == lut.table.inputs['fingerprint']
         for kh, _km, _classes in lut.table.by_radius.values():
@@ -131,7 +131,7 @@ def test_fixed_ratio_tends_to_one_and_eq5_blows_up_as_depth_vanishes():
 
 def test_a_target_no_constant_reaches_is_reported_not_invented():
     with pytest.raises(NoSolution, match='no value'):
-        _solve_monotone(lambda s: min(s, 2.0), 5.0, 1.0)
+        solve_monotone(lambda s: min(s, 2.0), 5.0, 1.0)
     cal = Calibrator(patch(3), 0)
     area = cal.area(1)
     # More force than any K'h up to 1e4 Kh can give at this depth: NaN, not a number.
@@ -234,10 +234,10 @@ def test_node_and_offline_tool_write_identical_files(tmp_path):
 
 @pytest.mark.slow
 def test_the_readme_calibration_command_with_its_report_completes(tmp_path):
-    """Issue 11: the README's command wrote the table, then crashed in the report's eq. 5
-    solve on another CPU (a Newton tolerance at the round-off floor). Run as a user types
-    it; the written table equals the shipped one to 1e-8 (the shipped files were made by
-    the earlier stopping rule: the tables agree to its precision)."""
+    """The README's command, run as a user types it, writes the table and its report (the
+    report's eq. 5 solve included, whose Newton tolerance must stay above the CPU's
+    round-off floor); the written table equals the shipped one to 1e-8 (the shipped files
+    were made with a stopping rule of that precision)."""
     out, report = tmp_path / 'T.yaml', tmp_path / 'report'
     result = subprocess.run([executable('hapticsub'), 'calibrate', '--tissue', 'paper_default',
                              '--scene', 'flat_patch', '--output', str(out), '--report',
@@ -401,10 +401,10 @@ def test_symmetric_nodes_share_a_class_and_get_the_same_constants():
 
 
 def test_run_time_interpolation_is_numpys_to_the_bit():
-    from hapticsub_ros.core.lut import _interp
+    from hapticsub_ros.core.lut import interp
     rng = np.random.default_rng(3)
     xp = np.sort(rng.uniform(0.02, 1.0, 50))
     fp = rng.uniform(0.5, 1.5, 50)
     xs = np.concatenate([rng.uniform(-0.5, 1.5, 5000), xp, [xp[0], xp[-1]]])
-    ours = np.array([_interp(xp.tolist(), fp.tolist(), float(x)) for x in xs])
+    ours = np.array([interp(xp.tolist(), fp.tolist(), float(x)) for x in xs])
     np.testing.assert_array_equal(ours, np.interp(xs, xp, fp))

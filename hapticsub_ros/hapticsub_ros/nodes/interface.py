@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import sys
 
 from hapticsub_ros.core.atomic_files import write_text
-from hapticsub_ros.core.choices import CONTACTS, FORCE_MODES, INTEGRATORS
+from hapticsub_ros.core.choices import AUTO_RINGS, CONTACTS, FORCE_MODES, INTEGRATORS
 from hapticsub_ros.devices.backends import KINDS
 from hapticsub_ros.devices.scripted import SCENE_DEFAULTS, TRAJECTORIES
 
@@ -71,8 +71,8 @@ class Topic:
 # value with 0 meaning off, the loosest.
 LOOSER, LOOSER_OFF = 'higher', 'higher, 0 = off'
 
-# A topic of the last release, made only while a peer of that release is in the graph.
-DEPRECATED = 'deprecated: only while the graph holds an old '
+# The device-side force model's topic (hapticsub_interfaces/msg/LocalForceModel), relative.
+FORCE_MODEL_TOPIC = 'tissue/local_force_model'
 
 COMMON = (
     Param('run_duration_s', 0.0, 'stop after this long; 0 runs until shut down', 's', 0.0, 1e9),
@@ -153,10 +153,8 @@ DEVICE_DRIVER_TOPICS = (
     Topic('stylus/force_command', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           '100 Hz echo of the commanded force'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'in', SENSOR, 'one per pose'),
-    Topic('tissue/local_force_model', 'hapticsub_interfaces/msg/LocalForceModel', 'in', SENSOR,
+    Topic(FORCE_MODEL_TOPIC, 'hapticsub_interfaces/msg/LocalForceModel', 'in', SENSOR,
           'one per pose'),
-    Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'in', SENSOR,
-          DEPRECATED + 'publisher'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',
           '1 Hz'),
 )
@@ -165,8 +163,9 @@ SIMULATION = (
     Param('scene', 'flat_patch', 'scene name or file'),
     Param('tissue', '', "tissue name or file ('' = the scene's, or the tissue file given "
           'with --params-file)'),
-    Param('rings', -1, "rings subdivided around the contact (-1 = the scene's, -2 = auto: "
-          "chosen from the contact's depth and the tool's size)", '', -2, 6),
+    Param('rings', -1, "rings subdivided around the contact (-1 = the scene's, "
+          f"{AUTO_RINGS} = auto: chosen from the contact's depth and the tool's size)", '',
+          AUTO_RINGS, 6),
     Param('integrator', '', "'' = the scene's", choices=('',) + INTEGRATORS),
     Param('contact', '', "'' = the scene's; point: the surface point under the tip is held "
           '(a slide has no bumps); node: the nearest node (the paper)',
@@ -205,10 +204,8 @@ SIMULATION_TOPICS = (
           'on change: button 0 closes the grasper (grasp_max_force_n: it slips)'),
     Topic('tissue/wrench', 'geometry_msgs/msg/WrenchStamped', 'out', SENSOR,
           'one per pose, stamped with it (each instrument: under its namespace)'),
-    Topic('tissue/local_force_model', 'hapticsub_interfaces/msg/LocalForceModel', 'out',
-          SENSOR, 'one per pose, with its wrench (below)'),
-    Topic('tissue/force_model', 'std_msgs/msg/Float64MultiArray', 'out', SENSOR,
-          DEPRECATED + 'subscriber'),
+    Topic(FORCE_MODEL_TOPIC, 'hapticsub_interfaces/msg/LocalForceModel', 'out', SENSOR,
+          'one per pose, with its wrench (below)'),
     Topic('tissue/mesh', 'visualization_msgs/msg/Marker', 'out',
           'reliable, transient local, depth 1', 'mesh_rate_hz, only while subscribed'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'out', 'reliable, depth 10',
