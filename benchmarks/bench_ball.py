@@ -179,7 +179,7 @@ def shape(name):
             n = sim.coarse_normals[load_scene(name).contact_node]
             rest = sim.config.mesh.node_rest
             sink = (rest - sim.positions()) @ n
-            held = sim.holder.held_nodes(sim.config) if ratio else None
+            held = sim.instruments[0].holder.held_nodes(sim.config) if ratio else None
             out[rings] = (1e3 * float(sink.max()), 'a point' if held is None else len(held))
         rows.append((ratio, out))
     return rows

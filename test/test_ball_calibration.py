@@ -129,7 +129,7 @@ def test_the_subdivided_area_covers_every_node_the_ball_touches(patch):
     for k in range(1200):
         sim.step(start + np.array([2.0 * L * k / 1200, 0.0, 0.0]))
         cfg = sim.config
-        held = sim.holder.held_nodes(cfg)
+        held = sim.instruments[0].holder.held_nodes(cfg)
         assert held, k
         assert set(held) <= set(cfg.refinement.area_nodes.tolist()), k
         seen.add(sim.contact)

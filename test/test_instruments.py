@@ -179,7 +179,7 @@ def test_a_grasp_slips_above_its_force_and_the_tissue_relaxes_without_an_impulse
     force, sim = grasp_and_lift(scene, tissue, DEPTH, rings=2, max_force=limit)
     inst = sim.instruments[0]
     assert inst.grasp is None and inst.counts.slips == 1
-    assert [e for _s, e, _n in sim.counters.events if e == 'slip'] == ['slip']
+    assert [e for _s, e, _n in sim.events if e == 'slip'] == ['slip']
     assert np.allclose(force, 0.0)              # above the surface: nothing holds the hand
     energy = []
     top = sim.coarse.node_rest[scene.contact_node]

@@ -184,6 +184,79 @@ def test_no_package_module_exceeds_450_lines_nor_a_class_250():
     assert big == []
 
 
+# A NamedTuple's own methods: underscored so as not to clash with its fields, public.
+NAMEDTUPLE_API = {'_replace', '_asdict', '_fields', '_make', '_field_defaults'}
+
+
+def _own_private_names(tree):
+    """The private attribute names a module defines itself: its classes' `_methods`, their
+    class-level `_names`, and every `self._name` / `cls._name` it assigns."""
+    own = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef):
+            for item in node.body:
+                if isinstance(item, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    own.add(item.name)
+                elif isinstance(item, (ast.Assign, ast.AnnAssign)):
+                    targets = item.targets if isinstance(item, ast.Assign) else [item.target]
+                    own.update(t.id for t in targets if isinstance(t, ast.Name))
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store) and \
+                isinstance(node.value, ast.Name) and node.value.id in ('self', 'cls'):
+            own.add(node.attr)
+    return {name for name in own if name.startswith('_')}
+
+
+def private_reaches(source):
+    """[(line, 'x._attr'), ...]: each private attribute `source` reads or writes on an
+    object other than `self` / `cls` that its own module does not define (a module may
+    reach the insides of its own classes' objects, never another module's)."""
+    tree = ast.parse(source)
+    own = _own_private_names(tree) | NAMEDTUPLE_API
+    out = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Attribute) or not node.attr.startswith('_') or \
+                node.attr.endswith('__') or node.attr in own:
+            continue
+        if isinstance(node.value, ast.Name) and node.value.id in ('self', 'cls'):
+            continue
+        out.append((node.lineno, ast.unparse(node)))
+    return out
+
+
+def test_no_core_object_reaches_into_another_modules_private_attributes():
+    """Objects own their state: a core helper gets what it needs as arguments, never
+    `sim._key` or `holder._surfaces` of an object another module defines."""
+    core = os.path.join(PACKAGE, 'core')
+    reached = []
+    for path in (p for p in modules().values() if p.startswith(core + os.sep)):
+        for line, text in private_reaches(open(path, encoding='utf-8').read()):
+            reached.append(f'{os.path.relpath(path, ROOT)}:{line} {text}')
+    assert reached == []
+
+
+def test_the_private_attribute_check_catches_what_it_is_for():
+    """Another module's object's private attribute read or written fails; the module's own
+    classes' insides, `self`, a NamedTuple's `_replace` and a dunder pass."""
+    caught = private_reaches(
+        'def f(sim, holder):\n'
+        '    key = sim._key\n'
+        '    holder._surfaces = {}\n'
+        '    return sim.parts._merger\n')
+    assert [text for _line, text in caught] == ['sim._key', 'holder._surfaces',
+                                                 'sim.parts._merger']
+    assert private_reaches(
+        'class A:\n'
+        '    def __init__(self):\n'
+        '        self._cache = None\n'
+        '    def _fill(self):\n'
+        '        return self._cache\n'
+        'def copy(a, model):\n'
+        '    b = A()\n'
+        '    b._cache = a._cache\n'
+        '    b._fill()\n'
+        '    return model._replace(x=1), a.__class__\n') == []
+
+
 HISTORY = re.compile(r'\b(issue|session|stop)s? #?[0-9]+', re.IGNORECASE)
 
 

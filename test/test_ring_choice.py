@@ -61,7 +61,7 @@ def test_a_change_of_ring_count_is_a_switch_without_a_force_step(flat, ratio):
     assert auto.counters.subdivisions >= 1 + len(switches)
     auto.step(np.array([0.002, 0.001, radius - 0.9 * 0.03]))    # deep: 3 rings
     auto.reset()                 # the next contact starts from its own reach, not from 3
-    assert auto.chooser.rings == 0
+    assert auto.instruments[0].chooser.rings == 0
     for k in set(counts):
         fixed, _ = _press(build_simulator(scene, tissue, rings=k, tool_radius=radius), radius)
         held = (rings == k) & (fixed > 0.05)

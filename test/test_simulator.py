@@ -29,7 +29,7 @@ def test_press_subdivides_and_release_coarsens():
     for _ in range(5):
         sim.step(np.array([0.0, 0.0, 0.01]))
     assert sim.contact == -1 and sim.mesh.n_nodes == sim.coarse.n_nodes
-    assert [e for _s, e, _c in sim.counters.events] == ['subdivide', 'coarsen']
+    assert [e for _s, e, _c in sim.events] == ['subdivide', 'coarsen']
     assert sim.counters.subdivisions == 1 and sim.counters.coarsenings == 1
 
 
@@ -64,7 +64,7 @@ def test_sweep_moves_the_contact_and_keeps_mass():
         assert sim.mesh.node_mass.sum() == pytest.approx(total, rel=1e-12)
     assert len(contacts) >= 4
     assert sim.counters.subdivisions >= 3
-    assert any(e == 'resubdivide' for _s, e, _c in sim.counters.events)
+    assert any(e == 'resubdivide' for _s, e, _c in sim.events)
 
 
 def test_non_finite_tip_is_dropped_and_counted():
@@ -98,7 +98,7 @@ def test_a_confirmed_jump_reanchors_without_an_impulse_and_contact_resumes():
     answers = [sim.step(far) for _ in range(50)]
     assert answers[0] is None and answers[1] is None
     assert sim.counters.jumps == 2 and sim.counters.reanchors == 1
-    assert [e for _s, e, _c in sim.counters.events].count('reanchor') == 1
+    assert [e for _s, e, _c in sim.events].count('reanchor') == 1
     assert sim.contact == -1
     assert all(np.linalg.norm(f) < 1e-12 for f in answers[2:])
     for k in range(20):  # out of the tissue, then a press at the new place
@@ -183,11 +183,11 @@ def test_force_at_an_off_centre_node_matches_the_coarse_force(corrected):
     from hapticsub_ros.core.simulator import build_simulator
     scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
     sim = build_simulator(scene, tissue)
-    factors = sim.scales.by_node[2]
+    factors = sim.table.scales.by_node[2]
     node = min(factors, key=lambda n: factors[n].min())  # the node farthest from its class
     assert factors[node].min() < 0.99
     if not corrected:
-        sim.scales = sim.scales.without_node_factors()
+        sim.table.scales = sim.table.scales.without_node_factors()
     rest = sim.coarse.node_rest[node]
     depth = 0.5 * sim.element_size
     force = None

@@ -148,9 +148,9 @@ class BallContact:
         self._last = None
 
 
-def make_holder(kind, coarse, tracker, spread, element_size):
+def make_holder(kind, coarse, tracker, spread, element_size, surfaces=None):
     """What the tip holds: a ball when the tracker's radius is > 0, else the contact of
-    `kind` (`contacts.make_contact`)."""
+    `kind` (`contacts.make_contact`, a point contact's surface cache `surfaces`)."""
     if tracker.radius:
         return BallContact(tracker)
-    return make_contact(kind, coarse, tracker.normals, spread, element_size)
+    return make_contact(kind, coarse, tracker.normals, spread, element_size, surfaces)

@@ -134,6 +134,16 @@ class ConfigurationCache:
             self._built[key] = cfg
         return cfg
 
+    def precompute(self, nodes, counts, holders):
+        """Build the configurations of contacts at `nodes` with each ring count of
+        `counts`, and each of `holders`' contact surfaces in them (`prepare`)."""
+        for node in nodes:
+            for rings in counts:
+                cfg = self.get(int(node), rings)
+                if node >= 0:
+                    for holder in holders:
+                        holder.prepare(cfg if self.rings else None, self.get(-1), int(node))
+
     def _held(self, node):
         """The coarse nodes the rings of a contact at `node` are counted from."""
         return footprint(self.coarse, node, self.footprint_radius) \

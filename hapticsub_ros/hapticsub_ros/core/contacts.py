@@ -24,7 +24,7 @@ from hapticsub_ros.core.contact_geometry import PointFound, Surface, nearest_res
     point_under
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.held import from_point
-from hapticsub_ros.core.model import fast
+from hapticsub_ros.core.model import Held, fast, node_held
 
 # The events a contact change makes (recorded in bags): with subdivision, and without.
 EVENTS = {'start': ('subdivide', 'contact'), 'move': ('resubdivide', 'move'),
@@ -54,6 +54,7 @@ class NodeContact:
 
     def __init__(self, coarse_normals):
         self.coarse_normals = coarse_normals
+        self._held = node_held(0, np.zeros(3))   # its own, refilled every step
 
     def hold(self, cfg, node, tip):
         """The Hold of a contact at coarse `node` for `tip` (3,) [m] in `cfg`."""
@@ -63,7 +64,9 @@ class NodeContact:
         rx, ry, rz = float(rest[0]), float(rest[1]), float(rest[2])
         nx, ny, nz = float(normal[0]), float(normal[1]), float(normal[2])
         along = (x - rx) * nx + (y - ry) * ny + (z - rz) * nz
-        held = cfg.stepper.node_held(node, (rx + along * nx, ry + along * ny, rz + along * nz))
+        held = self._held
+        held.nodes[0] = node
+        held.target[:] = (rx + along * nx, ry + along * ny, rz + along * nz)
         return Hold(held, max(0.0, -along), normal, [(1.0, node)])
 
     def prepare(self, cfg, coarse_cfg, node):
@@ -78,13 +81,15 @@ class PointContact:
 
     name = 'point'
 
-    def __init__(self, coarse, spread, element_size):
+    def __init__(self, coarse, spread, element_size, surfaces=None):
         self.coarse = coarse
         self.spread = spread
         self.element_size = element_size
         # (contact node, configuration) -> (fine Surface, coarse Surface): a node's surface
-        # in each configuration it is met in (its own area, or areas merged with others')
-        self._surfaces = {}
+        # in each configuration it is met in (its own area, or areas merged with others');
+        # `surfaces` shares one such cache among the instruments on a tissue
+        self._surfaces = {} if surfaces is None else surfaces
+        self._buffers = {}     # node count -> its model.Held, refilled every step
         self._found = PointFound(np.zeros(3, dtype=np.int64), np.zeros(3), np.zeros(3))
         self._under, self._fill = fast(point_under), fast(from_point)
         self._tri_nodes = coarse.tri_nodes.tolist()
@@ -123,20 +128,24 @@ class PointContact:
         spread = self.spread(w2, depth / self.element_size)
         # Held at the depth under the tip, never above rest: between the coarse tangent
         # plane (which ends the contact) and a convex surface the point is not pulled out.
-        held = cfg.stepper.held_buffer(count)
+        held = self._buffers.get(count)
+        if held is None:
+            held = self._buffers[count] = Held(np.zeros(count, dtype=np.int64),
+                                               np.zeros(count), np.zeros(3))
         self._fill(cfg.model.node_rest, found, normal, -spread * depth, held)
         blend = [(w, c) for w, c in zip(found.coarse_weights.tolist(), self._tri_nodes[tri])
                  if w > 0.0]
         return Hold(held, depth, normal, blend)
 
 
-def make_contact(kind, coarse, coarse_normals, spread, element_size):
-    """The contact of `kind` (`choices.CONTACTS`)."""
+def make_contact(kind, coarse, coarse_normals, spread, element_size, surfaces=None):
+    """The contact of `kind` (`choices.CONTACTS`); a point contact's surface cache is
+    `surfaces` (shared by the instruments on a tissue) or its own."""
     if kind not in CONTACTS:
         raise InputError(f'contact must be one of {CONTACTS}, got {kind!r}')
     if kind == 'node':
         return NodeContact(coarse_normals)
-    return PointContact(coarse, spread, element_size)
+    return PointContact(coarse, spread, element_size, surfaces)
 
 
 class ContactTracker:

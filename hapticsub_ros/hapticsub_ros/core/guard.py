@@ -18,14 +18,20 @@ class DivergenceGuard:
         self.energy_limit = energy_limit
         self.default_limit = 0.5 * float(coarse.node_kh.sum()) * (10 * element_size) ** 2
         self.every = int(every)
+        self.checks = 0      # steps checked since the start (or `restart`): the state's turn
 
-    def check(self, force, steps, cfg):
-        """True when step number `steps`, which gave `force` (3,) [N] in configuration
-        `cfg`, diverged."""
+    def restart(self):
+        """Count the steps from zero again (the state is checked on every `every`-th)."""
+        self.checks = 0
+
+    def check(self, force, cfg):
+        """True when this step, which gave `force` (3,) [N] in configuration `cfg`,
+        diverged (the state itself is checked every `every` steps)."""
+        self.checks += 1
         if not (math.isfinite(force[0]) and math.isfinite(force[1])
                 and math.isfinite(force[2])):
             return True
-        return steps % self.every == 0 and self.diverged(cfg.model, cfg.state)
+        return self.checks % self.every == 0 and self.diverged(cfg.model, cfg.state)
 
     def diverged(self, model, state):
         """True when `state` is non-finite or its energy under `model` passed the limit."""

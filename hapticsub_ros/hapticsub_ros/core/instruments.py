@@ -16,7 +16,7 @@ its force exceeds `max_force` [N].
 """
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -57,16 +57,49 @@ def check_instruments(names):
 
 
 @dataclass
-class InstrumentCounts:
-    """One instrument's counts, for its diagnostics."""
+class Counts:
+    """One instrument's running counts, for diagnostics: the inputs it dropped and the
+    events its steps made (a subdivision or coarsening of the tissue, a divergence reset).
+    A simulator's totals are the sum over its instruments (`Counts.total`)."""
 
     steps: int = 0
     dropped_inputs: int = 0
     jumps: int = 0
     reanchors: int = 0
+    subdivisions: int = 0
+    coarsenings: int = 0
+    resets: int = 0
     grasps: int = 0
     slips: int = 0
     releases: int = 0
+
+    @classmethod
+    def total(cls, counts):
+        """The field-by-field sum of `counts` (an iterable of Counts)."""
+        out = cls()
+        for c in counts:
+            for f in fields(cls):
+                setattr(out, f.name, getattr(out, f.name) + getattr(c, f.name))
+        return out
+
+
+@dataclass
+class StepInfo:
+    """What one haptic step did, for diagnostics, recording and the device's force model
+    (`local_model.model_of`): the contact it stepped, and (`node`, `grasped`, `armed`)
+    the contact's coarse node, whether a grasp holds and whether a contact may start, as
+    the step left them (a divergence reset ends the contact)."""
+
+    contact: int = -1
+    depth: float = 0.0
+    rings: int = 0
+    kh_scale: float = 1.0
+    km_scale: float = 1.0
+    event: str = ''
+    cg_iterations: int = 0
+    node: int = -1
+    grasped: bool = False
+    armed: bool = True
 
 
 class Grasp:
@@ -105,10 +138,6 @@ class Grasp:
             self._cfg, self._nodes = cfg, out
         return self._nodes
 
-    def n_nodes(self, cfg):
-        """How many nodes the grasp holds in `cfg`."""
-        return sum(len(n) for n in self.nodes(cfg))
-
 
 class Instrument:
     """One stylus on the tissue (see the module docstring)."""
@@ -120,7 +149,8 @@ class Instrument:
         self.tip = np.zeros(3)
         self.force = np.zeros(3)        # the reaction on this stylus at the last step [N]
         self.grasp = None               # a Grasp while the grasper holds
-        self.counts = InstrumentCounts()
+        self.counts = Counts()
+        self.info = StepInfo()          # what its last step did
         # (configuration, groups, Hold, scales) of its last step: what it holds while its
         # tip stays (another instrument's step); None once the tip moves or a grasp
         # changes. A ball's is never kept (what it holds depends on where the nodes are).
@@ -149,20 +179,20 @@ class Instrument:
         return self.tracker.node, self.ring_count
 
 
-def make_instrument(sim, name, parts):
-    """A new instrument: its own filter, tracker, ring chooser and holder (its compiled
-    calls then see the same arguments step after step); a point contact shares the first
-    one's contact surfaces (built once, ahead of contact)."""
-    tracker = ContactTracker(sim.coarse, sim.coarse_normals, sim.element_size,
-                             **parts['tracker'])
-    holder = make_holder(sim.contact_choice, sim.coarse, tracker, parts['spread'],
-                         sim.element_size)
-    if sim.instruments and hasattr(holder, '_surfaces'):
-        holder._surfaces = sim.instruments[0].holder._surfaces
-    chooser = ring_choice.RingChooser(sim.tool_radius / sim.element_size) \
-        if sim.rings == ring_choice.AUTO else None
+def make_instrument(name, coarse, normals, element_size, parts):
+    """A new instrument on `coarse` (its rest vertex normals `normals`, element size [m]):
+    its own filter, tracker, ring chooser and holder (its compiled calls then see the same
+    arguments step after step). `parts`: 'filter' and 'tracker' (their keyword arguments),
+    'contact' (`choices.CONTACTS`), 'spread', 'auto' (rings chosen per step), 'max_rings',
+    and 'surfaces', the point contacts' shared surface cache (built once, ahead of
+    contact)."""
+    tracker = ContactTracker(coarse, normals, element_size, **parts['tracker'])
+    holder = make_holder(parts['contact'], coarse, tracker, parts['spread'], element_size,
+                         surfaces=parts['surfaces'])
+    chooser = ring_choice.RingChooser(tracker.radius / element_size) if parts['auto'] \
+        else None
     return Instrument(name, InputFilter(**parts['filter']), tracker, holder, chooser,
-                      sim.max_rings)
+                      parts['max_rings'])
 
 
 def check_force(value, key):
@@ -176,25 +206,151 @@ def check_force(value, key):
     return force
 
 
-def set_grasp(sim, inst, closed):
-    """`Simulator.set_grasp`: the event ('grasp', 'ungrasp' or '')."""
-    if closed and inst.grasp is None and inst.touching:
-        cfg = sim.configs.current
+class Hands:
+    """The instruments on one tissue, step after step: where each one's contact is (its
+    tracker, and the configuration of every contact's area made current), one contact's
+    hold, several (or a grasp) in one grouped held set (`merged.GroupedHolds`, its buffers
+    kept here), a grasp closing and slipping.
+
+    Parameters
+    ----------
+    instruments : list of Instrument
+        The instruments (`make_instrument`).
+    configs : configurations.ConfigurationCache
+        The tissue's configurations, switched as the contacts come, move and go.
+    table : configurations.TableScales
+        The calibrated scales a contact's area takes at its depth.
+    subdivides : bool
+        Whether contacts subdivide (else no scales are looked up).
+    tool_radius : float
+        The ball's radius [m] (0: a point or node contact).
+    grasp_max_force : float
+        A grasp slips once its force exceeds this [N].
+    """
+
+    def __init__(self, instruments, configs, table, *, subdivides, tool_radius,
+                 grasp_max_force):
+        self.instruments, self.configs, self.table = instruments, configs, table
+        self.subdivides = bool(subdivides)
+        self.tool_radius, self.grasp_max_force = tool_radius, grasp_max_force
+        self.merger = GroupedHolds()
+        self.touching, self.key = [], ()   # the instruments in contact, their areas
+
+    def track(self, inst, tip, element_size):
+        """Update which node `inst`'s contact is at for `tip` (a grasp keeps it where it
+        closed; the ring chooser follows, counting in element sizes `element_size` [m]);
+        switch configurations; its event (counted)."""
+        tracker, filt = inst.tracker, inst.filter
+        before, count = tracker.node, inst.ring_count
+        event = ''
+        if inst.grasp is None:
+            event, filt.armed = tracker.update(tip, filt.armed)
+            if inst.chooser is not None:
+                inst.ring_count = inst.chooser.follow(tracker, tip, element_size)
+        if tracker.node != before or (tracker.node >= 0 and inst.ring_count != count):
+            self.switch()
+            if tracker.node < 0:    # ended (a move keeps what the contact holds)
+                inst.holder.release()
+                inst.force = np.zeros(3)
+            elif tracker.node == before:
+                event = event or 'resubdivide'     # another ring count at the same node
+        if event:
+            count_event(inst.counts, event)
+        return event
+
+    def switch(self):
+        """The configuration of every instrument's contact current: one area, or the
+        merged areas of several (`configurations.ConfigurationCache.switch_to`, its key a
+        sorted tuple of distinct (coarse node, rings))."""
+        self.touching = [j for j in self.instruments if j.touching]
+        self.key = tuple(sorted({j.contact_key() for j in self.touching}))
+        self.configs.switch_to(self.key)
+
+    def release(self, inst):
+        """End `inst`'s contact (and grasp) where it is, no impulse."""
+        event = inst.tracker.release()
+        if event:
+            self.switch()
+            count_event(inst.counts, event)
+        inst.reset()     # the next contact's count is its own reach's
+
+    def reset(self, armed):
+        """No instrument touches nor holds; each filter reset to `armed`."""
+        for inst in self.instruments:
+            inst.reset(armed=armed)
+        self.touching, self.key = [], ()
+
+    def one(self, cfg, info, inst):
+        """One step holding `inst`'s contact under its tip; fills `info`; the force [N]."""
         hold = inst.holder.hold(cfg, inst.tracker.node, inst.tip)
-        inst.grasp = Grasp.of(cfg, hold.held, inst.tip)
-        inst.counts.grasps += 1
-        event = 'grasp'
-    elif not closed and inst.grasp is not None:
-        inst.grasp = None
-        event = 'ungrasp'
-    else:
-        return ''
-    inst.held_cache = None
-    sim.counters.events.append((sim.counters.steps, event, inst.tracker.node))
-    return event
+        info.depth = hold.depth
+        if self.subdivides:
+            info.kh_scale, info.km_scale = scales = self.table.at(hold, inst.ring_count)
+            cfg.apply_scales(scales)
+        inst.force = push_only(cfg.stepper.hold(hold.held), hold.normal)
+        return inst.force
+
+    def grasp(self, cfg, inst, closed):
+        """`inst`'s grasper closed or opened in configuration `cfg`: the event ('grasp',
+        'ungrasp' or '')."""
+        if closed and inst.grasp is None and inst.touching:
+            hold = inst.holder.hold(cfg, inst.tracker.node, inst.tip)
+            inst.grasp = Grasp.of(cfg, hold.held, inst.tip)
+            inst.counts.grasps += 1
+            event = 'grasp'
+        elif not closed and inst.grasp is not None:
+            inst.grasp = None
+            event = 'ungrasp'
+        else:
+            return ''
+        inst.held_cache = None
+        return event
+
+    def all(self, cfg, info, inst):
+        """One step holding every instrument that touches (several, or a grasp): each one's
+        groups in one grouped held set, each contact's scales on its share of the area;
+        each instrument's force its groups' reaction (pushing only, unless grasped). Fills
+        `info` for `inst`, the one stepping; a grasp of it that pulls harder than
+        `grasp_max_force` slips (event 'slip'). Returns `inst`'s force [N]."""
+        touching = self.touching
+        groups, owner, holds = [], [], []
+        for j in touching:
+            cached = j.held_cache
+            if j is inst or cached is None or cached[0] is not cfg:
+                mine, hold = groups_of(cfg, j)
+                scales = self.table.at(hold, j.ring_count) if self.subdivides else None
+                cached = (cfg, mine, hold, scales)
+                if not self.tool_radius:
+                    j.held_cache = cached
+            _cfg, mine, hold, scales = cached
+            owner.extend([len(holds)] * len(mine))
+            groups.extend(mine)
+            holds.append((hold, scales))
+            if j is inst:
+                info.depth = hold.depth
+                if scales is not None:
+                    info.kh_scale, info.km_scale = scales
+        if self.subdivides:
+            apply_shares(cfg, self.key, touching, [s for _h, s in holds])
+        held, kept, ranges = self.merger.fill(groups)
+        cfg.stepper.hold(held)
+        forces = [None] * len(touching)
+        for i, f in zip(kept, GroupedHolds.results(held, groups, kept, ranges)):
+            k = owner[i]
+            forces[k] = f if forces[k] is None else forces[k] + f
+        for j, f, (hold, _s) in zip(touching, forces, holds):
+            if f is None:              # all it holds another instrument holds: nothing here
+                f = np.zeros(3)
+            j.force = f if j.grasp is not None else push_only(f, hold.normal)
+        if inst.grasp is not None and float(np.linalg.norm(inst.force)) > \
+                self.grasp_max_force:
+            inst.grasp = None
+            inst.counts.slips += 1
+            info.event = 'slip'
+        return inst.force if inst.touching else np.zeros(3)
 
 
-def _groups_of(sim, cfg, inst):
+def groups_of(cfg, inst):
     """(groups for `GroupedHolds.fill`, the `contacts.Hold` its scales are taken at) of
     one instrument this step."""
     node = inst.tracker.node
@@ -212,52 +368,15 @@ def _groups_of(sim, cfg, inst):
     return groups, hold
 
 
-def hold_all(sim, cfg, info, inst, touching):
-    """One step holding every instrument in `touching` (several, or a grasp): each one's
-    groups in one grouped held set, each contact's scales on its share of the area; each
-    instrument's force its groups' reaction (pushing only, unless grasped). Fills `info`
-    for `inst`, the one stepping; a grasp of it that pulls harder than
-    `sim.grasp_max_force` slips (event 'slip'). Returns `inst`'s force [N]."""
-    groups, owner, holds = [], [], []
-    for j in touching:
-        cached = j.held_cache
-        if j is inst or cached is None or cached[0] is not cfg:
-            mine, hold = _groups_of(sim, cfg, j)
-            scales = sim.table.at(hold, j.ring_count) if sim.max_rings else None
-            cached = (cfg, mine, hold, scales)
-            if not sim.tool_radius:
-                j.held_cache = cached
-        _cfg, mine, hold, scales = cached
-        owner.extend([len(holds)] * len(mine))
-        groups.extend(mine)
-        holds.append((hold, scales))
-        if j is inst:
-            info.depth = hold.depth
-            if scales is not None:
-                info.kh_scale, info.km_scale = scales
-    if sim.max_rings:
-        _apply(cfg, sim._key, touching, [s for _h, s in holds])
-    merger = getattr(sim, '_merger', None)
-    if merger is None:
-        merger = sim._merger = GroupedHolds()
-    held, kept, ranges = merger.fill(groups)
-    cfg.stepper.hold(held)
-    forces = [None] * len(touching)
-    for i, f in zip(kept, GroupedHolds.results(held, groups, kept, ranges)):
-        k = owner[i]
-        forces[k] = f if forces[k] is None else forces[k] + f
-    for j, f, (hold, _s) in zip(touching, forces, holds):
-        if f is None:              # all it holds another instrument holds: nothing here
-            f = np.zeros(3)
-        j.force = f if j.grasp is not None else push_only(f, hold.normal)
-    if inst.grasp is not None and float(np.linalg.norm(inst.force)) > sim.grasp_max_force:
-        inst.grasp = None
-        inst.counts.slips += 1
-        info.event = 'slip'
-    return inst.force if inst.touching else np.zeros(3)
+def count_event(counts, event):
+    """An area event counted in an instrument's `counts`."""
+    if event in ('subdivide', 'resubdivide'):
+        counts.subdivisions += 1
+    elif event == 'coarsen':
+        counts.coarsenings += 1
 
 
-def _apply(cfg, key, touching, scales):
+def apply_shares(cfg, key, touching, scales):
     """Each contact's scales on its share of the area: one area (`key` of one contact)
     takes the first instrument's there; a merged one each contact's."""
     if cfg.owners is None:

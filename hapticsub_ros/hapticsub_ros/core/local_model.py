@@ -364,23 +364,26 @@ class Passivity:
 
 def model_of(sim, curve, tip, force, stamp_ns, instrument=0):
     """The force model of a simulator's answer `force` to the pose `tip` stamped
-    `stamp_ns` of `instrument`: at its contact node, or out of contact at the nearest node
-    where a contact could start (within its contact range, armed); inactive elsewhere."""
+    `stamp_ns` of `instrument`, from what that step did (the instrument's
+    `instruments.StepInfo`: its contact node, grasp and armed filter) and the contact's
+    geometry (its tracker's rest surface and reach): at its contact node, or out of contact
+    at the nearest node where a contact could start (within its contact range, armed);
+    inactive elsewhere."""
     inst = sim.instruments[instrument]
-    tracker = inst.tracker
-    node = tracker.node
+    info, tracker = inst.info, inst.tracker
+    node = info.node
     if node < 0:
         near, dist = tracker.nearest(tip)
-        if not inst.filter.armed or dist > tracker.reach:
+        if not info.armed or dist > tracker.reach:
             return LocalForceModel(stamp_ns, tip, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                (0.0, 0.0, 1.0), 0.0, active=False)
+                                   (0.0, 0.0, 1.0), 0.0, active=False)
         node, force = near, (0.0, 0.0, 0.0)
-    n = sim.coarse_normals[node]
+    n = tracker.normals[node]
     # A ball tool of radius R: the anchor moves out by R along the normal, so that the
     # model's depth n . (s - x) of the ball's centre x is its lowest point's.
-    s = sim.coarse.node_rest[node] + tracker.radius * n
+    s = tracker.rest[node] + tracker.radius * n
     depth = tracker.depth(node, tip)
-    if inst.grasp is not None:   # lifted or pressed: the slope at that depth's mirror
+    if info.grasped:   # lifted or pressed: the slope at that depth's mirror
         return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(abs(depth)),
                                kind=KIND_GRASP)
     return LocalForceModel(stamp_ns, tip, force, s, n, curve.slope(depth))

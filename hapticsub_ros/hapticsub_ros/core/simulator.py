@@ -12,8 +12,6 @@ while the tip is below the rest surface.
 import hashlib
 import math
 import pickle
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from hapticsub_ros.core.ball import check_radius
@@ -22,9 +20,10 @@ from hapticsub_ros.core.guard import DivergenceGuard
 from hapticsub_ros.core.contacts import push_only
 from hapticsub_ros.core.input_filter import ACCEPTED, DROPPED, JUMPED, REANCHORED
 from hapticsub_ros.core import instruments as tools
+from hapticsub_ros.core.instruments import StepInfo
 from hapticsub_ros.core.point_spread import power_spread
 from hapticsub_ros.core import ring_choice
-from hapticsub_ros.core.views import SimulatorViews
+from hapticsub_ros.core.springs import state_energy
 from hapticsub_ros.core.subdivision import Topology
 
 
@@ -33,35 +32,8 @@ def unchanged_scales(_rings, _x_over_l, _valence=None, node=None):
     return 1.0, 1.0
 
 
-@dataclass
-class StepInfo:
-    """What one haptic step did (for diagnostics and recording)."""
-
-    contact: int = -1
-    depth: float = 0.0
-    rings: int = 0
-    kh_scale: float = 1.0
-    km_scale: float = 1.0
-    event: str = ''
-    cg_iterations: int = 0
-
-
-@dataclass
-class Counters:
-    """Running counts of inputs dropped and events, for diagnostics."""
-
-    steps: int = 0
-    dropped_inputs: int = 0
-    subdivisions: int = 0
-    coarsenings: int = 0
-    resets: int = 0
-    jumps: int = 0
-    reanchors: int = 0
-    events: list = field(default_factory=list)
-
-
-class Simulator(SimulatorViews):
-    """Owns the coarse mesh, the configurations, the contact and the input filter.
+class Simulator:
+    """Owns the coarse mesh, the configurations, the instruments and how they are held.
 
     Parameters
     ----------
@@ -133,34 +105,39 @@ class Simulator(SimulatorViews):
         self.guard = DivergenceGuard(coarse, self.element_size, energy_limit)
         self.table = TableScales(scales, self.valence, self.element_size)
         spread = point_spread if callable(point_spread) else power_spread(float(point_spread))
-        self.contact_choice, self.tool_radius = contact_kind, check_radius(tool_radius)
+        self.contact_kind, self.tool_radius = contact_kind, check_radius(tool_radius)
         self.grasp_max_force = tools.check_force(grasp_max_force, 'grasp_max_force')
         parts = dict(filter=dict(max_jump=max_jump, max_speed=max_speed,
                                  reanchor_after=reanchor_after),
                      tracker=dict(switch_margin=switch_margin, contact_range=contact_range,
                                   subdivides=self.max_rings > 0, radius=self.tool_radius),
-                     spread=spread)
-        self.instruments = []
-        for name in tools.check_instruments(instruments):
-            self.instruments.append(tools.make_instrument(self, name, parts))
-        self._touching, self._key = [], ()   # the instruments in contact, their areas
+                     contact=contact_kind, spread=spread, surfaces={},
+                     auto=self.rings == ring_choice.AUTO, max_rings=self.max_rings)
+        self.instruments = [tools.make_instrument(name, coarse, self.coarse_normals,
+                                                  self.element_size, parts)
+                            for name in tools.check_instruments(instruments)]
         self.configs = ConfigurationCache(coarse, self.topology, self.max_rings, h=self.h,
                                           method=method, scale_bound=scale_bound,
                                           active_tol=self.active_tol,
                                           footprint_radius=self.tool_radius)
-        self.counters = Counters()
+        self.hands = tools.Hands(self.instruments, self.configs, self.table,
+                                 subdivides=self.max_rings > 0, tool_radius=self.tool_radius,
+                                 grasp_max_force=self.grasp_max_force)
+        self.events = []     # (total step count, event, coarse node) of each event
         self.info = StepInfo()
+
+    @property
+    def counters(self):
+        """The totals over the instruments' counts (`instruments.Counts`), a new object."""
+        return tools.Counts.total(inst.counts for inst in self.instruments)
 
     def precompute(self, nodes=None):
         """Build the configurations (and contact surfaces) of `nodes` (default all)."""
-        counts = range(1, self.max_rings + 1) if self.chooser else [self.max_rings]
-        for node in range(self.coarse.n_nodes) if nodes is None else nodes:
-            for rings in counts:
-                cfg = self.configs.get(int(node), rings)
-                if node >= 0:
-                    for holder in {id(i.holder): i.holder for i in self.instruments}.values():
-                        holder.prepare(cfg if self.max_rings else None,
-                                       self.configs.get(-1), int(node))
+        counts = range(1, self.max_rings + 1) if self.rings == ring_choice.AUTO else \
+            [self.max_rings]
+        holders = {id(i.holder): i.holder for i in self.instruments}.values()
+        self.configs.precompute(range(self.coarse.n_nodes) if nodes is None else nodes,
+                                counts, holders)
 
     # -- the step -----------------------------------------------------------------------
     def step(self, tip, t=None, *, reanchor=False, instrument=0, h=None):
@@ -178,164 +155,141 @@ class Simulator(SimulatorViews):
         that the device's own stale-input ramp takes the force down if good input does not
         resume. A re-anchor releases the contact (the state kept: it relaxes, no impulse).
         The instrument's force is its own reaction (`Instrument.force`); a grasp that
-        slips ends with the event 'slip'.
+        slips ends with the event 'slip'. What the step did is `info` (and the
+        instrument's `info`).
         """
-        inst = self.instruments[instrument]
+        inst, hands = self.instruments[instrument], self.hands
         verdict, tip = inst.filter.accept(tip, t, reanchor=reanchor)
         counts = inst.counts
         if verdict in (DROPPED, JUMPED):
-            self.counters.dropped_inputs += 1
-            self.counters.jumps += verdict == JUMPED
             counts.dropped_inputs += 1
             counts.jumps += verdict == JUMPED
             return None
         if verdict == REANCHORED:
-            self._release(inst)
-            self.counters.reanchors += 1
+            hands.release(inst)
             counts.reanchors += 1
         inst.tip[:] = tip
         inst.held_cache = None
-        event = self._track(inst, tip)
+        event = hands.track(inst, tip, self.element_size)
         contact = inst.tracker.node
         info = StepInfo(contact=contact, event='reanchor' if verdict != ACCEPTED else event,
                         rings=inst.ring_count if contact >= 0 and self.max_rings else 0)
         cfg = self.configs.current
         if h is not None:
             cfg.stepper.use_step(h)
-        touching = self._touching
+        touching = hands.touching
         if not touching:
             force = cfg.stepper.step(-1)
         elif len(touching) == 1 and touching[0].grasp is None:
             held = touching[0]
-            force = self._hold(cfg, info if held is inst else StepInfo(), held)
+            force = hands.one(cfg, info if held is inst else StepInfo(), held)
             if held is not inst:
                 force = np.zeros(3)
         else:
-            force = tools.hold_all(self, cfg, info, inst, touching)
+            force = hands.all(cfg, info, inst)
         counts.steps += 1
         inst.info = info
         info.cg_iterations = cfg.stepper.last_cg_iterations
-        counters = self.counters
-        counters.steps += 1
         if info.event:
-            counters.events.append((counters.steps, info.event, contact))
-        if self.guard.check(force, counters.steps, cfg):
+            self.events.append((self.counters.steps, info.event, contact))
+        if self.guard.check(force, cfg):
             self.reset()
-            counters.resets += 1
+            counts.resets += 1
             info.event = 'reset'
             force = np.zeros(3)
+        info.node, info.grasped = inst.tracker.node, inst.grasp is not None
+        info.armed = inst.filter.armed
         self.info = info
         return force
 
-    def _track(self, inst, tip):
-        """Update which node `inst`'s contact is at (a grasp keeps it where it closed);
-        switch configurations; its event."""
-        tracker, filt = inst.tracker, inst.filter
-        before, count = tracker.node, inst.ring_count
-        event = ''
-        if inst.grasp is None:
-            event, filt.armed = tracker.update(tip, filt.armed)
-            if inst.chooser is not None:
-                inst.ring_count = inst.chooser.follow(tracker, tip, self.element_size)
-        if tracker.node != before or (tracker.node >= 0 and inst.ring_count != count):
-            self._switch()
-            if tracker.node < 0:    # ended (a move keeps what the contact holds)
-                inst.holder.release()
-                inst.force = np.zeros(3)
-            elif tracker.node == before:
-                event = event or 'resubdivide'     # another ring count at the same node
-        if event:
-            self._count(event)
-        return event
-
-    def _count(self, event):
-        if event in ('subdivide', 'resubdivide'):
-            self.counters.subdivisions += 1
-        elif event == 'coarsen':
-            self.counters.coarsenings += 1
-
-    def _switch(self):
-        """The configuration of every instrument's contact current: one area, or the
-        merged areas of several (`configurations.ConfigurationCache.switch_to`)."""
-        self._touching = [j for j in self.instruments if j.touching]
-        self._key = tuple(sorted({j.contact_key() for j in self._touching}))
-        self.configs.switch_to(self._key)
-
-    def _release(self, inst):
-        """End `inst`'s contact (and grasp) where it is, no impulse."""
-        event = inst.tracker.release()
-        if event:
-            self._switch()
-            self._count(event)
-        inst.reset()     # the next contact's count is its own reach's
-
     def release(self, instrument):
         """End `instrument`'s contact and grasp (its device went quiet), no impulse."""
-        self._release(self.instruments[instrument])
+        self.hands.release(self.instruments[instrument])
         self.instruments[instrument].counts.releases += 1
 
     def set_grasp(self, instrument, closed):
-        """Instrument i's grasper closed or opened (`instruments.set_grasp`): its event."""
-        return tools.set_grasp(self, self.instruments[instrument], closed)
-
-    def _hold(self, cfg, info, inst):
-        """One step holding `inst`'s contact under its tip; fills `info`; the force [N]."""
-        hold = inst.holder.hold(cfg, inst.tracker.node, inst.tip)
-        info.depth = hold.depth
-        if self.max_rings:
-            info.kh_scale, info.km_scale = scales = self.table.at(hold, inst.ring_count)
-            cfg.apply_scales(scales)
-        inst.force = push_only(cfg.stepper.hold(hold.held), hold.normal)
-        return inst.force
-
-    def reanchor(self):
-        """Take the next tip as where the stylus is: release the contact (state kept, no
-        impulse) and start a new one only once the tip has been outside the tissue."""
-        for inst in self.instruments:
-            inst.filter.reset(armed=False)
-            self._release(inst)
-        self.counters.reanchors += 1
+        """Instrument i's grasper closed or opened (`instruments.Hands.grasp`): its event
+        ('grasp', 'ungrasp' or ''), logged in `events`."""
+        inst = self.instruments[instrument]
+        event = self.hands.grasp(self.configs.current, inst, closed)
+        if event:
+            self.events.append((self.counters.steps, event, inst.tracker.node))
+        return event
 
     def reset(self, *, from_outside=False):
         """Back to the coarse mesh at rest, no contact. With `from_outside` a new contact
         starts only once the tip has been outside the tissue (a reset asked for while the
         stylus presses must not grab the tissue again at depth)."""
-        for inst in self.instruments:
-            inst.reset(armed=not from_outside)
-        self._touching, self._key = [], ()
+        self.hands.reset(armed=not from_outside)
         self.configs.reset()
 
     def warm_up(self, *, precompute_up_to=2000):
         """Compile (or load from cache) every kernel a session runs and build the contact
         configurations (all of them up to `precompute_up_to` coarse nodes), so that the
-        first contact never stalls the haptic loop; then back to rest with zero counters."""
-        _warm_up(self, precompute_up_to)
+        first contact never stalls the haptic loop: a touch 0.1 mm deep at the highest
+        node, and back; then back to rest with zero counts and no events."""
+        if self.coarse.n_nodes <= precompute_up_to:
+            self.precompute()
+        node = int(np.argmax(self.coarse.node_rest[:, 2]))
+        normal = self.coarse_normals[node]
+        tip = self.coarse.node_rest[node] + (self.tool_radius - 1e-4) * normal  # its centre
+        for target in (tip, tip + 1e-3 * normal):
+            for _ in range(3):
+                self.step(target)
+                self.energy()  # recorded with every step when recording
+        self.reset()
+        for inst in self.instruments:
+            inst.counts = tools.Counts()
+        self.events = []
+        self.guard.restart()
+
+    # -- what the rest of the package reads ---------------------------------------------
+    @property
+    def contact(self):
+        """The coarse node the (first) instrument's contact is at, -1 for none."""
+        return self.instruments[0].tracker.node
+
+    @property
+    def config(self):
+        """The current configuration (`configurations.Configuration`)."""
+        return self.configs.current
+
+    @property
+    def mesh(self):
+        """The current configuration's mesh: rest geometry, its built constants, and its
+        state's positions and velocities (the same arrays)."""
+        return self.configs.current.mesh
+
+    def positions(self):
+        """(N, 3) node positions of the current configuration [m] (a copy)."""
+        return self.configs.current.state.node_pos.copy()
+
+    def energy(self):
+        """(potential, kinetic) energy of the current state [J], at the constants stepped."""
+        cfg = self.configs.current
+        return state_energy(cfg.model, cfg.state)
+
+    @property
+    def point_spread(self):
+        """The point contact's spread s(|w|^2, x / L) (None for a node or ball contact)."""
+        return getattr(self.instruments[0].holder, 'spread', None)
+
+    @point_spread.setter
+    def point_spread(self, spread):
+        for inst in self.instruments:
+            inst.holder.spread = spread
 
 
 def missing_node_factors(sim):
     """The ring counts `sim`'s table has node factors for, when it has some but not for its
     rings (away from the calibrated nodes the force may then be off by 1-7%,
     docs/calibration.md); None when nothing is missing."""
-    factors = getattr(sim.scales, 'by_node', None)
-    counts = range(1, sim.max_rings + 1) if sim.chooser else [sim.rings]
+    factors = getattr(sim.table.scales, 'by_node', None)
+    counts = range(1, sim.max_rings + 1) if sim.rings == ring_choice.AUTO else \
+        [sim.rings]
     if sim.max_rings and factors is not None and any(k not in factors for k in counts):
         return sorted(factors)
     return None
-
-
-def _warm_up(sim, precompute_up_to):
-    """`Simulator.warm_up`: a touch 0.1 mm deep at the highest node, and back."""
-    if sim.coarse.n_nodes <= precompute_up_to:
-        sim.precompute()
-    node = int(np.argmax(sim.coarse.node_rest[:, 2]))
-    normal = sim.coarse_normals[node]
-    tip = sim.coarse.node_rest[node] + (sim.tool_radius - 1e-4) * normal   # a ball's centre
-    for target in (tip, tip + 1e-3 * normal):
-        for _ in range(3):
-            sim.step(target)
-            sim.energy()  # recorded with every step when recording
-    sim.reset()
-    sim.counters = Counters()
 
 
 class StaleTableWarning(UserWarning):

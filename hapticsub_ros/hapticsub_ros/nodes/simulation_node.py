@@ -86,9 +86,9 @@ class Simulation(Node, InstrumentEvents):
         self.curve = ForceCurve.of_simulator(self.sim, self.scene.contact_node)
         curve_s = time.perf_counter() - started
         self._endpoints()
-        self.sim.filter.max_jump = declare(self, 'max_jump_m')
+        max_jump = declare(self, 'max_jump_m')
         for inst in self.sim.instruments:
-            inst.filter.max_jump = self.sim.filter.max_jump
+            inst.filter.max_jump = max_jump
         self.add_on_set_parameters_callback(self.on_parameters)
         self.step_us = Window(size=1000)
         self.all_steps = [] if self.stats_file else None
@@ -182,8 +182,9 @@ class Simulation(Node, InstrumentEvents):
             return  # dropped and counted by the simulator; the device ramps down
         event = self.sim.info.event
         if event == 'reanchor':
+            after = self.sim.instruments[port.index].filter.reanchor_after
             self.get_logger().warning(
-                f'{self._who(port)}the stylus jumped and {self.sim.filter.reanchor_after} '
+                f'{self._who(port)}the stylus jumped and {after} '
                 f'poses confirmed it: re-anchored at ({tip[0]:.4f}, {tip[1]:.4f}, '
                 f'{tip[2]:.4f}) m, contact released (re-anchor {self.sim.counters.reanchors})')
         elif event == 'slip':
@@ -307,7 +308,7 @@ class Simulation(Node, InstrumentEvents):
             self.recorder.close()
         if self.stats_file:
             data = self.stats()
-            data['events'] = self.sim.counters.events
+            data['events'] = self.sim.events
             if port_names(self.ports):
                 now = self.get_clock().now().nanoseconds
                 data['instruments'] = {p.name: p.stats(self.sim, now) for p in self.ports}
