@@ -313,3 +313,49 @@ def test_each_share_of_a_merged_area_takes_its_own_contacts_constants(flat):
     got_shallow, got_deep = (inst.force for inst in sim.instruments)
     assert np.linalg.norm(got_deep - deep) <= 5e-3 * np.linalg.norm(deep)
     assert abs(got_shallow[2] / shallow[2] - 1) <= 5e-3
+
+
+def test_each_count_is_kept_once_by_its_instrument_and_the_totals_are_their_sum(flat):
+    """One count type: each instrument counts its own steps, dropped inputs and the area
+    events its contact made; the simulator's totals are their sum, and a warm-up leaves
+    every count at zero and no event."""
+    from hapticsub_ros.core.instruments import Counts
+    scene, tissue = flat
+    sim = build_simulator(scene, tissue, instruments=['left', 'right'])
+    sim.warm_up()
+    assert sim.counters == Counts() and sim.events == []
+    assert all(inst.counts == Counts() for inst in sim.instruments)
+    a = scene.contact_node
+    b = neighbours(sim, a, 0.060)
+    rest = sim.coarse.node_rest
+    for _ in range(20):
+        sim.step(rest[a] - [0.0, 0.0, 0.002], instrument=0)
+    for _ in range(5):
+        sim.step(rest[b] + [0.0, 0.0, 0.002], instrument=1)     # above: no contact
+    assert sim.step(rest[b] + [0.0, 0.0, 0.3], instrument=1) is None    # a jump: dropped
+    sim.step(rest[a] + [0.0, 0.0, 0.002], instrument=0)         # left's contact ends
+    left, right = (inst.counts for inst in sim.instruments)
+    assert (left.steps, left.subdivisions, left.coarsenings) == (21, 1, 1)
+    assert (right.steps, right.dropped_inputs, right.subdivisions) == (5, 1, 0)
+    total = sim.counters
+    assert total == Counts.total([left, right])
+    assert (total.steps, total.dropped_inputs, total.subdivisions) == (26, 1, 1)
+    assert [(s, e) for s, e, _n in sim.events] == [(1, 'subdivide'), (26, 'coarsen')]
+
+
+def test_the_device_model_describes_the_step_that_made_its_force(flat):
+    """model_of reads what the step did (the instrument's StepInfo), not the simulator as
+    it is afterwards: a grasp closed after a press step leaves that step's model a push;
+    the next step's, taken in the grasp, pulls (KIND_GRASP)."""
+    from hapticsub_ros.core.local_model import KIND_GRASP, KIND_PLANE, ForceCurve, model_of
+    scene, tissue = flat
+    sim = build_simulator(scene, tissue, instruments=['left'])
+    curve = ForceCurve.of_simulator(sim, scene.contact_node)
+    tip = sim.coarse.node_rest[scene.contact_node] - [0.0, 0.0, 0.002]
+    for _ in range(50):
+        force = sim.step(tip)
+    assert sim.set_grasp(0, True) == 'grasp'
+    pressed = model_of(sim, curve, tip, force, 0)
+    assert pressed.kind == KIND_PLANE and pressed.active
+    force = sim.step(tip)
+    assert model_of(sim, curve, tip, force, 1).kind == KIND_GRASP
