@@ -2,9 +2,11 @@
 
 A `Simulator` steps one tissue under every instrument (`instruments`, default one unnamed
 stylus): each has its own `input_filter.InputFilter`, `contacts.ContactTracker`, holder
-(node, point or ball contact), ring chooser and counts, and its last tip. One haptic step
-holds every instrument that touches the tissue (`merged.py` puts their held sets into one
-`model.Held`); each instrument's force is its own held set's reaction.
+(node, point or ball contact), ring chooser, counts (`Counts`: the simulator's totals are
+their sum) and last step (`StepInfo`), and its last tip. `Hands` tracks their contacts and
+holds them: one haptic step holds every instrument that touches the tissue (`merged.py`
+puts their held sets into one `model.Held`); each instrument's force is its own held
+set's reaction.
 
 A grasp (`Grasp`) holds what the instrument touched to the instrument, in all three
 directions: the held points (a node, a point between nodes, or each node a ball held) keep

@@ -95,15 +95,14 @@ class Simulator:
         self.element_size = coarse.element_size()
         self.base_kh = float(coarse.node_kh[0])         # Kh [N/m] the area scales are of
         self.base_km = float(np.mean(coarse.edge_km))   # Km [N/m]
-        self.active_tol = None if sleep_tol is None or coarse.n_nodes < sleep_min_nodes \
+        active_tol = None if sleep_tol is None or coarse.n_nodes < sleep_min_nodes \
             else float(sleep_tol) * self.element_size
         # With rings = 0 no subdivision machinery is built at all.
         self.topology = Topology(coarse.node_rest, coarse.tri_nodes) if self.max_rings \
             else None
         self.coarse_normals = coarse.vertex_normals()
-        self.valence = np.diff(coarse.neighbours()[0])
         self.guard = DivergenceGuard(coarse, self.element_size, energy_limit)
-        self.table = TableScales(scales, self.valence, self.element_size)
+        self.table = TableScales(scales, np.diff(coarse.neighbours()[0]), self.element_size)
         spread = point_spread if callable(point_spread) else power_spread(float(point_spread))
         self.contact_kind, self.tool_radius = contact_kind, check_radius(tool_radius)
         self.grasp_max_force = tools.check_force(grasp_max_force, 'grasp_max_force')
@@ -118,7 +117,7 @@ class Simulator:
                             for name in tools.check_instruments(instruments)]
         self.configs = ConfigurationCache(coarse, self.topology, self.max_rings, h=self.h,
                                           method=method, scale_bound=scale_bound,
-                                          active_tol=self.active_tol,
+                                          active_tol=active_tol,
                                           footprint_radius=self.tool_radius)
         self.hands = tools.Hands(self.instruments, self.configs, self.table,
                                  subdivides=self.max_rings > 0, tool_radius=self.tool_radius,
