@@ -344,7 +344,7 @@ def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, 
     `replay --check` recomputes it; a change that leaves the forces alone but alters the
     model (here its stiffness) fails the check."""
     from hapticsub_ros.tools.cli import main as cli
-    from hapticsub_ros.core import local_model
+    from hapticsub_ros.core import force_curve
     bag = tmp_path / 'press'
     steps = make_session(str(bag), 'flat_patch', ScriptedStylus.for_scene(
         'flat_patch', trajectory='press', ramp_s=0.2, hold_s=0.1))
@@ -355,8 +355,8 @@ def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, 
     assert topics['tissue/local_force_model'][0] == 'hapticsub_interfaces/msg/LocalForceModel'
     assert topics['haptic/frame'][0] == 'hapticsub_interfaces/msg/HapticFrame'
     assert 'tissue/force_model' not in topics
-    slope = local_model.ForceCurve.slope
-    monkeypatch.setattr(local_model.ForceCurve, 'slope',
+    slope = force_curve.ForceCurve.slope
+    monkeypatch.setattr(force_curve.ForceCurve, 'slope',
                         lambda self, depth: 1.001 * slope(self, depth))
     r = replay(str(bag))
     assert r['first_bad'] is None and not r['models_ok']

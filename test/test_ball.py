@@ -249,7 +249,7 @@ def test_the_device_model_of_a_ball_renders_the_balls_force_and_its_slope(patch,
     the ball's lowest point's, its stiffness the slope of the ball's own static curve
     (ForceCurve.of_ball, here against the independent static solve), and at the answered
     pose it renders the simulator's force."""
-    from hapticsub_ros.core.local_model import ForceCurve, model_of
+    from hapticsub_ros.core.force_curve import ForceCurve, model_of
     monkeypatch.setenv('ROS_HOME', str(tmp_path))     # the curve computed, not read
     scene, tissue, coarse = patch
     radius, depth = 0.03, 0.02

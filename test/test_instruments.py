@@ -347,7 +347,8 @@ def test_the_device_model_describes_the_step_that_made_its_force(flat):
     """model_of reads what the step did (the instrument's StepInfo), not the simulator as
     it is afterwards: a grasp closed after a press step leaves that step's model a push;
     the next step's, taken in the grasp, pulls (KIND_GRASP)."""
-    from hapticsub_ros.core.local_model import KIND_GRASP, KIND_PLANE, ForceCurve, model_of
+    from hapticsub_ros.core.force_curve import ForceCurve, model_of
+    from hapticsub_ros.core.local_model import KIND_GRASP, KIND_PLANE
     scene, tissue = flat
     sim = build_simulator(scene, tissue, instruments=['left'])
     curve = ForceCurve.of_simulator(sim, scene.contact_node)

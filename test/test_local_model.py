@@ -8,7 +8,8 @@ import pytest
 
 from hapticsub_ros.core.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.local_model import LocalForceModel, ForceCurve, LABEL, Passivity, SIZE
+from hapticsub_ros.core.force_curve import ForceCurve
+from hapticsub_ros.core.local_model import LocalForceModel, LABEL, Passivity, SIZE
 from hapticsub_ros.core.statics import press_force
 from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.devices.hand import HandForce
@@ -217,7 +218,7 @@ def test_the_force_curve_is_computed_once_and_read_back(tmp_path, monkeypatch):
     reads the same curve without a solve; another stiffness is another file."""
     from hapticsub_ros.core import lut_calibration
     from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.local_model import ForceCurve
+    from hapticsub_ros.core.force_curve import ForceCurve
     monkeypatch.setenv('ROS_HOME', str(tmp_path))
     scene = load_scene('flat_patch')
     coarse = scene.build_mesh(load_tissue(scene.tissue))

@@ -88,7 +88,7 @@ class Counts:
 @dataclass
 class StepInfo:
     """What one haptic step did, for diagnostics, recording and the device's force model
-    (`local_model.model_of`): the contact it stepped, and (`node`, `grasped`, `armed`)
+    (`force_curve.model_of`): the contact it stepped, and (`node`, `grasped`, `armed`)
     the contact's coarse node, whether a grasp holds and whether a contact may start, as
     the step left them (a divergence reset ends the contact)."""
 

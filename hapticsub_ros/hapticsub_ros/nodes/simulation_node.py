@@ -17,7 +17,7 @@ from hapticsub_ros.core.ball import check_radius
 from hapticsub_ros.core.choices import AUTO_RINGS
 from hapticsub_ros.core.atomic_files import WriteError, write_json
 from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-from hapticsub_ros.core.local_model import ForceCurve, model_of
+from hapticsub_ros.core.force_curve import ForceCurve, model_of
 from hapticsub_ros.core.mesh import MeshError
 from hapticsub_ros.core.simulator import build_simulator, missing_node_factors
 from hapticsub_ros.nodes import convert, interface

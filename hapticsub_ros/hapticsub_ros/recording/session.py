@@ -22,7 +22,8 @@ from hapticsub_ros.recording.metadata import MESH, MESH_NAME, SCENE, SCENE_NAME,
 from hapticsub_ros.recording.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
     read_frames, read_topic
 from hapticsub_ros.core.config import load_scene, load_tissue
-from hapticsub_ros.core.local_model import ForceCurve, duration, model_of
+from hapticsub_ros.core.force_curve import ForceCurve, model_of
+from hapticsub_ros.core.local_model import duration
 from hapticsub_ros.core.simulator import build_simulator
 
 MODEL_TOPIC = 'tissue/local_force_model'
