@@ -19,13 +19,13 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import emit, kept_section, machine  # noqa: E402
 from benchmarks.bench_sliding import HEADING as SLIDING_HEADING  # noqa: E402
-from hapticsub_ros.core.lut_calibration import AreaProblem, PressProblem, solve_monotone  # noqa
-from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
-from hapticsub_ros.core.lut import LookupTable  # noqa: E402
-from hapticsub_ros.core.mesh import flat_patch, make_mesh  # noqa: E402
-from hapticsub_ros.core.ring_choice import RingChooser  # noqa: E402
-from hapticsub_ros.core.simulator import Simulator  # noqa: E402
-from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
+from hapticsub_ros.core.statics.lut_calibration import AreaProblem, PressProblem, solve_monotone  # noqa
+from hapticsub_ros.core.files.config import load_scene, load_tissue  # noqa: E402
+from hapticsub_ros.core.files.lut import LookupTable  # noqa: E402
+from hapticsub_ros.core.surface.mesh import flat_patch, make_mesh  # noqa: E402
+from hapticsub_ros.core.sim.ring_choice import RingChooser  # noqa: E402
+from hapticsub_ros.core.sim.simulator import Simulator  # noqa: E402
+from hapticsub_ros.core.surface.subdivision import Topology, refine  # noqa: E402
 
 DEPTHS = (0.25, 0.5, 1.0)
 
@@ -215,7 +215,7 @@ def report(rows, quick, out_dir):
               'no "global twice" level (about 164k nodes), and its global once level (41k '
               'nodes) is only timed: its static solves take too long for this benchmark; the '
               'displacement reference there is local 3 rings. Its local levels use the flat '
-              'patch\'s table (same L). "local auto": `rings: auto` (core/ring_choice.py), '
+              'patch\'s table (same L). "local auto": `rings: auto` (core/sim/ring_choice.py), '
               'each depth with the count chosen there (x/L = 0.25: 1 ring, 0.5: 2, 1.0: 3), '
               'its step timed at x/L = 0.5.']
     import matplotlib

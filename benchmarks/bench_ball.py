@@ -5,7 +5,7 @@ interpolated, the shape it presses, the step time against the point's, and a fig
 Run:  .venv/bin/python benchmarks/bench_ball.py [--out docs/benchmarks/ball.md]
 Also writes docs/benchmarks/ball_mesh.png beside the report (with --out).
 
-- Force against depth (statics, core/ball_statics.py): the coarse mesh pressed by the ball
+- Force against depth (statics, core/statics/ball_statics.py): the coarse mesh pressed by the ball
   (its contact node held at the ball's lowest point, every other node kept out: the
   calibration's target) at R/L = 0 (the point), 1/3, 1/2, 2/3, 1 and 1.5, on the flat patch
   and the hemisphere, at the scenes' contact nodes; beside it the largest deviation over
@@ -32,11 +32,11 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import emit, machine  # noqa: E402
-from hapticsub_ros.core.ball_statics import BallPress  # noqa: E402
-from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
-from hapticsub_ros.core.lut import LookupTable  # noqa: E402
-from hapticsub_ros.core.lut_calibration import Calibrator, check_forces  # noqa: E402
-from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
+from hapticsub_ros.core.statics.ball_statics import BallPress  # noqa: E402
+from hapticsub_ros.core.files.config import load_scene, load_tissue  # noqa: E402
+from hapticsub_ros.core.files.lut import LookupTable  # noqa: E402
+from hapticsub_ros.core.statics.lut_calibration import Calibrator, check_forces  # noqa: E402
+from hapticsub_ros.core.sim.simulator import build_simulator  # noqa: E402
 
 RATIOS = (0.0, 1 / 3, 0.5, 2 / 3, 1.0, 1.5)
 GRID = (0.1, 0.25, 0.5, 0.75, 1.0)     # x / L
@@ -264,7 +264,7 @@ def report():
              'R = 0 is the point pressed at the node. The target of the calibration '
              '(`hapticsub calibrate --tool-radius`) is the coarse mesh pressed by the same '
              'ball to the same depth, its contact node held at the ball\'s lowest point '
-             '(core/ball_statics.py).', '']
+             '(core/statics/ball_statics.py).', '']
     for name in ('flat_patch', 'hemisphere'):
         lines += _force_section(name)
     lines += ['## Radii between the shipped ones (flat patch, 2 rings)', '',

@@ -65,8 +65,8 @@ def agreement(a, b, scene):
 def phases(scene, jobs=1):
     """(seconds per phase, solver counts) of one in-process run (one process)."""
     from hapticsub_ros.calibration import job
-    from hapticsub_ros.core import lut_calibration
-    from hapticsub_ros.core.press_newton import BorderedPress
+    from hapticsub_ros.core.statics import lut_calibration
+    from hapticsub_ros.core.statics.press_newton import BorderedPress
     stamps = []
     counts = {'iterations': 0, 'factorisations': 0, 'newton_points': 0, 'fallbacks': 0}
     made = []
@@ -101,7 +101,7 @@ def phases(scene, jobs=1):
 
 def scaled_organ(subdivisions):
     """A scene file of the organ cap made from an icosphere of `subdivisions` (3: shipped)."""
-    from hapticsub_ros.core.mesh import icosphere
+    from hapticsub_ros.core.surface.mesh import icosphere
     v, f = icosphere(subdivisions, 1.0)
     v = v * np.array([0.12, 0.08, 0.05])
     f = f[v[f].mean(axis=1)[:, 2] > 0.012]

@@ -20,10 +20,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import emit, machine  # noqa: E402
 from numpy_baseline import implicit_step as np_implicit, symplectic_step as np_symplectic  # noqa
 
-from hapticsub_ros.core.integrators import FULL_MIN_NODES, Stepper, choose_method, stable_substeps  # noqa: E402,E501
-from hapticsub_ros.core.mesh import flat_patch, icosphere, make_mesh  # noqa: E402
-from hapticsub_ros.core.simulator import Simulator  # noqa: E402
-from hapticsub_ros.core.subdivision import Topology, refine  # noqa: E402
+from hapticsub_ros.core.step.integrators import FULL_MIN_NODES, Stepper, choose_method, stable_substeps  # noqa: E402,E501
+from hapticsub_ros.core.surface.mesh import flat_patch, icosphere, make_mesh  # noqa: E402
+from hapticsub_ros.core.sim.simulator import Simulator  # noqa: E402
+from hapticsub_ros.core.surface.subdivision import Topology, refine  # noqa: E402
 
 
 def timed(fn, repeats):
@@ -163,8 +163,8 @@ def bench_paced(quick):
     caller's thread or from the writer thread. Each row also gives the median time of the
     integrator kernel inside the step."""
     import tempfile
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.sim.simulator import build_simulator
     from hapticsub_ros.recording.session import SessionWriter
     scene = load_scene('flat_patch')
     tissue = load_tissue(scene.tissue)
@@ -351,7 +351,7 @@ def serial_section(rows):
            'Every node stepped, an icosphere poked at 5 Hz between rest and 2% of the radius '
            '(timed while it moves), each contender on its own copy along the same goals, in '
            f'blocks of {BLOCK} steps taken in turn (the first untimed). "Whole-mesh" = '
-           '`core/fullstep.py`: the nodes renumbered into one slab a thread, edges scattered '
+           '`core/step/fullstep.py`: the nodes renumbered into one slab a thread, edges scattered '
            'within a part, which `Stepper(threads=k)` opts into from '
            f'{FULL_MIN_NODES} nodes on (off by default); "kernel" = the active-set kernel '
            '`integrators.implicit_step`, the default, one thread; "plain" = '

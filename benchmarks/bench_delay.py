@@ -3,7 +3,7 @@
 Run:  .venv/bin/python benchmarks/bench_delay.py [--dds] [--out docs/benchmarks/latency.md]
 
 Two measurements, both against the static force at the device's current position (the
-coarse mesh's force curve at the hand's depth now, core/force_curve.ForceCurve):
+coarse mesh's force curve at the hand's depth now, core/sim/force_curve.ForceCurve):
 
 - offline (hapticsub_ros/tools/teleop.py): the whole chain in exact 1 ms ticks, one-way delays of
   0, 2, 5, 10, 20 and 50 ms, and 1% loss both ways at 20 ms; a press (15 mm in 0.5 s,

@@ -6,7 +6,7 @@ Run:  .venv/bin/python benchmarks/bench_instruments.py [--seconds 10] [--rounds 
 
 - Coupling (default scene, 2 rings, point contacts): the right hand pressed 10 mm at a
   coarse node 30, 60 or 90 mm from the left hand's, the left pressed 0-15 mm; the right
-  hand's force once settled, beside two independent static solves (core/statics.py, both
+  hand's force once settled, beside two independent static solves (core/statics/statics.py, both
   nodes held): on the coarse mesh (what the subdivision stands for) and on the merged
   configuration's own fine mesh with its calibrated constants (what the step must reach).
 - Lift against press: the centre grasped and lifted x above the rest surface against
@@ -31,9 +31,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 from benchmarks.bench_latency import _stop  # noqa: E402
 from benchmarks.common import BIN, emit, machine  # noqa: E402
-from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
-from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
-from hapticsub_ros.core.statics import solve_static  # noqa: E402
+from hapticsub_ros.core.files.config import load_scene, load_tissue  # noqa: E402
+from hapticsub_ros.core.sim.simulator import build_simulator  # noqa: E402
+from hapticsub_ros.core.statics.statics import solve_static  # noqa: E402
 from hapticsub_ros.core.springs import node_force  # noqa: E402
 
 SCENE = load_scene('flat_patch')

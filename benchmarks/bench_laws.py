@@ -20,10 +20,10 @@ from benchmarks.common import emit, machine  # noqa: E402
 from hapticsub_ros.calibration import example_curves as ex  # noqa: E402
 from hapticsub_ros.calibration.curves import read_curve, write_curve  # noqa: E402
 from hapticsub_ros.calibration.identify import fit_curve  # noqa: E402
-from hapticsub_ros.core.config import load_scene, load_tissue, package_root  # noqa: E402
+from hapticsub_ros.core.files.config import load_scene, load_tissue, package_root  # noqa: E402
 from hapticsub_ros.core.laws import LINEAR, TissueLaw  # noqa: E402
-from hapticsub_ros.core.mesh import flat_patch, make_mesh  # noqa: E402
-from hapticsub_ros.core.simulator import Simulator  # noqa: E402
+from hapticsub_ros.core.surface.mesh import flat_patch, make_mesh  # noqa: E402
+from hapticsub_ros.core.sim.simulator import Simulator  # noqa: E402
 from hapticsub_ros.tools.stability_runs import L, run  # noqa: E402
 
 CURVES = os.path.join(package_root(), 'config', 'curves')
@@ -181,7 +181,7 @@ def step_section(quick):
 def kernel_section(quick):
     """The law's own cost: the 2-ring configuration's Stepper held 15 mm deep, the same
     method and sub-steps for every law (rounds interleaved)."""
-    from hapticsub_ros.core.integrators import Stepper
+    from hapticsub_ros.core.step.integrators import Stepper
     v, f = flat_patch(6, 0.03)
     laws = (('linear, elastic', LINEAR),
             ('home stiffening b_h = 246 1/m, 35% relaxing (liver_relaxing\'s law)',

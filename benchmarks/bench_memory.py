@@ -17,8 +17,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import emit, machine  # noqa: E402
-from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
-from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
+from hapticsub_ros.core.files.config import load_scene, load_tissue  # noqa: E402
+from hapticsub_ros.core.sim.simulator import build_simulator  # noqa: E402
 
 STATE = ('node_pos', 'node_vel')
 

@@ -14,8 +14,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.common import machine, replace_section  # noqa: E402
-from hapticsub_ros.core.config import load_scene, load_tissue  # noqa: E402
-from hapticsub_ros.core.simulator import build_simulator  # noqa: E402
+from hapticsub_ros.core.files.config import load_scene, load_tissue  # noqa: E402
+from hapticsub_ros.core.sim.simulator import build_simulator  # noqa: E402
 
 HEADING = '## Sliding across the tissue'
 SPAN = 0.06          # [m] the sweep runs from -SPAN to +SPAN (an arc of that length)

@@ -32,8 +32,8 @@ class NewtonCounter:
     patched in until `restore`."""
 
     def __init__(self):
-        import hapticsub_ros.core.press_problems as problems
-        from hapticsub_ros.core.press_newton import BorderedPress
+        import hapticsub_ros.core.statics.press_problems as problems
+        from hapticsub_ros.core.statics.press_newton import BorderedPress
         self.module, self.original = problems, problems.solve_static
         self.bordered = {name: getattr(BorderedPress, name) for name in ('solve',
                                                                          'equilibrium')}
@@ -59,7 +59,7 @@ class NewtonCounter:
         return result
 
     def restore(self):
-        from hapticsub_ros.core.press_newton import BorderedPress
+        from hapticsub_ros.core.statics.press_newton import BorderedPress
         self.module.solve_static = self.original
         for name, method in self.bordered.items():
             setattr(BorderedPress, name, method)
@@ -81,9 +81,9 @@ def loaded_force(cal, rings, x_over_l, kh_scale, km_scale, steps=12):
 
 def run_case(case, folder):
     from hapticsub_ros.calibration.job import calibrate_tissue
-    from hapticsub_ros.core.lut_calibration import Calibrator
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.lut import LookupTable
+    from hapticsub_ros.core.statics.lut_calibration import Calibrator
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.files.lut import LookupTable
     from hapticsub_ros.devices.scripted import ScriptedStylus
     from hapticsub_ros.recording.session import make_session
     tissue, scene = write_case(folder, case)

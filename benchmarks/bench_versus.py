@@ -22,8 +22,8 @@ HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WORKER = r'''
 import sys, time
 import numpy as np
-from hapticsub_ros.core.config import load_scene, load_tissue
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.files.config import load_scene, load_tissue
+from hapticsub_ros.core.sim.simulator import build_simulator
 scene = load_scene('flat_patch')
 sim = build_simulator(scene, load_tissue(scene.tissue))
 sim.warm_up()

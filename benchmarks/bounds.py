@@ -22,7 +22,7 @@ import numpy as np
 from hapticsub_ros.core.springs import FAST
 
 # Bytes an edge and a node move in the assembly and in one CG iteration of
-# `core/fullstep.py`, each array read or written once a pass (reuse within a pass is free),
+# `core/step/fullstep.py`, each array read or written once a pass (reuse within a pass is free),
 # and the flops likewise, read off its loops.
 ASSEMBLY_EDGE_BYTES = 12 + 16 + 40      # ids and ends; rest length and Km; terms written
 ASSEMBLY_NODE_BYTES = (124 + 144) + (24 + 24) + (72 + 144) + (72 + 24) + (76 + 72)

@@ -1,7 +1,7 @@
 """A plain serial numba version of the full-mesh implicit step: the baseline of the
-whole-mesh path (core/fullstep.py).
+whole-mesh path (core/step/fullstep.py).
 
-The same linearised backward-Euler step as `hapticsub_ros.core.integrators.implicit_step`
+The same linearised backward-Euler step as `hapticsub_ros.core.step.integrators.implicit_step`
 (Baraff-Witkin, the damping Jacobian -D, the contact node's velocity change fixed so that it
 lands on its target), on every node, written the plain way:
 

@@ -1,8 +1,8 @@
 """Small meshes and tissues shared by the core tests."""
 import numpy as np
 
-from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
-from hapticsub_ros.core.subdivision import Topology, refine
+from hapticsub_ros.core.surface.mesh import flat_patch, hemisphere, make_mesh
+from hapticsub_ros.core.surface.subdivision import Topology, refine
 
 L = 0.03       # [m] the paper's element size
 KH = 60.0      # [N/m] the paper's 0.06 N/mm

@@ -123,7 +123,7 @@ def test_the_relaxing_session_catches_a_change_of_its_laws(change):
     table, which was calibrated for the other b_h (stale: refused with the command that
     refreshes it)."""
     import dataclasses
-    from hapticsub_ros.core.lut import StaleTable
+    from hapticsub_ros.core.files.lut import StaleTable
     bag = os.path.join(BAGS, 'press_liver_relaxing')
     frames = read_frames(bag, 'haptic/frame')
     force = np.linalg.norm(frames['force'], axis=1)
@@ -321,8 +321,8 @@ def test_a_bag_is_never_overwritten(tmp_path):
 
 
 def test_recorded_area_constants_are_the_table_values_at_the_recorded_depth(tmp_path):
-    from hapticsub_ros.core.config import load_tissue
-    from hapticsub_ros.core.lut import LookupTable
+    from hapticsub_ros.core.files.config import load_tissue
+    from hapticsub_ros.core.files.lut import LookupTable
     make_session(str(tmp_path / 'p'), 'flat_patch', ScriptedStylus.for_scene(
         'flat_patch', trajectory='press', ramp_s=0.3, hold_s=0.1))
     frames = read_frames(str(tmp_path / 'p'))
@@ -344,7 +344,7 @@ def test_session_bags_carry_the_contact_models_and_replay_checks_them(tmp_path, 
     `replay --check` recomputes it; a change that leaves the forces alone but alters the
     model (here its stiffness) fails the check."""
     from hapticsub_ros.tools.cli import main as cli
-    from hapticsub_ros.core import force_curve
+    from hapticsub_ros.core.sim import force_curve
     bag = tmp_path / 'press'
     steps = make_session(str(bag), 'flat_patch', ScriptedStylus.for_scene(
         'flat_patch', trajectory='press', ramp_s=0.2, hold_s=0.1))
@@ -368,8 +368,8 @@ def test_a_session_recorded_with_overrides_replays_with_them(tmp_path):
     """The simulation node's `contact`, `rings` and `integrator` override the scene file the
     bag embeds: a bag recorded with contact:=node on a scene that says point (a slide, where
     the two differ) carries the settings, and its replay builds the same simulator."""
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.sim.simulator import build_simulator
     scene = load_scene('flat_patch')
     tissue = load_tissue(scene.tissue)
     assert scene.contact == 'point'

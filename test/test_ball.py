@@ -1,15 +1,15 @@
-"""The ball-tipped tool (core/ball.py): the step's per-node sliding constraint, and the
+"""The ball-tipped tool (core/contact/ball.py): the step's per-node sliding constraint, and the
 settled press of the coarse mesh against an independent static solve written here."""
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.ball import check_radius
-from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.contact.ball import check_radius
+from hapticsub_ros.core.files.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.integrators import Stepper
-from hapticsub_ros.core.mesh import flat_patch, make_mesh
+from hapticsub_ros.core.step.integrators import Stepper
+from hapticsub_ros.core.surface.mesh import flat_patch, make_mesh
 from hapticsub_ros.core.model import GOAL, PUSH, ball_held
-from hapticsub_ros.core.simulator import Simulator
+from hapticsub_ros.core.sim.simulator import Simulator
 
 
 def static_ball_press(mesh, centre, radius, start):
@@ -187,8 +187,8 @@ def test_a_ball_without_a_calibrated_table_is_refused_at_start_with_the_command(
     ball tables, or a radius beyond the largest calibrated one, is refused at start with
     the command that makes the table (never run uncalibrated in silence); the scene key is
     read and a bad one named."""
-    from hapticsub_ros.core.config import ConfigError
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.files.config import ConfigError
+    from hapticsub_ros.core.sim.simulator import build_simulator
     scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
     L = scene.build_mesh(tissue).element_size()
     assert build_simulator(scene, tissue, tool_radius=0.5 * L).tool_radius == 0.5 * L
@@ -198,7 +198,7 @@ def test_a_ball_without_a_calibrated_table_is_refused_at_start_with_the_command(
                                           r"--tool-radius .*1.5L 0.048$"):
         build_simulator(scene, tissue, tool_radius=1.6 * L)
     import dataclasses
-    from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
+    from hapticsub_ros.core.files.tissue_files import lut_to_document, write_tissue
     bare = tmp_path / 'no_ball.yaml'     # the tissue without its ball tables
     write_tissue(str(bare), tissue, {name: lut_to_document(dataclasses.replace(
         t, by_radius={}, ball_inputs={})) for name, t in tissue.lut.items()})
@@ -249,7 +249,7 @@ def test_the_device_model_of_a_ball_renders_the_balls_force_and_its_slope(patch,
     the ball's lowest point's, its stiffness the slope of the ball's own static curve
     (ForceCurve.of_ball, here against the independent static solve), and at the answered
     pose it renders the simulator's force."""
-    from hapticsub_ros.core.force_curve import ForceCurve, model_of
+    from hapticsub_ros.core.sim.force_curve import ForceCurve, model_of
     monkeypatch.setenv('ROS_HOME', str(tmp_path))     # the curve computed, not read
     scene, tissue, coarse = patch
     radius, depth = 0.03, 0.02

@@ -1,16 +1,16 @@
-"""The ball tool's calibration (core/ball_statics.py, calibration/ball_job.py): its static
+"""The ball tool's calibration (core/statics/ball_statics.py, calibration/ball_job.py): its static
 press against the independent solve in test_ball.py, the shipped tables keeping the coarse
 ball force under subdivision, the footprint the area covers, and the tables' file keys."""
 import numpy as np
 import pytest
 
 from hapticsub_ros.calibration.ball_job import parse_radii
-from hapticsub_ros.core.ball_statics import BallPress
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-from hapticsub_ros.core.lut import LookupTable
-from hapticsub_ros.core.lut_calibration import Calibrator, check_forces
-from hapticsub_ros.core.simulator import build_simulator
-from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
+from hapticsub_ros.core.statics.ball_statics import BallPress
+from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.files.lut import LookupTable
+from hapticsub_ros.core.statics.lut_calibration import Calibrator, check_forces
+from hapticsub_ros.core.sim.simulator import build_simulator
+from hapticsub_ros.core.files.tissue_files import lut_to_document, write_tissue
 
 from test_ball import settle, static_ball_press
 

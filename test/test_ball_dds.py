@@ -47,8 +47,8 @@ def _press(rig, markers):
 
 
 def _offline(scene_name):
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.sim.simulator import build_simulator
     scene = load_scene(scene_name)
     sim = build_simulator(scene, load_tissue(scene.tissue), tool_radius=RADIUS)
     for centre in _centres():

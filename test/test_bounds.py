@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import yaml
 
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-from hapticsub_ros.core.mesh import MeshError
-from hapticsub_ros.core.mesh_files import load_mesh
+from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.surface.mesh import MeshError
+from hapticsub_ros.core.surface.mesh_files import load_mesh
 from hapticsub_ros.recording.bags import BagError, bag_info
 from hapticsub_ros.tools.cli import main as cli
 
@@ -107,9 +107,9 @@ def _limit_memory():
 
 LOADER = """
 import sys
-from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.files.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import HapticsubError
-from hapticsub_ros.core.mesh_files import load_mesh
+from hapticsub_ros.core.surface.mesh_files import load_mesh
 kind, path = sys.argv[1:]
 try:
     if kind == 'scene':
@@ -194,7 +194,7 @@ def test_alias_bombs_and_oversized_geometries_are_refused_in_one_line(tmp_path, 
 def test_an_alias_bomb_a_tissue_keeps_is_never_expanded(tmp_path):
     """A bomb where a file may hold anything (a table's inputs): it loads, and the stale
     check that prints the input says it in one short line."""
-    from hapticsub_ros.core.lut import LookupTable, StaleTable
+    from hapticsub_ros.core.files.lut import LookupTable, StaleTable
     path = tmp_path / 'kept.yaml'
     table = yaml.safe_load(open(os.path.join(
         PACKAGE_DIR, 'config', 'tissues', 'paper_default.yaml')))['/**']['ros__parameters'][
@@ -299,7 +299,7 @@ def test_a_contact_node_outside_the_mesh_is_refused_naming_file_and_key(tmp_path
 
 def test_node_factors_of_a_node_the_mesh_lacks_are_refused(tmp_path):
     import dataclasses
-    from hapticsub_ros.core.lut import LookupTable
+    from hapticsub_ros.core.files.lut import LookupTable
     tissue = load_tissue('paper_default')
     scene = load_scene('hemisphere')
     mesh = scene.build_mesh(tissue)
@@ -378,8 +378,8 @@ def test_an_alias_bomb_in_a_bags_metadata_is_reported_and_refused_in_one_line(tm
 
 @pytest.mark.parametrize('kind', ['mesh', 'scene'])
 def test_a_file_that_exists_but_cannot_be_read_is_one_line(tmp_path, monkeypatch, kind):
-    import hapticsub_ros.core.config as config
-    import hapticsub_ros.core.mesh_files as mesh_files
+    import hapticsub_ros.core.files.config as config
+    import hapticsub_ros.core.surface.mesh_files as mesh_files
 
     def refuse(*_args, **_kwargs):
         raise PermissionError(13, 'Permission denied')

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import yaml
 
-from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, check_force, default_grid, \
+from hapticsub_ros.core.statics.lut_calibration import Calibrator, NoSolution, check_force, default_grid, \
     solve_monotone
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-from hapticsub_ros.core.lut import LookupTable
+from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.files.lut import LookupTable
 
 from meshes import patch
 from ros_helpers import PACKAGE_DIR, executable
@@ -109,7 +109,7 @@ def test_node_factors_hold_the_force_between_their_depths_at_a_curved_node():
 
 def test_sampled_nodes_are_spread_and_off_the_boundary():
     from hapticsub_ros.calibration.tables import sample_nodes
-    from hapticsub_ros.core.subdivision import Topology
+    from hapticsub_ros.core.surface.subdivision import Topology
     scene = load_scene('organ_cap')
     coarse = scene.build_mesh(load_tissue('paper_default'))
     nodes = sample_nodes(coarse, scene.contact_node, 4)
@@ -357,7 +357,7 @@ def test_malformed_node_corrections_name_file_and_key(tmp_path, case):
 
 
 def test_node_factor_applies_at_its_node_only_and_round_trips(tmp_path):
-    from hapticsub_ros.core.tissue_files import lut_to_document
+    from hapticsub_ros.core.files.tissue_files import lut_to_document
     path = tmp_path / 'nodes.yaml'
     path.write_text(yaml.safe_dump(_with_node_corrections(
         {'x_over_l': [0.1, 1.0], 'ring2': {'node_4': [1.1, 0.9]}})))
@@ -401,7 +401,7 @@ def test_symmetric_nodes_share_a_class_and_get_the_same_constants():
 
 
 def test_run_time_interpolation_is_numpys_to_the_bit():
-    from hapticsub_ros.core.lut import interp
+    from hapticsub_ros.core.files.lut import interp
     rng = np.random.default_rng(3)
     xp = np.sort(rng.uniform(0.02, 1.0, 50))
     fp = rng.uniform(0.5, 1.5, 50)

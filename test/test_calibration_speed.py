@@ -15,10 +15,10 @@ import pytest
 import yaml
 
 from hapticsub_ros.calibration.progress import Progress
-from hapticsub_ros.core.config import load_scene, load_tissue
-from hapticsub_ros.core.ldl import LdlPattern
-from hapticsub_ros.core.lut import StaleTable
-from hapticsub_ros.core.lut_calibration import Calibrator
+from hapticsub_ros.core.files.config import load_scene, load_tissue
+from hapticsub_ros.core.statics.ldl import LdlPattern
+from hapticsub_ros.core.files.lut import StaleTable
+from hapticsub_ros.core.statics.lut_calibration import Calibrator
 
 from ros_helpers import PACKAGE_DIR, executable
 
@@ -146,7 +146,7 @@ def _changed_tissue(tmp_path, **constants):
 
 
 def test_a_changed_constant_makes_the_table_stale_and_the_refusal_names_the_command(tmp_path):
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.sim.simulator import build_simulator
     path = _changed_tissue(tmp_path, home_stiffness=75.0)
     with pytest.raises(StaleTable) as err:
         build_simulator(load_scene('flat_patch'), load_tissue(str(path)))

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue, resolve
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue, resolve
+from hapticsub_ros.core.sim.simulator import build_simulator
 
 
 @pytest.mark.parametrize('name', ['flat_patch', 'hemisphere', 'organ_cap', 'haptics_only'])

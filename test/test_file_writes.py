@@ -1,6 +1,6 @@
 """Every file the package writes is written whole or not at all: a link planted at a
 temporary name, two writers at once, a full disk, a missing or unwritable folder; and two
-calibrations of one tissue on two scenes keep both tables (core/atomic_files.py)."""
+calibrations of one tissue on two scenes keep both tables (core/files/atomic_files.py)."""
 import builtins
 import dataclasses
 import errno
@@ -15,11 +15,11 @@ import pytest
 import yaml
 
 from hapticsub_ros.calibration import identify_job, job
-from hapticsub_ros.core import disk_cache
-from hapticsub_ros.core.atomic_files import locked
-from hapticsub_ros.core.config import load_tissue
+from hapticsub_ros.core.files import disk_cache
+from hapticsub_ros.core.files.atomic_files import locked
+from hapticsub_ros.core.files.config import load_tissue
 from hapticsub_ros.core.errors import HapticsubError
-from hapticsub_ros.core.tissue_files import lut_to_document, write_tissue
+from hapticsub_ros.core.files.tissue_files import lut_to_document, write_tissue
 from hapticsub_ros.recording.bags import BagRecorder, pack_haptic_frame, read_frames
 
 from ros_helpers import PACKAGE_DIR, executable
@@ -84,8 +84,8 @@ def test_a_link_planted_in_a_bag_folder_is_not_written_through(tmp_path):
 
 WRITER = """
 import dataclasses, sys
-from hapticsub_ros.core.config import load_tissue
-from hapticsub_ros.core.tissue_files import write_tissue
+from hapticsub_ros.core.files.config import load_tissue
+from hapticsub_ros.core.files.tissue_files import write_tissue
 source, target, description, times = sys.argv[1:]
 tissue = dataclasses.replace(load_tissue(source), description=description)
 print('ready', flush=True)
@@ -360,7 +360,7 @@ def test_a_figure_is_written_whole_in_its_suffixs_format(tmp_path):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    from hapticsub_ros.core.atomic_files import write_figure
+    from hapticsub_ros.core.files.atomic_files import write_figure
     fig, ax = plt.subplots()
     ax.plot([0, 1], [0, 1])
     write_figure(tmp_path / 'f.png', fig, dpi=50)

@@ -1,12 +1,12 @@
-"""The whole-mesh implicit step (core/fullstep.py) against the active-set kernel it stands in
+"""The whole-mesh implicit step (core/step/fullstep.py) against the active-set kernel it stands in
 for, and the properties of its edge-scattered operator."""
 import numba as nb
 import numpy as np
 import pytest
 
-from hapticsub_ros.core import fullstep
-from hapticsub_ros.core.integrators import Stepper
-from hapticsub_ros.core.mesh import icosphere, make_mesh
+from hapticsub_ros.core.step import fullstep
+from hapticsub_ros.core.step.integrators import Stepper
+from hapticsub_ros.core.surface.mesh import icosphere, make_mesh
 from hapticsub_ros.core.model import TissueState
 
 
@@ -163,7 +163,7 @@ def test_the_whole_mesh_path_is_taken_only_where_the_stepper_says():
     """`threads` steps on the whole-mesh path on meshes of FULL_MIN_NODES nodes and more,
     with the implicit method and one node held; a smaller mesh, a point held between
     nodes, or the symplectic method step with the kernel (the Stepper's docstring)."""
-    from hapticsub_ros.core.integrators import FULL_MIN_NODES
+    from hapticsub_ros.core.step.integrators import FULL_MIN_NODES
     small = sphere(2)
     assert small.n_nodes < FULL_MIN_NODES
     default = Stepper(small.copy(), 1e-3, method='implicit', threads=1)

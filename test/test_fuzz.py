@@ -4,8 +4,8 @@ import numpy as np
 import yaml
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-from hapticsub_ros.core.simulator import Simulator
+from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.sim.simulator import Simulator
 from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.nodes.params import check_runtime_change
 
@@ -153,7 +153,7 @@ def test_any_node_corrections_load_or_name_their_problem(tmp_path, corrections):
                        st.one_of(yaml_values, geometries, alias_bombs), max_size=8),
        geometries)
 def test_any_scene_file_loads_or_names_its_problem(tmp_path, scene, geometry):
-    from hapticsub_ros.core.mesh import MeshError
+    from hapticsub_ros.core.surface.mesh import MeshError
     path = tmp_path / 'fuzz_scene.yaml'
     path.write_text(yaml.safe_dump({'scene': {'geometry': geometry, 'tissue': 'fuzz',
                                               **scene}}))
@@ -206,8 +206,8 @@ PLY_TRIANGLE_HEADER = ['element vertex 3', 'property float x', 'property float y
 
 def _loads_or_is_one_line(path):
     """A mesh file loads into valid arrays, or fails as one MeshError line naming it."""
-    from hapticsub_ros.core.mesh import MeshError
-    from hapticsub_ros.core.mesh_files import load_mesh
+    from hapticsub_ros.core.surface.mesh import MeshError
+    from hapticsub_ros.core.surface.mesh_files import load_mesh
     try:
         v, f = load_mesh(str(path))
     except MeshError as exc:

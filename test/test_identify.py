@@ -12,7 +12,7 @@ from hapticsub_ros.calibration import example_curves
 from hapticsub_ros.calibration.curves import Curve, CurveError, read_curve, write_curve
 from hapticsub_ros.calibration.identify import PressCurve, TARGET_RMS, fit_curve, \
     relaxed_response
-from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.files.config import load_scene, load_tissue
 
 CURVES = os.path.join(PACKAGE_DIR, 'config', 'curves')
 

@@ -4,14 +4,14 @@ press's mirror."""
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.files.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.instruments import check_instruments
-from hapticsub_ros.core.integrators import Stepper
-from hapticsub_ros.core.mesh import flat_patch, make_mesh
+from hapticsub_ros.core.sim.instruments import check_instruments
+from hapticsub_ros.core.step.integrators import Stepper
+from hapticsub_ros.core.surface.mesh import flat_patch, make_mesh
 from hapticsub_ros.core.model import BALL_GROUP, POINT_GROUP, END, TARGET, REACTION, \
     grouped_held, node_held
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.sim.simulator import build_simulator
 
 DEPTH = 0.010   # [m]
 
@@ -319,7 +319,7 @@ def test_each_count_is_kept_once_by_its_instrument_and_the_totals_are_their_sum(
     """One count type: each instrument counts its own steps, dropped inputs and the area
     events its contact made; the simulator's totals are their sum, and a warm-up leaves
     every count at zero and no event."""
-    from hapticsub_ros.core.instruments import Counts
+    from hapticsub_ros.core.sim.instruments import Counts
     scene, tissue = flat
     sim = build_simulator(scene, tissue, instruments=['left', 'right'])
     sim.warm_up()
@@ -347,7 +347,7 @@ def test_the_device_model_describes_the_step_that_made_its_force(flat):
     """model_of reads what the step did (the instrument's StepInfo), not the simulator as
     it is afterwards: a grasp closed after a press step leaves that step's model a push;
     the next step's, taken in the grasp, pulls (KIND_GRASP)."""
-    from hapticsub_ros.core.force_curve import ForceCurve, model_of
+    from hapticsub_ros.core.sim.force_curve import ForceCurve, model_of
     from hapticsub_ros.core.local_model import KIND_GRASP, KIND_PLANE
     scene, tissue = flat
     sim = build_simulator(scene, tissue, instruments=['left'])

@@ -140,7 +140,7 @@ def test_a_grasp_through_the_button_topic_lifts_slips_and_releases(ros_node, tmp
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Joy
-    from hapticsub_ros.core.config import resolve
+    from hapticsub_ros.core.files.config import resolve
     n, spin = ros_node
     tissue = tmp_path / 'slippery.yaml'
     text = open(resolve('tissue', 'paper_default'), encoding='utf-8').read()

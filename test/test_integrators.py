@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.integrators import Stepper, choose_method
+from hapticsub_ros.core.step.integrators import Stepper, choose_method
 from hapticsub_ros.core.springs import mesh_energy
-from hapticsub_ros.core.statics import press_force
+from hapticsub_ros.core.statics.statics import press_force
 
 from meshes import dome, patch, perturbed
 

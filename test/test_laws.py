@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from meshes import patch
-from hapticsub_ros.core.configurations import ConfigurationCache
-from hapticsub_ros.core.integrators import Stepper, choose_method, stable_substeps
+from hapticsub_ros.core.sim.configurations import ConfigurationCache
+from hapticsub_ros.core.step.integrators import Stepper, choose_method, stable_substeps
 from hapticsub_ros.core.laws import LINEAR, TissueLaw
-from hapticsub_ros.core.lut_calibration import Calibrator, check_forces, default_grid
+from hapticsub_ros.core.statics.lut_calibration import Calibrator, check_forces, default_grid
 from hapticsub_ros.core.springs import internal_forces, mesh_energy, potential
-from hapticsub_ros.core.statics import HessianPattern, solve_static
-from hapticsub_ros.core.subdivision import Topology
+from hapticsub_ros.core.statics.statics import HessianPattern, solve_static
+from hapticsub_ros.core.surface.subdivision import Topology
 
 STIFF = TissueLaw(home_b=80.0, mesh_b=3.0)
 
@@ -228,7 +228,7 @@ def test_the_maxwell_arms_are_carried_across_a_switch():
 def test_a_stiffness_past_any_table_caps_the_sub_steps_and_a_relaxing_state_is_checked():
     from hapticsub_ros.core.errors import InputError
     from hapticsub_ros.core.model import TissueState
-    from hapticsub_ros.core.symplectic import MAX_SUBSTEPS, adapted_substeps
+    from hapticsub_ros.core.step.symplectic import MAX_SUBSTEPS, adapted_substeps
     m = patch(2)
     m.law = TissueLaw(home_b=1e4, mesh_b=100.0)      # the keys' upper bounds
     m.node_pos[0, 2] -= 0.01                          # e^100: no sub-step count holds it
@@ -243,8 +243,8 @@ def test_a_stiffness_past_any_table_caps_the_sub_steps_and_a_relaxing_state_is_c
 
 
 def test_a_table_calibrated_for_other_stiffening_is_stale():
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.lut import LookupTable, StaleTable
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.files.lut import LookupTable, StaleTable
     scene, tissue = load_scene('flat_patch'), load_tissue('liver_relaxing')
     coarse = scene.build_mesh(tissue)
     lut = LookupTable.for_scene(tissue, 'flat_patch')
@@ -287,7 +287,7 @@ def test_the_calibrated_stiffening_force_is_preserved_at_every_depth(rings):
 
 
 def test_tissue_keys_are_optional_and_checked(tmp_path):
-    from hapticsub_ros.core.config import ConfigError, load_tissue
+    from hapticsub_ros.core.files.config import ConfigError, load_tissue
     base = ('/**:\n  ros__parameters:\n    tissue:\n      name: t\n      home_stiffness: 60.0\n'
             '      mesh_stiffness: 60.0\n      node_mass: 0.001\n      damping: 0.2\n')
     path = tmp_path / 't.yaml'
@@ -311,8 +311,8 @@ def test_tissue_keys_are_optional_and_checked(tmp_path):
 
 
 def test_a_fitted_tissue_file_round_trips_its_law(tmp_path):
-    from hapticsub_ros.core.config import Tissue, load_tissue
-    from hapticsub_ros.core.tissue_files import write_tissue
+    from hapticsub_ros.core.files.config import Tissue, load_tissue
+    from hapticsub_ros.core.files.tissue_files import write_tissue
     law = TissueLaw(home_b=12.5, mesh_b=0.5, relax_part=0.25, relax_tau=3.0)
     t = Tissue(name='x', home_stiffness=80.0, mesh_stiffness=40.0, node_mass=1e-3,
                damping=0.2, law=law)

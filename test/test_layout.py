@@ -80,6 +80,50 @@ def test_imports_point_one_way_down_the_layers():
     assert bad == []
 
 
+# The core's rooms, from the bottom: each may import the core's shared modules, its own
+# room and the rooms before it in this list; the shared modules import only each other.
+CORE_ROOMS = ('surface', 'files', 'step', 'contact', 'statics', 'sim')
+CORE_SHARED = {'model', 'springs', 'laws', 'choices', 'errors', 'jit', 'limits', 'user_dirs',
+               'local_model'}
+
+
+def core_room(module):
+    """The room of a core module ('' for a shared module), or None outside the core."""
+    parts = module.split('.')
+    if len(parts) < 3 or parts[1] != 'core':
+        return None
+    return parts[2] if parts[2] in CORE_ROOMS else ''
+
+
+def test_the_core_is_shared_modules_and_rooms_each_saying_its_job_and_imports():
+    core = os.path.join(PACKAGE, 'core')
+    loose = {n[:-3] for n in os.listdir(core) if n.endswith('.py') and n != '__init__.py'}
+    folders = {n for n in os.listdir(core) if os.path.isdir(os.path.join(core, n))
+               and n != '__pycache__'}
+    assert loose == CORE_SHARED and folders == set(CORE_ROOMS)
+    for room in CORE_ROOMS:
+        doc = ast.get_docstring(ast.parse(open(os.path.join(core, room, '__init__.py'),
+                                               encoding='utf-8').read()))
+        assert doc and 'May import' in doc, room
+
+
+def test_the_core_s_rooms_import_only_shared_modules_their_own_and_rooms_below():
+    bad = []
+    for module, targets in own_imports().items():
+        here = core_room(module)
+        if here is None:
+            continue
+        for target in targets:
+            there = core_room(target)
+            if target == 'hapticsub_ros':     # the package root: its version
+                continue
+            if there is None:
+                bad.append(f'{module} imports {target}, outside the core')
+            elif there and (not here or CORE_ROOMS.index(there) > CORE_ROOMS.index(here)):
+                bad.append(f'{module} ({here or "shared"}) imports {target} ({there})')
+    assert bad == []
+
+
 def test_no_import_cycle():
     graph = own_imports()
     # A package's __init__ imported on the way to a submodule is not an edge of its own.
@@ -374,16 +418,16 @@ def test_no_module_uses_a_private_name_of_another():
 def test_the_private_name_check_catches_what_it_is_for(tmp_path):
     """Each form of a private use is found; public names and a module's own are not."""
     sample = tmp_path / 'sample.py'
-    sample.write_text('from hapticsub_ros.core.lut import interp, _hidden\n'
-                      'from hapticsub_ros.core import config\n'
+    sample.write_text('from hapticsub_ros.core.files.lut import interp, _hidden\n'
+                      'from hapticsub_ros.core.files import config\n'
                       'import hapticsub_ros.nodes.runner as runner\n'
                       'import numba\n'
                       'from numba._dispatcher import compute_fingerprint\n'
                       'config._x, runner._y, numba._z, config.load_scene, obj._own\n')
     uses = [u.split(': ', 1)[1] for u in private_uses(str(sample))]
-    assert uses == ['from hapticsub_ros.core.lut import _hidden',
+    assert uses == ['from hapticsub_ros.core.files.lut import _hidden',
                     'from numba._dispatcher import ...',
-                    'hapticsub_ros.core.config._x', 'hapticsub_ros.nodes.runner._y',
+                    'hapticsub_ros.core.files.config._x', 'hapticsub_ros.nodes.runner._y',
                     'numba._z']
 
 
@@ -401,9 +445,9 @@ def test_no_test_module_imports_benchmarks():
 # -- cited paths ---------------------------------------------------------------------------
 # A path is a token with a slash whose first part is a folder of the repository (or of the
 # package, cited from inside it), a bare file name (*.md, *.py), or a dotted module path
-# (hapticsub_ros.core.mesh). Placeholders (<tissue>, {name}, NAME, *) are patterns, not
+# (hapticsub_ros.core.surface.mesh). Placeholders (<tissue>, {name}, NAME, *) are patterns, not
 # paths; `pkg/msg/Type` is an interface name. `core/local_model.Passivity` and
-# `hapticsub_ros.core.mesh.icosphere` cite a module and a name defined in it;
+# `hapticsub_ros.core.surface.mesh.icosphere` cite a module and a name defined in it;
 # `test/test_x.py::test_y` a test in a file. Paths resolve against the files git tracks
 # (what a clean clone has), from the workspace, the citing file's folder, either package's
 # folder or the Python package.
@@ -535,11 +579,11 @@ def test_the_path_check_catches_what_it_is_for():
     files = tracked()
     where = os.path.join(ROOT, 'README.md')
     for stale in ('hapticsub_ros/session.py', 'hapticsub_ros.session', 'docs/nope.md',
-                  'core/springs.no_such_kernel', 'hapticsub_ros.core.mesh.no_such_function',
+                  'core/springs.no_such_kernel', 'hapticsub_ros.core.surface.mesh.no_such_function',
                   'test/test_layout.py::test_no_such_test', 'calibration_job.py',
                   'hapticsub_interfaces/msg/NoSuchMessage', 'hapticsub_interfaces/Nope'):
         assert not _resolves(stale, where, files), stale
-    for live in ('hapticsub_ros/recording/session.py', 'hapticsub_ros.core.mesh.icosphere',
+    for live in ('hapticsub_ros/recording/session.py', 'hapticsub_ros.core.surface.mesh.icosphere',
                  'core/springs.spring_terms', 'test/test_layout.py::test_no_import_cycle',
                  'numpy_baseline.py', 'hapticsub_interfaces/msg/HapticFrame',
                  'hapticsub_interfaces/LocalForceModel', 'std_msgs/msg/Header'):
@@ -552,9 +596,9 @@ def test_the_public_api_keeps_its_names_and_signatures():
 
     import numpy as np
 
-    from hapticsub_ros.core.integrators import Stepper
-    from hapticsub_ros.core.mesh import edges_of, flat_patch, icosphere, make_mesh
-    from hapticsub_ros.core.subdivision import loop_subdivide
+    from hapticsub_ros.core.step.integrators import Stepper
+    from hapticsub_ros.core.surface.mesh import edges_of, flat_patch, icosphere, make_mesh
+    from hapticsub_ros.core.surface.subdivision import loop_subdivide
     params = inspect.signature(Stepper).parameters
     assert list(params)[:2] == ['mesh', 'h']
     assert {'method', 'cg_tol', 'cg_force_tol', 'cg_max_iter', 'active_tol'} <= set(params)
@@ -564,7 +608,7 @@ def test_the_public_api_keeps_its_names_and_signatures():
                       cg_max_iter=50, active_tol=None)
     force = stepper.step(0, mesh.node_rest[0] * 0.99)
     assert force.shape == (3,) and isinstance(stepper.last_cg_iterations, int)
-    from hapticsub_ros.core.simulator import Simulator, build_simulator
+    from hapticsub_ros.core.sim.simulator import Simulator, build_simulator
     assert 'tool_radius' in inspect.signature(build_simulator).parameters
     assert 'tool_radius' in inspect.signature(Simulator).parameters
     assert callable(Simulator.positions)

@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.step.integrators import Stepper
 
 from meshes import patch
 from ros_helpers import executable, start, stop, wait_for
@@ -13,9 +13,9 @@ from ros_helpers import executable, start, stop, wait_for
 
 COMPILED = """
 import numpy as np
-from hapticsub_ros.core import integrators
-from hapticsub_ros.core.config import load_scene, load_tissue
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.step import integrators
+from hapticsub_ros.core.files.config import load_scene, load_tissue
+from hapticsub_ros.core.sim.simulator import build_simulator
 sim = build_simulator(load_scene('flat_patch'), load_tissue('paper_default'))
 for k in range(300):
     sim.step(np.array([0.0, 0.0, 0.001 - 0.01 * min(1.0, k / 100)]))

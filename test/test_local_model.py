@@ -6,11 +6,11 @@ import time
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.config import load_scene, load_tissue
+from hapticsub_ros.core.files.config import load_scene, load_tissue
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.force_curve import ForceCurve
+from hapticsub_ros.core.sim.force_curve import ForceCurve
 from hapticsub_ros.core.local_model import LocalForceModel, LABEL, Passivity, SIZE
-from hapticsub_ros.core.statics import press_force
+from hapticsub_ros.core.statics.statics import press_force
 from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.devices.hand import HandForce
 from hapticsub_ros.tools.teleop import energy_to_hand, run_chain
@@ -214,11 +214,11 @@ def _alive(pid):
 
 
 def test_the_force_curve_is_computed_once_and_read_back(tmp_path, monkeypatch):
-    """ForceCurve.of_node keeps its statics in a file (core/disk_cache.py): a second start
+    """ForceCurve.of_node keeps its statics in a file (core/files/disk_cache.py): a second start
     reads the same curve without a solve; another stiffness is another file."""
-    from hapticsub_ros.core import lut_calibration
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.force_curve import ForceCurve
+    from hapticsub_ros.core.statics import lut_calibration
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.sim.force_curve import ForceCurve
     monkeypatch.setenv('ROS_HOME', str(tmp_path))
     scene = load_scene('flat_patch')
     coarse = scene.build_mesh(load_tissue(scene.tissue))

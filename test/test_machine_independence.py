@@ -16,8 +16,8 @@ import sys
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.lut_calibration import Calibrator
-from hapticsub_ros.core.mesh import flat_patch, make_mesh
+from hapticsub_ros.core.statics.lut_calibration import Calibrator
+from hapticsub_ros.core.surface.mesh import flat_patch, make_mesh
 
 GRID = [0.02, 0.1, 0.3, 0.5, 0.8, 1.0]
 RINGS = (1, 2)
@@ -26,8 +26,8 @@ CONSTANTS = dict(kh=60.0, km=60.0, mass=1e-3, damping=0.2)
 TABLE_SCRIPT = '''
 import json, sys
 import numpy as np
-from hapticsub_ros.core.lut_calibration import Calibrator
-from hapticsub_ros.core.mesh import flat_patch, make_mesh
+from hapticsub_ros.core.statics.lut_calibration import Calibrator
+from hapticsub_ros.core.surface.mesh import flat_patch, make_mesh
 v, f = flat_patch(4, 0.03)
 cal = Calibrator(make_mesh(v, f, **json.loads(sys.argv[1])), 0)
 res = cal.run(json.loads(sys.argv[2]), rings=tuple(json.loads(sys.argv[3])))

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.mesh import MeshError, edges_of, flat_patch, hemisphere, icosphere, \
+from hapticsub_ros.core.surface.mesh import MeshError, edges_of, flat_patch, hemisphere, icosphere, \
     make_mesh, validate
-from hapticsub_ros.core.mesh_files import load_mesh
+from hapticsub_ros.core.surface.mesh_files import load_mesh
 
 
 @pytest.mark.parametrize('rings', [1, 3, 6])

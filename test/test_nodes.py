@@ -171,8 +171,8 @@ def test_press_wrenches_are_what_the_offline_core_computes(press_session):
     the core stepped on exactly the poses the simulation stepped on (its bag, in order): a
     pose or wrench lost on the way changes nothing here."""
     from hapticsub_ros.recording.bags import read_frames
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.sim.simulator import build_simulator
 
     listener, _graph, _codes, bag = press_session
     frames = read_frames(str(bag))
@@ -1003,7 +1003,7 @@ def test_a_tissue_params_file_loads_that_tissue_and_its_constants_are_parameters
     and a conflicting tissue:= name is one line naming both."""
     import rclpy
     from rcl_interfaces.srv import GetParameters
-    from hapticsub_ros.core.config import load_tissue
+    from hapticsub_ros.core.files.config import load_tissue
     path = os.path.join(PACKAGE_DIR, 'config', 'tissues',
                         'stiff_muscle.yaml')
     expected = load_tissue(path)

@@ -138,7 +138,7 @@ def test_installed_package_finds_its_share_files(colcon_install):
     prefix = colcon_install / 'hapticsub_ros'
     env = _installed_env(colcon_install)
     code = ('import hapticsub_ros, os;'
-            'from hapticsub_ros.core.config import load_scene, load_tissue, package_root;'
+            'from hapticsub_ros.core.files.config import load_scene, load_tissue, package_root;'
             'from hapticsub_ros.recording.bags import typestore;'
             "s = load_scene('organ_cap'); t = load_tissue(s.tissue); s.build_mesh(t);"
             "assert 'hapticsub_interfaces/msg/HapticFrame' in typestore().types;"
@@ -232,7 +232,7 @@ def test_calibration_from_an_install_space_writes_to_the_users_folder(colcon_ins
                      'element_size: 0.03}\n  tissue: soft_fat\n  rings: 1\n')
     env = _installed_env(colcon_install, ROS_HOME=str(tmp_path / 'ros_home'))
     code = ('from hapticsub_ros.calibration.job import calibrate_tissue;'
-            'from hapticsub_ros.core.config import load_tissue;'
+            'from hapticsub_ros.core.files.config import load_tissue;'
             f"calibrate_tissue('soft_fat', {str(scene)!r}, rings=(1,), points=40);"
             "print('FOUND', load_tissue('soft_fat').path)")
     result = subprocess.run([sys.executable, '-c', code], cwd='/', env=env,

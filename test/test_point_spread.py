@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.config import load_scene, load_tissue
-from hapticsub_ros.core.integrators import Stepper
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.files.config import load_scene, load_tissue
+from hapticsub_ros.core.step.integrators import Stepper
+from hapticsub_ros.core.sim.simulator import build_simulator
 
 from meshes import patch
 
@@ -117,7 +117,7 @@ def test_a_press_at_the_calibration_node_is_unchanged_by_the_point_contact(flat)
 
 
 def test_the_spread_is_one_at_a_node_and_continuous_through_its_knots():
-    from hapticsub_ros.core.point_spread import KNOTS, SpreadTable
+    from hapticsub_ros.core.sim.point_spread import KNOTS, SpreadTable
     table = SpreadTable([0.1, 0.5], [1.1, 1.3], [1.05, 1.2])
     assert table(1.0, 0.3) == 1.0
     assert table(1.0 - 1e-12, 0.3) == pytest.approx(1.0, abs=1e-9)
@@ -134,9 +134,9 @@ def test_a_calibrated_spread_is_kept_and_a_second_start_reads_it(tmp_path, monke
     """The spread is calibrated once a machine: the next process (here: an empty process
     cache) reads the same table from its file and calibrates nothing; a broken file is
     calibrated again."""
-    import hapticsub_ros.core.point_spread as ps
-    import hapticsub_ros.core.simulator as simulator
-    from hapticsub_ros.core.config import load_scene, load_tissue
+    import hapticsub_ros.core.sim.point_spread as ps
+    import hapticsub_ros.core.sim.simulator as simulator
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
     monkeypatch.setenv('ROS_HOME', str(tmp_path))
     monkeypatch.setattr(simulator, '_SPREADS', {})
     scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')

@@ -1,11 +1,11 @@
-"""Rings chosen from depth (`rings: auto`, core/ring_choice.py): the count rises with the
+"""Rings chosen from depth (`rings: auto`, core/sim/ring_choice.py): the count rises with the
 contact's reach, falls with hysteresis, and a change of count keeps the force."""
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-from hapticsub_ros.core.ring_choice import AUTO, HYSTERESIS, RISE, RingChooser
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.sim.ring_choice import AUTO, HYSTERESIS, RISE, RingChooser
+from hapticsub_ros.core.sim.simulator import build_simulator
 
 
 def test_the_count_rises_with_the_reach_and_falls_only_past_the_hysteresis():

@@ -5,8 +5,8 @@ import os
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.simulator import Simulator
-from hapticsub_ros.core.statics import press_force
+from hapticsub_ros.core.sim.simulator import Simulator
+from hapticsub_ros.core.statics.statics import press_force
 
 from meshes import L, dome, patch, ring_refinement
 
@@ -147,8 +147,8 @@ def test_energy_above_the_limit_resets():
 
 
 def test_rings_zero_builds_no_subdivision_machinery(monkeypatch):
-    import hapticsub_ros.core.configurations as configurations
-    import hapticsub_ros.core.simulator as simulator
+    import hapticsub_ros.core.sim.configurations as configurations
+    import hapticsub_ros.core.sim.simulator as simulator
     def forbidden(*_a, **_k):
         raise AssertionError('subdivision machinery built with rings = 0')
     monkeypatch.setattr(simulator, 'Topology', forbidden)
@@ -179,8 +179,8 @@ def test_core_never_imports_rclpy():
 def test_force_at_an_off_centre_node_matches_the_coarse_force(corrected):
     """The shipped default scene pressed near its border, where the centre's table alone
     is off by about 1%: with the node's factor the settled force is the coarse force."""
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.sim.simulator import build_simulator
     scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
     sim = build_simulator(scene, tissue)
     factors = sim.table.scales.by_node[2]
@@ -203,8 +203,8 @@ def test_force_at_an_off_centre_node_matches_the_coarse_force(corrected):
 
 
 def test_a_table_whose_node_factors_belong_to_another_mesh_is_refused(tmp_path):
-    from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
+    from hapticsub_ros.core.sim.simulator import build_simulator
     edited = tmp_path / 'flat_patch.yaml'  # same name, one more ring of elements
     edited.write_text('scene:\n  name: flat_patch\n  geometry: {type: flat_patch, rings: 7}\n'
                       '  tissue: paper_default\n  rings: 2\n')
@@ -218,8 +218,8 @@ def test_the_contact_and_the_force_model_have_one_name_each():
     """build_simulator takes the contact as `contact_kind` only (another keyword is refused
     as any unknown one is), and the device-side force model is `LocalForceModel` only."""
     from hapticsub_ros.core import local_model
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.simulator import build_simulator
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.sim.simulator import build_simulator
     scene, tissue = load_scene('flat_patch'), load_tissue('paper_default')
     assert build_simulator(scene, tissue, contact_kind='node').contact_kind == 'node'
     with pytest.raises(TypeError, match='contact_model'):

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.statics import dynamic_relaxation, node_force, press_force, \
+from hapticsub_ros.core.statics.statics import dynamic_relaxation, node_force, press_force, \
     solve_static
 
 from meshes import KH, KM, L, dome, patch, ring_refinement
@@ -102,7 +102,7 @@ def test_a_tolerance_below_the_round_off_floor_ends_at_the_floor_not_in_an_excep
     """The round-off floor moves with the CPU, so a stopping rule at the floor converges
     on one machine and fails on the next. Asked for an imbalance no float64 sum can reach
     (1e-30 N), the solve stops at the floor, reports it, succeeds."""
-    from hapticsub_ros.core.statics import FLOOR_FACTOR, residual_floor
+    from hapticsub_ros.core.statics.statics import FLOOR_FACTOR, residual_floor
     m = patch(4)
     target = m.node_rest[0] + [0.0, 0.0, -0.5 * L]
     result = solve_static(m, [0], target[None, :], force_tol=1e-30)

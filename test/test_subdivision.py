@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from hapticsub_ros.core.mesh import edges_of, icosphere, validate
-from hapticsub_ros.core.subdivision import Topology, loop_beta, loop_subdivide, refine, \
+from hapticsub_ros.core.surface.mesh import edges_of, icosphere, validate
+from hapticsub_ros.core.surface.subdivision import Topology, loop_beta, loop_subdivide, refine, \
     transfer_state, coarse_refinement
 
 from meshes import dome, patch, perturbed, ring_refinement

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow
 def test_calibration_and_a_press_session_complete_across_the_tissue_range(case, tmp_path):
     from hapticsub_ros.recording.bags import read_frames
     from hapticsub_ros.calibration.job import calibrate_tissue
-    from hapticsub_ros.core.config import load_tissue
+    from hapticsub_ros.core.files.config import load_tissue
     from hapticsub_ros.recording.session import make_session
     tissue, scene = write_case(str(tmp_path), case, patch_rings=3, rings=1, samples=1)
     calibrate_tissue(tissue, scene, rings=(1,), points=40, log=lambda *_: None)
@@ -62,10 +62,10 @@ def test_a_failed_solve_is_one_line_naming_tissue_scene_rings_and_depth(monkeypa
     """A solve that really fails ends `hapticsub calibrate` with one line (exit 2) naming
     the tissue, scene, ring count, x/L and what did not converge; --debug shows the
     traceback."""
-    import hapticsub_ros.core.press_problems as calibration
+    import hapticsub_ros.core.statics.press_problems as calibration
     from hapticsub_ros.tools import cli
     from hapticsub_ros.calibration.job import CalibrationError
-    from hapticsub_ros.core.statics import StaticsError
+    from hapticsub_ros.core.statics.statics import StaticsError
     real = calibration.solve_static
 
     def failing(mesh, *args, **kwargs):
@@ -73,7 +73,7 @@ def test_a_failed_solve_is_one_line_naming_tissue_scene_rings_and_depth(monkeypa
             raise StaticsError('no equilibrium after 300 Newton iterations (test)')
         return real(mesh, *args, **kwargs)
     monkeypatch.setattr(calibration, 'solve_static', failing)
-    from hapticsub_ros.core import press_newton
+    from hapticsub_ros.core.statics import press_newton
 
     def unconverged(self, *args, **kwargs):   # the Newton path fails too: the search runs
         if self.mesh.n_nodes > 127:

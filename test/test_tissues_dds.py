@@ -70,7 +70,7 @@ def test_a_fitted_tissue_loaded_by_params_file_presses_its_curve_over_dds(
         ros_context, tmp_path, tissue, csv, radius):
     from rcl_interfaces.srv import GetParameters
     from hapticsub_ros.calibration.curves import read_curve
-    from hapticsub_ros.core.config import load_tissue
+    from hapticsub_ros.core.files.config import load_tissue
     path = os.path.join(TISSUES, f'{tissue}.yaml')
     law = load_tissue(path).law
     curve = read_curve(os.path.join(CURVES, csv))

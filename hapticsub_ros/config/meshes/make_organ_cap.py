@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-from hapticsub_ros.core.mesh import icosphere
+from hapticsub_ros.core.surface.mesh import icosphere
 
 
 def main():

@@ -502,7 +502,7 @@
             date: '2026-12-24'
             package_version: 0.1.0
             method: fixed_ratio
-            target: the coarse mesh pressed by the same ball to the same depth (core/ball_statics.py)
+            target: the coarse mesh pressed by the same ball to the same depth (core/statics/ball_statics.py)
             valence_nodes: {}
       hemisphere:
         x_over_l: [0.02, 0.04, 0.06, 0.08, 0.1, 0.12, 0.14, 0.16, 0.18, 0.2, 0.22, 0.24, 0.26, 0.28,

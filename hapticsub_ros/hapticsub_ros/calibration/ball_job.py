@@ -1,5 +1,5 @@
 """The ball tool's tables (`lut.<scene>.ball`): one fixed-ratio table per calibrated radius,
-the target the coarse mesh pressed by the same ball to the same depth (core/ball_statics.py,
+the target the coarse mesh pressed by the same ball to the same depth (core/statics/ball_statics.py,
 `Calibrator(tool_radius=R)`), for the contact node and each valence class's node as the
 point's table is.
 
@@ -19,8 +19,8 @@ import hashlib
 import json
 
 from hapticsub_ros.calibration.work import Task
-from hapticsub_ros.core.config import ConfigError
-from hapticsub_ros.core.lut_calibration import NoSolution, lut_entry
+from hapticsub_ros.core.files.config import ConfigError
+from hapticsub_ros.core.statics.lut_calibration import NoSolution, lut_entry
 
 #: The radii `hapticsub calibrate --tool-radius` is given for the shipped tables [R / L].
 SHIPPED_RATIOS = (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0, 1.5)
@@ -74,7 +74,7 @@ def kept_tables(current, point_inputs, ratios):
     """{R / L: its `radius_<i>` mapping} of the requested radii that `current` (the file's
     LutTable, or None) already holds for the same point inputs: not recomputed, so that one
     radius more costs one radius."""
-    from hapticsub_ros.core.tissue_files import ball_document
+    from hapticsub_ros.core.files.tissue_files import ball_document
     if current is None or current.ball_inputs.get('point_fingerprint') != \
             point_inputs['fingerprint']:
         return {}
@@ -116,6 +116,6 @@ def ball_section(results, kept, classes_at, rings, q, ratios, inputs, where, pro
     prov.pop('tool_radius', None)
     section['provenance'] = dict(prov, method='fixed_ratio', ratio_km_over_kh=float(q),
                                  target='the coarse mesh pressed by the same ball to the '
-                                        'same depth (core/ball_statics.py)',
+                                        'same depth (core/statics/ball_statics.py)',
                                  valence_nodes={int(v): int(n) for v, n in classes_at.items()})
     return section

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from hapticsub_ros.core.atomic_files import write_text
+from hapticsub_ros.core.files.atomic_files import write_text
 from hapticsub_ros.core.errors import InputError
 
 COLUMNS = ('depth_m', 'force_n', 'time_s')

@@ -29,8 +29,8 @@ from scipy.optimize import least_squares
 
 from hapticsub_ros.calibration.curves import HOLD_POINTS
 from hapticsub_ros.core.laws import TissueLaw
-from hapticsub_ros.core.lut_calibration import coarse_press
-from hapticsub_ros.core.statics import StaticsError
+from hapticsub_ros.core.statics.lut_calibration import coarse_press
+from hapticsub_ros.core.statics.statics import StaticsError
 
 # The fit's target: RMS error at most this part of the peak force.
 TARGET_RMS = 0.03

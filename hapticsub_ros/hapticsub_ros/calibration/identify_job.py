@@ -15,12 +15,12 @@ import numpy as np
 
 from hapticsub_ros.calibration.curves import read_curve
 from hapticsub_ros.calibration.identify import ILL_CONDITIONED, TARGET_RMS, fit_curve
-from hapticsub_ros.core.config import ConfigError, Tissue, installed, load_scene, load_tissue, \
+from hapticsub_ros.core.files.config import ConfigError, Tissue, installed, load_scene, load_tissue, \
     package_root, user_dir
-from hapticsub_ros.core.atomic_files import check_writable, lock_path, locked, write_bytes, \
+from hapticsub_ros.core.files.atomic_files import check_writable, lock_path, locked, write_bytes, \
     write_text
 from hapticsub_ros.core.laws import LINEAR
-from hapticsub_ros.core.tissue_files import write_tissue
+from hapticsub_ros.core.files.tissue_files import write_tissue
 
 UNITS = {'home_stiffness': 'N/m', 'home_stiffening': '1/m', 'mesh_stiffening': '',
          'relaxed_home_stiffness': 'N/m', 'relaxation_time_s': 's'}

@@ -13,14 +13,14 @@ from hapticsub_ros.calibration.tables import NODE_GRID, SHAPE_CANDIDATES, check_
     node_correction_classes, node_corrections_from_rows, sample_nodes, \
     valence_representatives
 from hapticsub_ros.calibration.work import Task, Work
-from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, SolveError, \
+from hapticsub_ros.core.statics.lut_calibration import Calibrator, NoSolution, SolveError, \
     choose_ratio_for_shape, default_grid, lut_entry
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-from hapticsub_ros.core.lut import table_inputs
-from hapticsub_ros.core.tissue_files import lut_to_document, tissue_document, write_tissue
-from hapticsub_ros.core.atomic_files import check_writable, locked
+from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.files.lut import table_inputs
+from hapticsub_ros.core.files.tissue_files import lut_to_document, tissue_document, write_tissue
+from hapticsub_ros.core.files.atomic_files import check_writable, locked
 from hapticsub_ros.core.errors import HapticsubError
-from hapticsub_ros.core.statics import StaticsError
+from hapticsub_ros.core.statics.statics import StaticsError
 
 
 class CalibrationError(HapticsubError, RuntimeError):
@@ -276,7 +276,7 @@ def _table_in(path, scene_name):
 def default_output(tissue, log=print):
     """The tissue file itself in a source checkout; from an install space (which the next
     `colcon build` overwrites) the same name in the user's folder, said in the log."""
-    from hapticsub_ros.core.config import installed, user_dir
+    from hapticsub_ros.core.files.config import installed, user_dir
     if not installed() and os.access(tissue.path, os.W_OK):
         return tissue.path
     folder = user_dir('tissue')

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from hapticsub_ros.core.atomic_files import write_figure, write_text
+from hapticsub_ros.core.files.atomic_files import write_figure, write_text
 from hapticsub_ros.calibration.tables import PAPER_RATIOS, SHAPE_CANDIDATES, flat_table_error, \
     shape_table
 

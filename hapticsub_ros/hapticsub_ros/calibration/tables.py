@@ -4,11 +4,11 @@ shape error by ratio). Pure numerics over `core.lut_calibration`; the job and th
 """
 import numpy as np
 
-from hapticsub_ros.core.lut_calibration import ShapeReference, check_forces, \
+from hapticsub_ros.core.statics.lut_calibration import ShapeReference, check_forces, \
     choose_ratio_for_shape
-from hapticsub_ros.core.lut_files import parse_lut
-from hapticsub_ros.core.lut import LookupTable
-from hapticsub_ros.core.subdivision import Topology
+from hapticsub_ros.core.files.lut_files import parse_lut
+from hapticsub_ros.core.files.lut import LookupTable
+from hapticsub_ros.core.surface.subdivision import Topology
 
 SHAPE_CANDIDATES = (0.25, 0.5, 1.0, 2.0, 4.0)
 PAPER_RATIOS = (4.0, 1.0, 0.25)

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hapticsub_ros.core.lut_calibration import Calibrator, NoSolution, SolveError, \
+from hapticsub_ros.core.statics.lut_calibration import Calibrator, NoSolution, SolveError, \
     check_forces
-from hapticsub_ros.core.statics import StaticsError
+from hapticsub_ros.core.statics.statics import StaticsError
 
 
 def available_cores():

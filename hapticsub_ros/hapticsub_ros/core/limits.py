@@ -16,7 +16,7 @@ MAX_TRIANGLES = 2 * MAX_NODES
 """Triangles of a mesh (a closed surface of N vertices has 2 N - 4)."""
 
 MAX_FLAT_PATCH_RINGS = 257
-"""A flat patch's rings: 1 + 3 r (r + 1) nodes, 198919 at 257 (core/mesh.flat_patch)."""
+"""A flat patch's rings: 1 + 3 r (r + 1) nodes, 198919 at 257 (core/surface/mesh.flat_patch)."""
 
 MAX_ICOSPHERE_SUBDIVISIONS = 7
 """An icosphere's subdivisions: 10 4^s + 2 nodes, 163842 at 7 (the hemisphere builds the

@@ -21,7 +21,7 @@ simulation sends F0 = 0 at the nearest surface node, so the first touch is felt 
 simulation has seen it.
 
 The stiffness k = dFc/dd is the slope of the coarse mesh's static force curve (the curve the
-calibration matches, paper section 3.2.1; core/force_curve.py, the simulation's side of the
+calibration matches, paper section 3.2.1; core/sim/force_curve.py, the simulation's side of the
 model), computed once per scene: in an exploratory press
 at 20 ms one way, a linear model with the static tangent stiffness tracked the static force
 4-10x better than a secant F0/d0 or a slope fitted to the simulation's recent answers (the

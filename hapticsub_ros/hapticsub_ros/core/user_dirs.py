@@ -3,7 +3,7 @@ names what is derived from them.
 
 `core_digest()` hashes every .py file of the core package tree (subpackages included, each
 with its path) and numba's and numpy's versions. It names the disk cache's results
-(core/disk_cache.py) and numba's compiled kernels (`kernel_folder`).
+(core/files/disk_cache.py) and numba's compiled kernels (`kernel_folder`).
 
 numba's `cache=True` keys a kernel's entry on the source of the kernel's own file only: a
 kernel that inlines a helper of another module (`springs.add_home_forces` calls

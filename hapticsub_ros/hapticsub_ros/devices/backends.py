@@ -44,8 +44,8 @@ def backend_spec(param):
 def _scripted(param):
     """The scene's scripted stylus (ScriptedStylus.for_scene's defaults), with the
     trajectory, depth, ramp and hold parameters declared at the scene's values."""
-    from hapticsub_ros.core.config import ConfigError, load_scene
-    from hapticsub_ros.core.mesh import MeshError
+    from hapticsub_ros.core.files.config import ConfigError, load_scene
+    from hapticsub_ros.core.surface.mesh import MeshError
     from hapticsub_ros.devices.scripted import ScriptedStylus, scene_arguments, \
         scene_defaults
     scene_name = param('scene')

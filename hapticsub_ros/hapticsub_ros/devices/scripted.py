@@ -52,7 +52,7 @@ def scene_arguments(scene, press_at=None, **overrides):
     outward normal, over the hemisphere's sphere when the scene is one; `overrides` whose
     value is None are not given. `scene` None: at the origin (or `press_at`) with normal +z,
     on a plane. InputError for a `press_at` off the surface."""
-    from hapticsub_ros.core.mesh import vertex_normals
+    from hapticsub_ros.core.surface.mesh import vertex_normals
     args = scene_defaults(scene)
     args.update({k: v for k, v in overrides.items() if v is not None})
     point, normal, radius = np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.0
@@ -78,7 +78,7 @@ def _on_surface(scene, v, f, point):
     """The rest vertex nearest to `point`; InputError when `point` lies further than half
     an edge from the rest surface along that vertex's normal, or further than two edges
     from the vertex (off the surface, not a place to press)."""
-    from hapticsub_ros.core.mesh import edges_of, vertex_normals
+    from hapticsub_ros.core.surface.mesh import edges_of, vertex_normals
     node = int(np.argmin(np.linalg.norm(v - point, axis=1)))
     edges = edges_of(np.asarray(f))
     edge = float(np.median(np.linalg.norm(v[edges[:, 1]] - v[edges[:, 0]], axis=1)))
@@ -129,7 +129,7 @@ class ScriptedStylus:
         """The scripted stylus of `scene` (a Scene, or a name or path to load), with
         `overrides` of its keyword arguments (None: not given); see `scene_arguments`."""
         if isinstance(scene, str):
-            from hapticsub_ros.core.config import load_scene
+            from hapticsub_ros.core.files.config import load_scene
             scene = load_scene(scene)
         return cls(**scene_arguments(scene, **overrides))
 

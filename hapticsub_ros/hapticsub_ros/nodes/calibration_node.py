@@ -8,7 +8,7 @@ from rclpy.node import Node
 
 from hapticsub_ros.calibration.job import calibrate_tissue
 from hapticsub_ros.calibration.progress import Progress
-from hapticsub_ros.core.config import load_tissue
+from hapticsub_ros.core.files.config import load_tissue
 from hapticsub_ros.core.errors import HapticsubError
 from hapticsub_ros.nodes import interface
 from hapticsub_ros.nodes.params import declare, declare_tissue, resolve_tissue

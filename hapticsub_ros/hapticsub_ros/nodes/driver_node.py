@@ -18,7 +18,7 @@ from sensor_msgs.msg import Joy
 from std_srvs.srv import SetBool
 
 from hapticsub_interfaces.msg import LocalForceModel
-from hapticsub_ros.core.atomic_files import WriteError, write_json
+from hapticsub_ros.core.files.atomic_files import WriteError, write_json
 from hapticsub_ros.devices import force_process as fp
 from hapticsub_ros.devices.backends import backend_spec
 from hapticsub_ros.nodes import convert, interface

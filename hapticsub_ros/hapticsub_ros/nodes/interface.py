@@ -8,7 +8,7 @@ docs/nodes.md` rewrites them; test_interface.py fails when the page and the code
 from dataclasses import dataclass
 import sys
 
-from hapticsub_ros.core.atomic_files import write_text
+from hapticsub_ros.core.files.atomic_files import write_text
 from hapticsub_ros.core.choices import AUTO_RINGS, CONTACTS, FORCE_MODES, INTEGRATORS
 from hapticsub_ros.devices.backends import KINDS
 from hapticsub_ros.devices.scripted import SCENE_DEFAULTS, TRAJECTORIES

@@ -237,7 +237,7 @@ def resolve_tissue(node, name, argv):
     """The tissue to load: the `tissue` parameter's name or path, or a tissue file given
     with --params-file; both naming different tissues is an error naming the two."""
     import os
-    from hapticsub_ros.core.config import resolve
+    from hapticsub_ros.core.files.config import resolve
     from_file = tissue_from_params_files(argv)
     if from_file and name and os.path.abspath(resolve('tissue', name)) != \
             os.path.abspath(from_file):

@@ -13,13 +13,13 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
 
-from hapticsub_ros.core.ball import check_radius
+from hapticsub_ros.core.contact.ball import check_radius
 from hapticsub_ros.core.choices import AUTO_RINGS
-from hapticsub_ros.core.atomic_files import WriteError, write_json
-from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
-from hapticsub_ros.core.force_curve import ForceCurve, model_of
-from hapticsub_ros.core.mesh import MeshError
-from hapticsub_ros.core.simulator import build_simulator, missing_node_factors
+from hapticsub_ros.core.files.atomic_files import WriteError, write_json
+from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
+from hapticsub_ros.core.sim.force_curve import ForceCurve, model_of
+from hapticsub_ros.core.surface.mesh import MeshError
+from hapticsub_ros.core.sim.simulator import build_simulator, missing_node_factors
 from hapticsub_ros.nodes import convert, interface
 from hapticsub_ros.nodes.interface import FORCE_MODEL_TOPIC
 from hapticsub_ros.nodes.params import check_changes, declare, declare_common, \

@@ -28,8 +28,8 @@ import time
 import numpy as np
 import yaml
 
-from hapticsub_ros.core.atomic_files import write_text
-from hapticsub_ros.core.config import YAML_LOADER, package_root
+from hapticsub_ros.core.files.atomic_files import write_text
+from hapticsub_ros.core.files.config import YAML_LOADER, package_root
 from hapticsub_ros.core.errors import HapticsubError, shown
 
 STORAGES = ('mcap', 'sqlite3')

@@ -58,7 +58,7 @@ def replay_hands(path, sim, topics, curve):
     """Step `sim` (built for the bag's instruments) on every instrument's frames in their
     recorded order, the input events applied after the step they follow. Returns
     (recorded forces, produced forces, model errors) in that order."""
-    from hapticsub_ros.core.force_curve import model_of
+    from hapticsub_ros.core.sim.force_curve import model_of
     steps, inputs, models = [], {}, {}
     for i, inst in enumerate(sim.instruments):
         prefix = prefix_of(inst.name)

@@ -15,16 +15,16 @@ import time
 
 import numpy as np
 
-from hapticsub_ros.core.atomic_files import write_text
+from hapticsub_ros.core.files.atomic_files import write_text
 from hapticsub_ros.recording.hands import model_values, prefix_of
 from hapticsub_ros.recording.metadata import MESH, MESH_NAME, SCENE, SCENE_NAME, SETTINGS, \
     TISSUE, TISSUE_NAME, mesh_extension, name_of, plain_name, settings_of, text
 from hapticsub_ros.recording.bags import BagError, BagRecorder, bag_info, pack_haptic_frame, \
     read_frames, read_topic
-from hapticsub_ros.core.config import load_scene, load_tissue
-from hapticsub_ros.core.force_curve import ForceCurve, model_of
+from hapticsub_ros.core.files.config import load_scene, load_tissue
+from hapticsub_ros.core.sim.force_curve import ForceCurve, model_of
 from hapticsub_ros.core.local_model import duration
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.sim.simulator import build_simulator
 
 MODEL_TOPIC = 'tissue/local_force_model'
 TOPICS = {'haptic/frame': 'hapticsub_interfaces/msg/HapticFrame',

@@ -2,7 +2,7 @@
 and its figure of force and depth against time."""
 import numpy as np
 
-from hapticsub_ros.core.atomic_files import write_figure
+from hapticsub_ros.core.files.atomic_files import write_figure
 from hapticsub_ros.recording.bags import BagError, bag_info, read_frames, read_topic
 from hapticsub_ros.recording.hands import prefix_of
 from hapticsub_ros.recording.metadata import SCENE_NAME, TISSUE_NAME, label, settings_of

@@ -192,7 +192,7 @@ def _calibrate(args):
 
 def _bringup(args):
     from hapticsub_ros.tools.bringup import Bringup
-    from hapticsub_ros.core.config import load_scene
+    from hapticsub_ros.core.files.config import load_scene
     from hapticsub_ros.tools.demo import ensure_calibrated
     from hapticsub_ros.tools.plan import bringup_plan
     from hapticsub_ros.nodes.params import tissue_from_params_files
@@ -254,7 +254,7 @@ def _make_session(args):
     from hapticsub_ros.tools import plan
     if args.tool_radius is not None:
         from hapticsub_ros.calibration.ball_job import ratio_of
-        from hapticsub_ros.core.config import load_scene, load_tissue
+        from hapticsub_ros.core.files.config import load_scene, load_tissue
         scene = load_scene(args.scene)
         size = scene.build_mesh(load_tissue(args.tissue or scene.tissue)).element_size()
         args.tool_radius = ratio_of(args.tool_radius, size) * size
@@ -270,8 +270,8 @@ def _make_session(args):
         press_at=plan.press_place(args.scene, k) if k else None)
         for k, name in enumerate(names)}
     if args.instruments:
-        from hapticsub_ros.core.config import load_scene, load_tissue
-        from hapticsub_ros.core.instruments import check_instruments
+        from hapticsub_ros.core.files.config import load_scene, load_tissue
+        from hapticsub_ros.core.sim.instruments import check_instruments
         from hapticsub_ros.recording.session import make_hands_session
         check_instruments(names)
         scene = load_scene(args.scene)

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from hapticsub_ros.core.atomic_files import write_figure, write_text
+from hapticsub_ros.core.files.atomic_files import write_figure, write_text
 
 def environment():
     """Keep the demo on this machine and off any lab domain unless told otherwise."""
@@ -27,8 +27,8 @@ def environment():
 
 def ensure_calibrated(bringup, tissue_name, scene_name, log=print):
     """Run the calibration node when the tissue has no table for the scene."""
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.lut import LookupTable, StaleTable
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.files.lut import LookupTable, StaleTable
     tissue, scene = load_tissue(tissue_name), load_scene(scene_name)
     if scene.name in tissue.lut and scene.rings in tissue.lut[scene.name].kh_scale:
         try:
@@ -45,7 +45,7 @@ def ensure_calibrated(bringup, tissue_name, scene_name, log=print):
 def run_demo(args):
     """`hapticsub demo`: see the module docstring. Returns the exit code."""
     from hapticsub_ros.tools.bringup import Bringup
-    from hapticsub_ros.core.config import ConfigError, load_scene, load_tissue
+    from hapticsub_ros.core.files.config import ConfigError, load_scene, load_tissue
 
     t_start = time.monotonic()
     domain = environment()
@@ -97,8 +97,8 @@ def run_demo(args):
 def summarise(out, bag_path, sim_stats, drv_stats, scene, tissue_name, counts, elapsed):
     """Write summary.md, force.png and mesh.png; return the summary text."""
     from hapticsub_ros.recording.bags import read_topic
-    from hapticsub_ros.core.lut_calibration import Calibrator
-    from hapticsub_ros.core.config import load_tissue
+    from hapticsub_ros.core.statics.lut_calibration import Calibrator
+    from hapticsub_ros.core.files.config import load_tissue
     from hapticsub_ros.devices.scripted import ScriptedStylus
 
     with open(sim_stats) as fh:
@@ -202,7 +202,7 @@ def _plots(out, bag_path, depth, force, target_depth, target):
 def run_bench(args):
     """`hapticsub bench`: the core benchmark table (see benchmarks/bench_core.py)."""
     import runpy
-    from hapticsub_ros.core.config import package_root
+    from hapticsub_ros.core.files.config import package_root
     # benchmarks/ sits at the workspace's root, beside the package's folder.
     script = os.path.join(os.path.dirname(package_root()), 'benchmarks', 'bench_core.py')
     if not os.path.isfile(script):

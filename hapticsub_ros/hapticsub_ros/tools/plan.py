@@ -105,7 +105,7 @@ def _check(backend, bag_path, instruments, device_names):
     """InputError, one line, for choices that do not fit together."""
     # Imported here: core.instruments pulls in the contact stack (numpy, numba kernels),
     # which a launch file's import of this module does not need.
-    from hapticsub_ros.core.instruments import check_instruments
+    from hapticsub_ros.core.sim.instruments import check_instruments
     if backend not in KINDS:
         raise InputError(f"backend must be one of {', '.join(KINDS)}, got {backend!r}")
     if instruments:
@@ -130,7 +130,7 @@ def press_place(scene_name, k):
     """Where scripted instrument k presses [m]: the rest vertex nearest to the contact
     node's rest position plus 2 k L along x, as a list of 3 floats."""
     import numpy as np
-    from hapticsub_ros.core.config import load_scene, load_tissue
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
     scene = load_scene(scene_name)
     coarse = scene.build_mesh(load_tissue(scene.tissue))
     goal = coarse.node_rest[scene.contact_node] + [2 * k * coarse.element_size(), 0.0, 0.0]

@@ -270,8 +270,8 @@ def run_pair(folder, mode, delay_s, domain_a, domain_b, *, trajectory='press', l
 
 
 def static_reference(positions):
-    from hapticsub_ros.core.config import load_scene, load_tissue
-    from hapticsub_ros.core.force_curve import ForceCurve
+    from hapticsub_ros.core.files.config import load_scene, load_tissue
+    from hapticsub_ros.core.sim.force_curve import ForceCurve
     scene = load_scene('flat_patch')
     coarse = scene.build_mesh(load_tissue(scene.tissue))
     node_ = scene.contact_node

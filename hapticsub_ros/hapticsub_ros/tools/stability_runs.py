@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
-from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.step.integrators import Stepper
 from hapticsub_ros.core.laws import LINEAR
-from hapticsub_ros.core.mesh import flat_patch, make_mesh
+from hapticsub_ros.core.surface.mesh import flat_patch, make_mesh
 from hapticsub_ros.core.springs import mesh_energy
-from hapticsub_ros.core.statics import node_force, press_force
+from hapticsub_ros.core.statics.statics import node_force, press_force
 
 L = 0.03
 ENERGY_FACTOR = 10.0

@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
-from hapticsub_ros.core.config import load_scene, load_tissue
-from hapticsub_ros.core.force_curve import ForceCurve, model_of
-from hapticsub_ros.core.simulator import build_simulator
+from hapticsub_ros.core.files.config import load_scene, load_tissue
+from hapticsub_ros.core.sim.force_curve import ForceCurve, model_of
+from hapticsub_ros.core.sim.simulator import build_simulator
 from hapticsub_ros.devices.base import ForceCommand
 from hapticsub_ros.devices.hand import HandForce
 from hapticsub_ros.devices.scripted import ScriptedStylus

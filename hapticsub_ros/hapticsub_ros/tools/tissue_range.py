@@ -9,7 +9,7 @@ default's ratio to sqrt(Kh m) (0.2 N s/m at 60 N/m and 1 g).
 import math
 import os
 
-from hapticsub_ros.core.atomic_files import write_yaml
+from hapticsub_ros.core.files.atomic_files import write_yaml
 
 BASE = dict(home_stiffness=60.0, mesh_stiffness=60.0, node_mass=1e-3, element_size=0.03)
 CASES = {

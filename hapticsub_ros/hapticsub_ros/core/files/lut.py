@@ -10,7 +10,7 @@ from bisect import bisect_right
 
 import numpy as np
 
-from hapticsub_ros.core.config import ConfigError
+from hapticsub_ros.core.files.config import ConfigError
 from hapticsub_ros.core.errors import shown
 
 

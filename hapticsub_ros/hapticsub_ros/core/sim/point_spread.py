@@ -23,8 +23,8 @@ import warnings
 
 import numpy as np
 
-from hapticsub_ros.core import disk_cache
-from hapticsub_ros.core.lut import interp
+from hapticsub_ros.core.files import disk_cache
+from hapticsub_ros.core.files.lut import interp
 
 # x/L at which the spread is calibrated; between them it is interpolated linearly.
 GRID = (0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0)
@@ -34,7 +34,7 @@ KNOTS = (0.5, 0.68)
 
 def cache_path(key):
     """The file a spread calibrated for `key` (everything it depends on) is kept in
-    (core/disk_cache.py): computed once a machine, not at every node start."""
+    (core/files/disk_cache.py): computed once a machine, not at every node start."""
     return disk_cache.path('spread', key)
 
 

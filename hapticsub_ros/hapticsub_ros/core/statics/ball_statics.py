@@ -1,4 +1,4 @@
-"""Static equilibrium of a mesh pressed by a frictionless ball (core/ball.py's tool): the
+"""Static equilibrium of a mesh pressed by a frictionless ball (core/contact/ball.py's tool): the
 ball's force curve and the calibration of its subdivided area.
 
 The ball of radius R is fixed at centre c; the tissue is kept out of it by a penalty: the
@@ -8,7 +8,7 @@ kappa (R - |x_i - c|), free to slide (no tangential term: frictionless), and rel
 it is outside (unilateral). The force on the ball is the sum of those pushes, reversed. A
 node's penetration is its push / kappa; with kappa = KAPPA_FACTOR times the stiffest spring
 constant it is a millionth of what that spring's stretch is, and so is the force's error
-against the exact constraint (the simulator's, core/held.py).
+against the exact constraint (the simulator's, core/step/held.py).
 
 Newton's method on the full Hessian (the springs' from statics.HessianPattern, the
 penalty's 3x3 block kappa [u u^T - (gap / d) (I - u u^T)] on each node inside), with a
@@ -22,9 +22,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from hapticsub_ros.core.press_problems import solve_monotone, continued
+from hapticsub_ros.core.statics.press_problems import solve_monotone, continued
 from hapticsub_ros.core.springs import internal_forces, potential, stopping_measures_of
-from hapticsub_ros.core.statics import FLOOR_FACTOR, FORCE_RTOL, HessianPattern, StaticsError
+from hapticsub_ros.core.statics.statics import FLOOR_FACTOR, FORCE_RTOL, HessianPattern, StaticsError
 
 #: kappa = KAPPA_FACTOR * (largest Kh + largest Km) [N/m].
 KAPPA_FACTOR = 1e6

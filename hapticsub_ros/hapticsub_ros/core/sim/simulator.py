@@ -14,17 +14,17 @@ import math
 import pickle
 import numpy as np
 
-from hapticsub_ros.core.ball import check_radius
-from hapticsub_ros.core.configurations import ConfigurationCache, TableScales
-from hapticsub_ros.core.guard import DivergenceGuard
-from hapticsub_ros.core.contacts import push_only
-from hapticsub_ros.core.input_filter import ACCEPTED, DROPPED, JUMPED, REANCHORED
-from hapticsub_ros.core import instruments as tools
-from hapticsub_ros.core.instruments import StepInfo
-from hapticsub_ros.core.point_spread import power_spread
-from hapticsub_ros.core import ring_choice
+from hapticsub_ros.core.contact.ball import check_radius
+from hapticsub_ros.core.sim.configurations import ConfigurationCache, TableScales
+from hapticsub_ros.core.step.guard import DivergenceGuard
+from hapticsub_ros.core.contact.contacts import push_only
+from hapticsub_ros.core.contact.input_filter import ACCEPTED, DROPPED, JUMPED, REANCHORED
+from hapticsub_ros.core.sim import instruments as tools
+from hapticsub_ros.core.sim.instruments import StepInfo
+from hapticsub_ros.core.sim.point_spread import power_spread
+from hapticsub_ros.core.sim import ring_choice
 from hapticsub_ros.core.springs import state_energy
-from hapticsub_ros.core.subdivision import Topology
+from hapticsub_ros.core.surface.subdivision import Topology
 
 
 def unchanged_scales(_rings, _x_over_l, _valence=None, node=None):
@@ -306,8 +306,8 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
     tissue file and key) when subdivision is on and the tissue has no table for this scene
     or ring count, or for this tool.
     """
-    from hapticsub_ros.core.config import ConfigError
-    from hapticsub_ros.core.lut import LookupTable, ball_table
+    from hapticsub_ros.core.files.config import ConfigError
+    from hapticsub_ros.core.files.lut import LookupTable, ball_table
 
     coarse = scene.build_mesh(tissue)
     rings = scene.rings if rings is None else rings
@@ -348,7 +348,7 @@ def build_simulator(scene, tissue, *, rings=None, method=None, tool_radius=None,
                          scale_bound=bound, contact_kind=kind, point_spread=point_spread,
                          **options)
     if contact == 'point' and spread is None and not radius:   # a ball holds no point
-        from hapticsub_ros.core.point_spread import cache_path, load_spread, point_spreads, \
+        from hapticsub_ros.core.sim.point_spread import cache_path, load_spread, point_spreads, \
             store_spread
         # Everything the calibrated press depends on, the whole table included.
         key = (coarse.fingerprint(), tissue.home_stiffness, tissue.mesh_stiffness,

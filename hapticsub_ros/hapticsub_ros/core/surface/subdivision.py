@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from hapticsub_ros.core.mesh import EdgeIndex, Mesh, adjacency_csr, edges_of
+from hapticsub_ros.core.surface.mesh import EdgeIndex, Mesh, adjacency_csr, edges_of
 
 
 def loop_beta(valence):

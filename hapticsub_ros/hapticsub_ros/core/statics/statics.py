@@ -15,7 +15,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from hapticsub_ros.core.errors import HapticsubError
-from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.step.integrators import Stepper
 from hapticsub_ros.core.springs import edge_stiffness, home_blocks, internal_forces, \
     node_force, potential, \
     stopping_measures_of

@@ -18,7 +18,7 @@ advanced after the solve with the step's elastic force (`laws.relax_node`).
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core import held as hold
+from hapticsub_ros.core.step import held as hold
 from hapticsub_ros.core.laws import home_terms, relax_node
 from hapticsub_ros.core.springs import FAST, add_pair, edge_delta, law_terms, \
     stiffness_block

@@ -26,7 +26,7 @@ with `--ros-args --params-file`:
 
 Scene file: plain YAML with a `scene:` mapping (geometry, tissue, rings, integrator, contact,
 tool, outputs, device). `rings` is 0-4 or `auto` (chosen per step from the contact's reach,
-core/ring_choice.py); `tool: {radius: R}` makes the tip a ball of R [m] (core/ball.py). `contact` is `point` (the surface point under the tip is held: a slide has
+core/sim/ring_choice.py); `tool: {radius: R}` makes the tip a ball of R [m] (core/contact/ball.py). `contact` is `point` (the surface point under the tip is held: a slide has
 no bumps) or `node` (the paper's nodal contact, the default for a file without
 it, as older bags carry). Every error names the file and the key. `outputs.haptic`,
 `outputs.record` and `device.backend`, which older files carry (recorded bags embed them),
@@ -43,20 +43,25 @@ import numpy as np
 import yaml
 
 from hapticsub_ros.core.choices import AUTO_RINGS, CONTACTS, INTEGRATORS
-from hapticsub_ros.core.config_keys import ConfigError, get_key, in_range  # noqa: F401
+from hapticsub_ros.core.files.config_keys import ConfigError, get_key, in_range  # noqa: F401
 from hapticsub_ros.core.errors import shown
 from hapticsub_ros.core.laws import LINEAR, TissueLaw
 from hapticsub_ros.core.limits import MAX_FLAT_PATCH_RINGS, MAX_ICOSPHERE_SUBDIVISIONS, \
     MAX_NODES, MAX_YAML_DEPTH, MAX_YAML_FILE_BYTES, check_file
-from hapticsub_ros.core.lut_files import LutTable, parse_lut  # noqa: F401
-from hapticsub_ros.core.mesh import flat_patch, hemisphere, make_mesh
-from hapticsub_ros.core.mesh_files import load_mesh
+from hapticsub_ros.core.files.lut_files import LutTable, parse_lut  # noqa: F401
+from hapticsub_ros.core.surface.mesh import flat_patch, hemisphere, make_mesh
+from hapticsub_ros.core.surface.mesh_files import load_mesh
 from hapticsub_ros.core.user_dirs import user_dir  # noqa: F401  (defined there)
+
+
+# The ament_python package's folder (hapticsub_ros/) in a source tree: this file is
+# hapticsub_ros/hapticsub_ros/core/files/config.py.
+SOURCE_PACKAGE = os.path.abspath(os.path.join(os.path.dirname(__file__), *['..'] * 3))
 
 
 def package_root():
     """Folder holding `config/` (the source tree, or the installed share folder)."""
-    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    here = SOURCE_PACKAGE
     if os.path.isdir(os.path.join(here, 'config')):
         return here
     try:
@@ -68,8 +73,7 @@ def package_root():
 
 def installed():
     """True when the package runs from an install space, not from its source tree."""
-    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    return not os.path.isdir(os.path.join(here, 'config'))
+    return not os.path.isdir(os.path.join(SOURCE_PACKAGE, 'config'))
 
 
 def resolve(kind, name):
@@ -244,7 +248,7 @@ class Scene:
     origin: tuple = (0.0, 0.0, 0.0)
     contact_node: int = 0
     contact: str = 'node'
-    tool_radius: float = 0.0      # a ball-tipped tool's radius [m] (core/ball.py); 0: a point
+    tool_radius: float = 0.0      # a ball-tipped tool's radius [m] (core/contact/ball.py); 0: a point
     calibration_samples: int = 1
     node_corrections: bool = True
     outputs: dict = field(default_factory=dict)
@@ -338,7 +342,7 @@ def load_scene(name_or_path):
             raise ConfigError(f"{path}: key 'scene.geometry.{key}' must be at most {limit[0]} "
                               f'({limit[1]} of at most {MAX_NODES} nodes, core/limits.py), '
                               f'got {value}')
-    if s.get('rings') == 'auto':     # chosen from the contact's reach (core/ring_choice.py)
+    if s.get('rings') == 'auto':     # chosen from the contact's reach (core/sim/ring_choice.py)
         rings = AUTO_RINGS
     else:
         rings = get_key(path, s, 'rings', int, required=False, default=2, where=w)

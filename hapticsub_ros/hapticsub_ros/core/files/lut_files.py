@@ -4,7 +4,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hapticsub_ros.core.config_keys import ConfigError, get_key, index_in
+from hapticsub_ros.core.files.config_keys import ConfigError, get_key, index_in
 
 
 @dataclass

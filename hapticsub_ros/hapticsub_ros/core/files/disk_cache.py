@@ -14,7 +14,7 @@ import hashlib
 import json
 import os
 
-from hapticsub_ros.core.atomic_files import write_json
+from hapticsub_ros.core.files.atomic_files import write_json
 from hapticsub_ros.core.user_dirs import core_digest, user_dir
 
 # Bump when what a kept result means changes without a source change of the core.

@@ -22,12 +22,12 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from hapticsub_ros.core import ring_choice
-from hapticsub_ros.core.ball import make_holder
-from hapticsub_ros.core.contacts import ContactTracker, Hold, push_only
+from hapticsub_ros.core.sim import ring_choice
+from hapticsub_ros.core.contact.ball import make_holder
+from hapticsub_ros.core.contact.contacts import ContactTracker, Hold, push_only
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.input_filter import InputFilter
-from hapticsub_ros.core.merged import GroupedHolds
+from hapticsub_ros.core.contact.input_filter import InputFilter
+from hapticsub_ros.core.sim.merged import GroupedHolds
 
 #: A ROS namespace's name, as rcl validates one (one or more tokens of letters, digits and
 #: underscores, not starting with a digit, separated by '/'); '' is the node's own.

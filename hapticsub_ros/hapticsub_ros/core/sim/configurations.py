@@ -11,10 +11,10 @@ its own; `ConfigurationCache.switch` moves the state from one configuration to t
 """
 import numpy as np
 
-from hapticsub_ros.core.ball import footprint
-from hapticsub_ros.core.integrators import Stepper
+from hapticsub_ros.core.contact.ball import footprint
+from hapticsub_ros.core.step.integrators import Stepper
 from hapticsub_ros.core.model import tissue_state
-from hapticsub_ros.core.subdivision import coarse_refinement, identity_refinement, refine, \
+from hapticsub_ros.core.surface.subdivision import coarse_refinement, identity_refinement, refine, \
     transfer_state
 
 
@@ -119,7 +119,7 @@ class ConfigurationCache:
         """The configuration of several contacts, `contacts` a sorted tuple of distinct
         (coarse node, rings): the union of their areas subdivided once, each contact's
         share of it known (`Configuration.owners`)."""
-        from hapticsub_ros.core.merged import area_owners
+        from hapticsub_ros.core.sim.merged import area_owners
         key = ('many', contacts)
         cfg = self._built.get(key)
         if cfg is None:

@@ -4,7 +4,7 @@ static force curve Fc(d) of a contact node and its slope, the model's stiffness 
 step's answer.
 
 The curve is computed once per scene (the calibration's static press, seconds) and kept in
-the disk cache (core/disk_cache.py) under the mesh's digest.
+the disk cache (core/files/disk_cache.py) under the mesh's digest.
 """
 import numpy as np
 
@@ -81,12 +81,12 @@ class ForceCurve:
 
     @classmethod
     def of_ball(cls, coarse, node, radius, *, samples=25):
-        """The coarse mesh's curve at `node` pressed by a ball of `radius` [m] (core/ball.py)
+        """The coarse mesh's curve at `node` pressed by a ball of `radius` [m] (core/contact/ball.py)
         along its inward normal to one element size: the calibration's target press
-        (core/ball_statics.py, the contact node held at the ball's lowest point), which the
+        (core/statics/ball_statics.py, the contact node held at the ball's lowest point), which the
         subdivided area keeps (kept in a file like `of_node`'s, keyed on the radius too)."""
         def press():
-            from hapticsub_ros.core.lut_calibration import Calibrator
+            from hapticsub_ros.core.statics.lut_calibration import Calibrator
             grid = np.linspace(0.0, 1.0, samples + 1)[1:]
             calibrator = Calibrator(coarse, node, tool_radius=radius)
             return cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
@@ -97,9 +97,9 @@ class ForceCurve:
     def of_node(cls, coarse, node, *, samples=25):
         """The coarse mesh's curve at `node`, pressed along its inward normal to one
         element size (statics, 0.3-0.6 s on the shipped scenes: computed once a machine and
-        kept, core/disk_cache.py, keyed on the mesh, its constants and the node)."""
+        kept, core/files/disk_cache.py, keyed on the mesh, its constants and the node)."""
         def press():
-            from hapticsub_ros.core.lut_calibration import Calibrator
+            from hapticsub_ros.core.statics.lut_calibration import Calibrator
             grid = np.linspace(0.0, 1.0, samples + 1)[1:]
             calibrator = Calibrator(coarse, node)
             return cls(grid * calibrator.element_size, calibrator.coarse_force(grid))
@@ -108,8 +108,8 @@ class ForceCurve:
     @classmethod
     def _kept(cls, kind, key, compute):
         """The curve `compute()` makes, kept as its tabulated grid in a file of `kind` named
-        by `key` (core/disk_cache.py): a start that reads it imports no scipy (0.45 s)."""
-        from hapticsub_ros.core import disk_cache
+        by `key` (core/files/disk_cache.py): a start that reads it imports no scipy (0.45 s)."""
+        from hapticsub_ros.core.files import disk_cache
         file = disk_cache.path(kind, key)
         doc = disk_cache.read(file)
         try:
@@ -125,7 +125,7 @@ class ForceCurve:
 
 def _mesh_digest(coarse, *extra):
     """A hash of a mesh's geometry and spring constants (and `extra` arrays)."""
-    from hapticsub_ros.core import disk_cache
+    from hapticsub_ros.core.files import disk_cache
     law = () if coarse.law.linear else (np.array([coarse.law.home_b, coarse.law.mesh_b]),)
     return disk_cache.array_digest(coarse.node_rest, coarse.tri_nodes, coarse.node_kh,
                                    coarse.edge_nodes, coarse.edge_km, coarse.edge_rest_length,

@@ -7,7 +7,7 @@ while r < RISE[0], 2 while r < RISE[1], else MAX_RINGS: a deeper press, or a lar
 deforms a wider part of the surface, which a wider subdivided area follows. A count rises
 as soon as r passes its threshold and falls only once r is HYSTERESIS below it, so that a
 press held near a threshold does not switch back and forth (each switch is a configuration
-switch: a state transfer, core/configurations.py). Every count has its calibrated table,
+switch: a state transfer, core/sim/configurations.py). Every count has its calibrated table,
 so the force does not depend on which one is chosen (within the tables' 0.5%).
 """
 

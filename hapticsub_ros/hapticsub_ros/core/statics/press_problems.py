@@ -6,8 +6,8 @@ import numpy as np
 from scipy.optimize import brentq
 
 from hapticsub_ros.core.errors import HapticsubError
-from hapticsub_ros.core.press_newton import BorderedPress, Unconverged
-from hapticsub_ros.core.statics import HessianPattern, StaticsError, node_force, solve_static
+from hapticsub_ros.core.statics.press_newton import BorderedPress, Unconverged
+from hapticsub_ros.core.statics.statics import HessianPattern, StaticsError, node_force, solve_static
 
 
 class NoSolution(HapticsubError, ValueError):

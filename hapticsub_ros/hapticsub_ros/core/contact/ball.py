@@ -18,7 +18,7 @@ import math
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core.contacts import Hold, make_contact
+from hapticsub_ros.core.contact.contacts import Hold, make_contact
 from hapticsub_ros.core.errors import InputError
 from hapticsub_ros.core.model import GOAL, PUSH, ball_held, fast
 from hapticsub_ros.core.springs import FAST

@@ -24,14 +24,14 @@ import datetime
 import numpy as np
 
 from hapticsub_ros import __version__
-from hapticsub_ros.core.ball import footprint
-from hapticsub_ros.core.ball_statics import BallAreaPress, BallPress
+from hapticsub_ros.core.contact.ball import footprint
+from hapticsub_ros.core.statics.ball_statics import BallAreaPress, BallPress
 from hapticsub_ros.core.errors import HapticsubError
-from hapticsub_ros.core.press_newton import AreaLaw
-from hapticsub_ros.core.press_problems import ROOT_RTOL, SOLVERS, AreaProblem, NoSolution, \
+from hapticsub_ros.core.statics.press_newton import AreaLaw
+from hapticsub_ros.core.statics.press_problems import ROOT_RTOL, SOLVERS, AreaProblem, NoSolution, \
     PressProblem, solve_monotone
-from hapticsub_ros.core.statics import FLOOR_FACTOR, FORCE_RTOL, StaticsError
-from hapticsub_ros.core.subdivision import Topology, refine
+from hapticsub_ros.core.statics.statics import FLOOR_FACTOR, FORCE_RTOL, StaticsError
+from hapticsub_ros.core.surface.subdivision import Topology, refine
 
 __all__ = ['AreaProblem', 'Calibration', 'Calibrator', 'NoSolution', 'PressProblem',
            'ROOT_RTOL', 'SOLVERS', 'SolveError', 'check_force', 'check_forces',
@@ -87,8 +87,8 @@ class Calibrator:
     node : int
         Contact node (the flat patch's centre, the hemisphere's pole, a sampled node).
     tool_radius : float
-        A ball tool's radius R [m] (core/ball.py): both meshes are pressed by the ball
-        (core/ball_statics.BallPress: the contact node held at its lowest point, at the
+        A ball tool's radius R [m] (core/contact/ball.py): both meshes are pressed by the ball
+        (core/statics/ball_statics.BallPress: the contact node held at its lowest point, at the
         depth below the coarse rest position, every other node kept out), and the area's
         rings are counted from the ball's footprint (`ball.footprint`). 0: the paper's
         point press of the node.

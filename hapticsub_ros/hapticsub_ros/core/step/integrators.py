@@ -16,14 +16,14 @@ import math
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core import held as hold
-from hapticsub_ros.core.active import freeze_inactive, update_active
+from hapticsub_ros.core.step import held as hold
+from hapticsub_ros.core.step.active import freeze_inactive, update_active
 from hapticsub_ros.core.choices import INTEGRATORS
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.implicit import implicit_hold, implicit_step
+from hapticsub_ros.core.step.implicit import implicit_hold, implicit_step
 from hapticsub_ros.core.model import Held, StepSettings, SymplecticWork, cg_work, fast, \
     full_active_set, nothing_held, sleep_set, tissue_state
-from hapticsub_ros.core.symplectic import omega_parts, stable_substeps as _substeps, \
+from hapticsub_ros.core.step.symplectic import omega_parts, stable_substeps as _substeps, \
     symplectic_hold, symplectic_steps
 
 METHODS = INTEGRATORS
@@ -174,7 +174,7 @@ class Stepper:
         self.active = full_active_set(n, e)
         self.sleep = None
         if active_tol is not None:
-            from hapticsub_ros.core.mesh import adjacency_csr
+            from hapticsub_ros.core.surface.mesh import adjacency_csr
             # A symplectic sub-step moves a disturbance one ring; the implicit solve couples
             # all nodes but its reach decays geometrically per ring: three rings keep the
             # step within ~1e-9 of the full solve at contact onset (test_integrators).
@@ -334,7 +334,7 @@ def _adaptive(stepper, bound, model, substeps):
 
 def _full_step(stepper, held):
     """The implicit step on every node, a slab of the mesh a thread (`fullstep`)."""
-    from hapticsub_ros.core.fullstep import FullStep
+    from hapticsub_ros.core.step.fullstep import FullStep
     if stepper._full is None:
         stepper._full = FullStep(stepper.model, stepper.threads)
     ambient = nb.get_num_threads()

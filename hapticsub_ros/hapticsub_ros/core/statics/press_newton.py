@@ -38,10 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hapticsub_ros.core.ldl import LdlPattern
+from hapticsub_ros.core.statics.ldl import LdlPattern
 from hapticsub_ros.core.springs import add_home_forces, add_mesh_forces, edge_stiffness, \
     internal_forces, stopping_measures_of
-from hapticsub_ros.core.statics import FLOOR_FACTOR, FORCE_RTOL
+from hapticsub_ros.core.statics.statics import FLOOR_FACTOR, FORCE_RTOL
 
 # Iterations before a solve gives up (continuation needs 2-6, chord steps included; a point
 # that takes more is left to the bracketing search).

@@ -12,7 +12,7 @@ import math
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core import held as hold
+from hapticsub_ros.core.step import held as hold
 from hapticsub_ros.core.laws import relax_node
 from hapticsub_ros.core.springs import FAST, JIT, add_pair, edge_delta, home_pull, mesh_pull
 
@@ -68,7 +68,7 @@ def omega_parts(model):
 SAFETY = 0.8    # h_sub omega_max <= 2 SAFETY
 # The most sub-steps a stiffening tissue's state may ask for in one step (64: 4 ms of
 # sub-steps at 60 us each on the default scene, a haptic step lost already). Beyond, the
-# step is unstable and the divergence guard resets the tissue (core/guard.py): a tissue
+# step is unstable and the divergence guard resets the tissue (core/step/guard.py): a tissue
 # pressed that far past what its table covers is in no state to be felt.
 MAX_SUBSTEPS = 64
 

@@ -14,7 +14,7 @@ import numpy as np
 from hapticsub_ros.core.errors import shown
 from hapticsub_ros.core.limits import MAX_MESH_FILE_BYTES, MAX_NODES, MAX_TRIANGLES, \
     check_file
-from hapticsub_ros.core.mesh import MeshError, validate
+from hapticsub_ros.core.surface.mesh import MeshError, validate
 
 
 def load_mesh(path, *, scale=1.0):

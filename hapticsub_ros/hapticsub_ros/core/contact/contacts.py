@@ -20,10 +20,10 @@ from typing import NamedTuple
 import numpy as np
 
 from hapticsub_ros.core.choices import CONTACTS
-from hapticsub_ros.core.contact_geometry import PointFound, Surface, nearest_rest_node, \
+from hapticsub_ros.core.contact.contact_geometry import PointFound, Surface, nearest_rest_node, \
     point_under
 from hapticsub_ros.core.errors import InputError
-from hapticsub_ros.core.held import from_point
+from hapticsub_ros.core.step.held import from_point
 from hapticsub_ros.core.model import Held, fast, node_held
 
 # The events a contact change makes (recorded in bags): with subdivision, and without.

@@ -2,8 +2,8 @@
 that `config.load_tissue` reads back."""
 import yaml
 
-from hapticsub_ros.core.atomic_files import write_text
-from hapticsub_ros.core.config import GRASP_MAX_FORCE_N, load_tissue
+from hapticsub_ros.core.files.atomic_files import write_text
+from hapticsub_ros.core.files.config import GRASP_MAX_FORCE_N, load_tissue
 
 
 def law_keys(tissue):

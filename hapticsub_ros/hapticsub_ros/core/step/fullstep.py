@@ -34,7 +34,7 @@ the same iterations, the same stopping rule (`test_fullstep.py`). One node held 
 import numba as nb
 import numpy as np
 
-from hapticsub_ros.core.slabs import Direction, EdgeRun, EdgeTerms, FlatModel, FlatState, \
+from hapticsub_ros.core.step.slabs import Direction, EdgeRun, EdgeTerms, FlatModel, FlatState, \
     FullWork, NodeSums, PartIndex, Parts
 from hapticsub_ros.core.springs import FAST, spring_terms
 
