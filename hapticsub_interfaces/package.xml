@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>hapticsub_interfaces</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>
     Messages of hapticsub_ros: the device-side local force model (tissue/local_force_model)
     and the recorded haptic frames and subdivision events of session bags.

@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>hapticsub_ros</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>
     Teleoperated soft-tissue simulation with force feedback: a surface mass-spring model with
     haptic subdivision (Zhang, Payandeh, Dill), a stylus device driver, a simulation node and a

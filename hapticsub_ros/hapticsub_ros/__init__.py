@@ -3,7 +3,7 @@ import signal as _signal
 import sys as _sys
 import threading as _threading
 
-__version__ = '0.1.0'
+__version__ = '0.2.0'
 
 # A Ctrl-C before a node's runner installs its own handler (nodes/runner.py) meets Python's
 # default handler, whose KeyboardInterrupt is lost where it lands in a callback that Python
