@@ -307,7 +307,7 @@ HISTORY = re.compile(r'\b(issue|session|stop)s? #?[0-9]+', re.IGNORECASE)
 # Where code, data files and their comments live: the Python package, the shipped
 # configuration (scenes, tissues, meshes' notes), the tests and the benchmarks.
 HISTORY_FOLDERS = (PACKAGE, os.path.join(PACKAGE_DIR, 'config'), os.path.join(ROOT, 'test'),
-                   os.path.join(ROOT, 'benchmarks'))
+                   os.path.join(ROOT, 'benchmarks'), os.path.join(ROOT, 'docs'))
 
 
 def test_the_package_tells_no_history():
