@@ -34,6 +34,17 @@ def finite(position):
         math.isfinite(position[2])
 
 
+def blended(goal, held, elapsed_ns, ramp_ns):
+    """The force [N] going linearly from `held` to `goal` over `ramp_ns`, `elapsed_ns` into
+    the ramp; None once the ramp is over (the goal holds from then on)."""
+    w = elapsed_ns / ramp_ns
+    if w >= 1.0:
+        return None
+    w = max(0.0, w)
+    return (w * goal[0] + (1.0 - w) * held[0], w * goal[1] + (1.0 - w) * held[1],
+            w * goal[2] + (1.0 - w) * held[2])
+
+
 class StylusBackend(Protocol):
     """What the device driver needs from a backend."""
 
@@ -187,11 +198,8 @@ class ForceCommand:
         if start is None:
             start, held = now_ns, self._out
             self._enabled_at = (start, held)
-        gx, gy, gz = held
-        w = (now_ns - start) / self.ramp_ns
-        if w >= 1.0:
+        out = blended(goal, held, now_ns - start, self.ramp_ns)
+        if out is None:
             self._enabled_at = None
             return goal
-        w = max(0.0, w)
-        return (w * goal[0] + (1.0 - w) * gx, w * goal[1] + (1.0 - w) * gy,
-                w * goal[2] + (1.0 - w) * gz)
+        return out

@@ -28,7 +28,7 @@ import threading
 
 from hapticsub_ros.core.choices import FORCE_MODES
 from hapticsub_ros.core.local_model import KIND_GRASP, Passivity, lowered
-from hapticsub_ros.devices.base import finite
+from hapticsub_ros.devices.base import blended, finite
 
 MODES = FORCE_MODES
 
@@ -149,14 +149,12 @@ class HandForce:
 
     def _released(self, f, now_ns):
         """`f` blended from the force commanded when a grasp ended, over the ramp time."""
-        start, (gx, gy, gz) = self._release
-        w = (now_ns - start) / self.command.ramp_ns
-        if w >= 1.0:
+        start, held = self._release
+        out = blended(f, held, now_ns - start, self.command.ramp_ns)
+        if out is None:
             self._release = None
             return f
-        w = max(0.0, w)
-        return (w * f[0] + (1.0 - w) * gx, w * f[1] + (1.0 - w) * gy,
-                w * f[2] + (1.0 - w) * gz)
+        return out
 
     @property
     def energy(self):
